@@ -1,0 +1,1 @@
+"""Accuracy of an arm derived from its error model: evaluation sets, deviations, statistics."""

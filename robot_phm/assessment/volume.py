@@ -1,0 +1,58 @@
+"""Evaluation sets over an arm's working volume: commanded TCP poses and their nominal joints."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..kinematics import RobotModel, forward, inverse_many
+
+# Tool z pointing down in the base frame, tool x along base x: the usual pick-and-place attitude.
+TOOL_DOWN = np.array([[1.0, 0, 0], [0, -1.0, 0], [0, 0, -1.0]])
+
+
+def reach(robot: RobotModel) -> float:
+    """Return the largest distance (m) from the shoulder to the wrist centre."""
+    return float(abs(robot.a[1]) + abs(robot.a[2]))
+
+
+def cartesian_grid(robot: RobotModel, *, spacing: float = 0.05, min_height: float = 0.0,
+                   rotation: np.ndarray = TOOL_DOWN, inner_radius: float = 0.12):
+    """Return commanded flange poses on a Cartesian grid and one nominal IK solution each.
+
+    The grid fills a sphere around the shoulder, minus a cylinder of `inner_radius` (m) around the
+    base axis, above `min_height` (m, base frame). Each pose is kept when IK reaches it within the
+    joint limits; the first valid branch (lowest index, see kinematics.inverse) is used.
+    Returns (poses (N, 4, 4), joints (N, 6)).
+    """
+    shoulder = np.array([0.0, 0.0, robot.d[0]])
+    r = reach(robot)
+    axis = np.arange(-r, r + 1e-9, spacing)
+    xyz = np.stack(np.meshgrid(axis, axis, axis + shoulder[2], indexing="ij"), -1).reshape(-1, 3)
+    keep = ((np.linalg.norm(xyz - shoulder, axis=1) <= r)
+            & (np.hypot(xyz[:, 0], xyz[:, 1]) >= inner_radius) & (xyz[:, 2] >= min_height))
+    poses = np.tile(np.eye(4), (int(keep.sum()), 1, 1))
+    poses[:, :3, :3] = rotation
+    poses[:, :3, 3] = xyz[keep]
+    joints, valid = inverse_many(robot, poses)
+    valid &= robot.within_limits(np.nan_to_num(joints))
+    has = valid.any(axis=1)
+    first = np.argmax(valid, axis=1)
+    q = joints[np.arange(len(poses)), first][has]
+    return poses[has], q
+
+
+def joint_space_samples(robot: RobotModel, n: int, *, seed: int = 0,
+                        lower=None, upper=None) -> np.ndarray:
+    """Return n joint vectors (n, 6) spread evenly (scrambled Sobol) over [lower, upper] rad."""
+    from scipy.stats import qmc
+
+    lower = robot.lower if lower is None else np.asarray(lower, float)
+    upper = robot.upper if upper is None else np.asarray(upper, float)
+    sampler = qmc.Sobol(d=robot.n_joints, scramble=True, seed=seed)
+    unit = sampler.random(n)
+    return lower + unit * (upper - lower)
+
+
+def check_round_trip(robot: RobotModel, poses: np.ndarray, q: np.ndarray) -> float:
+    """Return the largest position gap (m) between poses (N, 4, 4) and forward(q)."""
+    return float(np.abs(forward(robot, q)[:, :3, 3] - poses[:, :3, 3]).max(initial=0.0))

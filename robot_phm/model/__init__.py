@@ -1,0 +1,8 @@
+"""The joint-error model: Chebyshev joint errors, parameter layout, gauge, loop residual."""
+
+from .error_model import JointErrorModel, LoopResidual, joint_error_twists, loop_residual
+from .gauge import gauge_null_directions
+from .layout import ERROR_COMPONENTS, ParameterLayout
+
+__all__ = ["ERROR_COMPONENTS", "JointErrorModel", "LoopResidual", "ParameterLayout",
+           "gauge_null_directions", "joint_error_twists", "loop_residual"]
