@@ -76,14 +76,16 @@ def run(console: Console | None = None) -> dict:
     per_joint.add_column("joint")
     per_joint.add_column("3-D mean (mm)", justify="right")
     per_joint.add_column("3-D max (mm)", justify="right")
+    per_joint.add_column("orientation max (arcsec)", justify="right")
     contributions = []
     for j in range(robot.n_joints):
         only = np.zeros_like(model.joint_error_coefficients)
         only[j] = model.joint_error_coefficients[j]
-        p, _ = pose_deviation(forward(robot, q), model.with_coefficients(only).base_from_flange(q))
+        p, o = pose_deviation(forward(robot, q), model.with_coefficients(only).base_from_flange(q))
         norm = np.linalg.norm(p, axis=1)
         contributions.append(float(norm.mean()))
-        per_joint.add_row(f"{j + 1} {robot.joint_names[j]}", _mm(norm.mean()), _mm(norm.max()))
+        per_joint.add_row(f"{j + 1} {robot.joint_names[j]}", _mm(norm.mean()), _mm(norm.max()),
+                          f"{np.degrees(o.max()) * 3600:.1f}")
     console.print(per_joint)
     worst = int(np.argmax(contributions))
     console.print(f"Largest contribution: joint {worst + 1} ({robot.joint_names[worst]}), "

@@ -20,13 +20,20 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .forward import dh_transforms
+from .forward import dh_transforms, forward, jacobian
 from .robots import RobotModel
 from .se3 import invert
 
 WRIST_SINGULAR = 1e-10
-# Relative slack for a pose on the boundary of the workspace (a square root of a tiny negative).
-_REACH_SLACK = 1e-10
+# Branch roots closer than this (rad) are one configuration.
+_SAME_ROOT = 1e-7
+# Below this sine (or relative cosine) a shoulder or elbow root is taken as exactly singular.
+_SNAP = 1e-7
+# A root on a joint limit may land a rounding error outside it (near a singularity, a few
+# nrad): such a root is kept as it is, so a solution may exceed a limit by this much (rad).
+LIMIT_SLACK = 1e-8
+# A polished root counts as reaching the pose when its gap is below this (m and rad).
+_REACHED = 1e-9
 
 
 def wrap_to_pi(q: np.ndarray) -> np.ndarray:
@@ -63,12 +70,13 @@ def branch_index(shoulder, wrist, elbow) -> np.ndarray:
 _SIGNS = np.array([[s, w, e] for s in (1, -1) for w in (1, -1) for e in (1, -1)], dtype=float)
 
 
-def inverse_many(robot: RobotModel, poses, q6_reference=0.0):
+def inverse_many(robot: RobotModel, poses, q6_reference=0.0, *, reach_slack: float = 1e-10):
     """Return the 8 analytic branches for many base_from_flange poses.
 
     poses: (N, 4, 4). Returns (joints (N, 8, 6) rad wrapped to (-pi, pi], valid (N, 8) bool);
     invalid branches (out of reach) hold NaN. Limits are not applied here. `q6_reference` (scalar or
-    (N,)) is q6 at a wrist singularity.
+    (N,)) is q6 at a wrist singularity. `reach_slack` is the relative tolerance on the reach tests
+    (a pose on the workspace boundary is kept and clipped onto it).
     """
     poses = np.asarray(poses, dtype=float)
     if poses.ndim != 3 or poses.shape[1:] != (4, 4):
@@ -83,15 +91,18 @@ def inverse_many(robot: RobotModel, poses, q6_reference=0.0):
     r2 = p5[:, 0] ** 2 + p5[:, 1] ** 2
     phi = np.arctan2(p5[:, 1], p5[:, 0])
     c_sq = r2 - d4 * d4
-    reach_shoulder = c_sq >= -_REACH_SLACK * max(d4 * d4, 1e-12)
+    reach_shoulder = c_sq >= -reach_slack * max(d4 * d4, 1e-12)
     c = np.sqrt(np.clip(c_sq, 0.0, None))
+    # Near the singularity q1 moves the wrist centre only to second order: snap the two roots
+    # together so that they are returned once, exactly.
+    c = np.where(c < _SNAP * d4, 0.0, c)
     q1 = phi[:, None] + np.arctan2(d4, shoulder[None, :] * c[:, None])   # (N, 8)
 
     z1 = np.stack([np.sin(q1), -np.cos(q1), np.zeros_like(q1)], axis=-1)  # (N, 8, 3)
     w = np.einsum("nji,nbj->nbi", rot, z1)                      # z1 in the flange frame
     s5_abs = np.hypot(w[..., 0], w[..., 1])
-    q5 = np.arctan2(wrist[None, :] * s5_abs, w[..., 2])
     singular = s5_abs < WRIST_SINGULAR
+    q5 = np.arctan2(wrist[None, :] * np.where(singular, 0.0, s5_abs), w[..., 2])
     q6_ref = np.broadcast_to(np.asarray(q6_reference, dtype=float), (n,))[:, None]
     q6 = np.where(singular, q6_ref,
                   np.arctan2(-wrist[None, :] * w[..., 1], wrist[None, :] * w[..., 0]))
@@ -104,9 +115,13 @@ def inverse_many(robot: RobotModel, poses, q6_reference=0.0):
     # Frame 3's origin sits d4 below frame 4's along the shared z of frames 1..3.
     x, y = t14[..., 0, 3], t14[..., 1, 3]
     c3 = (x * x + y * y - a2 * a2 - a3 * a3) / (2 * a2 * a3)
-    reach_elbow = np.abs(c3) <= 1 + _REACH_SLACK
+    reach_elbow = np.abs(c3) <= 1 + reach_slack
     c3 = np.clip(c3, -1.0, 1.0)
-    q3 = elbow[None, :] * np.arctan2(np.sqrt(1 - c3 * c3), c3)
+    s3_abs = np.sqrt(1 - c3 * c3)
+    # A straight (or folded) elbow: q3 is known only to sqrt(eps), but the wrist centre moves with
+    # q3 to second order, so snapping it to 0 (or pi) costs nothing and merges the two roots.
+    s3_abs = np.where(s3_abs < _SNAP, 0.0, s3_abs)
+    q3 = elbow[None, :] * np.arctan2(s3_abs, c3)
     s3 = np.sin(q3)
     q2 = np.arctan2(y, x) - np.arctan2(a3 * s3, a2 + a3 * c3)
     q4 = np.arctan2(t14[..., 1, 0], t14[..., 0, 0]) - q2 - q3
@@ -117,12 +132,35 @@ def inverse_many(robot: RobotModel, poses, q6_reference=0.0):
     return joints, valid
 
 
+def _pose_gap(target: np.ndarray, reached: np.ndarray) -> np.ndarray:
+    """Return the 6-vector (position m, rotation rad) from reached to target, base frame."""
+    from .se3 import so3_log
+
+    return np.concatenate([target[:3, 3] - reached[:3, 3],
+                           so3_log(target[:3, :3] @ reached[:3, :3].T)])
+
+
+def _polish(robot: RobotModel, pose: np.ndarray, q: np.ndarray, steps: int = 3):
+    """Return (q refined by Gauss-Newton on the pose gap, the final gap's largest entry)."""
+    gap = _pose_gap(pose, forward(robot, q))
+    for _ in range(steps):
+        if np.abs(gap).max() < 1e-15:
+            break
+        step = np.linalg.lstsq(jacobian(robot, q), gap, rcond=1e-6)[0]
+        trial = q + step
+        trial_gap = _pose_gap(pose, forward(robot, trial))
+        if np.abs(trial_gap).max() >= np.abs(gap).max():
+            break
+        q, gap = trial, trial_gap
+    return q, float(np.abs(gap).max())
+
+
 def _representations(robot: RobotModel, q: np.ndarray) -> list[np.ndarray]:
     """Return every q + 2 pi k within the limits, per joint."""
     options = []
     for j, angle in enumerate(q):
         cands = angle + 2 * np.pi * np.arange(-2, 3)
-        ok = (cands >= robot.lower[j] - 1e-12) & (cands <= robot.upper[j] + 1e-12)
+        ok = (cands >= robot.lower[j] - LIMIT_SLACK) & (cands <= robot.upper[j] + LIMIT_SLACK)
         options.append(cands[ok])
     return options
 
@@ -130,20 +168,27 @@ def _representations(robot: RobotModel, q: np.ndarray) -> list[np.ndarray]:
 def inverse(robot: RobotModel, pose, q6_reference: float = 0.0) -> IKSolutions:
     """Return every joint solution within the joint limits for one base_from_flange pose (4, 4).
 
-    Includes every +-2 pi representation the limits allow (up to 8 x 64 = 512 with +-2 pi limits).
+    Includes every +-2 pi representation the limits allow (up to 8 x 64 = 512 with +-2 pi limits);
+    a root on a limit may exceed it by the rounding slack LIMIT_SLACK.
     Coinciding branches (at a shoulder or elbow singularity) are returned once. An unreachable pose
     gives an empty result.
     """
     pose = np.asarray(pose, dtype=float)
     if pose.shape != (4, 4):
         raise ValueError(f"pose must be a 4x4 transform, got shape {pose.shape}")
-    joints, valid = inverse_many(robot, pose[None], q6_reference)
-    rows, signs, seen = [], [], set()
+    # Seeds with a generous reach test, then a Newton polish: near a singularity the closed form
+    # loses digits (q4 - q6 to eps / sin q5, q3 to sqrt(eps)) that a step or two restores.
+    joints, valid = inverse_many(robot, pose[None], q6_reference, reach_slack=1e-3)
     for b in np.nonzero(valid[0])[0]:
-        key = tuple(np.round(joints[0, b], 9))
-        if key in seen:
+        joints[0, b], gap = _polish(robot, pose, joints[0, b])
+        valid[0, b] = gap < _REACHED
+        joints[0, b] = wrap_to_pi(joints[0, b])
+    rows, signs, kept = [], [], []
+    for b in np.nonzero(valid[0])[0]:
+        # At a singularity two roots differ only by rounding (about sqrt(eps) rad): keep one.
+        if any(np.abs(wrap_to_pi(joints[0, b] - k)).max() < _SAME_ROOT for k in kept):
             continue
-        seen.add(key)
+        kept.append(joints[0, b])
         for combo in itertools.product(*_representations(robot, joints[0, b])):
             rows.append(combo)
             signs.append(_SIGNS[b])
