@@ -1,0 +1,1 @@
+"""Simulation: synthetic measurement sets from a chosen truth."""
