@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from .workflow import DEFAULT_SIGMA_JOINT, DEFAULT_SIGMA_POSITION, DEFAULT_SIGMA_ROTATION
+
 
 def _cmd_demo(args) -> int:
     from . import demo
@@ -28,6 +30,85 @@ def _cmd_bench(args) -> int:
     return 0
 
 
+def _cmd_calibrate(args) -> int:
+    from .estimation import Measurements
+    from .io.csv_io import read_measurement_csv
+    from .kinematics import load_robot
+    from .storage.model_file import save_model
+    from .workflow import calibrate
+
+    robot = load_robot(args.robot)
+    stamps, joints, measured = read_measurement_csv(args.measurements)
+    print(f"{args.measurements}: {len(joints)} {'6-D poses' if measured.ndim == 3 else '3-D points'}"
+          f"; sigma joint {args.sigma_joint:g} rad, position {args.sigma_pos:g} m"
+          + (f", rotation {args.sigma_rot:g} rad" if measured.ndim == 3 else ""))
+    meas = Measurements.isotropic(joints, measured, sigma_joint=args.sigma_joint,
+                                  sigma_position=args.sigma_pos,
+                                  sigma_rotation=args.sigma_rot if measured.ndim == 3 else None,
+                                  stamps=stamps)
+    stored, result, summary = calibrate(robot, meas, args.order)
+    save_model(args.out, stored)
+    print(f"status: {summary['status']} ({summary['message']})")
+    print(f"chi2/dof: {summary['chi2_per_dof']:.3f} ({summary['chi2']:.1f} / {summary['dof']})")
+    print(f"condition: {summary['condition']:.1f}; free parameters {summary['free_parameters']}; "
+          f"fixed {len(summary['fixed'])}")
+    print(f"outliers: {len(summary['outliers'])}")
+    for reason in summary["outliers"].values():
+        print(f"  {reason}")
+    print(f"prediction RMS at the measured poses: before {summary['prediction_rms_before_m'] * 1e3:.4f}"
+          f" mm (nominal kinematics), after {summary['prediction_rms_after_m'] * 1e3:.4f} mm")
+    if summary["chi2_per_dof"] > 3:
+        print("warning: chi2/dof well above 1: unmodelled effects or sigmas too small")
+    print(f"wrote {args.out}")
+    return 0 if result.success else 1
+
+
+def _cmd_predict(args) -> int:
+    import numpy as np
+
+    from .io.csv_io import predictions_to_csv, read_joints_csv
+    from .storage.model_file import load_model
+
+    stored = load_model(args.model)
+    joints = read_joints_csv(args.joints)
+    layout = stored.model.layout
+    outside = np.any((joints < layout.joint_lower) | (joints > layout.joint_upper), axis=1)
+    predicted = stored.model.camera_from_target(joints)
+    predictions_to_csv(args.out, predicted if stored.kind == "pose" else predicted[:, :3, 3])
+    if outside.any():
+        print(f"warning: {int(outside.sum())} row(s) lie outside the model's joint range: "
+              "extrapolation", file=sys.stderr)
+    print(f"wrote {len(joints)} predictions to {args.out}")
+    return 0
+
+
+def _cmd_assess(args) -> int:
+    from pathlib import Path
+
+    from .assessment.health import joint_error_functions
+    from .assessment.plots import plot_error_distribution, plot_joint_errors
+    from .storage.files import write_json_atomic
+    from .storage.model_file import load_model
+    from .workflow import assess, evaluation_joints
+
+    stored = load_model(args.model)
+    report = assess(stored)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(out / "assessment.json", report)
+    plot_error_distribution(stored.model, evaluation_joints(stored.model),
+                            out / "error_distribution.png")
+    plot_joint_errors(joint_error_functions(stored.model, stored.covariance),
+                      out / "joint_errors.png")
+    acc = report["accuracy"]["position_3d"]
+    print(f"TCP position error over {report['evaluation_poses']} poses: mean "
+          f"{acc['mean'] * 1e3:.4f} +- {acc['mean_sigma'] * 1e3:.4f} mm, max "
+          f"{acc['max'] * 1e3:.4f} mm")
+    print(report["verdict"])
+    print(f"wrote {out / 'assessment.json'}, error_distribution.png, joint_errors.png")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="robot-phm",
@@ -42,8 +123,32 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--prefix", default="", help="prefix for joint names, like the UR driver's")
     p.set_defaults(func=_cmd_urdf)
 
+    p = sub.add_parser("calibrate", help="identify the joint-error model from a measurement CSV")
+    p.add_argument("measurements", help="CSV: stamp,q1..q6,x,y,z[,qx,qy,qz,qw] (rad, m)")
+    p.add_argument("--robot", default="ur3")
+    p.add_argument("--order", type=int, default=2, help="Chebyshev order K (default 2)")
+    p.add_argument("--out", required=True, help="model.json to write")
+    p.add_argument("--sigma-joint", type=float, default=DEFAULT_SIGMA_JOINT,
+                   help=f"encoder noise, rad (default {DEFAULT_SIGMA_JOINT:g})")
+    p.add_argument("--sigma-pos", type=float, default=DEFAULT_SIGMA_POSITION,
+                   help=f"instrument position noise, m (default {DEFAULT_SIGMA_POSITION:g})")
+    p.add_argument("--sigma-rot", type=float, default=DEFAULT_SIGMA_ROTATION,
+                   help=f"instrument rotation noise, rad (default {DEFAULT_SIGMA_ROTATION:g})")
+    p.set_defaults(func=_cmd_calibrate)
+
+    p = sub.add_parser("predict", help="predict measurements from joints with a model")
+    p.add_argument("model")
+    p.add_argument("joints", help="CSV with columns q1..q6 (rad)")
+    p.add_argument("--out", required=True, help="CSV to write: x,y,z[,qx,qy,qz,qw]")
+    p.set_defaults(func=_cmd_predict)
+
+    p = sub.add_parser("assess", help="accuracy over the volume, joint errors, root cause")
+    p.add_argument("model")
+    p.add_argument("--out", required=True, help="folder for assessment.json and plots")
+    p.set_defaults(func=_cmd_assess)
+
     p = sub.add_parser("bench", help="print throughput and accuracy figures")
-    p.add_argument("what", choices=["kinematics"])
+    p.add_argument("what", choices=["kinematics", "estimator"])
     p.add_argument("--robot", default="ur3")
     p.set_defaults(func=_cmd_bench)
     return parser

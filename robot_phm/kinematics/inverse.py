@@ -22,7 +22,7 @@ import numpy as np
 
 from .forward import dh_transforms, forward, jacobian
 from .robots import RobotModel
-from .se3 import invert
+from .se3 import invert, pose_gap
 
 WRIST_SINGULAR = 1e-10
 # Branch roots closer than this (rad) are one configuration.
@@ -132,23 +132,15 @@ def inverse_many(robot: RobotModel, poses, q6_reference=0.0, *, reach_slack: flo
     return joints, valid
 
 
-def _pose_gap(target: np.ndarray, reached: np.ndarray) -> np.ndarray:
-    """Return the 6-vector (position m, rotation rad) from reached to target, base frame."""
-    from .se3 import so3_log
-
-    return np.concatenate([target[:3, 3] - reached[:3, 3],
-                           so3_log(target[:3, :3] @ reached[:3, :3].T)])
-
-
 def _polish(robot: RobotModel, pose: np.ndarray, q: np.ndarray, steps: int = 3):
     """Return (q refined by Gauss-Newton on the pose gap, the final gap's largest entry)."""
-    gap = _pose_gap(pose, forward(robot, q))
+    gap = pose_gap(pose, forward(robot, q))
     for _ in range(steps):
         if np.abs(gap).max() < 1e-15:
             break
         step = np.linalg.lstsq(jacobian(robot, q), gap, rcond=1e-6)[0]
         trial = q + step
-        trial_gap = _pose_gap(pose, forward(robot, trial))
+        trial_gap = pose_gap(pose, forward(robot, trial))
         if np.abs(trial_gap).max() >= np.abs(gap).max():
             break
         q, gap = trial, trial_gap

@@ -170,3 +170,13 @@ def quat_from_rotation(rotation: np.ndarray) -> np.ndarray:
 def rotation_angle(rotation: np.ndarray) -> np.ndarray:
     """Return the rotation angles (...,) in rad of rotation matrices (..., 3, 3)."""
     return np.linalg.norm(so3_log(rotation), axis=-1)
+
+
+def pose_gap(target: np.ndarray, reached: np.ndarray) -> np.ndarray:
+    """Return (..., 6) (position m, rotation vector rad) from reached to target, both (..., 4, 4).
+
+    Both parts are in the common parent frame: a geometric Jacobian's step that closes the gap.
+    """
+    target, reached = np.asarray(target, dtype=float), np.asarray(reached, dtype=float)
+    rot = so3_log(target[..., :3, :3] @ np.swapaxes(reached[..., :3, :3], -1, -2))
+    return np.concatenate([target[..., :3, 3] - reached[..., :3, 3], rot], axis=-1)

@@ -1,0 +1,59 @@
+"""PNG plots of an assessment: error distributions and joint error functions with bands."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from ..kinematics import forward  # noqa: E402
+from ..model import ERROR_COMPONENTS, JointErrorModel  # noqa: E402
+from .accuracy import pose_deviation  # noqa: E402
+from .health import JointErrorFunction  # noqa: E402
+
+
+def plot_error_distribution(model: JointErrorModel, q, path) -> Path:
+    """Histogram of attained - commanded in X, Y, Z and 3-D (mm) over evaluation joints q."""
+    flange = JointErrorModel(model.robot, model.layout, model.joint_error_coefficients)
+    p, _ = pose_deviation(forward(model.robot, q), flange.base_from_flange(q))
+    data = [p[:, 0], p[:, 1], p[:, 2], np.linalg.norm(p, axis=1)]
+    fig, axes = plt.subplots(1, 4, figsize=(14, 3.2), constrained_layout=True)
+    for ax, values, label in zip(axes, data, ("X", "Y", "Z", "3-D")):
+        ax.hist(values * 1e3, bins=40, color="#3b6ea5")
+        ax.set_xlabel(f"{label} error (mm)")
+        ax.set_title(f"{label}: mean {values.mean() * 1e3:.3f}, max |.| "
+                     f"{np.abs(values).max() * 1e3:.3f} mm", fontsize=9)
+    axes[0].set_ylabel("poses")
+    fig.suptitle(f"TCP position error over {len(q)} evaluation poses ({model.robot.name})")
+    path = Path(path)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_joint_errors(functions: list[JointErrorFunction], path) -> Path:
+    """Grid of each joint's six error functions with 95 % bands (um and arc-seconds)."""
+    joints = sorted({f.joint for f in functions})
+    fig, axes = plt.subplots(len(joints), 6, figsize=(16, 2.1 * len(joints)), sharex="row",
+                             constrained_layout=True)
+    for f in functions:
+        ax = axes[joints.index(f.joint), ERROR_COMPONENTS.index(f.component)]
+        scale, unit = (1e6, "um") if f.component.startswith("d") else (180 / np.pi * 3600, '"')
+        deg = np.degrees(f.angles)
+        ax.fill_between(deg, (f.values - 1.96 * f.sigma) * scale,
+                        (f.values + 1.96 * f.sigma) * scale, color="#f2b134", alpha=0.4, lw=0)
+        ax.plot(deg, f.values * scale, color="#a23b3b", lw=1.2)
+        ax.axhline(0, color="0.6", lw=0.5)
+        ax.set_title(f"joint {f.joint} {f.component} ({unit})", fontsize=8)
+        ax.tick_params(labelsize=7)
+    for ax in axes[-1]:
+        ax.set_xlabel("joint angle (deg)", fontsize=8)
+    fig.suptitle("Identified joint error functions with 95 % confidence bands")
+    path = Path(path)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path

@@ -1,0 +1,1 @@
+"""Interchange: CSV measurement files (and, later, MCAP bags and message conversions)."""

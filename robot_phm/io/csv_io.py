@@ -1,0 +1,134 @@
+"""Measurement CSV: `stamp,q1..q6,x,y,z[,qx,qy,qz,qw]`, SI units, one row per pose.
+
+Joints in rad; x, y, z the measured target point (m) in the instrument frame; with the quaternion
+(xyzw) the row is a 6-D camera_from_target pose, without it a 3-D point. Extra columns are
+ignored. Errors name the file, the row (1 = header) and the column.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+from pathlib import Path
+
+import numpy as np
+
+from ..kinematics.se3 import pose_from_xyz_quat, quat_from_rotation
+from ..storage.files import write_text_atomic
+
+JOINT_COLUMNS = ("q1", "q2", "q3", "q4", "q5", "q6")
+POINT_COLUMNS = ("x", "y", "z")
+QUAT_COLUMNS = ("qx", "qy", "qz", "qw")
+
+
+class CsvError(ValueError):
+    """A CSV file that cannot be read as measurements: says which file, row and column."""
+
+
+def _read_rows(path: Path, required: tuple[str, ...]):
+    try:
+        text = path.read_text(encoding="utf-8-sig")
+    except FileNotFoundError:
+        raise CsvError(f"{path}: no such file") from None
+    except UnicodeDecodeError:
+        raise CsvError(f"{path}: not a text (UTF-8) file") from None
+    reader = csv.reader(io.StringIO(text))
+    try:
+        header = [h.strip() for h in next(reader)]
+    except StopIteration:
+        raise CsvError(f"{path}: empty file, expected a header row with "
+                       f"{','.join(required)}") from None
+    seen = set()
+    for col in header:
+        if col in seen and col:
+            raise CsvError(f"{path}:1: duplicate column {col!r} in the header")
+        seen.add(col)
+    missing = [c for c in required if c not in header]
+    if missing:
+        raise CsvError(f"{path}:1: missing column(s) {', '.join(missing)}; the header has "
+                       f"{','.join(header)}")
+    rows = [(i, row) for i, row in enumerate(reader, start=2) if any(c.strip() for c in row)]
+    if not rows:
+        raise CsvError(f"{path}: no data rows after the header")
+    return header, rows
+
+
+def _numbers(path, header, rows, columns) -> np.ndarray:
+    index = [header.index(c) for c in columns]
+    out = np.empty((len(rows), len(columns)))
+    for r, (line, row) in enumerate(rows):
+        if len(row) < len(header):
+            raise CsvError(f"{path}:{line}: {len(row)} fields, the header has {len(header)}")
+        for k, (col, i) in enumerate(zip(columns, index)):
+            cell = row[i].strip()
+            try:
+                value = float(cell)
+            except ValueError:
+                raise CsvError(f"{path}:{line}: column {col!r}: {cell!r} is not a number") \
+                    from None
+            if not math.isfinite(value):
+                raise CsvError(f"{path}:{line}: column {col!r}: {cell!r} is not a finite number")
+            out[r, k] = value
+    return out
+
+
+def read_measurement_csv(path):
+    """Return (stamps (N,) s, joints (N, 6) rad, measured (N, 4, 4) poses or (N, 3) points)."""
+    path = Path(path)
+    header, rows = _read_rows(path, ("stamp",) + JOINT_COLUMNS + POINT_COLUMNS)
+    has_quat = [c in header for c in QUAT_COLUMNS]
+    if any(has_quat) and not all(has_quat):
+        absent = [c for c, h in zip(QUAT_COLUMNS, has_quat) if not h]
+        raise CsvError(f"{path}:1: a quaternion needs all of qx,qy,qz,qw; missing "
+                       f"{', '.join(absent)}")
+    stamps = _numbers(path, header, rows, ("stamp",))[:, 0]
+    joints = _numbers(path, header, rows, JOINT_COLUMNS)
+    xyz = _numbers(path, header, rows, POINT_COLUMNS)
+    if not all(has_quat):
+        return stamps, joints, xyz
+    quat = _numbers(path, header, rows, QUAT_COLUMNS)
+    norm = np.linalg.norm(quat, axis=1)
+    bad = np.nonzero(np.abs(norm - 1) > 1e-3)[0]
+    if bad.size:
+        line = rows[bad[0]][0]
+        raise CsvError(f"{path}:{line}: quaternion qx,qy,qz,qw has norm {norm[bad[0]]:.6g}, "
+                       f"expected a unit quaternion")
+    return stamps, joints, pose_from_xyz_quat(xyz, quat / norm[:, None])
+
+
+def read_joints_csv(path) -> np.ndarray:
+    """Return the joints (N, 6) rad of a CSV with columns q1..q6 (others ignored)."""
+    path = Path(path)
+    header, rows = _read_rows(path, JOINT_COLUMNS)
+    return _numbers(path, header, rows, JOINT_COLUMNS)
+
+
+def measurements_to_csv(path, stamps, joints, measured) -> Path:
+    """Write a measurement CSV (atomically); measured (N, 4, 4) poses or (N, 3) points."""
+    measured = np.asarray(measured)
+    pose = measured.ndim == 3
+    cols = ["stamp", *JOINT_COLUMNS, *POINT_COLUMNS] + (list(QUAT_COLUMNS) if pose else [])
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(cols)
+    xyz = measured[:, :3, 3] if pose else measured
+    quat = quat_from_rotation(measured[:, :3, :3]) if pose else None
+    for i in range(len(joints)):
+        row = [stamps[i], *joints[i], *xyz[i]] + (list(quat[i]) if pose else [])
+        writer.writerow([repr(float(v)) for v in row])
+    return write_text_atomic(path, buf.getvalue())
+
+
+def predictions_to_csv(path, measured) -> Path:
+    """Write predicted x,y,z (and qx,qy,qz,qw for poses), one row per input row (atomically)."""
+    measured = np.asarray(measured)
+    pose = measured.ndim == 3
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(list(POINT_COLUMNS) + (list(QUAT_COLUMNS) if pose else []))
+    xyz = measured[:, :3, 3] if pose else measured
+    quat = quat_from_rotation(measured[:, :3, :3]) if pose else None
+    for i in range(len(measured)):
+        writer.writerow([repr(float(v)) for v in [*xyz[i]] + (list(quat[i]) if pose else [])])
+    return write_text_atomic(path, buf.getvalue())

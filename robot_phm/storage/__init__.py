@@ -1,0 +1,1 @@
+"""Result files: model.json and (later) the assessment history."""

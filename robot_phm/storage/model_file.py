@@ -1,0 +1,100 @@
+"""model.json: an identified joint-error model that other tools can read without our code.
+
+See the README's "model.json" section for the format; `FORMAT` and `VERSION` identify it.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..kinematics import load_robot
+from ..kinematics.se3 import quat_from_rotation
+from ..model import ERROR_COMPONENTS, JointErrorModel, ParameterLayout
+from .files import write_json_atomic
+
+FORMAT = "robot_phm.joint_error_model"
+VERSION = 1
+
+
+@dataclass
+class StoredModel:
+    """A model with what the fit said about it."""
+
+    model: JointErrorModel
+    kind: str                                   # 'pose' or 'point'
+    covariance: np.ndarray                      # (P, P)
+    fit: dict = field(default_factory=dict)
+
+
+def _transform(t: np.ndarray) -> dict:
+    return {"matrix": np.asarray(t).tolist(), "xyz": t[:3, 3].tolist(),
+            "quat_xyzw": quat_from_rotation(t[:3, :3]).tolist()}
+
+
+def model_to_dict(stored: StoredModel) -> dict:
+    model, layout, robot = stored.model, stored.model.layout, stored.model.robot
+    coeffs = {
+        robot.joint_names[j]: {c: model.joint_error_coefficients[j, m].tolist()
+                               for m, c in enumerate(ERROR_COMPONENTS)}
+        for j in range(robot.n_joints)}
+    sigma = np.sqrt(np.clip(np.diag(stored.covariance), 0.0, None))
+    return {
+        "format": FORMAT, "version": VERSION,
+        "units": "SI: m, rad; twists and covariances ordered x y z rx ry rz",
+        "robot": {"name": robot.name, "joint_names": list(robot.joint_names),
+                  "dh": {"d": robot.d.tolist(), "a": robot.a.tolist(),
+                         "alpha": robot.alpha.tolist()},
+                  "convention": "A_j(q) = Rz(q) Tz(d_j) Tx(a_j) Rx(alpha_j); E_j after A_j"},
+        "measurement": stored.kind,
+        "chebyshev": {"order": layout.order,
+                      "joint_range": np.stack([layout.joint_lower, layout.joint_upper],
+                                              1).tolist(),
+                      "basis": "xi_j(q) = sum_k c_jk T_k(u), u = (q - mid) / half over "
+                               "joint_range; outside it is extrapolation"},
+        "joint_error_coefficients": coeffs,
+        "camera_from_base": _transform(model.camera_from_base),
+        "flange_from_target": _transform(model.flange_from_target),
+        "parameters": {"names": layout.names(), "units": layout.units(),
+                       "sigma": sigma.tolist()},
+        "covariance": stored.covariance.tolist(),
+        "fit": stored.fit,
+    }
+
+
+def save_model(path, stored: StoredModel) -> Path:
+    return write_json_atomic(path, model_to_dict(stored))
+
+
+def load_model(path) -> StoredModel:
+    """Read model.json; a clear error names the file and what is wrong."""
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ValueError(f"{path}: no such model file") from None
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{path}: not JSON ({exc})") from None
+    if not isinstance(data, dict) or data.get("format") != FORMAT:
+        raise ValueError(f"{path}: not a robot_phm model file (format {FORMAT!r} expected)")
+    if data.get("version") != VERSION:
+        raise ValueError(f"{path}: model file version {data.get('version')} is not supported "
+                         f"(this robot_phm reads version {VERSION})")
+    try:
+        robot = load_robot(data["robot"]["name"])
+        rng = np.asarray(data["chebyshev"]["joint_range"], dtype=float)
+        layout = ParameterLayout.from_range(int(data["chebyshev"]["order"]), rng[:, 0], rng[:, 1])
+        coeffs = np.array([[data["joint_error_coefficients"][name][c] for c in ERROR_COMPONENTS]
+                           for name in data["robot"]["joint_names"]], dtype=float)
+        model = JointErrorModel(robot, layout, coeffs,
+                                np.asarray(data["camera_from_base"]["matrix"], dtype=float),
+                                np.asarray(data["flange_from_target"]["matrix"], dtype=float))
+        cov = np.asarray(data["covariance"], dtype=float)
+        if cov.shape != (layout.n_parameters, layout.n_parameters):
+            raise ValueError(f"covariance must be {layout.n_parameters} x {layout.n_parameters}")
+        return StoredModel(model, data["measurement"], cov, data.get("fit", {}))
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ValueError(f"{path}: malformed model file: {exc}") from None

@@ -1,0 +1,99 @@
+"""The offline jobs behind the CLI: calibrate from readings, assess a model. Pure, no ROS."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .assessment.health import accuracy_over_volume, joint_error_functions, root_cause
+from .assessment.volume import cartesian_grid
+from .estimation import Measurements, estimate, initial_transforms
+from .kinematics import RobotModel
+from .model import JointErrorModel, ParameterLayout
+from .storage.model_file import StoredModel
+
+DEFAULT_SIGMA_JOINT = 2e-5      # rad: a UR encoder's effective noise at rest
+DEFAULT_SIGMA_POSITION = 5e-5   # m: a calibrated low-cost stereo rig near 1 m
+DEFAULT_SIGMA_ROTATION = 1e-4   # rad
+
+
+def layout_from_data(joints: np.ndarray, order: int, margin: float = 0.01) -> ParameterLayout:
+    """Return a layout normalising each joint over the range its readings span (+ margin)."""
+    lo, hi = joints.min(axis=0), joints.max(axis=0)
+    span = hi - lo
+    flat = np.nonzero(span < 1e-6)[0]
+    if order > 0 and flat.size:
+        raise ValueError(f"joint(s) {', '.join(str(j + 1) for j in flat)} do not move in the data;"
+                         f" their error functions of order {order} cannot be identified")
+    span = np.maximum(span, 1e-6)
+    return ParameterLayout.from_range(order, lo - margin * span, hi + margin * span)
+
+
+def prediction_rms(model: JointErrorModel, joints, measured) -> float:
+    """Return the RMS position gap (m) between predicted and measured target positions."""
+    predicted = model.camera_from_target(joints)[:, :3, 3]
+    points = measured[:, :3, 3] if np.ndim(measured) == 3 else measured
+    return float(np.sqrt(np.mean(np.sum((predicted - points) ** 2, axis=1))))
+
+
+def calibrate(robot: RobotModel, measurements: Measurements, order: int, **kwargs):
+    """Return (StoredModel, EstimationResult, summary dict) for one measurement set."""
+    layout = layout_from_data(measurements.joints, order)
+    result = estimate(measurements, robot=robot, layout=layout, **kwargs)
+    x0, z0 = initial_transforms(robot, measurements.joints, measurements.measured)
+    nominal = JointErrorModel.nominal(robot, layout, x0, z0)
+    used = ~result.outliers
+    before = prediction_rms(nominal, measurements.joints[used], measurements.measured[used])
+    after = prediction_rms(result.model, measurements.joints[used], measurements.measured[used])
+    summary = {
+        "poses": len(measurements), "kind": measurements.kind, "order": order,
+        "status": result.status, "message": result.message, "iterations": result.iterations,
+        "chi2": result.chi2, "dof": result.dof, "chi2_per_dof": result.chi2_per_dof,
+        "condition": result.observability["condition"], "observability": result.observability,
+        "free_parameters": int(len(result.free)), "fixed": result.fixed_reasons,
+        "outliers": {str(k): v for k, v in result.outlier_reasons.items()},
+        "prediction_rms_before_m": before, "prediction_rms_after_m": after,
+        "correlated_pairs": [list(p) for p in result.correlated_pairs[:20]],
+    }
+    stored = StoredModel(result.model, measurements.kind, result.covariance, summary)
+    return stored, result, summary
+
+
+def evaluation_joints(model: JointErrorModel, n_joint_space: int = 1000, seed: int = 0):
+    """Return evaluation joints (N, 6) inside the model's range: a joint-space Latin hypercube
+    plus the reachable tool-down Cartesian grid."""
+    from scipy.stats import qmc
+
+    layout = model.layout
+    unit = qmc.LatinHypercube(d=6, seed=seed).random(n_joint_space)
+    q_joint = layout.joint_lower + unit * (layout.joint_upper - layout.joint_lower)
+    _, q_grid = cartesian_grid(model.robot, spacing=0.05)
+    inside = np.all((q_grid >= layout.joint_lower) & (q_grid <= layout.joint_upper), axis=1)
+    return np.concatenate([q_joint, q_grid[inside]])
+
+
+def assess(stored: StoredModel, *, sigma_position: float | None = None) -> dict:
+    """Return the assessment of a stored model: accuracy, joint errors, root cause."""
+    model = stored.model
+    q = evaluation_joints(model)
+    accuracy = accuracy_over_volume(model, stored.covariance, q)
+    functions = joint_error_functions(model, stored.covariance)
+    ranking = root_cause(model, q)
+    worst = ranking[0]
+    out = {
+        "robot": model.robot.name, "evaluation_poses": int(len(q)),
+        "accuracy": accuracy,
+        "joint_errors": [{"joint": f.joint, "component": f.component,
+                          "magnitude": f.magnitude,
+                          "significance": None if not np.isfinite(f.significance)
+                          else f.significance} for f in functions],
+        "root_cause": ranking,
+        "verdict": (f"joint {worst['joint']} ({worst['name']}) dominates: "
+                    f"{worst['mean_m'] * 1e3:.3f} mm mean TCP deviation, mostly "
+                    f"{worst['dominant_component']}"),
+        "frames": "attained - commanded flange position in the base frame fixed by the gauge",
+    }
+    if sigma_position is not None:
+        out["certifiable_above_m"] = 4 * sigma_position
+        out["accuracy"]["position_3d"]["certifiable"] = bool(
+            accuracy["position_3d"]["mean"] >= 4 * sigma_position)
+    return out
