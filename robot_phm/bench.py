@@ -69,3 +69,124 @@ def kinematics(console: Console | None = None, robot_name: str = "ur3") -> dict:
     console.print(f"IK round trip max gap {ik_gap:.1e} (pose entries); pinocchio vs numpy FK "
                   f"{pin_gap:.1e} m; valid branches {valid.mean() * 8:.2f} per pose.")
     return {"fk_s": t_fk, "ik_s": t_ik, "pinocchio_rate": n_pin / t_pin, "ik_gap": ik_gap}
+
+
+def _crb_prediction_rms(truth, meas, free, q_held) -> float:
+    """Return the Cramer-Rao bound on the RMS of predicted target positions at q_held (m)."""
+    from .model import loop_residual
+
+    res = loop_residual(truth, meas.joints, truth.camera_from_target(meas.joints)
+                        if meas.kind == "pose" else truth.camera_from_target(meas.joints)[:, :3, 3])
+    cov = (res.d_joints @ meas.joint_covariance @ np.swapaxes(res.d_joints, 1, 2)
+           + res.d_measurement @ meas.measurement_covariance
+           @ np.swapaxes(res.d_measurement, 1, 2))
+    a = res.d_parameters[:, :, free]
+    info = np.einsum("nia,nij,njb->ab", a, np.linalg.inv(cov), a)
+    crb = np.linalg.pinv(info, rcond=1e-12, hermitian=True)
+    g = loop_residual(truth, q_held, truth.camera_from_target(q_held)[:, :3, 3]).d_parameters
+    g = g[:, :, free]
+    return float(np.sqrt(np.mean(np.einsum("nia,ab,nib->n", g, crb, g))))
+
+
+def _output_error_fit(robot, layout, meas, free, x0, z0, numeric: bool):
+    """Fit with joints taken as exact: scipy least_squares, as a user would write it."""
+    from scipy.optimize import least_squares
+
+    from .model import JointErrorModel, loop_residual
+
+    start = JointErrorModel.nominal(robot, layout, x0, z0)
+    scale = np.sqrt(np.diagonal(meas.measurement_covariance, axis1=1, axis2=2))
+
+    def model_at(p):
+        delta = np.zeros(layout.n_parameters)
+        delta[free] = p
+        return start.retract(delta)
+
+    def fun(p):
+        return (loop_residual(model_at(p), meas.joints, meas.measured, jacobians=False).f
+                / scale).reshape(-1)
+
+    def jac(p):
+        res = loop_residual(model_at(p), meas.joints, meas.measured)
+        return (res.d_parameters[:, :, free] / scale[..., None]).reshape(-1, len(free))
+
+    sol = least_squares(fun, np.zeros(len(free)), jac="2-point" if numeric else jac,
+                        method="trf", x_scale="jac")
+    return model_at(sol.x)
+
+
+def estimator(console: Console | None = None, robot_name: str = "ur3") -> dict:
+    """Compare naive, constant-error LS, output-error LS and the implicit-loop estimator."""
+    from .estimation import estimate, initial_transforms
+    from .kinematics import load_robot
+    from .model import JointErrorModel, ParameterLayout
+    from .sim.synthetic import make_measurements, realistic_truth, spread_joints
+    from .workflow import layout_from_data
+
+    console = console or Console()
+    robot = load_robot(robot_name)
+    q_fit = spread_joints(robot, 120, seed=1)
+    layout = layout_from_data(q_fit, 2)
+    truth = realistic_truth(robot, layout, seed=3)
+    q_held = layout.joint_lower + np.random.default_rng(7).uniform(size=(1000, 6)) * (
+        layout.joint_upper - layout.joint_lower)
+    true_points = truth.camera_from_target(q_held)[:, :3, 3]
+    results = {}
+    for sigma_joint in (2e-5, 2e-4):
+        data = make_measurements(truth, q_fit, sigma_joint=sigma_joint, sigma_position=2e-5,
+                                 sigma_rotation=5e-5, seed=11)
+        meas = data.measurements
+        table = Table(title=f"Estimator benchmark: UR3, K=2, 120 6-D poses, S_theta = "
+                            f"{sigma_joint:g} rad, camera 20 um / 50 urad; 1,000 held-out poses")
+        for col in ("method", "RMS (um)", "/ CRB", "fit time (s)"):
+            table.add_column(col, justify="right")
+        started = time.perf_counter()
+        ours = estimate(meas, robot=robot, layout=layout)
+        t_ours = time.perf_counter() - started
+        free = ours.free
+        crb = _crb_prediction_rms(truth, meas, free, q_held)
+        x0, z0 = initial_transforms(robot, meas.joints, meas.measured)
+
+        def rms(model):
+            return float(np.sqrt(np.mean(np.sum(
+                (model.camera_from_target(q_held)[:, :3, 3] - true_points) ** 2, axis=1))))
+
+        rows = [("(a) naive: nominal kinematics", JointErrorModel.nominal(robot, layout, x0, z0),
+                 0.0)]
+        layout0 = ParameterLayout(0, layout.joint_mid, layout.joint_half)
+        started = time.perf_counter()
+        free0 = np.setdiff1d(np.arange(layout0.n_parameters), layout0.gauge_indices())
+        const = _output_error_fit(robot, layout0, meas, free0, x0, z0, numeric=False)
+        rows.append(("(b) constant errors, LS", const, time.perf_counter() - started))
+        started = time.perf_counter()
+        oe = _output_error_fit(robot, layout, meas, free, x0, z0, numeric=True)
+        t_oe = time.perf_counter() - started
+        rows.append(("(c) output-error LS, scipy numeric", oe, t_oe))
+        rows.append(("(d) implicit loop (this)", ours.model, t_ours))
+        figures = {}
+        for label, model, t in rows:
+            value = rms(model)
+            figures[label] = {"rms_m": value, "ratio_crb": value / crb, "time_s": t}
+            table.add_row(label, f"{value * 1e6:.1f}", f"{value / crb:.2f}", f"{t:.3f}")
+        console.print(table)
+        gain = figures[rows[0][0]]["rms_m"] / figures[rows[3][0]]["rms_m"]
+        console.print(f"CRB of the prediction RMS {crb * 1e6:.1f} um; chi2/dof of (d) "
+                      f"{ours.chi2_per_dof:.3f}; (d) is {gain:.1f}x better than (a) (target 10x) "
+                      f"and {t_oe / t_ours:.0f}x faster than (c) (target 20x); (d) within "
+                      f"{figures[rows[3][0]]['ratio_crb']:.2f}x the CRB (target 1.1x), fit "
+                      f"{t_ours:.3f} s (target 0.5 s).")
+        results[sigma_joint] = figures
+
+    q_pts = spread_joints(robot, 1000, seed=2)
+    layout_p = layout_from_data(q_pts, 2)
+    truth_p = realistic_truth(robot, layout_p, seed=3)
+    pts = make_measurements(truth_p, q_pts, sigma_joint=2e-5, sigma_position=2e-5,
+                            sigma_rotation=None, kind="point", seed=5)
+    started = time.perf_counter()
+    fit = estimate(pts.measurements, robot=robot, layout=layout_p)
+    t_pts = time.perf_counter() - started
+    console.print(f"Position-only, 1,000 poses: fit {t_pts:.3f} s (target <= 1 s), "
+                  f"{fit.iterations} iterations, chi2/dof {fit.chi2_per_dof:.3f}, "
+                  f"{len(fit.free)} identifiable parameters.")
+    results["points_fit_s"] = t_pts
+    return results

@@ -231,7 +231,10 @@ def estimate(measurements: Measurements, model: JointErrorModel | None = None, *
                                  f"(pivoted QR, tolerance {rank_tolerance:g})")
         fit = _solve(model, sub, free, prior_sigma, max_iterations)
         model = fit["model"]
-        stat_all, vq_all, vm_all = _evaluate_all(model, meas)
+        if active.all():
+            stat_all, vq_all, vm_all = fit["statistic"], fit["v_q"], fit["v_m"]
+        else:
+            stat_all, vq_all, vm_all = _evaluate_all(model, meas)
         threshold = stats.chi2.ppf(1 - outlier_alpha / len(meas), meas.size)
         worst = stat_all[active].max()
         new_out = active & (stat_all > threshold) & (stat_all > worst / 3)
@@ -340,8 +343,10 @@ def _solve(model, meas: Measurements, free, prior_sigma, max_iterations):
     if prior_inv is not None:
         po = prior_offset(model)
         chi2 += float(po @ prior_inv @ po)
+    statistic = np.einsum("ni,nij,nj->n", lin.w, lin.weight, lin.w)
     return {"model": model, "covariance": linalg.inv(normal), "chi2": chi2, "iterations": it,
-            "status": status, "message": message, "whitened": whitened}
+            "status": status, "message": message, "whitened": whitened, "v_q": v_q, "v_m": v_m,
+            "statistic": statistic}
 
 
 def _evaluate_all(model, meas: Measurements):

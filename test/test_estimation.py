@@ -1,0 +1,129 @@
+import numpy as np
+import pytest
+
+from robot_phm.estimation import Measurements, estimate, observability_indices
+from robot_phm.kinematics import load_robot
+from robot_phm.kinematics.se3 import se3_exp
+from robot_phm.model import JointErrorModel
+from robot_phm.sim.synthetic import make_measurements, realistic_truth, spread_joints
+from robot_phm.workflow import layout_from_data
+
+ROBOT = load_robot("ur3")
+Q_FIT = spread_joints(ROBOT, 120, seed=1)
+LAYOUT = layout_from_data(Q_FIT, 2)
+TRUTH = realistic_truth(ROBOT, LAYOUT, seed=3)
+Q_HELD = LAYOUT.joint_lower + np.random.default_rng(7).uniform(size=(300, 6)) * (
+    LAYOUT.joint_upper - LAYOUT.joint_lower)
+
+
+def _data(joints=Q_FIT, **kw):
+    args = dict(sigma_joint=2e-5, sigma_position=2e-5, sigma_rotation=5e-5, seed=11)
+    args.update(kw)
+    return make_measurements(TRUTH, joints, **args)
+
+
+def _prediction_z_scores(result, q):
+    """Return (N, 3) z-scores of predicted minus true target positions at q."""
+    from robot_phm.model import loop_residual
+
+    truth_points = TRUTH.camera_from_target(q)[:, :3, 3]
+    res = loop_residual(result.model, q, truth_points)
+    cov = np.einsum("nia,ab,njb->nij", res.d_parameters, result.covariance, res.d_parameters)
+    sd = np.sqrt(np.diagonal(cov, axis1=1, axis2=2))
+    return res.f / sd
+
+
+def test_recovers_a_known_truth_within_its_reported_covariance():
+    result = estimate(_data().measurements, robot=ROBOT, layout=LAYOUT)
+    assert result.success and result.iterations <= 10
+    z = _prediction_z_scores(result, Q_HELD)
+    assert np.abs(z).max() < 4.5            # 900 correlated z-scores: 3 sigma nearly everywhere
+    assert np.mean(np.abs(z) < 3) > 0.98
+    assert len(result.free) == 102 and len(result.fixed_reasons) == 18
+    assert 0.8 < result.chi2_per_dof < 1.2
+    assert result.joint_corrections.shape == (120, 6)
+    assert result.measurement_corrections.shape == (120, 6)
+    assert not result.outliers.any()
+    assert set(result.observability) >= {"O1", "O2", "O3", "O4", "O5", "condition"}
+
+
+def test_chi2_flags_a_wrong_noise_model():
+    data = _data(sigma_position=1e-4)         # the camera is 5x noisier than we claim below
+    meas = data.measurements
+    wrong = Measurements(meas.joints, meas.measured, meas.joint_covariance,
+                         meas.measurement_covariance / 25)
+    result = estimate(wrong, robot=ROBOT, layout=LAYOUT, max_outlier_rounds=0)
+    assert result.chi2_per_dof > 5
+
+
+def test_position_only_fit_uses_the_same_path_with_a_larger_null_space():
+    q = spread_joints(ROBOT, 400, seed=2)
+    layout = layout_from_data(q, 2)
+    truth = realistic_truth(ROBOT, layout, seed=3)
+    data = make_measurements(truth, q, sigma_joint=2e-5, sigma_position=2e-5,
+                             sigma_rotation=None, kind="point", seed=4)
+    result = estimate(data.measurements, robot=ROBOT, layout=layout)
+    assert result.success
+    assert len(result.free) == 93
+    assert any("not identifiable" in why for why in result.fixed_reasons.values())
+    pred = result.model.camera_from_target(Q_HELD)[:, :3, 3]
+    rms = np.sqrt(np.mean(np.sum((pred - truth.camera_from_target(Q_HELD)[:, :3, 3]) ** 2, 1)))
+    assert rms < 3e-5
+    assert 0.8 < result.chi2_per_dof < 1.2
+
+
+def test_outliers_are_found_excluded_and_explained():
+    data = _data(n_outliers=3)
+    result = estimate(data.measurements, robot=ROBOT, layout=LAYOUT)
+    np.testing.assert_array_equal(np.nonzero(result.outliers)[0], data.outlier_indices)
+    assert set(result.outlier_reasons) == set(data.outlier_indices.tolist())
+    assert all("statistic" in why for why in result.outlier_reasons.values())
+    assert result.pose_statistic.shape == (120,)
+    assert 0.8 < result.chi2_per_dof < 1.2
+
+
+def test_converges_from_a_camera_far_from_the_guess_without_the_closed_form_start():
+    bad = TRUTH.camera_from_base @ se3_exp(np.array([0.5, 0.3, -0.2, 0.0, 0.0, 1.7]))
+    start = JointErrorModel.nominal(ROBOT, LAYOUT, bad, np.eye(4))
+    result = estimate(_data().measurements, start, initialise=False)
+    assert result.success
+    assert 0.8 < result.chi2_per_dof < 1.2
+
+
+def test_prior_regularises_and_counts_in_the_degrees_of_freedom():
+    result = estimate(_data().measurements, robot=ROBOT, layout=LAYOUT, prior_sigma=1e-3)
+    assert result.success
+    assert result.dof == 120 * 6
+
+
+def test_too_few_poses_and_unspread_joints_are_clear_errors():
+    few = _data(joints=Q_FIT[:10])
+    with pytest.raises(ValueError, match="fewer than"):
+        estimate(few.measurements, robot=ROBOT, layout=LAYOUT)
+    flat = Q_FIT.copy()
+    flat[:, 3] = np.round(flat[:, 3] / (np.pi / 2)) * (np.pi / 2)   # joint 4: five angles
+    data = make_measurements(TRUTH, flat, sigma_joint=2e-5, sigma_position=2e-5,
+                             sigma_rotation=5e-5)
+    with pytest.raises(ValueError, match="joint 4 is measured at"):
+        estimate(data.measurements, robot=ROBOT, layout=LAYOUT)
+
+
+def test_measurement_covariances_are_validated():
+    meas = _data().measurements
+    with pytest.raises(ValueError, match="positive definite"):
+        Measurements(meas.joints, meas.measured, meas.joint_covariance,
+                     -meas.measurement_covariance)
+    with pytest.raises(ValueError, match="joint_covariance must have shape"):
+        Measurements(meas.joints, meas.measured, meas.joint_covariance[:, :3, :3],
+                     meas.measurement_covariance)
+
+
+def test_observability_indices_of_a_known_matrix():
+    # Columns are scaled to unit norm first, so only their angle (60 deg) matters:
+    # singular values sqrt(1 +- cos 60).
+    jac = np.array([[3.0, 0.5], [0.0, np.sqrt(3) / 2]])
+    o = observability_indices(jac)
+    assert o["condition"] == pytest.approx(np.sqrt(3))
+    assert o["O2"] == pytest.approx(1 / np.sqrt(3))
+    assert o["O1"] == pytest.approx(0.75 ** 0.25 / np.sqrt(2))
+    assert o["O4"] == pytest.approx(0.5 / np.sqrt(1.5))

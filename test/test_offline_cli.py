@@ -1,0 +1,101 @@
+import json
+
+import numpy as np
+import pytest
+
+from robot_phm.cli import main
+from robot_phm.io.csv_io import CsvError, measurements_to_csv, read_measurement_csv
+from robot_phm.kinematics import load_robot
+from robot_phm.sim.synthetic import make_measurements, realistic_truth, spread_joints
+from robot_phm.storage.model_file import load_model
+from robot_phm.workflow import layout_from_data
+
+ROBOT = load_robot("ur3")
+
+
+@pytest.fixture(scope="module")
+def measurement_csv(tmp_path_factory):
+    q = spread_joints(ROBOT, 100, seed=1)
+    truth = realistic_truth(ROBOT, layout_from_data(q, 2), seed=3)
+    data = make_measurements(truth, q, sigma_joint=2e-5, sigma_position=2e-5,
+                             sigma_rotation=5e-5, n_outliers=1, seed=2)
+    path = tmp_path_factory.mktemp("data") / "meas.csv"
+    m = data.measurements
+    measurements_to_csv(path, m.stamps, m.joints, m.measured)
+    return path, data
+
+
+def test_calibrate_predict_assess_round_trip(measurement_csv, tmp_path, capsys):
+    path, data = measurement_csv
+    model_path = tmp_path / "model.json"
+    assert main(["calibrate", str(path), "--robot", "ur3", "--order", "2", "--out",
+                 str(model_path), "--sigma-pos", "2e-5", "--sigma-rot", "5e-5"]) == 0
+    out = capsys.readouterr().out
+    assert "chi2/dof" in out and "outliers: 1" in out and "before" in out
+    doc = json.loads(model_path.read_text())
+    assert doc["format"] == "robot_phm.joint_error_model" and doc["measurement"] == "pose"
+    assert len(doc["joint_error_coefficients"]["elbow_joint"]["ez"]) == 3
+    stored = load_model(model_path)
+    assert stored.covariance.shape == (120, 120)
+
+    pred = tmp_path / "pred.csv"
+    assert main(["predict", str(model_path), str(path), "--out", str(pred)]) == 0
+    rows = np.loadtxt(pred, delimiter=",", skiprows=1)
+    assert rows.shape == (100, 7)
+    truth_xyz = data.truth.camera_from_target(data.true_joints)[:, :3, 3]
+    # Predictions at the noisy readings: within a few noise sigmas of the truth.
+    assert np.sqrt(np.mean(np.sum((rows[:, :3] - truth_xyz) ** 2, 1))) < 1e-4
+
+    report_dir = tmp_path / "report"
+    assert main(["assess", str(model_path), "--out", str(report_dir)]) == 0
+    report = json.loads((report_dir / "assessment.json").read_text())
+    assert report["accuracy"]["position_3d"]["mean"] > 0
+    assert (report_dir / "error_distribution.png").stat().st_size > 1000
+    assert (report_dir / "joint_errors.png").stat().st_size > 1000
+
+
+def test_point_csv_gives_a_point_model(measurement_csv, tmp_path):
+    path, data = measurement_csv
+    m = data.measurements
+    pts = tmp_path / "points.csv"
+    measurements_to_csv(pts, m.stamps, m.joints, m.measured[:, :3, 3])
+    stamps, joints, measured = read_measurement_csv(pts)
+    assert measured.shape == (100, 3)
+
+
+def _write(tmp_path, text, name="bad.csv"):
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+HEADER = "stamp,q1,q2,q3,q4,q5,q6,x,y,z\n"
+ROW = "0,0.1,0.2,0.3,0.4,0.5,0.6,0.1,0.2,0.3\n"
+
+
+@pytest.mark.parametrize("text, message", [
+    ("stamp,q1,q2,q3,q4,q5,x,y,z\n" + ROW, r"bad.csv:1: missing column\(s\) q6"),
+    (HEADER + ROW + "1,0.1,0.2,abc,0.4,0.5,0.6,0.1,0.2,0.3\n", r"bad.csv:3: column 'q3': 'abc'"),
+    (HEADER + "1,0.1,0.2,nan,0.4,0.5,0.6,0.1,0.2,0.3\n", r"bad.csv:2: column 'q3': 'nan' is not a "
+                                                        "finite"),
+    ("stamp,q1,q1,q2,q3,q4,q5,q6,x,y,z\n", r"duplicate column 'q1'"),
+    ("", "empty file"),
+    (HEADER, "no data rows"),
+    (HEADER.strip() + ",qx,qy\n" + ROW.strip() + ",0,0\n", "needs all of qx,qy,qz,qw"),
+    (HEADER.strip() + ",qx,qy,qz,qw\n" + ROW.strip() + ",0,0,0,0\n", "unit quaternion"),
+])
+def test_bad_csv_names_file_row_and_column(tmp_path, text, message):
+    with pytest.raises(CsvError, match=message):
+        read_measurement_csv(_write(tmp_path, text))
+
+
+def test_bad_input_on_the_command_line_exits_2_and_leaves_no_model(tmp_path, capsys):
+    bad = _write(tmp_path, HEADER + ROW)
+    out = tmp_path / "model.json"
+    assert main(["calibrate", str(bad), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "fewer than" in err or "distinct angles" in err or "do not move" in err
+    assert not out.exists()
+    assert list(tmp_path.iterdir()) == [bad]
+    assert main(["predict", str(tmp_path / "missing.json"), str(bad), "--out", "x.csv"]) == 2
+    assert "no such model file" in capsys.readouterr().err
