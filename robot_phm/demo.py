@@ -21,16 +21,19 @@ from .model import ERROR_COMPONENTS, JointErrorModel, ParameterLayout
 def worn_joint_model(robot, order: int = 2) -> JointErrorModel:
     """Return a UR3 model whose joint 2 (shoulder lift) shows wear: the demo's hidden truth.
 
-    Angular positioning error growing with the angle (0.2 mrad offset, 0.3 mrad linear,
-    0.15 mrad quadratic over +-pi) and a 30 um radial run-out; small errors on the other joints.
+    An angular error that grows with the angle (0.3 mrad linear, 0.15 mrad quadratic over +-pi),
+    a 30 um radial run-out and a 50 urad tilt; small errors on two other joints. Constant dz and ez
+    terms are left out on purpose: they are the gauge (a constant turn about the next axis is an
+    offset of the next joint), so no loop measurement could attribute them to joint 2.
     """
     layout = ParameterLayout.from_range(order, -np.pi * np.ones(6), np.pi * np.ones(6))
     c = np.zeros(layout.coefficient_shape)
-    ez, dx, ey = (ERROR_COMPONENTS.index(n) for n in ("ez", "dx", "ey"))
-    c[1, ez, :3] = [2e-4, 3e-4, 1.5e-4]
+    ez, dx, ey, ex = (ERROR_COMPONENTS.index(n) for n in ("ez", "dx", "ey", "ex"))
+    c[1, ez, 1:3] = [3e-4, 1.5e-4]
     c[1, dx, 1] = 3e-5
+    c[1, ex, 0] = 5e-5
     c[2, ey, 1] = 5e-5
-    c[4, ez, 0] = -1e-4
+    c[4, ex, 0] = -5e-5
     return JointErrorModel(robot, layout, c)
 
 
@@ -89,5 +92,44 @@ def run(console: Console | None = None) -> dict:
     console.print(per_joint)
     worst = int(np.argmax(contributions))
     console.print(f"Largest contribution: joint {worst + 1} ({robot.joint_names[worst]}), "
-                  f"as injected. Done in {time.perf_counter() - started:.2f} s.")
-    return {"poses": len(poses), "statistics": stats, "worst_joint": worst + 1}
+                  f"as injected.")
+    identified = _identify(console, robot, model)
+    console.print(f"Done in {time.perf_counter() - started:.2f} s.")
+    return {"poses": len(poses), "statistics": stats, "worst_joint": worst + 1,
+            "identified": identified}
+
+
+def _identify(console: Console, robot, truth: JointErrorModel) -> dict:
+    """Measure the worn arm with a simulated 6-D instrument and identify it blind."""
+    from .assessment.health import accuracy_over_volume, root_cause
+    from .estimation import estimate
+    from .sim.synthetic import (DEFAULT_CAMERA_FROM_BASE, DEFAULT_FLANGE_FROM_TARGET,
+                                make_measurements, spread_joints)
+    from .workflow import layout_from_data
+
+    console.rule("[bold]Blind identification from a simulated 120-pose loop")
+    truth = JointErrorModel(robot, truth.layout, truth.joint_error_coefficients,
+                            DEFAULT_CAMERA_FROM_BASE, DEFAULT_FLANGE_FROM_TARGET)
+    q = spread_joints(robot, 120, seed=1, half_range=0.95 * np.pi)
+    data = make_measurements(truth, q, sigma_joint=2e-5, sigma_position=2e-5,
+                             sigma_rotation=5e-5, n_outliers=2, seed=2)
+    started = time.perf_counter()
+    result = estimate(data.measurements, robot=robot, layout=layout_from_data(q, 2))
+    fit_s = time.perf_counter() - started
+    q_eval = spread_joints(robot, 1000, seed=3, half_range=0.9 * np.pi)
+    est = accuracy_over_volume(result.model, result.covariance, q_eval)["position_3d"]
+    true = accuracy_over_volume(truth, np.zeros((truth.layout.n_parameters,) * 2),
+                                q_eval)["position_3d"]
+    top = root_cause(result.model, q_eval)[0]
+    console.print(f"Camera 20 um / 50 urad, encoders 2e-5 rad, 2 gross outliers planted "
+                  f"(found: poses {sorted(result.outlier_reasons)}, planted "
+                  f"{data.outlier_indices.tolist()}).")
+    console.print(f"Fit: {result.status} in {result.iterations} iterations, {fit_s:.2f} s; "
+                  f"chi2/dof {result.chi2_per_dof:.3f}; condition {result.observability['condition']:.1f}.")
+    console.print(f"TCP accuracy over the volume: identified {est['mean'] * 1e3:.4f} +- "
+                  f"{est['mean_sigma'] * 1e3:.4f} mm mean, {est['max'] * 1e3:.4f} mm max; "
+                  f"truth {true['mean'] * 1e3:.4f} mm mean, {true['max'] * 1e3:.4f} mm max.")
+    console.print(f"Root cause: joint {top['joint']} ({top['name']}), mostly "
+                  f"{top['dominant_component']} ({top['share'] * 100:.0f} % of the deviation).")
+    return {"root_cause_joint": top["joint"], "mean_m": est["mean"], "truth_mean_m": true["mean"],
+            "outliers": sorted(result.outlier_reasons)}

@@ -37,6 +37,8 @@ def test_demo_figures_are_the_injected_wear():
     # A 0.2-0.65 mrad shoulder-lift error on a ~0.45 m lever: tenths of a millimetre.
     assert 2e-5 < result["statistics"]["position_3d"]["mean"] < 5e-4
     assert result["poses"] > 1000
+    assert result["identified"]["root_cause_joint"] == 2
+    assert abs(result["identified"]["mean_m"] - result["identified"]["truth_mean_m"]) < 2e-5
 
 
 def test_installed_console_script_runs():
