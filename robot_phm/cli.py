@@ -24,9 +24,14 @@ def _cmd_urdf(args) -> int:
 
 
 def _cmd_bench(args) -> int:
+    from threadpoolctl import threadpool_limits
+
     from . import bench
 
-    getattr(bench, args.what)(robot_name=args.robot)
+    # Figures are per core: BLAS threads only add overhead on these small matrices, and on a
+    # 2-core machine they would also make the numbers depend on what else runs.
+    with threadpool_limits(limits=1):
+        getattr(bench, args.what)(robot_name=args.robot)
     return 0
 
 

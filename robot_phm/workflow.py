@@ -87,6 +87,8 @@ def assess(stored: StoredModel, *, sigma_position: float | None = None) -> dict:
                           "significance": None if not np.isfinite(f.significance)
                           else f.significance} for f in functions],
         "root_cause": ranking,
+        # Compensating with the model removes its estimate; what remains is its uncertainty.
+        "after_compensation_3d_m": accuracy["model_uncertainty_3d"],
         "verdict": (f"joint {worst['joint']} ({worst['name']}) dominates: "
                     f"{worst['mean_m'] * 1e3:.3f} mm mean TCP deviation, mostly "
                     f"{worst['dominant_component']}"),
