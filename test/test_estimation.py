@@ -93,7 +93,8 @@ def test_converges_from_a_camera_far_from_the_guess_without_the_closed_form_star
 def test_prior_regularises_and_counts_in_the_degrees_of_freedom():
     result = estimate(_data().measurements, robot=ROBOT, layout=LAYOUT, prior_sigma=1e-3)
     assert result.success
-    assert result.dof == 120 * 6
+    # The prior is on the joint errors; the 10 free transform parameters still cost a dof each.
+    assert result.dof == 120 * 6 - 10
 
 
 def test_too_few_poses_and_unspread_joints_are_clear_errors():

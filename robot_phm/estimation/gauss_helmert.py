@@ -251,7 +251,9 @@ def estimate(measurements: Measurements, model: JointErrorModel | None = None, *
     cov_free = fit["covariance"]
     covariance = np.zeros((n_params, n_params))
     covariance[np.ix_(free, free)] = cov_free
-    dof = int(active.sum()) * meas.size - (0 if prior_sigma is not None else len(free))
+    # Every parameter without a prior costs one degree of freedom (METHOD.md: r = 6N - rank).
+    unconstrained = len(free) if prior_sigma is None else int(np.sum(free >= layout.n_coefficients))
+    dof = int(active.sum()) * meas.size - unconstrained
     observability = observability_indices(fit["whitened"])
     return EstimationResult(
         model=fit["model"], covariance=covariance, free=free, fixed_reasons=reasons,
@@ -285,15 +287,12 @@ def _solve(model, meas: Measurements, free, prior_sigma, max_iterations):
         diag[is_coeff] = 1.0 / sig[free[is_coeff]] ** 2
         prior_inv = np.diag(diag)
 
-    def offset(mod):
-        return mod.joint_error_coefficients.reshape(-1)[free[is_coeff]] if prior_inv is not None \
-            else None
-
     def prior_offset(mod):
+        """Return p - p0 over the free parameters (zero where there is no prior)."""
         if prior_inv is None:
             return None
         out = np.zeros(len(free))
-        out[is_coeff] = offset(mod)
+        out[is_coeff] = mod.joint_error_coefficients.reshape(-1)[free[is_coeff]]
         return out
 
     v_q, v_m = np.zeros((n, 6)), np.zeros((n, m))
