@@ -73,16 +73,10 @@ def kinematics(console: Console | None = None, robot_name: str = "ur3") -> dict:
 
 def _crb_prediction_rms(truth, meas, free, q_held) -> float:
     """Return the Cramer-Rao bound on the RMS of predicted target positions at q_held (m)."""
+    from .estimation import cramer_rao_covariance
     from .model import loop_residual
 
-    res = loop_residual(truth, meas.joints, truth.camera_from_target(meas.joints)
-                        if meas.kind == "pose" else truth.camera_from_target(meas.joints)[:, :3, 3])
-    cov = (res.d_joints @ meas.joint_covariance @ np.swapaxes(res.d_joints, 1, 2)
-           + res.d_measurement @ meas.measurement_covariance
-           @ np.swapaxes(res.d_measurement, 1, 2))
-    a = res.d_parameters[:, :, free]
-    info = np.einsum("nia,nij,njb->ab", a, np.linalg.inv(cov), a)
-    crb = np.linalg.pinv(info, rcond=1e-12, hermitian=True)
+    crb = cramer_rao_covariance(truth, meas, free)
     g = loop_residual(truth, q_held, truth.camera_from_target(q_held)[:, :3, 3]).d_parameters
     g = g[:, :, free]
     return float(np.sqrt(np.mean(np.einsum("nia,ab,nib->n", g, crb, g))))
@@ -125,7 +119,7 @@ def estimator(console: Console | None = None, robot_name: str = "ur3") -> dict:
     from .kinematics import load_robot
     from .model import JointErrorModel, ParameterLayout
     from .sim.synthetic import make_measurements, realistic_truth, spread_joints
-    from .workflow import layout_from_data
+    from .workflow import layout_from_data, prediction_rms
 
     console = console or Console()
     robot = load_robot(robot_name)
@@ -150,10 +144,6 @@ def estimator(console: Console | None = None, robot_name: str = "ur3") -> dict:
         crb = _crb_prediction_rms(truth, meas, free, q_held)
         x0, z0 = initial_transforms(robot, meas.joints, meas.measured)
 
-        def rms(model):
-            return float(np.sqrt(np.mean(np.sum(
-                (model.camera_from_target(q_held)[:, :3, 3] - true_points) ** 2, axis=1))))
-
         rows = [("(a) naive: nominal kinematics", JointErrorModel.nominal(robot, layout, x0, z0),
                  0.0)]
         layout0 = ParameterLayout(0, layout.joint_mid, layout.joint_half)
@@ -168,7 +158,7 @@ def estimator(console: Console | None = None, robot_name: str = "ur3") -> dict:
         rows.append(("(d) implicit loop (this)", ours.model, t_ours))
         figures = {}
         for label, model, t in rows:
-            value = rms(model)
+            value = prediction_rms(model, q_held, true_points)
             figures[label] = {"rms_m": value, "ratio_crb": value / crb, "time_s": t}
             table.add_row(label, f"{value * 1e6:.1f}", f"{value / crb:.2f}", f"{t:.3f}")
         console.print(table)

@@ -88,29 +88,16 @@ def _cmd_predict(args) -> int:
 
 
 def _cmd_assess(args) -> int:
-    from pathlib import Path
-
-    from .assessment.health import joint_error_functions
-    from .assessment.plots import plot_error_distribution, plot_joint_errors
-    from .storage.files import write_json_atomic
     from .storage.model_file import load_model
-    from .workflow import assess, evaluation_joints
+    from .workflow import write_assessment
 
-    stored = load_model(args.model)
-    report = assess(stored)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    write_json_atomic(out / "assessment.json", report)
-    plot_error_distribution(stored.model, evaluation_joints(stored.model),
-                            out / "error_distribution.png")
-    plot_joint_errors(joint_error_functions(stored.model, stored.covariance),
-                      out / "joint_errors.png")
+    report = write_assessment(load_model(args.model), args.out)
     acc = report["accuracy"]["position_3d"]
     print(f"TCP position error over {report['evaluation_poses']} poses: mean "
           f"{acc['mean'] * 1e3:.4f} +- {acc['mean_sigma'] * 1e3:.4f} mm, max "
           f"{acc['max'] * 1e3:.4f} mm")
     print(report["verdict"])
-    print(f"wrote {out / 'assessment.json'}, error_distribution.png, joint_errors.png")
+    print(f"wrote {args.out}/assessment.json, error_distribution.png, joint_errors.png")
     return 0
 
 

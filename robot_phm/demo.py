@@ -13,6 +13,7 @@ from rich.console import Console
 from rich.table import Table
 
 from .assessment.accuracy import deviation_statistics, pose_deviation
+from .assessment.health import accuracy_over_volume, root_cause
 from .assessment.volume import cartesian_grid, check_round_trip
 from .kinematics import forward, load_robot
 from .model import ERROR_COMPONENTS, JointErrorModel, ParameterLayout
@@ -80,17 +81,12 @@ def run(console: Console | None = None) -> dict:
     per_joint.add_column("3-D mean (mm)", justify="right")
     per_joint.add_column("3-D max (mm)", justify="right")
     per_joint.add_column("orientation max (arcsec)", justify="right")
-    contributions = []
-    for j in range(robot.n_joints):
-        only = np.zeros_like(model.joint_error_coefficients)
-        only[j] = model.joint_error_coefficients[j]
-        p, o = pose_deviation(forward(robot, q), model.with_coefficients(only).base_from_flange(q))
-        norm = np.linalg.norm(p, axis=1)
-        contributions.append(float(norm.mean()))
-        per_joint.add_row(f"{j + 1} {robot.joint_names[j]}", _mm(norm.mean()), _mm(norm.max()),
-                          f"{np.degrees(o.max()) * 3600:.1f}")
+    ranking = root_cause(model, q)
+    for row in sorted(ranking, key=lambda r: r["joint"]):
+        per_joint.add_row(f"{row['joint']} {row['name']}", _mm(row["mean_m"]), _mm(row["max_m"]),
+                          f"{np.degrees(row['orientation_max_rad']) * 3600:.1f}")
     console.print(per_joint)
-    worst = int(np.argmax(contributions))
+    worst = ranking[0]["joint"] - 1
     console.print(f"Largest contribution: joint {worst + 1} ({robot.joint_names[worst]}), "
                   f"as injected.")
     identified = _identify(console, robot, model)
@@ -101,7 +97,6 @@ def run(console: Console | None = None) -> dict:
 
 def _identify(console: Console, robot, truth: JointErrorModel) -> dict:
     """Measure the worn arm with a simulated 6-D instrument and identify it blind."""
-    from .assessment.health import accuracy_over_volume, root_cause
     from .estimation import estimate
     from .sim.synthetic import (DEFAULT_CAMERA_FROM_BASE, DEFAULT_FLANGE_FROM_TARGET,
                                 make_measurements, spread_joints)

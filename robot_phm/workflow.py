@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
 from .assessment.health import accuracy_over_volume, joint_error_functions, root_cause
 from .assessment.volume import cartesian_grid
-from .estimation import Measurements, estimate, initial_transforms
+from .estimation import Measurements, estimate
 from .kinematics import RobotModel
 from .model import JointErrorModel, ParameterLayout
+from .storage.files import write_json_atomic
 from .storage.model_file import StoredModel
 
 DEFAULT_SIGMA_JOINT = 2e-5      # rad: a UR encoder's effective noise at rest
@@ -39,10 +42,9 @@ def calibrate(robot: RobotModel, measurements: Measurements, order: int, **kwarg
     """Return (StoredModel, EstimationResult, summary dict) for one measurement set."""
     layout = layout_from_data(measurements.joints, order)
     result = estimate(measurements, robot=robot, layout=layout, **kwargs)
-    x0, z0 = initial_transforms(robot, measurements.joints, measurements.measured)
-    nominal = JointErrorModel.nominal(robot, layout, x0, z0)
     used = ~result.outliers
-    before = prediction_rms(nominal, measurements.joints[used], measurements.measured[used])
+    # "Before" is the start: nominal kinematics with the closed-form camera and target transforms.
+    before = prediction_rms(result.start, measurements.joints[used], measurements.measured[used])
     after = prediction_rms(result.model, measurements.joints[used], measurements.measured[used])
     summary = {
         "poses": len(measurements), "kind": measurements.kind, "order": order,
@@ -71,12 +73,18 @@ def evaluation_joints(model: JointErrorModel, n_joint_space: int = 1000, seed: i
     return np.concatenate([q_joint, q_grid[inside]])
 
 
-def assess(stored: StoredModel, *, sigma_position: float | None = None) -> dict:
-    """Return the assessment of a stored model: accuracy, joint errors, root cause."""
+def assess(stored: StoredModel, *, q=None, functions=None,
+           sigma_position: float | None = None) -> dict:
+    """Return the assessment of a stored model: accuracy, joint errors, root cause.
+
+    q: evaluation joints (default `evaluation_joints`); functions: the model's
+    `joint_error_functions` when the caller already has them.
+    """
     model = stored.model
-    q = evaluation_joints(model)
+    q = evaluation_joints(model) if q is None else q
     accuracy = accuracy_over_volume(model, stored.covariance, q)
-    functions = joint_error_functions(model, stored.covariance)
+    if functions is None:
+        functions = joint_error_functions(model, stored.covariance)
     ranking = root_cause(model, q)
     worst = ranking[0]
     out = {
@@ -99,3 +107,18 @@ def assess(stored: StoredModel, *, sigma_position: float | None = None) -> dict:
         out["accuracy"]["position_3d"]["certifiable"] = bool(
             accuracy["position_3d"]["mean"] >= 4 * sigma_position)
     return out
+
+
+def write_assessment(stored: StoredModel, out_dir) -> dict:
+    """Write assessment.json, error_distribution.png and joint_errors.png; return the report."""
+    from .assessment.plots import plot_error_distribution, plot_joint_errors
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    q = evaluation_joints(stored.model)
+    functions = joint_error_functions(stored.model, stored.covariance)
+    report = assess(stored, q=q, functions=functions)
+    write_json_atomic(out / "assessment.json", report)
+    plot_error_distribution(stored.model, q, out / "error_distribution.png")
+    plot_joint_errors(functions, out / "joint_errors.png")
+    return report

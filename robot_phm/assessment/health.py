@@ -14,20 +14,20 @@ import numpy as np
 from scipy import stats
 
 from ..kinematics import forward, jacobian
-from ..kinematics.se3 import pose_gap
+from ..kinematics.se3 import invert, pose_gap, so3_log
 from ..model import ERROR_COMPONENTS, JointErrorModel, loop_residual
 from ..model.chebyshev import basis, normalise
 from .accuracy import deviation_statistics, pose_deviation
 
 
-def _flange_model(model: JointErrorModel) -> JointErrorModel:
+def flange_model(model: JointErrorModel) -> JointErrorModel:
     """Return the model seen from the base at the flange (no camera, no target)."""
     return JointErrorModel(model.robot, model.layout, model.joint_error_coefficients)
 
 
 def position_error_jacobian(model: JointErrorModel, q) -> tuple[np.ndarray, np.ndarray]:
     """Return flange position errors (N, 3) m and their Jacobian (N, 3, n_coefficients)."""
-    flange = _flange_model(model)
+    flange = flange_model(model)
     res = loop_residual(flange, q, forward(model.robot, q)[:, :3, 3])
     return res.f, res.d_parameters[:, :, : model.layout.n_coefficients]
 
@@ -47,7 +47,7 @@ def accuracy_over_volume(model: JointErrorModel, covariance: np.ndarray, q, *,
     """
     n_c = model.layout.n_coefficients
     commanded = forward(model.robot, q)
-    position, orientation = pose_deviation(commanded, _flange_model(model).base_from_flange(q))
+    position, orientation = pose_deviation(commanded, flange_model(model).base_from_flange(q))
     figures = deviation_statistics(position, orientation)
     _, jac = position_error_jacobian(model, q)
     root = _covariance_root(covariance[:n_c, :n_c])
@@ -103,15 +103,16 @@ def root_cause(model: JointErrorModel, q) -> list[dict]:
     """Rank joints by the TCP position deviation their errors alone cause over q (N, 6).
 
     Returns one entry per joint, worst first: joint (1-based), name, mean and max 3-D deviation
-    (m), share of the sum, and the dominant component with its own mean deviation.
+    (m), largest orientation deviation (rad), share of the sum, and the dominant component with
+    its own mean deviation.
     """
     commanded = forward(model.robot, q)
-    flange = _flange_model(model)
+    flange = flange_model(model)
     rows = []
     for j in range(model.robot.n_joints):
         only = np.zeros_like(model.joint_error_coefficients)
         only[j] = model.joint_error_coefficients[j]
-        p, _ = pose_deviation(commanded, flange.with_coefficients(only).base_from_flange(q))
+        p, o = pose_deviation(commanded, flange.with_coefficients(only).base_from_flange(q))
         per_comp = []
         for m in range(6):
             single = np.zeros_like(only)
@@ -122,6 +123,7 @@ def root_cause(model: JointErrorModel, q) -> list[dict]:
         best = int(np.argmax(per_comp))
         rows.append({"joint": j + 1, "name": model.robot.joint_names[j],
                      "mean_m": float(norm.mean()), "max_m": float(norm.max()),
+                     "orientation_max_rad": float(o.max()),
                      "dominant_component": ERROR_COMPONENTS[best],
                      "dominant_mean_m": per_comp[best]})
     total = sum(r["mean_m"] for r in rows) or 1.0
@@ -137,7 +139,7 @@ def compensate(model: JointErrorModel, commanded, q_start, *, iterations: int = 
     poses. Gauss-Newton with the nominal Jacobian (the errors are small). Also returns the
     remaining gap (N,) as the largest entry of (position m, rotation rad).
     """
-    flange = _flange_model(model)
+    flange = flange_model(model)
     q = np.array(q_start, dtype=float)
     for _ in range(iterations):
         attained = flange.base_from_flange(q)
@@ -181,8 +183,6 @@ def iso9283_pose(model: JointErrorModel, joints, measured, *, decimals: int = 4)
     flange_from_target. Visits are grouped by their joint readings rounded to `decimals` rad.
     measured: (N, 4, 4) poses or (N, 3) points (then orientation figures are omitted).
     """
-    from ..kinematics.se3 import invert, so3_log
-
     base_from_camera = invert(model.camera_from_base)
     commanded = forward(model.robot, joints) @ model.flange_from_target
     if np.ndim(measured) == 3:

@@ -108,6 +108,7 @@ class EstimationResult:
     status: str
     message: str
     observability: dict[str, float]
+    start: JointErrorModel
     correlated_pairs: list[tuple[str, str, float]] = field(default_factory=list)
 
     @property
@@ -134,7 +135,6 @@ def _apply_measurement_correction(measured: np.ndarray, v: np.ndarray) -> np.nda
 
 @dataclass
 class _Linearisation:
-    f: np.ndarray          # (N, m)
     a: np.ndarray          # (N, m, P_free)
     b_q: np.ndarray        # (N, m, 6)
     b_m: np.ndarray        # (N, m, m)
@@ -148,6 +148,13 @@ class _Linearisation:
         a = (root_t @ self.a).reshape(-1, self.a.shape[2])
         return a, np.einsum("nij,nj->ni", root_t, self.w).reshape(-1)
 
+    def corrections(self, meas: Measurements, rhs: np.ndarray):
+        """Return the ML corrections (v_q (N, 6), v_m (N, m)) = -S_x B' W rhs, per pose."""
+        k = np.einsum("nij,nj->ni", self.weight, rhs)
+        v_q = -np.einsum("nij,nkj,nk->ni", meas.joint_covariance, self.b_q, k)
+        v_m = -np.einsum("nij,nkj,nk->ni", meas.measurement_covariance, self.b_m, k)
+        return v_q, v_m
+
 
 def _linearise(model, meas: Measurements, v_q, v_m, free, prior_inv, p_offset) -> _Linearisation:
     res = loop_residual(model, meas.joints + v_q,
@@ -160,7 +167,7 @@ def _linearise(model, meas: Measurements, v_q, v_m, free, prior_inv, p_offset) -
     cost = float(np.einsum("ni,nij,nj->", w, weight, w))
     if prior_inv is not None:
         cost += float(p_offset @ prior_inv @ p_offset)
-    return _Linearisation(res.f, res.d_parameters[:, :, free], b_q, b_m, w, weight, cost)
+    return _Linearisation(res.d_parameters[:, :, free], b_q, b_m, w, weight, cost)
 
 
 def _identifiable(model, meas: Measurements, candidates: np.ndarray, tolerance: float):
@@ -169,15 +176,12 @@ def _identifiable(model, meas: Measurements, candidates: np.ndarray, tolerance: 
                      np.zeros((len(meas), meas.size)), candidates, None, None)
     whitened, _ = lin.whitened()
     norms = np.linalg.norm(whitened, axis=0)
-    if np.any(norms == 0):
-        zero = candidates[norms == 0]
-        keep = candidates[norms > 0]
-        kept, dropped = _identifiable(model, meas, keep, tolerance) if len(keep) else (keep, keep)
-        return kept, np.concatenate([dropped, zero])
-    _, r, piv = linalg.qr(whitened / norms, mode="economic", pivoting=True)
+    seen = norms > 0                   # a column the data do not touch at all is dropped outright
+    _, r, piv = linalg.qr(whitened[:, seen] / norms[seen], mode="economic", pivoting=True)
     diag = np.abs(np.diag(r))
     rank = int(np.sum(diag > tolerance * diag[0]))
-    return np.sort(candidates[piv[:rank]]), np.sort(candidates[piv[rank:]])
+    ranked = candidates[seen][piv]
+    return np.sort(ranked[:rank]), np.sort(np.concatenate([ranked[rank:], candidates[~seen]]))
 
 
 def estimate(measurements: Measurements, model: JointErrorModel | None = None, *,
@@ -206,6 +210,7 @@ def estimate(measurements: Measurements, model: JointErrorModel | None = None, *
     if initialise:
         x0, z0 = initial_transforms(model.robot, meas.joints, meas.measured)
         model = JointErrorModel.nominal(model.robot, layout, x0, z0)
+    start = model
 
     names = layout.names()
     fixed_reasons: dict[str, str] = {}
@@ -260,7 +265,7 @@ def estimate(measurements: Measurements, model: JointErrorModel | None = None, *
         chi2=fit["chi2"], dof=dof, joint_corrections=vq_all, measurement_corrections=vm_all,
         pose_statistic=stat_all, outliers=~active, outlier_reasons=outlier_reasons,
         iterations=fit["iterations"], status=fit["status"], message=fit["message"],
-        observability=observability,
+        observability=observability, start=start,
         correlated_pairs=_correlated_pairs(cov_free, [names[i] for i in free]))
 
 
@@ -311,12 +316,7 @@ def _solve(model, meas: Measurements, free, prior_sigma, max_iterations):
             delta = np.zeros(layout.n_parameters)
             delta[free] = dp
             cand = model.retract(delta)
-            rhs = lin.w + np.einsum("nia,a->ni", lin.a, dp)
-            k = np.einsum("nij,nj->ni", lin.weight, rhs)
-            cand_vq = -np.einsum("nij,njk,nk->ni", meas.joint_covariance,
-                                 np.swapaxes(lin.b_q, 1, 2), k)
-            cand_vm = -np.einsum("nij,njk,nk->ni", meas.measurement_covariance,
-                                 np.swapaxes(lin.b_m, 1, 2), k)
+            cand_vq, cand_vm = lin.corrections(meas, lin.w + np.einsum("nia,a->ni", lin.a, dp))
             cand_lin = _linearise(cand, meas, cand_vq, cand_vm, free, prior_inv,
                                   prior_offset(cand))
             if np.isfinite(cand_lin.cost) and cand_lin.cost <= lin.cost * (1 + 1e-12):
@@ -354,12 +354,21 @@ def _evaluate_all(model, meas: Measurements):
     v_q, v_m = np.zeros((n, 6)), np.zeros((n, m))
     for _ in range(3):   # Pope's iteration of the corrections at fixed parameters
         lin = _linearise(model, meas, v_q, v_m, np.arange(0), None, None)
-        k = np.einsum("nij,nj->ni", lin.weight, lin.w)
-        v_q = -np.einsum("nij,njk,nk->ni", meas.joint_covariance, np.swapaxes(lin.b_q, 1, 2), k)
-        v_m = -np.einsum("nij,njk,nk->ni", meas.measurement_covariance,
-                         np.swapaxes(lin.b_m, 1, 2), k)
+        v_q, v_m = lin.corrections(meas, lin.w)
     statistic = np.einsum("ni,nij,nj->n", lin.w, lin.weight, lin.w)
     return statistic, v_q, v_m
+
+
+def cramer_rao_covariance(model: JointErrorModel, meas: Measurements, free) -> np.ndarray:
+    """Return the Cramer-Rao bound (len(free), len(free)) on the free parameters at `model`.
+
+    I = sum_i A_i' (B_i S_x B_i')^-1 A_i at the uncorrected readings; its pseudo-inverse bounds the
+    covariance of any unbiased estimate (METHOD.md section 3). Evaluate it at the truth.
+    """
+    lin = _linearise(model, meas, np.zeros_like(meas.joints), np.zeros((len(meas), meas.size)),
+                     np.asarray(free), None, None)
+    whitened, _ = lin.whitened()
+    return np.linalg.pinv(whitened.T @ whitened, rcond=1e-12, hermitian=True)
 
 
 def _correlated_pairs(cov: np.ndarray, names: list[str], threshold: float = 0.95):

@@ -104,31 +104,30 @@ def read_joints_csv(path) -> np.ndarray:
     return _numbers(path, header, rows, JOINT_COLUMNS)
 
 
-def measurements_to_csv(path, stamps, joints, measured) -> Path:
-    """Write a measurement CSV (atomically); measured (N, 4, 4) poses or (N, 3) points."""
-    measured = np.asarray(measured)
-    pose = measured.ndim == 3
-    cols = ["stamp", *JOINT_COLUMNS, *POINT_COLUMNS] + (list(QUAT_COLUMNS) if pose else [])
+def _measurement_columns(measured) -> tuple[list[str], np.ndarray]:
+    """Return the x,y,z[,qx,qy,qz,qw] header and values (N, 3 or 7) of poses or points."""
+    measured = np.asarray(measured, dtype=float)
+    if measured.ndim == 2:
+        return list(POINT_COLUMNS), measured
+    values = np.concatenate([measured[:, :3, 3], quat_from_rotation(measured[:, :3, :3])], 1)
+    return list(POINT_COLUMNS + QUAT_COLUMNS), values
+
+
+def _write_table(path, header: list[str], values: np.ndarray) -> Path:
     buf = io.StringIO()
     writer = csv.writer(buf, lineterminator="\n")
-    writer.writerow(cols)
-    xyz = measured[:, :3, 3] if pose else measured
-    quat = quat_from_rotation(measured[:, :3, :3]) if pose else None
-    for i in range(len(joints)):
-        row = [stamps[i], *joints[i], *xyz[i]] + (list(quat[i]) if pose else [])
-        writer.writerow([repr(float(v)) for v in row])
+    writer.writerow(header)
+    writer.writerows([repr(float(v)) for v in row] for row in values)
     return write_text_atomic(path, buf.getvalue())
+
+
+def measurements_to_csv(path, stamps, joints, measured) -> Path:
+    """Write a measurement CSV (atomically); measured (N, 4, 4) poses or (N, 3) points."""
+    cols, values = _measurement_columns(measured)
+    table = np.column_stack([np.asarray(stamps, dtype=float), joints, values])
+    return _write_table(path, ["stamp", *JOINT_COLUMNS, *cols], table)
 
 
 def predictions_to_csv(path, measured) -> Path:
     """Write predicted x,y,z (and qx,qy,qz,qw for poses), one row per input row (atomically)."""
-    measured = np.asarray(measured)
-    pose = measured.ndim == 3
-    buf = io.StringIO()
-    writer = csv.writer(buf, lineterminator="\n")
-    writer.writerow(list(POINT_COLUMNS) + (list(QUAT_COLUMNS) if pose else []))
-    xyz = measured[:, :3, 3] if pose else measured
-    quat = quat_from_rotation(measured[:, :3, :3]) if pose else None
-    for i in range(len(measured)):
-        writer.writerow([repr(float(v)) for v in [*xyz[i]] + (list(quat[i]) if pose else [])])
-    return write_text_atomic(path, buf.getvalue())
+    return _write_table(path, *_measurement_columns(measured))

@@ -170,18 +170,16 @@ def inverse(robot: RobotModel, pose, q6_reference: float = 0.0) -> IKSolutions:
         raise ValueError(f"pose must be a 4x4 transform, got shape {pose.shape}")
     # Seeds with a generous reach test, then a Newton polish: near a singularity the closed form
     # loses digits (q4 - q6 to eps / sin q5, q3 to sqrt(eps)) that a step or two restores.
-    joints, valid = inverse_many(robot, pose[None], q6_reference, reach_slack=1e-3)
-    for b in np.nonzero(valid[0])[0]:
-        joints[0, b], gap = _polish(robot, pose, joints[0, b])
-        valid[0, b] = gap < _REACHED
-        joints[0, b] = wrap_to_pi(joints[0, b])
+    seeds, valid = inverse_many(robot, pose[None], q6_reference, reach_slack=1e-3)
     rows, signs, kept = [], [], []
     for b in np.nonzero(valid[0])[0]:
+        root, gap = _polish(robot, pose, seeds[0, b])
+        root = wrap_to_pi(root)
         # At a singularity two roots differ only by rounding (about sqrt(eps) rad): keep one.
-        if any(np.abs(wrap_to_pi(joints[0, b] - k)).max() < _SAME_ROOT for k in kept):
+        if gap >= _REACHED or any(np.abs(wrap_to_pi(root - k)).max() < _SAME_ROOT for k in kept):
             continue
-        kept.append(joints[0, b])
-        for combo in itertools.product(*_representations(robot, joints[0, b])):
+        kept.append(root)
+        for combo in itertools.product(*_representations(robot, root)):
             rows.append(combo)
             signs.append(_SIGNS[b])
     if not rows:
