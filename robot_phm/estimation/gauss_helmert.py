@@ -148,6 +148,10 @@ class _Linearisation:
         a = (root_t @ self.a).reshape(-1, self.a.shape[2])
         return a, np.einsum("nij,nj->ni", root_t, self.w).reshape(-1)
 
+    def whitened_blocks(self) -> np.ndarray:
+        """Return L_i' A_i per pose (N, m, P_free): pose i's rows of the whitened Jacobian."""
+        return np.swapaxes(np.linalg.cholesky(self.weight), 1, 2) @ self.a
+
     def corrections(self, meas: Measurements, rhs: np.ndarray):
         """Return the ML corrections (v_q (N, 6), v_m (N, m)) = -S_x B' W rhs, per pose."""
         k = np.einsum("nij,nj->ni", self.weight, rhs)
@@ -365,10 +369,19 @@ def cramer_rao_covariance(model: JointErrorModel, meas: Measurements, free) -> n
     I = sum_i A_i' (B_i S_x B_i')^-1 A_i at the uncorrected readings; its pseudo-inverse bounds the
     covariance of any unbiased estimate (METHOD.md section 3). Evaluate it at the truth.
     """
+    whitened = whitened_jacobian_blocks(model, meas, free).reshape(-1, len(free))
+    return np.linalg.pinv(whitened.T @ whitened, rcond=1e-12, hermitian=True)
+
+
+def whitened_jacobian_blocks(model: JointErrorModel, meas: Measurements, free) -> np.ndarray:
+    """Return each pose's rows of the whitened Jacobian (N, m, len(free)) at the raw readings.
+
+    Rows are whitened by W_i = (B_i S_x B_i')^-1, so that the information of a set of poses is
+    the sum of block' block; loop design (planning/) scores candidate poses with it.
+    """
     lin = _linearise(model, meas, np.zeros_like(meas.joints), np.zeros((len(meas), meas.size)),
                      np.asarray(free), None, None)
-    whitened, _ = lin.whitened()
-    return np.linalg.pinv(whitened.T @ whitened, rcond=1e-12, hermitian=True)
+    return lin.whitened_blocks()
 
 
 def _correlated_pairs(cov: np.ndarray, names: list[str], threshold: float = 0.95):

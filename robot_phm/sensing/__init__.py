@@ -1,0 +1,1 @@
+"""Stereo measurement of the target: camera and rig models, target geometry, detection."""
