@@ -1,0 +1,154 @@
+"""Synthetic stereo images of the ChArUco plate, for the simulated rig, tests and benchmarks.
+
+Each output pixel is the average of s x s sub-pixels; a sub-pixel at supersampled index c_s sits
+at image coordinate (c_s + 0.5) / s - 0.5 (pixel centres at integers, as OpenCV's corners are).
+A sub-pixel is traced back through the lens: its ideal (undistorted) position comes from a
+per-camera map computed once with cv2.undistortPoints and interpolated bilinearly (distortion is
+smooth), then the plate's homography gives the texture coordinate. Only the plate's bounding box
+is traced; the rest of the frame is background. Then blur, exposure gain, shot and read noise and
+an optional occluding band; everything random comes from the seed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from .charuco import make_board
+from .rig import CameraModel, StereoRig
+from .target import CharucoTarget
+
+UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-12)
+
+
+@dataclass(frozen=True)
+class RenderSettings:
+    """Image formation: grey levels are of an 8-bit mono sensor."""
+
+    supersample: int = 3
+    texture_px_per_square: int = 120
+    texture_blur_texels: float = 1.5
+    black: float = 30.0
+    white: float = 220.0
+    background: float = 60.0
+    blur_sigma_px: float = 0.6
+    read_noise: float = 1.5             # grey levels
+    shot_noise: float = 0.02            # variance per grey level
+    gain_range: tuple[float, float] = (0.85, 1.15)
+    occlusion_probability: float = 0.0  # chance of a dark band across part of the plate
+
+
+def _ideal_map(camera: CameraModel) -> np.ndarray:
+    """Return the ideal (pinhole) pixel (H, W, 2) float32 of every distorted pixel centre."""
+    w, h = camera.image_size
+    u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+    pts = np.stack([u, v], axis=-1).reshape(-1, 1, 2)
+    ideal = cv2.undistortPoints(pts, camera.camera_matrix, camera.dist_coeffs, None,
+                                camera.camera_matrix, criteria=UNDISTORT_CRITERIA)
+    return ideal.reshape(h, w, 2).astype(np.float32)
+
+
+class StereoRenderer:
+    """Render left and right images of the target at a pose in the left optical frame."""
+
+    def __init__(self, rig: StereoRig, target: CharucoTarget,
+                 settings: RenderSettings | None = None):
+        self.rig = rig
+        self.target = target
+        self.settings = settings or RenderSettings()
+        s = self.settings
+        px = s.texture_px_per_square
+        board = make_board(target)
+        image = board.generateImage((target.squares_x * px, target.squares_y * px), marginSize=0,
+                                    borderBits=1)
+        self.border_px = int(round(target.plate_margin / target.square_length * px))
+        image = cv2.copyMakeBorder(image, *(4 * [self.border_px]), cv2.BORDER_CONSTANT, value=255)
+        # A sharp texel step sampled at sub-pixels quantises edge positions; a ramp a few texels
+        # wide is sampled without that bias (the optics blur comes later, in pixels).
+        image = cv2.GaussianBlur(image.astype(np.float32) / 255.0, (0, 0), s.texture_blur_texels)
+        self.texture = s.black + (s.white - s.black) * image
+        self.px_per_m = px / target.square_length
+        self._maps = [_ideal_map(rig.left), _ideal_map(rig.right)]
+        # Background read noise is cut from one fixed field at a random offset per frame: white
+        # within a frame, and drawing 1.3 M normals per image would halve the frame rate.
+        w = max(rig.left.image_size[0], rig.right.image_size[0])
+        h = max(rig.left.image_size[1], rig.right.image_size[1])
+        self._noise_field = np.random.default_rng(0).standard_normal((2 * h, 2 * w),
+                                                                     dtype=np.float32)
+
+    def render(self, left_from_target: np.ndarray, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+        """Return (left, right) uint8 (H, W) images of the target at left_from_target (4, 4)."""
+        rng = np.random.default_rng(seed)
+        right_from_target = self.rig.right_from_left @ left_from_target
+        return (self.render_view(0, left_from_target, rng),
+                self.render_view(1, right_from_target, rng))
+
+    def _plate_outline(self) -> np.ndarray:
+        w, h = self.target.size
+        m = self.target.plate_margin
+        return np.array([[-m, -m, 0], [w + m, -m, 0], [w + m, h + m, 0], [-m, h + m, 0]], float)
+
+    def render_view(self, which: int, camera_from_target: np.ndarray,
+                    rng: np.random.Generator) -> np.ndarray:
+        camera = (self.rig.left, self.rig.right)[which]
+        s = self.settings
+        w, h = camera.image_size
+        gain = rng.uniform(*s.gain_range)
+        level = s.background * gain
+        oy, ox = rng.integers(0, h), rng.integers(0, w)
+        out = level + np.sqrt(s.read_noise ** 2 + s.shot_noise * level) * self._noise_field[
+            oy:oy + h, ox:ox + w]
+        corners = self._plate_outline() @ camera_from_target[:3, :3].T + camera_from_target[:3, 3]
+        normal_towards_camera = camera_from_target[:3, 2] @ camera_from_target[:3, 3] > 0
+        if np.all(corners[:, 2] > 0.01) and normal_towards_camera:
+            pix = camera.project(corners)
+            pad = int(np.ceil(4 * s.blur_sigma_px)) + 2
+            x0, y0 = np.floor(pix.min(axis=0)).astype(int) - pad
+            x1, y1 = np.ceil(pix.max(axis=0)).astype(int) + pad
+            x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, w), min(y1, h)
+            if x1 > x0 and y1 > y0:
+                roi = self._trace(which, camera, camera_from_target, x0, y0, x1, y1) * gain
+                if s.occlusion_probability > 0 and rng.uniform() < s.occlusion_probability:
+                    self._occlude(roi, pix - [x0, y0], rng)
+                if s.blur_sigma_px > 0:
+                    roi = cv2.GaussianBlur(roi, (0, 0), s.blur_sigma_px)
+                sigma = np.sqrt(s.read_noise ** 2 + s.shot_noise * np.maximum(roi, 0.0))
+                out[y0:y1, x0:x1] = roi + sigma * rng.standard_normal(roi.shape, dtype=np.float32)
+        np.clip(out, 0.0, 255.0, out=out)
+        return (out + 0.5).astype(np.uint8)
+
+    def _trace(self, which, camera, camera_from_target, x0, y0, x1, y1) -> np.ndarray:
+        """Return the supersampled-and-averaged plate image over pixels [y0:y1, x0:x1]."""
+        s = self.settings.supersample
+        crop = self._maps[which][y0:y1, x0:x1]
+        # INTER_LINEAR resizing samples the source at (c_s + 0.5) / s - 0.5: the same convention
+        # as the sub-pixel positions, so this interpolates the ideal map at the sub-pixels.
+        ideal = cv2.resize(crop, ((x1 - x0) * s, (y1 - y0) * s), interpolation=cv2.INTER_LINEAR)
+        # Texture pixel (u, v) <-> board point ((u + 0.5) / ppm - margin, (v + 0.5) / ppm - margin).
+        k = camera.camera_matrix
+        r, t = camera_from_target[:3, :3], camera_from_target[:3, 3]
+        board_to_ideal = k @ np.column_stack([r[:, 0], r[:, 1], t])
+        ppm, m = self.px_per_m, self.border_px / self.px_per_m
+        texture_to_board = np.array([[1 / ppm, 0, 0.5 / ppm - m], [0, 1 / ppm, 0.5 / ppm - m],
+                                     [0, 0, 1]])
+        ideal_to_texture = np.linalg.inv(board_to_ideal @ texture_to_board)
+        map_uv = cv2.perspectiveTransform(ideal.reshape(-1, 1, 2), ideal_to_texture).reshape(
+            ideal.shape)
+        fine = cv2.remap(self.texture, map_uv, None, cv2.INTER_LINEAR,
+                         borderMode=cv2.BORDER_CONSTANT, borderValue=self.settings.background)
+        return cv2.resize(fine, (x1 - x0, y1 - y0), interpolation=cv2.INTER_AREA)
+
+    def _occlude(self, image: np.ndarray, plate_pix: np.ndarray, rng) -> None:
+        """Draw a dark band (a cable, a hand) across a random part of the plate."""
+        centre = plate_pix.mean(axis=0) + rng.uniform(-0.3, 0.3, 2) * np.ptp(plate_pix, axis=0)
+        angle = rng.uniform(0, np.pi)
+        length = 2 * np.ptp(plate_pix, axis=0).max()
+        width = rng.uniform(0.08, 0.2) * np.ptp(plate_pix, axis=0).min()
+        d = np.array([np.cos(angle), np.sin(angle)])
+        n = np.array([-d[1], d[0]])
+        poly = np.array([centre - d * length / 2 - n * width / 2, centre + d * length / 2 - n * width / 2,
+                         centre + d * length / 2 + n * width / 2, centre - d * length / 2 + n * width / 2])
+        cv2.fillPoly(image, [np.round(poly * 16).astype(np.int32)], float(self.settings.black * 0.6),
+                     lineType=cv2.LINE_AA, shift=4)
