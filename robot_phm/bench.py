@@ -182,3 +182,94 @@ def estimator(console: Console | None = None, robot_name: str = "ur3") -> dict:
                   f"{len(fit.free)} identifiable parameters.")
     results["points_fit_s"] = t_pts
     return results
+
+
+def _pose_errors(estimated: np.ndarray, truth: np.ndarray) -> np.ndarray:
+    """Return (dt, dphi) (6,) of an estimate against the truth, the measurement convention."""
+    from .kinematics.se3 import so3_log
+
+    return np.r_[estimated[:3, 3] - truth[:3, 3],
+                 so3_log(estimated[:3, :3] @ truth[:3, :3].T)]
+
+
+def _error_row(name, errors, nees=None, rate=None) -> list[str]:
+    e = np.array(errors)
+    pos = 1e6 * np.sqrt((e[:, :3] ** 2).sum(axis=1).mean())
+    rot = np.degrees(np.sqrt((e[:, 3:] ** 2).sum(axis=1).mean())) * 3600
+    return [name, str(len(e)), f"{pos:.1f}", f"{rot:.0f}",
+            "-" if nees is None else f"{np.mean(nees) / 6:.2f}",
+            "-" if rate is None else f"{rate:.0f}"]
+
+
+def stereo(console: Console | None = None, robot_name: str = "ur3", n_poses: int = 200) -> dict:
+    """Stereo pipeline on rendered pairs: accuracy, covariance honesty, throughput; vs solvePnP."""
+    import cv2
+
+    from .io.config_file import config_path
+    from .sensing.render import StereoRenderer, random_target_poses
+    from .sensing.rig import load_rig
+    from .sensing.stereo import StereoPoseEstimator
+    from .sensing.target import load_target
+
+    console = console or Console()
+    cv2.setNumThreads(1)            # figures are per core, like the BLAS limit of the CLI
+    rig, target = load_rig(config_path("stereo_rig.yaml")), load_target(config_path(
+        "charuco_target.yaml"))
+    renderer = StereoRenderer(rig, target)
+    estimator = StereoPoseEstimator(rig, target)
+    truth = random_target_poses(rig, target, n_poses, seed=7)
+    started = time.perf_counter()
+    pairs = [renderer.render(pose, seed=i) for i, pose in enumerate(truth)]
+    render_rate = n_poses / (time.perf_counter() - started)
+    started = time.perf_counter()
+    results = [estimator.measure(left, right) for left, right in pairs]
+    pipeline_rate = n_poses / (time.perf_counter() - started)
+
+    errors, nees, rejected = [], [], {}
+    pnp_errors = []
+    for pose, m, (left, _) in zip(truth, results, pairs):
+        if not m.accepted:
+            key = m.reason.split(":")[0].split(" (")[0]
+            rejected[key] = rejected.get(key, 0) + 1
+            continue
+        e = _pose_errors(m.camera_from_target, pose)
+        errors.append(e)
+        nees.append(e @ np.linalg.solve(m.covariance, e))
+    started = time.perf_counter()
+    for pose, (left, _) in zip(truth, pairs):
+        corners = estimator.detector.detect(left)
+        if len(corners) < 6:
+            continue
+        ok, rvec, tvec = cv2.solvePnP(estimator.layout[corners.ids], corners.pixels,
+                                      rig.left.camera_matrix, rig.left.dist_coeffs,
+                                      flags=cv2.SOLVEPNP_IPPE)
+        if not ok:
+            continue
+        rvec, tvec = cv2.solvePnPRefineLM(estimator.layout[corners.ids], corners.pixels,
+                                          rig.left.camera_matrix, rig.left.dist_coeffs, rvec, tvec)
+        est = np.eye(4)
+        est[:3, :3], est[:3, 3] = cv2.Rodrigues(rvec)[0], tvec.ravel()
+        pnp_errors.append(_pose_errors(est, pose))
+    pnp_rate = n_poses / (time.perf_counter() - started)
+
+    table = Table(title=f"Stereo target pose, {n_poses} rendered poses around 1 m "
+                        f"(rig f = {rig.left.focal_length:.0f} px, baseline "
+                        f"{rig.baseline * 1e3:.0f} mm, {len(estimator.layout)} corners)")
+    for col in ("method", "accepted", "position RMS um", 'rotation RMS "', "NEES/6",
+                "pairs/s"):
+        table.add_column(col)
+    table.add_row(*_error_row("stereo (triangulate, 2-view refine)", errors, nees,
+                              pipeline_rate))
+    table.add_row(*_error_row("left camera solvePnP (IPPE + LM)", pnp_errors,
+                              rate=pnp_rate))
+    console.print(table)
+    e = np.array(errors)
+    per_axis = e.std(axis=0) / np.sqrt(np.mean([np.diag(m.covariance) for m in results
+                                                if m.accepted], axis=0))
+    console.print(f"observed / predicted sd per axis (x y z rx ry rz): "
+                  f"{' '.join(f'{v:.2f}' for v in per_axis)}")
+    console.print(f"rejected: {rejected or 'none'}; pairs/s exclude rendering; rendering "
+                  f"{render_rate:.1f} stereo pairs/s (1280x1024, one core)")
+    console.print("targets: position <= 30 um, rotation <= 100\", NEES/6 near 1, pipeline >= 30 "
+                  "pairs/s, rendering >= 10 pairs/s")
+    return {"errors": e, "pipeline_rate": pipeline_rate, "render_rate": render_rate}

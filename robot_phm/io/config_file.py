@@ -157,3 +157,11 @@ def dump_yaml(document) -> str:
     """Return YAML text with keys in insertion order and short lists on one line."""
     return yaml.dump(document, Dumper=_Dumper, sort_keys=False, width=100,
                      default_flow_style=False)
+
+
+CONFIG_DIR = Path(__file__).resolve().parents[2] / "config"
+
+
+def config_path(name: str) -> Path:
+    """Return a file shipped in the repository's config/ folder (rig, target, cells, loops)."""
+    return CONFIG_DIR / name

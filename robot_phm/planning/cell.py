@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..io.config_file import ConfigError, Section, load_yaml, read_transform, resolve
+from ..io.config_file import ConfigError, Section, config_path, load_yaml, read_transform, resolve
 from ..kinematics import ROBOT_NAMES, RobotModel, load_robot
 from ..kinematics.se3 import invert
 from ..sensing.rig import StereoRig, load_rig, look_at
@@ -110,4 +110,4 @@ def load_cell(path) -> Cell:
 
 def default_cell_path(robot: str = "ur3") -> Path:
     """Return the shipped cell file for a robot (config/<robot>_cell.yaml)."""
-    return Path(__file__).resolve().parents[2] / "config" / f"{robot}_cell.yaml"
+    return config_path(f"{robot}_cell.yaml")

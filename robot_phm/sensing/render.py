@@ -152,3 +152,37 @@ class StereoRenderer:
                          centre + d * length / 2 + n * width / 2, centre - d * length / 2 + n * width / 2])
         cv2.fillPoly(image, [np.round(poly * 16).astype(np.int32)], float(self.settings.black * 0.6),
                      lineType=cv2.LINE_AA, shift=4)
+
+
+def random_target_poses(rig: StereoRig, target: CharucoTarget, n: int, *, seed: int = 0,
+                        distance: float = 1.0, spread: float = 0.1,
+                        max_tilt: float = np.radians(30.0)) -> np.ndarray:
+    """Return n left_from_target poses (n, 4, 4) facing the rig around `distance` m from it.
+
+    The board centre is uniform in a cube of side 2 * spread around the point where the optical
+    axes meet at `distance`; the board faces the rig's middle, tilted by up to max_tilt about a
+    random in-plane axis and spun freely about its normal.
+    """
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(seed)
+    right_centre = rig.right_centre_in_left()
+    right_axis = rig.right_from_left[:3, :3].T @ np.array([0.0, 0.0, 1.0])
+    meet = 0.5 * (np.array([0.0, 0.0, distance]) + right_centre + distance * right_axis)
+    rig_middle = 0.5 * right_centre
+    out = np.tile(np.eye(4), (n, 1, 1))
+    for i in range(n):
+        centre = meet + rng.uniform(-spread, spread, 3)
+        z = centre - rig_middle
+        z /= np.linalg.norm(z)
+        x = np.cross([0.0, 1.0, 0.0], z)
+        x /= np.linalg.norm(x)
+        facing = np.column_stack([x, np.cross(z, x), z])
+        axis_angle = rng.uniform(0, 2 * np.pi)
+        tilt = max_tilt * np.sqrt(rng.uniform())
+        tilt_vec = tilt * np.array([np.cos(axis_angle), np.sin(axis_angle), 0.0])
+        rot = facing @ Rotation.from_rotvec(tilt_vec).as_matrix() @ Rotation.from_euler(
+            "z", rng.uniform(-np.pi, np.pi)).as_matrix()
+        out[i, :3, :3] = rot
+        out[i, :3, 3] = centre - rot @ target.centre
+    return out
