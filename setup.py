@@ -23,6 +23,7 @@ setup(
     entry_points={
         "console_scripts": [
             "robot-phm = robot_phm.cli:main",
+            "stereo_camera = robot_phm.nodes.stereo_camera:main",
         ],
     },
 )

@@ -1,3 +1,5 @@
+import os
+
 import numpy as np
 import pytest
 
@@ -12,3 +14,21 @@ def ur3():
 @pytest.fixture
 def rng():
     return np.random.default_rng(12345)
+
+
+# ROS 2 tests stay on loopback and in a domain of their own (ROS2_NOTES.md), set before any
+# rclpy.init in this process and inherited by the node processes that tests start.
+os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+os.environ.setdefault("ROS_DOMAIN_ID", str(10 + os.getpid() % 90))
+
+
+@pytest.fixture
+def ros():
+    """Yield a fresh rclpy context with an executor; everything is destroyed afterwards."""
+    from ros_helpers import RosHarness
+
+    harness = RosHarness()
+    try:
+        yield harness
+    finally:
+        harness.close()

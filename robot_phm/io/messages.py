@@ -1,0 +1,124 @@
+"""Conversions between ROS messages and numpy (the only module below nodes/ that knows messages)."""
+
+from __future__ import annotations
+
+import numpy as np
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+from geometry_msgs.msg import Pose, PoseStamped, PoseWithCovarianceStamped
+from sensor_msgs.msg import Image
+
+from ..kinematics.se3 import pose_from_xyz_quat, quat_from_rotation
+
+LEVELS = {"OK": DiagnosticStatus.OK, "WARN": DiagnosticStatus.WARN,
+          "ERROR": DiagnosticStatus.ERROR, "STALE": DiagnosticStatus.STALE}
+
+
+def stamp_to_seconds(stamp: Time) -> float:
+    return stamp.sec + 1e-9 * stamp.nanosec
+
+
+def seconds_to_stamp(seconds: float) -> Time:
+    sec = int(np.floor(seconds))
+    nanosec = int(round((seconds - sec) * 1e9))
+    if nanosec >= 1_000_000_000:
+        sec, nanosec = sec + 1, nanosec - 1_000_000_000
+    return Time(sec=sec, nanosec=nanosec)
+
+
+def pose_to_matrix(pose: Pose) -> np.ndarray:
+    """Return a (4, 4) transform from a geometry_msgs/Pose; raise ValueError if it is invalid."""
+    xyz = np.array([pose.position.x, pose.position.y, pose.position.z])
+    quat = np.array([pose.orientation.x, pose.orientation.y, pose.orientation.z,
+                     pose.orientation.w])
+    if not (np.all(np.isfinite(xyz)) and np.all(np.isfinite(quat))):
+        raise ValueError("pose has non-finite values")
+    norm = np.linalg.norm(quat)
+    if abs(norm - 1.0) > 1e-3:
+        raise ValueError(f"pose quaternion has norm {norm:.4g}, expected 1")
+    return pose_from_xyz_quat(xyz, quat / norm)
+
+
+def matrix_to_pose(transform: np.ndarray) -> Pose:
+    pose = Pose()
+    pose.position.x, pose.position.y, pose.position.z = (float(v) for v in transform[:3, 3])
+    q = quat_from_rotation(transform[:3, :3])
+    pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w = (
+        float(v) for v in q)
+    return pose
+
+
+def pose_stamped(transform: np.ndarray, stamp: float, frame_id: str) -> PoseStamped:
+    msg = PoseStamped()
+    msg.header.stamp = seconds_to_stamp(stamp)
+    msg.header.frame_id = frame_id
+    msg.pose = matrix_to_pose(transform)
+    return msg
+
+
+def pose_with_covariance(transform: np.ndarray, covariance: np.ndarray, stamp: float,
+                         frame_id: str) -> PoseWithCovarianceStamped:
+    """Return the message; covariance (6, 6) in the order x y z rx ry rz (REP-103)."""
+    msg = PoseWithCovarianceStamped()
+    msg.header.stamp = seconds_to_stamp(stamp)
+    msg.header.frame_id = frame_id
+    msg.pose.pose = matrix_to_pose(transform)
+    msg.pose.covariance = [float(v) for v in np.asarray(covariance, dtype=float).reshape(36)]
+    return msg
+
+
+def covariance_of(msg: PoseWithCovarianceStamped) -> np.ndarray:
+    return np.array(msg.pose.covariance, dtype=float).reshape(6, 6)
+
+
+def mono_image(image: np.ndarray, stamp: float, frame_id: str) -> Image:
+    """Return a mono8 sensor_msgs/Image of a (H, W) uint8 array."""
+    msg = Image()
+    msg.header.stamp = seconds_to_stamp(stamp)
+    msg.header.frame_id = frame_id
+    msg.height, msg.width = image.shape
+    msg.encoding = "mono8"
+    msg.step = image.shape[1]
+    msg.data = np.ascontiguousarray(image, dtype=np.uint8).tobytes()
+    return msg
+
+
+def image_to_grey(msg: Image) -> np.ndarray:
+    """Return (H, W) uint8 from a mono8, mono16, rgb8 or bgr8 Image; ValueError otherwise."""
+    import cv2
+
+    data = np.frombuffer(bytes(msg.data), dtype=np.uint8)
+    channels = {"mono8": 1, "8UC1": 1, "rgb8": 3, "bgr8": 3, "mono16": 2}.get(msg.encoding)
+    if channels is None:
+        raise ValueError(f"image encoding {msg.encoding!r} is not supported "
+                         "(mono8, mono16, rgb8, bgr8)")
+    if msg.step < msg.width * channels or data.size < msg.step * msg.height:
+        raise ValueError(f"image data is {data.size} bytes, expected {msg.step * msg.height}")
+    rows = data[:msg.step * msg.height].reshape(msg.height, msg.step)[:, :msg.width * channels]
+    if msg.encoding == "mono16":
+        wide = rows.copy().view("<u2" if not msg.is_bigendian else ">u2")
+        return (wide >> 8).astype(np.uint8)
+    if channels == 3:
+        code = cv2.COLOR_RGB2GRAY if msg.encoding == "rgb8" else cv2.COLOR_BGR2GRAY
+        return cv2.cvtColor(rows.reshape(msg.height, msg.width, 3), code)
+    return rows.copy()
+
+
+def diagnostic_status(name: str, level: str, message: str, hardware_id: str,
+                      values: dict) -> DiagnosticStatus:
+    """Return a DiagnosticStatus as diagnostic_updater would: numbers as plain text, unit in key."""
+    status = DiagnosticStatus()
+    status.name = name
+    status.level = LEVELS[level]
+    status.message = message
+    status.hardware_id = hardware_id
+    status.values = [KeyValue(key=str(k), value=_text(v)) for k, v in values.items()]
+    return status
+
+
+def _text(value) -> str:
+    if isinstance(value, (bool, np.bool_)):
+        return "true" if value else "false"
+    if isinstance(value, (float, np.floating)):
+        return f"{float(value):.6g}"
+    return str(value)

@@ -1,0 +1,56 @@
+"""What every node does the same way: parameters with descriptors, main(), diagnostics."""
+
+from __future__ import annotations
+
+import sys
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+
+from .. import topics
+
+
+def declare(node: Node, name: str, default, description: str, *, read_only: bool = True):
+    """Declare a parameter with a descriptor and return its value."""
+    node.declare_parameter(name, default,
+                           ParameterDescriptor(description=description, read_only=read_only))
+    return node.get_parameter(name).value
+
+
+def now_seconds(node: Node) -> float:
+    """Return the node's clock (sim time when use_sim_time is set) in seconds."""
+    return node.get_clock().now().nanoseconds * 1e-9
+
+
+class DiagnosticsPublisher:
+    """Publish the node's statuses on /diagnostics at a fixed period (diagnostic_updater style)."""
+
+    def __init__(self, node: Node, collect, period: float = 1.0):
+        self.node = node
+        self.collect = collect
+        self.publisher = node.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, 10)
+        self.timer = node.create_timer(period, self.publish)
+
+    def publish(self) -> None:
+        msg = DiagnosticArray()
+        msg.header.stamp = self.node.get_clock().now().to_msg()
+        msg.status = list(self.collect())
+        self.publisher.publish(msg)
+
+
+def run(node_class, args=None) -> None:
+    """Init rclpy, spin one node until Ctrl-C or shutdown, and clean up (Jazzy-safe)."""
+    rclpy.init(args=sys.argv if args is None else args)
+    node = None
+    try:
+        node = node_class()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()

@@ -1,0 +1,176 @@
+"""Stereo camera node: target pose with covariance from a simulated, V4L2 or topic-fed rig.
+
+Publishes geometry_msgs/PoseWithCovarianceStamped on /stereo/target_pose (target in the rig's left
+optical frame, stamp = exposure mid-point, covariance x y z rx ry rz), optionally the images, and
+/diagnostics. Backends: `sim` renders the true target pose that the simulated cell publishes;
+`v4l2` grabs two cv2.VideoCapture devices (or one side-by-side device), software-synchronised
+with the skew measured; `topics` pairs two sensor_msgs/Image streams by stamp.
+"""
+
+from __future__ import annotations
+
+
+import cv2
+from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
+from rclpy.node import Node
+from rclpy.qos import qos_profile_sensor_data
+from sensor_msgs.msg import Image
+
+from .. import topics
+from ..io.config_file import config_path
+from ..io.messages import (diagnostic_status, image_to_grey, mono_image, pose_to_matrix,
+                           pose_with_covariance, stamp_to_seconds)
+from ..io.sync import PairSync
+from ..sensing.monitor import MeasurementMonitor, MonitorThresholds
+from ..sensing.rig import load_rig
+from ..sensing.stereo import Acceptance, StereoPoseEstimator
+from ..sensing.target import load_target
+from .common import DiagnosticsPublisher, declare, now_seconds, run
+
+BACKENDS = ("sim", "v4l2", "topics")
+
+
+class StereoCameraNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__("stereo_camera", **kwargs)
+        self.backend = declare(self, "backend", "sim", f"one of {', '.join(BACKENDS)}")
+        if self.backend not in BACKENDS:
+            raise ValueError(f"parameter backend: {self.backend!r} is not one of {BACKENDS}")
+        rig_file = declare(self, "rig_file", str(config_path("stereo_rig.yaml")), "rig YAML")
+        target_file = declare(self, "target_file", str(config_path("charuco_target.yaml")),
+                              "target YAML")
+        self.frame_id = declare(self, "frame_id", topics.LEFT_OPTICAL_FRAME,
+                                "frame of the published pose (the rig's left optical frame)")
+        self.hardware_id = declare(self, "hardware_id", "stereo-rig", "diagnostics hardware_id")
+        rate = declare(self, "frame_rate", 10.0, "frames per second (sim, v4l2)")
+        self.exposure = declare(self, "exposure_s", 0.004, "exposure time (s): stamp = start + "
+                                "exposure / 2 (v4l2); the sim renders the pose at the stamp")
+        self.publish_images = declare(self, "publish_images", False, "also publish the images")
+        self.seed = declare(self, "seed", 0, "sim: noise seed of the first frame")
+        acceptance = Acceptance(
+            min_corners=declare(self, "min_corners", 8, "corners seen in both views to accept"),
+            max_reprojection_px=declare(self, "max_reprojection_px", 0.5, "reject above (px RMS)"),
+            max_rigid_rms=declare(self, "max_rigid_rms_m", 0.002, "rigid-body check limit (m)"),
+            max_skew=declare(self, "max_skew_s", 0.002, "reject views further apart (s)"))
+        self.limits = MonitorThresholds(
+            min_detection_rate=declare(self, "warn_detection_rate", 0.5, "WARN below"),
+            max_scale_error=declare(self, "warn_scale_error", 5e-4, "self-check WARN above"),
+            input_timeout=declare(self, "input_timeout_s", 2.0, "STALE after (s)"))
+        self.rig, self.target = load_rig(rig_file), load_target(target_file)
+        self.estimator = StereoPoseEstimator(self.rig, self.target, acceptance)
+        self.monitor = MeasurementMonitor()
+        self.pose_pub = self.create_publisher(PoseWithCovarianceStamped, topics.TARGET_POSE,
+                                              qos_profile_sensor_data)
+        self.image_pubs = (self.create_publisher(Image, topics.LEFT_IMAGE, qos_profile_sensor_data),
+                           self.create_publisher(Image, topics.RIGHT_IMAGE,
+                                                 qos_profile_sensor_data))
+        self.frame_count = 0
+        getattr(self, f"_start_{self.backend}")(rate)
+        self.diagnostics = DiagnosticsPublisher(self, self._statuses)
+
+    # --- backends -------------------------------------------------------------------------
+    def _start_sim(self, rate: float) -> None:
+        from ..sensing.render import StereoRenderer
+
+        self.renderer = StereoRenderer(self.rig, self.target)
+        self.truth, self.truth_rendered = None, None
+        self.create_subscription(PoseStamped, topics.SIM_TRUE_TARGET_POSE, self._on_truth,
+                                 qos_profile_sensor_data)
+        self.create_timer(1.0 / rate, self._sim_frame)
+
+    def _on_truth(self, msg: PoseStamped) -> None:
+        try:
+            self.truth = (stamp_to_seconds(msg.header.stamp), pose_to_matrix(msg.pose))
+        except ValueError as exc:
+            self.monitor.bad_input(f"true pose: {exc}")
+
+    def _sim_frame(self) -> None:
+        if self.truth is None or self.truth is self.truth_rendered:
+            return
+        self.truth_rendered = self.truth
+        stamp, camera_from_target = self.truth
+        left, right = self.renderer.render(camera_from_target, seed=self.seed + self.frame_count)
+        self._process(left, right, stamp, stamp)
+
+    def _start_v4l2(self, rate: float) -> None:
+        stereo = declare(self, "stereo_device", "", "one side-by-side device (index or path)")
+        left = declare(self, "left_device", "0", "left device (index or path)")
+        right = declare(self, "right_device", "1", "right device (index or path)")
+        self.captures = [self._open(d) for d in ([stereo] if stereo else [left, right])]
+        self.create_timer(1.0 / rate, self._v4l2_frame)
+
+    def _open(self, device: str):
+        capture = cv2.VideoCapture(int(device) if device.isdigit() else device)
+        if not capture.isOpened():
+            raise RuntimeError(f"cannot open video device {device!r}")
+        return capture
+
+    def _v4l2_frame(self) -> None:
+        grabbed, stamps = [], []
+        for capture in self.captures:            # grab first, decode later: keeps the skew small
+            grabbed.append(capture.grab())
+            stamps.append(now_seconds(self))
+        frames = [c.retrieve()[1] if ok else None for c, ok in zip(self.captures, grabbed)]
+        if any(f is None for f in frames):
+            self.monitor.bad_input("camera delivered no frame")
+            return
+        grey = [cv2.cvtColor(f, cv2.COLOR_BGR2GRAY) if f.ndim == 3 else f for f in frames]
+        if len(grey) == 1:                     # side by side: left half, right half
+            half = grey[0].shape[1] // 2
+            grey, stamps = [grey[0][:, :half], grey[0][:, half:]], stamps * 2
+        self._process(grey[0], grey[1], stamps[0], stamps[1], exposure=self.exposure)
+
+    def _start_topics(self, rate: float) -> None:
+        tolerance = declare(self, "sync_tolerance_s", 0.001, "pair images closer than this "
+                            "(0: exact stamps)")
+        self.sync = PairSync(tolerance)
+        for side, topic in enumerate((declare(self, "left_topic", topics.LEFT_IMAGE, "left images"),
+                                      declare(self, "right_topic", topics.RIGHT_IMAGE,
+                                              "right images"))):
+            self.create_subscription(Image, topic, lambda msg, s=side: self._on_image(s, msg),
+                                     qos_profile_sensor_data)
+
+    def _on_image(self, side: int, msg: Image) -> None:
+        try:
+            grey = image_to_grey(msg)
+        except ValueError as exc:
+            self.monitor.bad_input(f"{('left', 'right')[side]} image: {exc}")
+            return
+        for stamp_l, left, stamp_r, right in self.sync.push(side, stamp_to_seconds(
+                msg.header.stamp), grey):
+            self._process(left, right, stamp_l, stamp_r)
+
+    # --- common ---------------------------------------------------------------------------
+    def _process(self, left, right, stamp_left, stamp_right, exposure: float = 0.0) -> None:
+        self.frame_count += 1
+        for side, image, camera in ((0, left, self.rig.left), (1, right, self.rig.right)):
+            if image.shape[::-1] != tuple(camera.image_size):
+                self.monitor.bad_input(f"{('left', 'right')[side]} image size "
+                                       f"{image.shape[1]}x{image.shape[0]} is not the rig's")
+                return
+        result = self.estimator.measure(left, right, stamp_left=stamp_left,
+                                        stamp_right=stamp_right, exposure=exposure)
+        self.monitor.record(result, now_seconds(self))
+        if result.accepted:
+            self.pose_pub.publish(pose_with_covariance(result.camera_from_target,
+                                                       result.covariance, result.stamp,
+                                                       self.frame_id))
+        if self.publish_images:
+            for pub, image, stamp in zip(self.image_pubs, (left, right), (stamp_left, stamp_right)):
+                pub.publish(mono_image(image, stamp + exposure / 2, self.frame_id))
+
+    def _statuses(self):
+        level, message, values = self.monitor.status(now_seconds(self), self.limits)
+        values["backend"] = self.backend
+        if self.backend == "topics":
+            values["unpaired_images"] = self.sync.dropped
+        yield diagnostic_status(f"{self.get_name()}: measurement", level, message,
+                                self.hardware_id, values)
+
+
+def main(args=None) -> None:
+    run(StereoCameraNode, args)
+
+
+if __name__ == "__main__":
+    main()

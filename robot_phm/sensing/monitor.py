@@ -1,0 +1,90 @@
+"""Running health figures of the stereo measurement, for the camera node's diagnostics."""
+
+from __future__ import annotations
+
+from collections import Counter, deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .stereo import StereoMeasurement
+
+
+@dataclass(frozen=True)
+class MonitorThresholds:
+    """When the measurement status goes WARN or ERROR (declared as node parameters)."""
+
+    min_detection_rate: float = 0.5       # accepted / frames over the window: WARN below
+    max_scale_error: float = 5e-4         # |triangulated / layout - 1|: WARN above (rig drift)
+    max_reprojection_px: float = 0.3      # mean RMS over the window: WARN above
+    input_timeout: float = 2.0            # s without frames: STALE
+
+
+@dataclass
+class MeasurementMonitor:
+    """Count frames, rejections (with reasons) and bad inputs; summarise a recent window."""
+
+    window: int = 50
+    frames: int = 0
+    accepted: int = 0
+    rejected: Counter = field(default_factory=Counter)
+    bad_inputs: Counter = field(default_factory=Counter)
+    last_frame_time: float | None = None
+    _recent: deque = field(default_factory=deque)
+
+    def record(self, result: StereoMeasurement, now: float) -> None:
+        self.frames += 1
+        self.last_frame_time = now
+        if result.accepted:
+            self.accepted += 1
+        else:
+            self.rejected[result.reason.split(":")[0].split(" (")[0]] += 1
+        self._recent.append((now, result.accepted, result.reprojection_rms_px, result.skew,
+                             result.self_check.get("scale_error"),
+                             result.self_check.get("distance_error_rms_m")))
+        while len(self._recent) > self.window:
+            self._recent.popleft()
+
+    def bad_input(self, reason: str, now: float | None = None) -> None:
+        self.bad_inputs[reason] += 1
+
+    def status(self, now: float, limits: MonitorThresholds) -> tuple[str, str, dict]:
+        """Return (level, message, values) for a DiagnosticStatus."""
+        values: dict = {"frames": self.frames, "accepted": self.accepted,
+                        "rejected": sum(self.rejected.values())}
+        values.update({f"rejected {k}": v for k, v in sorted(self.rejected.items())})
+        values.update({f"bad input {k}": v for k, v in sorted(self.bad_inputs.items())})
+        if self.last_frame_time is None or now - self.last_frame_time > limits.input_timeout:
+            waited = "no frame yet" if self.last_frame_time is None else (
+                f"no frame for {now - self.last_frame_time:.1f} s")
+            return "STALE", waited, values
+        recent = list(self._recent)
+        stamps = np.array([r[0] for r in recent])
+        rate = (len(stamps) - 1) / (stamps[-1] - stamps[0]) if len(stamps) > 1 and np.ptp(
+            stamps) > 0 else 0.0
+        detection = float(np.mean([r[1] for r in recent]))
+
+        def mean_of(i):
+            v = [r[i] for r in recent if r[i] is not None]
+            return float(np.mean(v)) if v else float("nan")
+
+        def last_of(i):
+            v = [r[i] for r in recent if r[i] is not None]
+            return float(v[-1]) if v else float("nan")
+
+        values.update({"frame_rate_hz": rate, "detection_rate": detection,
+                       "reprojection_rms_px": mean_of(2), "sync_skew_s": last_of(3),
+                       "self_check_scale_error": last_of(4),
+                       "self_check_distance_rms_m": last_of(5)})
+        problems = []
+        if detection < limits.min_detection_rate:
+            problems.append(f"target found in {100 * detection:.0f}% of frames")
+        scale = values["self_check_scale_error"]
+        if np.isfinite(scale) and abs(scale) > limits.max_scale_error:
+            problems.append(f"rig self-check: board scale off by {scale * 1e6:.0f} ppm")
+        if np.isfinite(values["reprojection_rms_px"]) and (
+                values["reprojection_rms_px"] > limits.max_reprojection_px):
+            problems.append(f"reprojection {values['reprojection_rms_px']:.2f} px")
+        if problems:
+            return "WARN", "; ".join(problems), values
+        return "OK", f"{rate:.1f} frames/s, {100 * detection:.0f}% detected", values

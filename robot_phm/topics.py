@@ -1,0 +1,13 @@
+"""Topic and frame names of the node graph: one place, so nodes, tests and bags agree."""
+
+JOINT_STATES = "/joint_states"                      # sensor_msgs/JointState
+TARGET_POSE = "/stereo/target_pose"                 # geometry_msgs/PoseWithCovarianceStamped
+LEFT_IMAGE = "/stereo/left/image_raw"               # sensor_msgs/Image (mono8)
+RIGHT_IMAGE = "/stereo/right/image_raw"
+DIAGNOSTICS = "/diagnostics"                        # diagnostic_msgs/DiagnosticArray
+CLOCK = "/clock"                                    # rosgraph_msgs/Clock
+# Simulation only: the target's true pose in the rig's left optical frame, from the simulated cell,
+# which the simulated camera renders. Never subscribe to it outside a simulation.
+SIM_TRUE_TARGET_POSE = "/sim/truth/camera_from_target"   # geometry_msgs/PoseStamped
+
+LEFT_OPTICAL_FRAME = "stereo_left_optical"
