@@ -24,6 +24,8 @@ setup(
         "console_scripts": [
             "robot-phm = robot_phm.cli:main",
             "stereo_camera = robot_phm.nodes.stereo_camera:main",
+            "joint_state_bridge = robot_phm.nodes.joint_state_bridge:main",
+            "loop_executor = robot_phm.nodes.loop_executor:main",
         ],
     },
 )

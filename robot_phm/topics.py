@@ -11,3 +11,10 @@ CLOCK = "/clock"                                    # rosgraph_msgs/Clock
 SIM_TRUE_TARGET_POSE = "/sim/truth/camera_from_target"   # geometry_msgs/PoseStamped
 
 LEFT_OPTICAL_FRAME = "stereo_left_optical"
+
+JOINT_COMMAND = "/phm/joint_trajectory"             # trajectory_msgs/JointTrajectory (empty = stop)
+ROBOT_STATE = "/phm/robot_state"                    # std_msgs/String, JSON (bridge -> executor)
+STATIC_WINDOW = "/phm/static_window"                # std_msgs/String, JSON (executor -> estimator)
+LOOP_STATUS = "/phm/loop_status"                    # std_msgs/String, JSON (executor -> estimator)
+UR_DRIVER_JOINT_STATES = "/joint_states"            # what the official UR driver publishes
+UR_DRIVER_COMMAND = "/scaled_joint_trajectory_controller/joint_trajectory"

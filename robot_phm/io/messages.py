@@ -122,3 +122,60 @@ def _text(value) -> str:
     if isinstance(value, (float, np.floating)):
         return f"{float(value):.6g}"
     return str(value)
+
+
+def joint_order(names, expected, prefix: str = "") -> np.ndarray:
+    """Return indices that put a message's joints (names) in `expected` order.
+
+    Names may carry `prefix` (as the UR driver's tf_prefix); raises ValueError naming the
+    missing and unknown joints.
+    """
+    names = [n[len(prefix):] if prefix and n.startswith(prefix) else n for n in names]
+    missing = [n for n in expected if n not in names]
+    if missing:
+        unknown = [n for n in names if n not in expected]
+        raise ValueError(f"joints missing: {', '.join(missing)}"
+                         + (f"; unknown: {', '.join(unknown)}" if unknown else ""))
+    return np.array([names.index(n) for n in expected])
+
+
+def joint_state(stamp: float, names, q: np.ndarray, qd: np.ndarray):
+    """Return a sensor_msgs/JointState (effort filled with zeros: rosbags rejects empty arrays)."""
+    from sensor_msgs.msg import JointState
+
+    msg = JointState()
+    msg.header.stamp = seconds_to_stamp(stamp)
+    msg.name = list(names)
+    msg.position = [float(v) for v in q]
+    msg.velocity = [float(v) for v in qd]
+    msg.effort = [0.0] * len(msg.name)
+    return msg
+
+
+def trajectory_points(msg, expected, prefix: str = "") -> tuple[np.ndarray, np.ndarray]:
+    """Return (positions (M, 6) in `expected` order, times_from_start (M,) s) of a JointTrajectory."""
+    order = joint_order(msg.joint_names, expected, prefix)
+    points = np.array([[p.positions[i] for i in order] for p in msg.points], dtype=float)
+    times = np.array([p.time_from_start.sec + 1e-9 * p.time_from_start.nanosec
+                      for p in msg.points])
+    if points.size and not np.all(np.isfinite(points)):
+        raise ValueError("trajectory has non-finite positions")
+    if len(times) > 1 and np.any(np.diff(times) < 0):
+        raise ValueError("trajectory times_from_start are not increasing")
+    return points.reshape(-1, len(expected)), times
+
+
+def joint_trajectory(names, points: np.ndarray, times: np.ndarray):
+    """Return a trajectory_msgs/JointTrajectory (no points: the stop command)."""
+    from builtin_interfaces.msg import Duration
+    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+    msg = JointTrajectory()
+    msg.joint_names = list(names)
+    for q, t in zip(points, times):
+        point = JointTrajectoryPoint()
+        point.positions = [float(v) for v in q]
+        sec = int(np.floor(t))
+        point.time_from_start = Duration(sec=sec, nanosec=int(round((t - sec) * 1e9)) % 1_000_000_000)
+        msg.points.append(point)
+    return msg

@@ -63,6 +63,26 @@ def trapezoid_time(distance: np.ndarray, speed: np.ndarray, acceleration: np.nda
                     distance / speed + speed / acceleration)
 
 
+def trapezoid_fraction(t: float, duration: float, distance: float, speed: float,
+                        acceleration: float) -> tuple[float, float]:
+    """Return (s, ds/dt) in [0, 1] of a rest-to-rest trapezoid of `duration` over `distance`."""
+    if duration <= 0 or distance <= 0:
+        return 1.0, 0.0
+    # Pick the peak speed that makes the trapezoid last exactly `duration` at this acceleration.
+    disc = max(duration ** 2 / 4 - distance / acceleration, 0.0)
+    v = min(speed, acceleration * (duration / 2 - np.sqrt(disc)))
+    ramp = v / acceleration
+    t = min(max(t, 0.0), duration)
+    if t < ramp:
+        s, ds = 0.5 * acceleration * t * t, acceleration * t
+    elif t > duration - ramp:
+        r = duration - t
+        s, ds = distance - 0.5 * acceleration * r * r, acceleration * r
+    else:
+        s, ds = 0.5 * acceleration * ramp * ramp + v * (t - ramp), v
+    return min(s / distance, 1.0), ds / distance
+
+
 @dataclass(frozen=True)
 class Motion:
     """Limits of the loop's motions: joint speed/acceleration (rad/s, rad/s^2), TCP (m/s, m/s^2)."""
@@ -184,3 +204,21 @@ def verify_loop(world: CollisionWorld, singularity: Singularity, motion: Motion,
         if path is None:
             problems.append(f"{prev.name} -> {pose.name} ({pose.motion}): {info}")
     return problems, times
+
+
+def path_times(path: np.ndarray, length: float, motion: Motion) -> np.ndarray:
+    """Return times (M-1,) s at which a straight move reaches path[1:] (M, 6).
+
+    The TCP follows a trapezoid in arclength over linear_move_time; samples are equally spaced
+    along the line, so sample i sits at fraction i / (M - 1).
+    """
+    duration = motion.linear_move_time(path, length)
+    n = len(path) - 1
+    # Invert s(t) of a trapezoid with the TCP's acceleration stretched to `duration`.
+    t_grid = np.linspace(0.0, duration, 50 * n + 1)
+    s_grid = np.array([trapezoid_fraction(t, duration, max(length, 1e-9), motion.linear_speed,
+                                           motion.linear_acceleration)[0] for t in t_grid])
+    s_grid = np.maximum.accumulate(s_grid)
+    times = np.interp(np.arange(1, n + 1) / n, s_grid, t_grid)
+    times[-1] = duration
+    return np.maximum.accumulate(times)

@@ -1,0 +1,21 @@
+# Hidden truth of the simulated UR3 cell: what the health monitor has to find.
+# Joint errors are Chebyshev series in the joint angle, normalised over joint_range_deg
+# (coefficients [T0, T1, T2] in m for dx dy dz and rad for ex ey ez; E_j = exp(xi_j^) after A_j).
+format: robot_phm.sim_truth
+version: 1
+order: 2
+joint_range_deg: [[-360, 360], [-360, 360], [-360, 360], [-360, 360], [-360, 360], [-360, 360]]
+random_errors: {seed: 3, scale: 1.0}   # small errors of realistic size on every joint
+joint_errors:                           # a worn joint 2 (shoulder lift) on top of them
+  joint2:
+    ez: [0.0, 4.0e-4, -2.0e-4]
+    dx: [0.0, 6.0e-5, 0.0]
+    ex: [0.0, 1.5e-4, 0.0]
+wear_per_1000h:                         # and it keeps wearing
+  joint2:
+    ez: [0.0, 1.0e-4, -5.0e-5]
+operating_hours: {start: 20000, per_sim_second: 0.5}
+encoder_noise_rad: 2.0e-5
+backlash_rad: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+camera_offset: [0.004, -0.003, 0.006, 0.004, -0.003, 0.002]   # true rig pose vs the cell file
+target_offset: [0.0005, -0.0008, 0.001, 0.003, 0.002, -0.004] # true plate mount vs nominal

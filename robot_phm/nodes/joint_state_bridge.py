@@ -1,0 +1,215 @@
+"""Joint-state bridge: /joint_states from the robot (simulated, ur_rtde, or the UR ROS driver),
+trajectory commands to it, the robot's state and diagnostics.
+
+Publishes sensor_msgs/JointState on /joint_states (UR joint names, kinematic order, stamped at
+sample time, velocity filled), std_msgs/String JSON on /phm/robot_state, /diagnostics; takes
+trajectory_msgs/JointTrajectory on /phm/joint_trajectory (an empty one stops the arm). The
+`pybullet` backend also publishes /clock and the simulation-only true target pose.
+"""
+
+from __future__ import annotations
+
+import json
+from collections import deque
+
+import numpy as np
+from geometry_msgs.msg import PoseStamped
+from rclpy.node import Node
+from rclpy.qos import qos_profile_sensor_data
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+from trajectory_msgs.msg import JointTrajectory
+
+from .. import topics
+from ..io.config_file import config_path
+from ..io.messages import (diagnostic_status, joint_order, joint_state, joint_trajectory,
+                           pose_stamped, seconds_to_stamp, stamp_to_seconds, trajectory_points)
+from ..kinematics import ROBOT_NAMES, load_robot
+from .common import DiagnosticsPublisher, declare, now_seconds, run
+
+BACKENDS = ("pybullet", "rtde", "ros")
+
+
+class JointStateBridge(Node):
+    def __init__(self, **kwargs):
+        super().__init__("joint_state_bridge", **kwargs)
+        self.backend_name = declare(self, "backend", "pybullet", f"one of {', '.join(BACKENDS)}")
+        if self.backend_name not in BACKENDS:
+            raise ValueError(f"parameter backend: {self.backend_name!r} is not one of {BACKENDS}")
+        robot = declare(self, "robot", "ur3", f"one of {', '.join(ROBOT_NAMES)}")
+        self.prefix = declare(self, "joint_prefix", "", "prefix of the published joint names")
+        self.rate = declare(self, "rate", 125.0, "joint state rate (Hz; the sim's step rate)")
+        self.hardware_id = declare(self, "hardware_id", f"{robot}-sim", "diagnostics hardware_id")
+        self.robot = load_robot(robot)
+        self.names = [self.prefix + n for n in self.robot.joint_names]
+        self.joint_pub = self.create_publisher(JointState, topics.JOINT_STATES, 50)
+        self.state_pub = self.create_publisher(String, topics.ROBOT_STATE, 10)
+        self.create_subscription(JointTrajectory, topics.JOINT_COMMAND, self._on_command, 10)
+        self.published = deque(maxlen=500)        # sample stamps, for the rate
+        self.last_stamp = -np.inf
+        self.counts = {"commands": 0, "refused": 0, "stops": 0}
+        self.last_refusal = ""
+        self.backend = None
+        getattr(self, f"_start_{self.backend_name}")()
+        self.create_timer(0.1, self._publish_state)
+        self.diagnostics = DiagnosticsPublisher(self, self._statuses)
+
+    # --- backends -------------------------------------------------------------------------
+    def _start_pybullet(self) -> None:
+        from ..planning.cell import load_cell
+        from ..sim.backend import SimBackend
+        from ..sim.cell import SimCell
+        from ..sim.truth import load_sim_truth
+
+        cell = load_cell(declare(self, "cell_file", str(config_path("ur3_cell.yaml")),
+                                 "cell YAML (robot, table, rig placement, target)"))
+        truth = load_sim_truth(declare(self, "truth_file", str(config_path("sim_truth.yaml")),
+                                       "hidden truth YAML (joint errors, wear, noise)"), cell)
+        home = declare(self, "home", [0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0],
+                       "initial joints (rad)")
+        scale = declare(self, "time_scale", 1.0, "simulated seconds per wall second")
+        self.truth_every = max(1, round(self.rate / declare(self, "truth_rate", 25.0,
+                                                            "true target pose rate (Hz, sim)")))
+        sim = SimCell(cell, truth, rate=self.rate, home=home,
+                      seed=declare(self, "seed", 0, "encoder noise seed"))
+        self.backend = SimBackend(sim, scale)
+        self.clock_pub = self.create_publisher(Clock, topics.CLOCK, 10)
+        self.truth_pub = self.create_publisher(PoseStamped, topics.SIM_TRUE_TARGET_POSE,
+                                               qos_profile_sensor_data)
+        self.create_timer(min(0.004, 1.0 / self.rate / scale), self._poll)
+
+    def _start_rtde(self) -> None:
+        from ..io.ur_rtde_client import RtdeRobot
+
+        self.backend = RtdeRobot(declare(self, "robot_ip", "192.168.1.10", "controller address"),
+                                 frequency=declare(self, "rtde_frequency", 125.0,
+                                                   "RTDE rate: 125 (CB3) or 500 (e-Series)"),
+                                 control=declare(self, "control", True, "send motions"),
+                                 clock=lambda: now_seconds(self))
+        self.create_timer(0.5 / self.rate, self._poll)
+
+    def _start_ros(self) -> None:
+        self.driver_prefix = declare(self, "driver_prefix", "", "the driver's joint name prefix")
+        self.driver_command = self.create_publisher(JointTrajectory, declare(
+            self, "driver_command_topic", topics.UR_DRIVER_COMMAND, "the driver's trajectory "
+            "topic"), 10)
+        self.driver_state = {"connected": False, "mode": "UNKNOWN", "protective_stop": False,
+                             "emergency_stop": False, "moving": False}
+        self.create_subscription(JointState, declare(
+            self, "driver_joint_states_topic", "/ur/joint_states", "the driver's joint states "
+            "(remap it away from /joint_states)"), self._on_driver_joints, qos_profile_sensor_data)
+
+    def _on_driver_joints(self, msg: JointState) -> None:
+        try:
+            order = joint_order(msg.name, self.robot.joint_names, self.driver_prefix)
+        except ValueError as exc:
+            self._bad_input(f"driver joint states: {exc}")
+            return
+        q = np.array(msg.position)[order]
+        qd = np.array(msg.velocity)[order] if len(msg.velocity) == len(msg.name) else np.zeros(6)
+        self.driver_state.update(connected=True, mode="RUNNING",
+                                 moving=bool(np.max(np.abs(qd)) > 1e-3))
+        self._publish_joints(stamp_to_seconds(msg.header.stamp), q, qd)
+
+    # --- common ---------------------------------------------------------------------------
+    def _poll(self) -> None:
+        for sample in self.backend.poll():
+            self._publish_joints(sample.stamp, sample.q, sample.qd)
+            if self.backend_name == "pybullet":
+                self.clock_pub.publish(Clock(clock=seconds_to_stamp(sample.stamp)))
+                if round(sample.stamp * self.rate) % self.truth_every == 0:
+                    self.truth_pub.publish(pose_stamped(self.backend.true_pose(), sample.stamp,
+                                                        topics.LEFT_OPTICAL_FRAME))
+
+    def _publish_joints(self, stamp: float, q: np.ndarray, qd: np.ndarray) -> None:
+        if stamp <= self.last_stamp:
+            self._bad_input("joint sample stamp not increasing")
+            return
+        self.last_stamp = stamp
+        self.published.append(stamp)
+        self.joint_pub.publish(joint_state(stamp, self.names, q, qd))
+
+    def _on_command(self, msg: JointTrajectory) -> None:
+        if not msg.points:
+            self.counts["stops"] += 1
+            if self.backend_name == "ros":
+                self.driver_command.publish(msg)
+            else:
+                self.backend.stop()
+            return
+        try:
+            points, times = trajectory_points(msg, self.robot.joint_names, self.prefix)
+        except ValueError as exc:
+            self._refuse(f"bad trajectory: {exc}")
+            return
+        if self.backend_name == "ros":
+            outside = ~self.robot.within_limits(points, 1e-9)
+            reason = f"point {int(np.argmax(outside))} outside the joint limits" if outside.any() \
+                else None
+            if reason is None:
+                self.driver_command.publish(joint_trajectory(
+                    [self.driver_prefix + n for n in self.robot.joint_names], points, times))
+        else:
+            reason = self.backend.command(points, times)
+        if reason:
+            self._refuse(reason)
+        else:
+            self.counts["commands"] += 1
+
+    def _refuse(self, reason: str) -> None:
+        self.counts["refused"] += 1
+        self.last_refusal = reason
+        self.get_logger().warning(f"command refused: {reason}")
+
+    def _bad_input(self, reason: str) -> None:
+        self.counts.setdefault(f"bad input {reason}", 0)
+        self.counts[f"bad input {reason}"] += 1
+
+    def _state(self) -> dict:
+        state = self.driver_state if self.backend_name == "ros" else self.backend.state()
+        return {**state, "backend": self.backend_name, "commands_accepted": self.counts["commands"],
+                "commands_refused": self.counts["refused"], "last_refusal": self.last_refusal,
+                "stamp": self.last_stamp if np.isfinite(self.last_stamp) else None}
+
+    def _publish_state(self) -> None:
+        self.state_pub.publish(String(data=json.dumps(self._state())))
+
+    def _rate(self) -> float:
+        stamps = np.array(self.published)
+        return (len(stamps) - 1) / np.ptp(stamps) if len(stamps) > 2 and np.ptp(stamps) > 0 else 0.0
+
+    def _statuses(self):
+        state = self._state()
+        values = {"joint_state_rate_hz": self._rate(), "connected": state["connected"],
+                  "robot_mode": state["mode"], "protective_stop": state["protective_stop"],
+                  "emergency_stop": state["emergency_stop"], "moving": state.get("moving", False),
+                  **{k: v for k, v in self.counts.items()}, "last_refusal": self.last_refusal}
+        if not state["connected"]:
+            level, message = "ERROR", "not connected to the robot"
+        elif state["emergency_stop"] or state["protective_stop"]:
+            level = "ERROR"
+            message = "emergency stop" if state["emergency_stop"] else (
+                f"protective stop {state.get('protective_stop_reason', '')}".strip())
+        elif not self.published:
+            level, message = "STALE", "no joint samples yet"
+        elif self._rate() < 0.8 * self.rate and self.backend_name != "ros":
+            level, message = "WARN", f"joint states at {self._rate():.0f} Hz < {self.rate:.0f} Hz"
+        else:
+            level, message = "OK", f"{state['mode']}, {self._rate():.0f} Hz"
+        yield diagnostic_status(f"{self.get_name()}: robot", level, message, self.hardware_id,
+                                values)
+
+    def destroy_node(self):
+        if self.backend is not None and hasattr(self.backend, "close"):
+            self.backend.close()
+            self.backend = None
+        return super().destroy_node()
+
+
+def main(args=None) -> None:
+    run(JointStateBridge, args)
+
+
+if __name__ == "__main__":
+    main()

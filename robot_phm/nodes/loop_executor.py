@@ -1,0 +1,157 @@
+"""Fixed-loop executor: runs the loop file's poses on the robot and announces static windows.
+
+Services (std_srvs/Trigger): ~/run (from the first pose), ~/resume (from where the last run
+stopped), ~/abort. Optionally runs every `period_s`. Publishes trajectory_msgs/JointTrajectory
+on /phm/joint_trajectory, std_msgs/String JSON on /phm/static_window (loop_id, pose_index,
+pose_name, start, end, joints) and /phm/loop_status (started / complete / aborted with the
+reason and resume_from), and /diagnostics (state, progress, last error).
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+from trajectory_msgs.msg import JointTrajectory
+
+from .. import topics
+from ..io.config_file import config_path
+from ..io.messages import (diagnostic_status, joint_order, joint_trajectory, stamp_to_seconds)
+from ..kinematics import load_robot
+from ..planning import load_loop
+from ..planning.executor import ExecutionLimits, LoopExecutor
+from ..planning.segments import Motion
+from .common import DiagnosticsPublisher, declare, now_seconds, run
+
+
+class LoopExecutorNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__("loop_executor", **kwargs)
+        loop_file = declare(self, "loop_file", str(config_path("ur3_loop.yaml")), "loop YAML")
+        self.prefix = declare(self, "joint_prefix", "", "prefix of the joint names")
+        self.hardware_id = declare(self, "hardware_id", "ur3-sim", "diagnostics hardware_id")
+        speed = declare(self, "speed_fraction", 0.5, "fraction of the joint speed limits")
+        limits = ExecutionLimits(
+            position_tolerance=declare(self, "position_tolerance_rad", 2e-3, "arrival tolerance"),
+            rest_speed=declare(self, "rest_speed_rad_s", 5e-3, "at rest below this joint speed"),
+            settle_time=declare(self, "settle_time_s", 0.3, "at rest this long before a window"),
+            stale_after=declare(self, "stale_after_s", 0.5, "abort without joint states (s)"),
+            timeout_factor=declare(self, "timeout_factor", 3.0, "motion timeout / predicted"))
+        self.period = declare(self, "period_s", 0.0, "run the loop every period (0: on ~/run only)")
+        self.loop = load_loop(loop_file)
+        self.loop_name = declare(self, "loop_name", self.loop.source.stem, "loop id prefix")
+        self.robot = load_robot(self.loop.robot)
+        self.runner = LoopExecutor(self.loop, self.robot,
+                                     Motion(self.robot.max_speed * speed), limits)
+        self.runs = 0
+        self.last_run_start = None
+        self.bad_inputs: dict[str, int] = {}
+        self.command_pub = self.create_publisher(JointTrajectory, topics.JOINT_COMMAND, 10)
+        self.window_pub = self.create_publisher(String, topics.STATIC_WINDOW, 100)
+        self.status_pub = self.create_publisher(String, topics.LOOP_STATUS, 100)
+        self.create_subscription(JointState, topics.JOINT_STATES, self._on_joints, 50)
+        self.create_subscription(String, topics.ROBOT_STATE, self._on_robot_state, 10)
+        self.create_service(Trigger, "~/run", lambda req, res: self._start(res, 0))
+        self.create_service(Trigger, "~/resume", self._on_resume)
+        self.create_service(Trigger, "~/abort", self._on_abort)
+        self.create_timer(0.02, self._tick)
+        self.diagnostics = DiagnosticsPublisher(self, self._statuses)
+
+    def _on_joints(self, msg: JointState) -> None:
+        try:
+            order = joint_order(msg.name, self.robot.joint_names, self.prefix)
+            q = np.array(msg.position, dtype=float)[order]
+            qd = (np.array(msg.velocity, dtype=float)[order] if len(msg.velocity) == len(msg.name)
+                  else np.zeros(6))
+        except (ValueError, IndexError) as exc:
+            self._bad(f"joint states: {exc}")
+            return
+        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(qd))):
+            self._bad("joint states: non-finite values")
+            return
+        self.runner.on_joints(stamp_to_seconds(msg.header.stamp), q, qd)
+
+    def _on_robot_state(self, msg: String) -> None:
+        try:
+            self.runner.on_robot_state(json.loads(msg.data))
+        except (ValueError, TypeError):
+            self._bad("robot state: not JSON")
+
+    def _bad(self, reason: str) -> None:
+        self.bad_inputs[reason] = self.bad_inputs.get(reason, 0) + 1
+
+    def _start(self, response, from_index: int):
+        now = now_seconds(self)
+        self.runs += 1
+        loop_id = f"{self.loop_name}-{self.runs:04d}-{now:.1f}"
+        try:
+            actions = self.runner.start(now, loop_id, from_index)
+        except ValueError as exc:
+            response.success, response.message = False, str(exc)
+            return response
+        self.last_run_start = now
+        self._carry_out(actions)
+        response.success, response.message = True, f"{loop_id}: {len(self.loop.poses)} poses"
+        return response
+
+    def _on_resume(self, request, response):
+        if self.runner.state != "aborted":
+            response.success, response.message = False, f"nothing to resume ({self.runner.state})"
+            return response
+        return self._start(response, self.runner.index)
+
+    def _on_abort(self, request, response):
+        actions = self.runner.abort(now_seconds(self), "aborted on request")
+        self._carry_out(actions)
+        response.success = bool(actions)
+        response.message = "aborted" if actions else f"not running ({self.runner.state})"
+        return response
+
+    def _tick(self) -> None:
+        now = now_seconds(self)
+        if (self.period > 0 and self.runner.state in ("idle", "done")
+                and (self.last_run_start is None or now - self.last_run_start >= self.period)
+                and self.runner.q is not None):
+            self._start(Trigger.Response(), 0)
+        self._carry_out(self.runner.tick(now))
+
+    def _carry_out(self, actions) -> None:
+        names = [self.prefix + n for n in self.robot.joint_names]
+        for action in actions:
+            if action.kind == "command":
+                self.command_pub.publish(joint_trajectory(names, action.points, action.times))
+            elif action.kind == "stop":
+                self.command_pub.publish(joint_trajectory(names, np.zeros((0, 6)), []))
+            elif action.kind == "window":
+                self.window_pub.publish(String(data=json.dumps(action.info)))
+            elif action.kind == "loop":
+                self.status_pub.publish(String(data=json.dumps(action.info)))
+                log = self.get_logger().warning if action.info["event"] == "aborted" else \
+                    self.get_logger().info
+                log(f"loop {action.info['loop_id']} {action.info['event']}"
+                    + (f": {action.info['reason']}" if "reason" in action.info else ""))
+
+    def _statuses(self):
+        ex = self.runner
+        level = {"aborted": "ERROR", "idle": "OK", "done": "OK"}.get(ex.state, "OK")
+        if ex.q is None:
+            level, message = "STALE", "no joint states yet"
+        else:
+            message = ex.state + (f": {ex.last_error}" if ex.last_error else "")
+        values = {"state": ex.state, "progress": ex.progress, "loop_id": ex.loop_id,
+                  "last_error": ex.last_error, "runs": self.runs,
+                  **{f"bad input {k}": v for k, v in self.bad_inputs.items()}}
+        yield diagnostic_status(f"{self.get_name()}: loop", level, message, self.hardware_id,
+                                values)
+
+
+def main(args=None) -> None:
+    run(LoopExecutorNode, args)
+
+
+if __name__ == "__main__":
+    main()

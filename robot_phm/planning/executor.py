@@ -1,0 +1,174 @@
+"""Running a fixed loop: motions, arrival, settling, static windows, aborts. Pure state machine;
+the loop executor node feeds it joint samples, robot state and time, and carries out its actions.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..kinematics import RobotModel
+from .loop_file import Loop
+from .segments import Motion, linear_path, path_times
+
+STATES = ("idle", "moving", "settling", "dwelling", "done", "aborted")
+
+
+@dataclass(frozen=True)
+class ExecutionLimits:
+    """Tolerances and timeouts of a run (rad, rad/s, s)."""
+
+    position_tolerance: float = 2e-3      # every joint this close to the pose
+    rest_speed: float = 5e-3              # every joint slower than this
+    settle_time: float = 0.3              # at rest this long before the window opens
+    stale_after: float = 0.5              # no joint sample for this long: abort
+    timeout_factor: float = 3.0           # a motion may take this x its predicted time
+    timeout_margin: float = 5.0           # ... plus this
+
+
+@dataclass
+class Action:
+    """What the node must do: 'command' (points, times), 'stop', 'window' or 'loop' (info)."""
+
+    kind: str
+    points: np.ndarray | None = None
+    times: np.ndarray | None = None
+    info: dict = field(default_factory=dict)
+
+
+class LoopExecutor:
+    def __init__(self, loop: Loop, robot: RobotModel, motion: Motion,
+                 limits: ExecutionLimits | None = None):
+        if not loop.verified:
+            raise ValueError("the loop is not verified: every segment must be checked by the "
+                             "planner (robot-phm plan, or plan --show to re-check)")
+        outside = ~robot.within_limits(loop.joints, 1e-9)
+        if outside.any():
+            raise ValueError(f"pose {loop.poses[int(np.argmax(outside))].name} is outside the "
+                             f"{robot.name}'s joint limits")
+        self.loop, self.robot, self.motion = loop, robot, motion
+        self.limits = limits or ExecutionLimits()
+        self.state = "idle"
+        self.index = 0
+        self.loop_id = ""
+        self.last_error = ""
+        self.q = None
+        self.qd = None
+        self.sample_time = None
+        self.robot_state: dict = {}
+        self._refused_at_command = 0
+        self._deadline = 0.0
+        self._since = 0.0
+
+    @property
+    def progress(self) -> str:
+        return f"{min(self.index, len(self.loop.poses))}/{len(self.loop.poses)}"
+
+    def start(self, now: float, loop_id: str, from_index: int = 0) -> list[Action]:
+        """Begin (or resume) the loop at pose `from_index`; returns the first actions."""
+        if self.state in ("moving", "settling", "dwelling"):
+            raise ValueError(f"a loop is already running ({self.loop_id}, pose {self.progress})")
+        if not 0 <= from_index < len(self.loop.poses):
+            raise ValueError(f"resume index {from_index} is outside 0..{len(self.loop.poses) - 1}")
+        if self.q is None or self.sample_time is None:
+            raise ValueError("no joint states received yet")
+        problem = self._robot_problem()
+        if problem:
+            raise ValueError(f"robot not ready: {problem}")
+        self.loop_id, self.index, self.last_error = loop_id, from_index, ""
+        started = Action("loop", info={"event": "started", "loop_id": loop_id,
+                                       "from_index": from_index, "poses": len(self.loop.poses),
+                                       "stamp": now})
+        return [started, *self._move(now, first=True)]
+
+    def on_joints(self, stamp: float, q: np.ndarray, qd: np.ndarray) -> None:
+        self.sample_time, self.q, self.qd = stamp, np.asarray(q, float), np.asarray(qd, float)
+
+    def on_robot_state(self, state: dict) -> None:
+        self.robot_state = state
+
+    def abort(self, now: float, reason: str) -> list[Action]:
+        if self.state not in ("moving", "settling", "dwelling"):
+            return []
+        self.state, self.last_error = "aborted", reason
+        return [Action("stop"), Action("loop", info={
+            "event": "aborted", "loop_id": self.loop_id, "reason": reason,
+            "resume_from": self.index, "stamp": now})]
+
+    def tick(self, now: float) -> list[Action]:
+        """Advance the state machine at time now (s, the node's clock)."""
+        if self.state not in ("moving", "settling", "dwelling"):
+            return []
+        lim = self.limits
+        if self.sample_time is None or now - self.sample_time > lim.stale_after:
+            age = "none received" if self.sample_time is None else f"{now - self.sample_time:.2f} s old"
+            return self.abort(now, f"joint states stale ({age}) at pose {self.index}")
+        problem = self._robot_problem()
+        if problem:
+            return self.abort(now, f"{problem} at pose {self.index}")
+        target = self.loop.poses[self.index].joints
+        there = np.max(np.abs(self.q - target)) <= lim.position_tolerance
+        still = np.max(np.abs(self.qd)) <= lim.rest_speed
+        if self.state == "moving":
+            if there and still:
+                self.state, self._since = "settling", now
+            elif now > self._deadline:
+                return self.abort(now, f"pose {self.index} ({self.loop.poses[self.index].name}) "
+                                       f"not reached in {self._deadline - self._since:.1f} s")
+        elif self.state == "settling":
+            if not (there and still):
+                self._since = now
+            elif now - self._since >= lim.settle_time:
+                self.state, self._since = "dwelling", now
+        elif self.state == "dwelling":
+            if not (there and still):
+                return self.abort(now, f"the robot moved during the static window of pose "
+                                       f"{self.index}")
+            if now - self._since >= self.loop.poses[self.index].dwell:
+                pose = self.loop.poses[self.index]
+                window = Action("window", info={
+                    "loop_id": self.loop_id, "pose_index": self.index, "pose_name": pose.name,
+                    "start": self._since, "end": now, "joints": [float(v) for v in pose.joints]})
+                self.index += 1
+                if self.index == len(self.loop.poses):
+                    self.state = "done"
+                    return [window, Action("loop", info={"event": "complete",
+                                                         "loop_id": self.loop_id,
+                                                         "poses": len(self.loop.poses),
+                                                         "stamp": now})]
+                return [window, *self._move(now)]
+        return []
+
+    def _robot_problem(self) -> str | None:
+        state = self.robot_state
+        if state.get("emergency_stop"):
+            return "emergency stop"
+        if state.get("protective_stop"):
+            return f"protective stop ({state.get('protective_stop_reason') or 'robot'})"
+        if state and not state.get("connected", True):
+            return "robot disconnected"
+        if self.state == "moving" and state.get("commands_refused", 0) > self._refused_at_command:
+            return f"command refused: {state.get('last_refusal', '')}"
+        return None
+
+    def _move(self, now: float, first: bool = False) -> list[Action]:
+        pose = self.loop.poses[self.index]
+        start = self.q if first else self.loop.poses[self.index - 1].joints
+        if pose.motion == "linear" and not first:
+            path, length = linear_path(self.robot, start, pose.base_from_flange)
+            if path is None:
+                return self.abort_now(now, f"straight line to {pose.name}: {length}")
+            path[-1] = pose.joints
+            points, times = path[1:], path_times(path, length, self.motion)
+        else:
+            points = pose.joints[None]
+            times = np.array([self.motion.joint_move_time(start, pose.joints)])
+        self.state, self._since = "moving", now
+        self._deadline = now + self.limits.timeout_factor * times[-1] + self.limits.timeout_margin
+        self._refused_at_command = self.robot_state.get("commands_refused", 0)
+        return [Action("command", points, times)]
+
+    def abort_now(self, now: float, reason: str) -> list[Action]:
+        self.state = "moving"
+        return self.abort(now, reason)
