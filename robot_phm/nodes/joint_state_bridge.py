@@ -72,7 +72,9 @@ class JointStateBridge(Node):
         self.truth_every = max(1, round(self.rate / declare(self, "truth_rate", 25.0,
                                                             "true target pose rate (Hz, sim)")))
         sim = SimCell(cell, truth, rate=self.rate, home=home,
-                      seed=declare(self, "seed", 0, "encoder noise seed"))
+                      seed=declare(self, "seed", 0, "encoder noise seed"),
+                      start_time=declare(self, "start_time", 0.0, "simulated time at start (s); "
+                                         "wear follows it"))
         self.backend = SimBackend(sim, scale)
         self.clock_pub = self.create_publisher(Clock, topics.CLOCK, 10)
         self.truth_pub = self.create_publisher(PoseStamped, topics.SIM_TRUE_TARGET_POSE,
@@ -82,11 +84,16 @@ class JointStateBridge(Node):
     def _start_rtde(self) -> None:
         from ..io.ur_rtde_client import RtdeRobot
 
-        self.backend = RtdeRobot(declare(self, "robot_ip", "192.168.1.10", "controller address"),
-                                 frequency=declare(self, "rtde_frequency", 125.0,
-                                                   "RTDE rate: 125 (CB3) or 500 (e-Series)"),
-                                 control=declare(self, "control", True, "send motions"),
-                                 clock=lambda: now_seconds(self))
+        self.backend = RtdeRobot(
+            declare(self, "robot_ip", "192.168.1.10", "controller address"),
+            frequency=declare(self, "rtde_frequency", 125.0, "RTDE rate: 125 (CB3), 500 (e-Series)"),
+            control=declare(self, "control", True, "send motions (RTDEControlInterface)"),
+            robot=self.robot,
+            joint_speed=declare(self, "joint_speed", 1.05, "moveJ speed (rad/s)"),
+            joint_acceleration=declare(self, "joint_acceleration", 1.4, "moveJ acceleration"),
+            linear_speed=declare(self, "linear_speed", 0.25, "moveL speed (m/s)"),
+            linear_acceleration=declare(self, "linear_acceleration", 1.2, "moveL acceleration"),
+            clock=lambda: now_seconds(self))
         self.create_timer(0.5 / self.rate, self._poll)
 
     def _start_ros(self) -> None:
@@ -143,13 +150,15 @@ class JointStateBridge(Node):
         except ValueError as exc:
             self._refuse(f"bad trajectory: {exc}")
             return
-        if self.backend_name == "ros":
-            outside = ~self.robot.within_limits(points, 1e-9)
-            reason = f"point {int(np.argmax(outside))} outside the joint limits" if outside.any() \
-                else None
-            if reason is None:
-                self.driver_command.publish(joint_trajectory(
-                    [self.driver_prefix + n for n in self.robot.joint_names], points, times))
+        outside = ~self.robot.within_limits(points, 1e-9)
+        if outside.any():
+            i = int(np.argmax(outside))
+            reason = (f"point {i} is outside the {self.robot.name}'s joint limits: "
+                      f"{np.round(points[i], 3).tolist()}")
+        elif self.backend_name == "ros":
+            reason = None
+            self.driver_command.publish(joint_trajectory(
+                [self.driver_prefix + n for n in self.robot.joint_names], points, times))
         else:
             reason = self.backend.command(points, times)
         if reason:

@@ -27,7 +27,7 @@ class SimBackend:
         return self.sim.t
 
     def poll(self) -> list[JointSample]:
-        due = int((time.monotonic() - self._wall_start) * self.time_scale / self.sim.dt)
+        due = int(round((time.monotonic() - self._wall_start) * self.time_scale / self.sim.dt))
         n = min(due - self._steps, self.max_steps_per_poll)
         samples = [self.sim.step() for _ in range(max(n, 0))]
         self._steps = max(self._steps + len(samples), due - self.max_steps_per_poll)

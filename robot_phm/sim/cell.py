@@ -32,12 +32,13 @@ class SimCell:
 
     def __init__(self, cell: Cell, truth: SimTruth, *, rate: float = 125.0,
                  home=(0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0), seed: int = 0,
-                 max_acceleration: float = 3.0, collision_check_every: int = 5):
+                 max_acceleration: float = 3.0, collision_check_every: int = 5,
+                 start_time: float = 0.0):
         self.cell = cell
         self.robot = cell.robot
         self.truth = truth
         self.dt = 1.0 / rate
-        self.t = 0.0
+        self.t = float(start_time)
         self.rng = np.random.default_rng(seed)
         self.q_cmd = np.array(home, dtype=float)         # what the controller drives to
         self.qd_cmd = np.zeros(6)
