@@ -20,6 +20,9 @@ def rng():
 # rclpy.init in this process and inherited by the node processes that tests start.
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 os.environ.setdefault("ROS_DOMAIN_ID", str(10 + os.getpid() % 90))
+# Tests kill node processes with SIGKILL; Fast DDS's shared-memory transport can keep the dead
+# process's segments locked, so the tests talk over UDP on loopback only.
+os.environ.setdefault("FASTDDS_BUILTIN_TRANSPORTS", "UDPv4")
 
 
 @pytest.fixture

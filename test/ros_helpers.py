@@ -41,3 +41,56 @@ class RosHarness:
             node.destroy_node()
         self.executor.shutdown()
         rclpy.shutdown(context=self.context)
+
+
+class NodeProcess:
+    """A node started as its own process (console script in the venv), always stopped at the end.
+
+    Output goes to a log file, shown by `tail()` when a test needs to say what went wrong.
+    """
+
+    def __init__(self, script: str, params: dict, log_dir, name: str | None = None):
+        import os
+        import subprocess
+        import sys
+        from pathlib import Path
+
+        self.name = name or script
+        self.log_path = Path(log_dir) / f"{self.name}.log"
+        args = [str(Path(sys.executable).parent / script), "--ros-args"]
+        for key, value in params.items():
+            text = ("true" if value else "false") if isinstance(value, bool) else (
+                "[" + ", ".join(repr(float(v)) for v in value) + "]" if isinstance(value, (list, tuple))
+                else str(value))
+            args += ["-p", f"{key}:={text}"]
+        self.log = open(self.log_path, "w")
+        self.process = subprocess.Popen(args, stdout=self.log, stderr=subprocess.STDOUT,
+                                        env=dict(os.environ), start_new_session=True)
+
+    def alive(self) -> bool:
+        return self.process.poll() is None
+
+    def kill(self) -> None:
+        import signal
+
+        if self.alive():
+            self.process.send_signal(signal.SIGKILL)
+        self.process.wait(timeout=10)
+
+    def stop(self, timeout: float = 10.0) -> None:
+        import signal
+        import subprocess
+
+        if self.alive():
+            self.process.send_signal(signal.SIGINT)
+            try:
+                self.process.wait(timeout=timeout)
+            except subprocess.TimeoutExpired:
+                self.process.kill()
+                self.process.wait(timeout=5)
+        self.log.close()
+
+    def tail(self, lines: int = 30) -> str:
+        if not self.log.closed:
+            self.log.flush()
+        return "\n".join(self.log_path.read_text().splitlines()[-lines:])

@@ -10,8 +10,10 @@ reason and resume_from), and /diagnostics (state, progress, last error).
 from __future__ import annotations
 
 import json
+import time
 
 import numpy as np
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
@@ -58,7 +60,8 @@ class LoopExecutorNode(Node):
         self.create_service(Trigger, "~/run", lambda req, res: self._start(res, 0))
         self.create_service(Trigger, "~/resume", self._on_resume)
         self.create_service(Trigger, "~/abort", self._on_abort)
-        self.create_timer(0.02, self._tick)
+        # A steady timer: simulated time stops when the simulator dies, and that must be seen.
+        self.create_timer(0.02, self._tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.diagnostics = DiagnosticsPublisher(self, self._statuses)
 
     def _on_joints(self, msg: JointState) -> None:
@@ -73,7 +76,7 @@ class LoopExecutorNode(Node):
         if not (np.all(np.isfinite(q)) and np.all(np.isfinite(qd))):
             self._bad("joint states: non-finite values")
             return
-        self.runner.on_joints(stamp_to_seconds(msg.header.stamp), q, qd)
+        self.runner.on_joints(stamp_to_seconds(msg.header.stamp), q, qd, time.monotonic())
 
     def _on_robot_state(self, msg: String) -> None:
         try:
@@ -86,13 +89,13 @@ class LoopExecutorNode(Node):
 
     def _start(self, response, from_index: int):
         now = now_seconds(self)
-        self.runs += 1
-        loop_id = f"{self.loop_name}-{self.runs:04d}-{now:.1f}"
+        loop_id = f"{self.loop_name}-{self.runs + 1:04d}-{now:.1f}"
         try:
-            actions = self.runner.start(now, loop_id, from_index)
+            actions = self.runner.start(now, loop_id, from_index, time.monotonic())
         except ValueError as exc:
             response.success, response.message = False, str(exc)
             return response
+        self.runs += 1
         self.last_run_start = now
         self._carry_out(actions)
         response.success, response.message = True, f"{loop_id}: {len(self.loop.poses)} poses"
@@ -117,7 +120,7 @@ class LoopExecutorNode(Node):
                 and (self.last_run_start is None or now - self.last_run_start >= self.period)
                 and self.runner.q is not None):
             self._start(Trigger.Response(), 0)
-        self._carry_out(self.runner.tick(now))
+        self._carry_out(self.runner.tick(now, time.monotonic()))
 
     def _carry_out(self, actions) -> None:
         names = [self.prefix + n for n in self.robot.joint_names]
@@ -130,10 +133,13 @@ class LoopExecutorNode(Node):
                 self.window_pub.publish(String(data=json.dumps(action.info)))
             elif action.kind == "loop":
                 self.status_pub.publish(String(data=json.dumps(action.info)))
-                log = self.get_logger().warning if action.info["event"] == "aborted" else \
-                    self.get_logger().info
-                log(f"loop {action.info['loop_id']} {action.info['event']}"
-                    + (f": {action.info['reason']}" if "reason" in action.info else ""))
+                text = (f"loop {action.info['loop_id']} {action.info['event']}"
+                        + (f": {action.info['reason']}" if "reason" in action.info else ""))
+                # rclpy ties a severity to each logging call site: one call per severity.
+                if action.info["event"] == "aborted":
+                    self.get_logger().warning(text)
+                else:
+                    self.get_logger().info(text)
 
     def _statuses(self):
         ex = self.runner

@@ -56,6 +56,7 @@ class LoopExecutor:
         self.q = None
         self.qd = None
         self.sample_time = None
+        self.received = None
         self.robot_state: dict = {}
         self._refused_at_command = 0
         self._deadline = 0.0
@@ -65,7 +66,8 @@ class LoopExecutor:
     def progress(self) -> str:
         return f"{min(self.index, len(self.loop.poses))}/{len(self.loop.poses)}"
 
-    def start(self, now: float, loop_id: str, from_index: int = 0) -> list[Action]:
+    def start(self, now: float, loop_id: str, from_index: int = 0,
+              steady: float | None = None) -> list[Action]:
         """Begin (or resume) the loop at pose `from_index`; returns the first actions."""
         if self.state in ("moving", "settling", "dwelling"):
             raise ValueError(f"a loop is already running ({self.loop_id}, pose {self.progress})")
@@ -73,6 +75,9 @@ class LoopExecutor:
             raise ValueError(f"resume index {from_index} is outside 0..{len(self.loop.poses) - 1}")
         if self.q is None or self.sample_time is None:
             raise ValueError("no joint states received yet")
+        age = (now if steady is None else steady) - self.received
+        if age > self.limits.stale_after:
+            raise ValueError(f"no joint states received for {age:.1f} s")
         problem = self._robot_problem()
         if problem:
             raise ValueError(f"robot not ready: {problem}")
@@ -82,8 +87,11 @@ class LoopExecutor:
                                        "stamp": now})
         return [started, *self._move(now, first=True)]
 
-    def on_joints(self, stamp: float, q: np.ndarray, qd: np.ndarray) -> None:
+    def on_joints(self, stamp: float, q: np.ndarray, qd: np.ndarray,
+                  received: float | None = None) -> None:
+        """Take a joint sample (stamp on the node's clock); `received` is steady time (s)."""
         self.sample_time, self.q, self.qd = stamp, np.asarray(q, float), np.asarray(qd, float)
+        self.received = stamp if received is None else received
 
     def on_robot_state(self, state: dict) -> None:
         self.robot_state = state
@@ -96,13 +104,19 @@ class LoopExecutor:
             "event": "aborted", "loop_id": self.loop_id, "reason": reason,
             "resume_from": self.index, "stamp": now})]
 
-    def tick(self, now: float) -> list[Action]:
-        """Advance the state machine at time now (s, the node's clock)."""
+    def tick(self, now: float, steady: float | None = None) -> list[Action]:
+        """Advance the state machine at time now (s, the node's clock).
+
+        Staleness is judged on `steady` (s, a clock that runs even when simulated time stops
+        because the simulator died) against the steady time the last sample was received.
+        """
         if self.state not in ("moving", "settling", "dwelling"):
             return []
         lim = self.limits
-        if self.sample_time is None or now - self.sample_time > lim.stale_after:
-            age = "none received" if self.sample_time is None else f"{now - self.sample_time:.2f} s old"
+        steady = now if steady is None else steady
+        if self.sample_time is None or steady - self.received > lim.stale_after:
+            age = ("none received" if self.sample_time is None
+                   else f"last one {steady - self.received:.2f} s ago")
             return self.abort(now, f"joint states stale ({age}) at pose {self.index}")
         problem = self._robot_problem()
         if problem:

@@ -1,0 +1,121 @@
+"""The robot side of the graph as separate processes: simulated bridge + loop executor."""
+
+import json
+
+import numpy as np
+import pytest
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+
+from robot_phm import topics
+from robot_phm.io.config_file import config_path
+from robot_phm.io.messages import stamp_to_seconds
+from robot_phm.planning import load_loop, save_loop
+
+from ros_helpers import NodeProcess
+
+
+@pytest.fixture
+def short_loop(tmp_path):
+    loop = load_loop(config_path("ur3_loop.yaml"))
+    loop.poses = loop.poses[:5]
+    for pose in loop.poses:
+        pose.dwell = 0.5
+    loop.cell = str(loop.cell_path().resolve())
+    return loop, save_loop(loop, tmp_path / "short_loop.yaml")
+
+
+class GraphProbe:
+    def __init__(self, ros):
+        self.node = ros.node("graph_probe")
+        self.joints, self.windows, self.events = [], [], []
+        self.node.create_subscription(JointState, topics.JOINT_STATES, self._on_joints, 200)
+        self.node.create_subscription(String, topics.STATIC_WINDOW,
+                                      lambda m: self.windows.append(json.loads(m.data)), 100)
+        self.node.create_subscription(String, topics.LOOP_STATUS,
+                                      lambda m: self.events.append(json.loads(m.data)), 100)
+
+    def _on_joints(self, msg):
+        self.joints.append((stamp_to_seconds(msg.header.stamp), np.array(msg.position)))
+
+    def call(self, ros, service: str, timeout: float = 20.0):
+        client = self.node.create_client(Trigger, service)
+        assert ros.spin_until(client.service_is_ready, timeout), f"{service} not available"
+        deadline_result = None
+        for _ in range(int(timeout / 0.5)):
+            future = client.call_async(Trigger.Request())
+            assert ros.spin_until(future.done, 5.0)
+            deadline_result = future.result()
+            if deadline_result.success or "joint states" not in deadline_result.message:
+                return deadline_result
+            ros.spin_until(lambda: False, 0.5)
+        return deadline_result
+
+    def event(self, kind):
+        return next((e for e in self.events if e["event"] == kind), None)
+
+
+def _bridge(tmp_path, home, name="bridge", **extra):
+    return NodeProcess("joint_state_bridge", {"backend": "pybullet", "time_scale": 4.0,
+                                              "home": list(home), **extra}, tmp_path, name)
+
+
+def _executor(tmp_path, loop_file):
+    return NodeProcess("loop_executor", {"loop_file": str(loop_file), "use_sim_time": True},
+                       tmp_path, "executor")
+
+
+def test_bridge_and_executor_run_a_short_loop(ros, tmp_path, short_loop):
+    loop, loop_file = short_loop
+    procs = [_bridge(tmp_path, loop.poses[0].joints), _executor(tmp_path, loop_file)]
+    try:
+        probe = GraphProbe(ros)
+        result = probe.call(ros, "/loop_executor/run")
+        assert result.success, result.message + procs[1].tail()
+        assert ros.spin_until(lambda: probe.event("complete") or probe.event("aborted"), 60.0), \
+            procs[1].tail()
+        assert probe.event("complete"), probe.events
+        assert [w["pose_index"] for w in probe.windows] == list(range(len(loop.poses)))
+        stamps = np.array([s for s, _ in probe.joints])
+        positions = np.array([q for _, q in probe.joints])
+        assert np.all(np.diff(stamps) > 0), "joint state stamps must increase"
+        assert (len(stamps) - 1) / np.ptp(stamps) >= 100.0
+        for window, pose in zip(probe.windows, loop.poses):
+            inside = (stamps >= window["start"]) & (stamps <= window["end"])
+            assert inside.sum() >= 0.4 * 100
+            assert np.max(np.abs(positions[inside] - pose.joints)) < 2e-3
+            assert window["end"] - window["start"] >= pose.dwell - 1e-6
+    finally:
+        for proc in procs:
+            proc.stop()
+
+
+def test_executor_aborts_when_the_bridge_dies_and_resumes(ros, tmp_path, short_loop):
+    loop, loop_file = short_loop
+    bridge = _bridge(tmp_path, loop.poses[0].joints)
+    executor = _executor(tmp_path, loop_file)
+    second = None
+    try:
+        probe = GraphProbe(ros)
+        assert probe.call(ros, "/loop_executor/run").success
+        assert ros.spin_until(lambda: len(probe.windows) >= 2, 60.0), executor.tail()
+        bridge.kill()
+        assert ros.spin_until(lambda: probe.event("aborted"), 20.0), executor.tail()
+        aborted = probe.event("aborted")
+        assert "joint states stale" in aborted["reason"]
+        resume_from = aborted["resume_from"]
+        assert 2 <= resume_from < len(loop.poses)
+        last_stamp, last_q = probe.joints[-1]
+        second = _bridge(tmp_path, last_q, name="bridge2", start_time=last_stamp + 0.5)
+        assert executor.alive(), executor.tail()
+        result = probe.call(ros, "/loop_executor/resume")
+        assert result.success, result.message
+        assert ros.spin_until(lambda: probe.event("complete"), 60.0), executor.tail()
+        indices = [w["pose_index"] for w in probe.windows]
+        assert indices[-(len(loop.poses) - resume_from):] == list(range(resume_from,
+                                                                         len(loop.poses)))
+    finally:
+        for proc in (bridge, executor, second):
+            if proc is not None:
+                proc.stop()
