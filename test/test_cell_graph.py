@@ -4,6 +4,7 @@ import json
 
 import numpy as np
 import pytest
+from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
@@ -30,7 +31,8 @@ class GraphProbe:
     def __init__(self, ros):
         self.node = ros.node("graph_probe")
         self.joints, self.windows, self.events = [], [], []
-        self.node.create_subscription(JointState, topics.JOINT_STATES, self._on_joints, 200)
+        self.node.create_subscription(JointState, topics.JOINT_STATES, self._on_joints,
+                                      qos_profile_sensor_data)
         self.node.create_subscription(String, topics.STATIC_WINDOW,
                                       lambda m: self.windows.append(json.loads(m.data)), 100)
         self.node.create_subscription(String, topics.LOOP_STATUS,
@@ -99,7 +101,9 @@ def test_executor_aborts_when_the_bridge_dies_and_resumes(ros, tmp_path, short_l
     try:
         probe = GraphProbe(ros)
         assert probe.call(ros, "/loop_executor/run").success
-        assert ros.spin_until(lambda: len(probe.windows) >= 2, 60.0), executor.tail()
+        assert ros.spin_until(lambda: len(probe.windows) >= 2 and probe.joints, 60.0), (
+            f"{len(probe.windows)} windows, {len(probe.joints)} joint states\n" + executor.tail()
+            + bridge.tail())
         bridge.kill()
         assert ros.spin_until(lambda: probe.event("aborted"), 20.0), executor.tail()
         aborted = probe.event("aborted")

@@ -19,6 +19,7 @@ LINEAR_STEP = 0.01            # m between samples of a straight line
 ROTATION_STEP = np.radians(2.0)
 JOINT_STEP = np.radians(2.0)  # largest joint change between samples of a joint move
 MAX_TRACKING_JUMP = 0.15      # rad between neighbouring line samples: more is a branch flip
+AMBIGUOUS_ROTATION = np.radians(5.0)   # straight lines must turn the tool less than 175 deg
 
 
 @dataclass(frozen=True)
@@ -93,9 +94,18 @@ class Motion:
     linear_acceleration: float = 1.2
 
     def joint_move_time(self, q_from: np.ndarray, q_to: np.ndarray) -> float:
-        """Return the time (s) of a synchronised joint move: the slowest joint sets it."""
-        return float(np.max(trapezoid_time(q_to - q_from, self.joint_speed,
-                                           np.full(6, self.joint_acceleration))))
+        """Return the time (s) of a synchronised joint move (all joints start and stop together).
+
+        The joints share one profile s(t) in [0, 1]; its speed and acceleration are set by the
+        most constrained joint, as in sim.trajectory.JointMotion.
+        """
+        delta = np.abs(np.asarray(q_to, float) - np.asarray(q_from, float))
+        moving = delta > 1e-12
+        if not moving.any():
+            return 0.0
+        speed = float(np.min(self.joint_speed[moving] / delta[moving]))
+        acceleration = float(self.joint_acceleration / delta.max())
+        return float(trapezoid_time(1.0, speed, acceleration))
 
     def linear_move_time(self, path: np.ndarray, length: float) -> float:
         """Return the time (s) of a straight move of `length` m through joint samples (M, 6)."""
@@ -123,6 +133,10 @@ def linear_path(robot: RobotModel, q_start: np.ndarray, base_from_flange_end: np
     length = float(np.linalg.norm(base_from_flange_end[:3, 3] - start[:3, 3]))
     rotations = Rotation.from_matrix(np.stack([start[:3, :3], base_from_flange_end[:3, :3]]))
     angle = float(np.linalg.norm((rotations[1] * rotations[0].inv()).as_rotvec()))
+    if angle > np.pi - AMBIGUOUS_ROTATION:
+        # Near 180 deg the slerp's direction (and so the way the wrist turns) flips with noise.
+        return None, (f"straight line turns the tool {np.degrees(angle):.1f} deg: the direction is "
+                      "ambiguous near 180 deg")
     n = max(2, int(np.ceil(max(length / LINEAR_STEP, angle / ROTATION_STEP))) + 1)
     s = np.linspace(0.0, 1.0, n)
     poses = np.tile(np.eye(4), (n, 1, 1))

@@ -24,11 +24,15 @@ class JointMotion:
         self.max_speed = np.asarray(max_speed, dtype=float)
         self.max_acceleration = np.broadcast_to(np.asarray(max_acceleration, float), (6,))
         if len(self.points) == 1:
-            delta = self.points[0] - self.q_start
-            lead = int(np.argmax(np.abs(delta) / self.max_speed))
-            self.lead_distance = float(abs(delta[lead]))
-            self.lead_speed, self.lead_acc = self.max_speed[lead], self.max_acceleration[lead]
-            minimum = float(np.max(trapezoid_time(delta, self.max_speed, self.max_acceleration)))
+            # One normalised profile s(t) in [0, 1] for all joints: its speed and acceleration
+            # are bounded by the most constrained joint, so every joint stays inside its limits.
+            delta = np.abs(self.points[0] - self.q_start)
+            moving = delta > 1e-12
+            self.s_speed = float(np.min(self.max_speed[moving] / delta[moving])) if moving.any() \
+                else 1.0
+            self.s_acc = float(np.min(self.max_acceleration[moving] / delta[moving])) \
+                if moving.any() else 1.0
+            minimum = float(trapezoid_time(1.0, self.s_speed, self.s_acc)) if moving.any() else 0.0
             self.times = np.array([max(float(times[0]), minimum)])
         else:
             knots = np.vstack([self.q_start, self.points])
@@ -40,8 +44,7 @@ class JointMotion:
     def sample(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """Return commanded (q (6,), qd (6,)) at t s after the start."""
         if len(self.points) == 1:
-            s, ds = trapezoid_fraction(t, self.duration, self.lead_distance, self.lead_speed,
-                                        self.lead_acc)
+            s, ds = trapezoid_fraction(t, self.duration, 1.0, self.s_speed, self.s_acc)
             delta = self.points[0] - self.q_start
             return self.q_start + s * delta, ds * delta
         knots = np.vstack([self.q_start, self.points])

@@ -1,0 +1,166 @@
+"""The simulated cell's pure parts: trajectories, protective stops, hidden truth, and the loop
+executor's state machine driven by hand."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from robot_phm.io.config_file import ConfigError, config_path
+from robot_phm.planning import load_cell, load_loop
+from robot_phm.planning.executor import ExecutionLimits, LoopExecutor
+from robot_phm.planning.segments import Motion, trapezoid_time
+from robot_phm.sim.cell import SimCell
+from robot_phm.sim.trajectory import JointMotion
+from robot_phm.sim.truth import load_sim_truth
+
+HOME = np.array([0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0])
+
+
+@pytest.fixture(scope="module")
+def cell():
+    return load_cell(config_path("ur3_cell.yaml"))
+
+
+@pytest.fixture(scope="module")
+def truth(cell):
+    return load_sim_truth(config_path("sim_truth.yaml"), cell)
+
+
+def test_joint_motion_respects_speed_and_acceleration(cell):
+    speed, acc = cell.robot.max_speed, 3.0
+    target = HOME + np.array([2.0, -0.5, 0.3, 1.0, 0.0, -3.0])
+    motion = JointMotion(HOME, target[None], [0.1], speed, acc)
+    assert motion.duration >= np.max(trapezoid_time(target - HOME, speed, np.full(6, acc))) - 1e-9
+    t = np.linspace(0, motion.duration, 2001)
+    q = np.array([motion.sample(x)[0] for x in t])
+    qd = np.array([motion.sample(x)[1] for x in t])
+    assert np.allclose(q[0], HOME) and np.allclose(q[-1], target)
+    assert np.all(np.abs(qd) <= speed + 1e-9)
+    assert np.all(np.abs(np.diff(qd, axis=0)) / np.diff(t)[:, None] <= acc * 1.01)
+    slow = JointMotion(HOME, target[None], [30.0], speed, acc)
+    assert slow.duration == pytest.approx(30.0)
+    path = HOME + np.outer(np.linspace(0.1, 1.0, 10), [1.0, 0, 0, 0, 0, 0])
+    dense = JointMotion(HOME, path, np.linspace(0.01, 0.1, 10), speed, acc)
+    assert dense.duration >= 1.0 / speed[0] - 1e-9      # stretched to the speed limit
+
+
+def test_collision_gives_a_protective_stop(cell, truth):
+    sim = SimCell(cell, truth)
+    try:
+        into_table = HOME.copy()
+        into_table[1] = 0.6
+        assert sim.command(into_table[None], [0.0]) is None
+        while sim.moving:
+            sim.step()
+        assert "table" in sim.protective_stop
+        assert sim.q_cmd[1] < 0.6
+        assert "protective stop" in sim.command(HOME[None], [0.0])
+        sim.reset_protective_stop()
+        assert sim.command(HOME[None], [0.0]) is None
+        assert "outside the joint limits" in sim.command((HOME + [7, 0, 0, 0, 0, 0])[None], [0])
+    finally:
+        sim.close()
+
+
+def test_hidden_truth_wears_and_the_encoders_are_noisy(cell, truth):
+    robot = cell.robot
+    early, late = truth.model(robot, 0.0), truth.model(robot, 3600.0)
+    drift = late.joint_error_coefficients - early.joint_error_coefficients
+    assert np.allclose(drift, truth.wear_per_1000h * 0.5 * 3600 / 1000)
+    assert np.abs(drift[1]).max() > 0 and np.abs(drift[[0, 2, 3, 4, 5]]).max() == 0
+    assert not np.allclose(truth.camera_from_base, cell.camera_from_base)
+    sim = SimCell(cell, replace(truth, backlash=np.full(6, 1e-3)), seed=4)
+    try:
+        readings = np.array([sim.step().q for _ in range(400)])
+        assert np.std(readings - HOME, axis=0) == pytest.approx(np.full(6, 2e-5), rel=0.2)
+        sim.command((HOME + 0.01)[None], [0.0])
+        while sim.moving:
+            sim.step()
+        assert np.allclose(sim.q_link, sim.q_cmd - 5e-4)    # the link lags by half the backlash
+    finally:
+        sim.close()
+
+
+def test_bad_truth_file_names_the_key(tmp_path, cell):
+    text = config_path("sim_truth.yaml").read_text().replace("  joint2:\n    ez: [0.0, 4.0e-4",
+                                                              "  joint7:\n    ez: [0.0, 4.0e-4")
+    (tmp_path / "truth.yaml").write_text(text)
+    with pytest.raises(ConfigError, match="'joint7' is not joint1..joint6"):
+        load_sim_truth(tmp_path / "truth.yaml", cell)
+
+
+class Driver:
+    """Feed the executor a perfect robot: it jumps to each commanded pose and rests."""
+
+    def __init__(self, executor):
+        self.ex, self.t = executor, 0.0
+
+    def run(self, actions, steps=2000, dt=0.05, fault=None):
+        out = list(actions)
+        for i in range(steps):
+            for a in actions:
+                if a.kind == "command":
+                    self.q = a.points[-1]
+            self.t += dt
+            if fault and fault(self, i):
+                pass
+            self.ex.on_joints(self.t, self.q, np.zeros(6), self.t)
+            actions = self.ex.tick(self.t, self.t)
+            out += actions
+            if self.ex.state in ("done", "aborted"):
+                break
+        return out
+
+
+@pytest.fixture
+def executor(cell):
+    loop = load_loop(config_path("ur3_loop.yaml"))
+    loop.poses = loop.poses[:3]
+    ex = LoopExecutor(loop, cell.robot, Motion(cell.robot.max_speed * 0.5), ExecutionLimits())
+    ex.on_joints(0.0, loop.poses[0].joints, np.zeros(6), 0.0)
+    return ex
+
+
+def test_executor_windows_and_completion(executor):
+    driver = Driver(executor)
+    driver.q = executor.loop.poses[0].joints
+    actions = driver.run(executor.start(0.0, "L1"))
+    windows = [a.info for a in actions if a.kind == "window"]
+    assert [w["pose_index"] for w in windows] == [0, 1, 2]
+    assert all(w["end"] - w["start"] >= 2.0 - 1e-9 for w in windows)
+    assert actions[-1].info["event"] == "complete" and executor.state == "done"
+
+
+def test_executor_aborts_on_protective_stop_and_refuses_bad_loops(executor, cell):
+    driver = Driver(executor)
+    driver.q = executor.loop.poses[0].joints
+
+    def stop_at_second_pose(d, i):
+        if d.ex.index == 1:
+            d.ex.on_robot_state({"connected": True, "protective_stop": True,
+                                 "protective_stop_reason": "elbow hits the table"})
+
+    actions = driver.run(executor.start(0.0, "L2"), fault=stop_at_second_pose)
+    assert actions[-2].kind == "stop"
+    assert "protective stop (elbow hits the table) at pose 1" in actions[-1].info["reason"]
+    assert actions[-1].info["resume_from"] == 1
+    with pytest.raises(ValueError, match="robot not ready: protective stop"):
+        executor.start(driver.t, "L3", 1)
+    unverified = load_loop(config_path("ur3_loop.yaml"))
+    unverified.verified = False
+    with pytest.raises(ValueError, match="not verified"):
+        LoopExecutor(unverified, cell.robot, Motion(cell.robot.max_speed))
+    narrow = cell.robot.with_limits(cell.robot.lower / 4, cell.robot.upper / 4)
+    with pytest.raises(ValueError, match="outside the ur3's joint limits"):
+        LoopExecutor(load_loop(config_path("ur3_loop.yaml")), narrow, Motion(narrow.max_speed))
+
+
+def test_executor_times_out_when_the_robot_does_not_move(executor):
+    actions = executor.start(0.0, "L4")
+    t = 0.0
+    while executor.state == "moving" and t < 200:
+        t += 0.1
+        executor.on_joints(t, executor.loop.poses[0].joints + 0.1, np.zeros(6), t)
+        actions = executor.tick(t, t)
+    assert executor.state == "aborted" and "not reached in" in executor.last_error
