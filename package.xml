@@ -22,6 +22,8 @@
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-opencv</exec_depend>
   <exec_depend>pinocchio</exec_depend>
+  <!-- ur_rtde (PyPI ur-rtde) for the rtde backend of the joint-state bridge -->
+  <exec_depend>ur_rtde</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

@@ -123,3 +123,29 @@ def test_executor_aborts_when_the_bridge_dies_and_resumes(ros, tmp_path, short_l
         for proc in (bridge, executor, second):
             if proc is not None:
                 proc.stop()
+
+
+def test_periodic_runs_and_resume_from_a_chosen_pose(ros, short_loop):
+    from rclpy.parameter import Parameter
+
+    from robot_phm.nodes.joint_state_bridge import JointStateBridge
+    from robot_phm.nodes.loop_executor import LoopExecutorNode
+
+    loop, loop_file = short_loop
+    ros.add(JointStateBridge(context=ros.context, parameter_overrides=[
+        Parameter("time_scale", value=8.0), Parameter("home", value=list(loop.poses[0].joints))]))
+    executor = ros.add(LoopExecutorNode(context=ros.context, parameter_overrides=[
+        Parameter("loop_file", value=str(loop_file)), Parameter("use_sim_time", value=True),
+        Parameter("period_s", value=1.0)]))
+    probe = GraphProbe(ros)
+    done = lambda n: sum(e["event"] == "complete" for e in probe.events) >= n  # noqa: E731
+    assert ros.spin_until(lambda: done(2), 60.0), probe.events
+    assert executor.runs >= 2
+    executor.period = 0.0
+    executor.set_parameters([Parameter("resume_from", value=3)])
+    assert ros.spin_until(lambda: executor.runner.state == "done", 20.0)
+    before = len(probe.windows)
+    result = probe.call(ros, "/loop_executor/resume")
+    assert result.success, result.message
+    assert ros.spin_until(lambda: done(3), 30.0)
+    assert [w["pose_index"] for w in probe.windows[before:]] == [3, 4]

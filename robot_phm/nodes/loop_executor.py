@@ -44,6 +44,8 @@ class LoopExecutorNode(Node):
             stale_after=declare(self, "stale_after_s", 0.5, "abort without joint states (s)"),
             timeout_factor=declare(self, "timeout_factor", 3.0, "motion timeout / predicted"))
         self.period = declare(self, "period_s", 0.0, "run the loop every period (0: on ~/run only)")
+        declare(self, "resume_from", -1, "pose index ~/resume starts at (-1: where the last run "
+                "stopped); may be set while running", read_only=False)
         self.loop = load_loop(loop_file)
         self.loop_name = declare(self, "loop_name", self.loop.source.stem, "loop id prefix")
         self.robot = load_robot(self.loop.robot)
@@ -102,6 +104,9 @@ class LoopExecutorNode(Node):
         return response
 
     def _on_resume(self, request, response):
+        chosen = self.get_parameter("resume_from").value
+        if chosen >= 0:
+            return self._start(response, chosen)
         if self.runner.state != "aborted":
             response.success, response.message = False, f"nothing to resume ({self.runner.state})"
             return response
