@@ -26,6 +26,8 @@ setup(
             "stereo_camera = robot_phm.nodes.stereo_camera:main",
             "joint_state_bridge = robot_phm.nodes.joint_state_bridge:main",
             "loop_executor = robot_phm.nodes.loop_executor:main",
+            "health_estimator = robot_phm.nodes.health_estimator:main",
+            "bag_recorder = robot_phm.nodes.recorder:main",
         ],
     },
 )

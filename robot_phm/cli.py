@@ -9,9 +9,79 @@ from .workflow import DEFAULT_SIGMA_JOINT, DEFAULT_SIGMA_POSITION, DEFAULT_SIGMA
 
 
 def _cmd_demo(args) -> int:
-    from . import demo
+    if args.offline:
+        from . import demo
 
-    demo.run()
+        demo.offline()
+        return 0
+    from . import graph_demo
+
+    graph_demo.run(out_dir=args.out, n_poses=args.poses, time_scale=args.time_scale)
+    return 0
+
+
+def _cmd_launch(args) -> int:
+    from .launch import launch
+
+    return launch(args.config, record=args.record)
+
+
+def _cmd_replay(args) -> int:
+    import json
+
+    from .kinematics import load_robot
+    from .monitoring.replay import format_record, replay_bag
+    from .storage.history import History
+
+    history = History(args.history) if args.history else None
+    records, counts = replay_bag(args.bag, load_robot(args.robot), robot_id=args.robot_id,
+                                 history=history, min_poses=args.min_poses)
+    if args.json:
+        print(json.dumps({"assessments": records, "inputs": counts}, indent=2))
+    else:
+        print(f"{args.bag}: {sum(counts['messages'].values())} messages read")
+        for record in records:
+            print("\n".join(format_record(record)))
+        if counts["bad_inputs"]:
+            print(f"bad inputs ignored: {counts['bad_inputs']}")
+    return 0
+
+
+def _cmd_history(args) -> int:
+    from rich.console import Console
+    from rich.table import Table
+
+    from .storage.history import History
+
+    history = History(args.db)
+    rows = history.rows(args.robot_id)
+    table = Table(title=f"assessments in {args.db}")
+    for col in ("id", "robot", "loop", "poses", "mean mm", "max mm", "chi2/dof", "root cause",
+                ""):
+        table.add_column(col)
+    for r in rows:
+        table.add_row(str(r["id"]), r["robot_id"], r["loop_id"], str(r["poses"]),
+                      f"{r['mean_error_m'] * 1e3:.3f}", f"{r['max_error_m'] * 1e3:.3f}",
+                      f"{r['chi2_per_dof']:.2f}", f"joint {r['root_cause_joint']}",
+                      "baseline" if r["baseline"] else "")
+    console = Console()
+    console.print(table)
+    for robot_id in sorted({r["robot_id"] for r in rows}):
+        t = history.trend(robot_id, threshold=args.threshold)
+        rate = t.get("rate_per_hour")
+        rul = t.get("hours_to_threshold")
+        console.print(f"{robot_id}: {t['change_vs_baseline'] * 1e3:+.3f} mm vs baseline, "
+                      f"{t['change_vs_previous'] * 1e3:+.3f} mm vs previous; rate "
+                      f"{'-' if rate is None else f'{rate * 1e6:+.3f} um/h'}; hours to "
+                      f"{args.threshold * 1e3:.2f} mm: {'-' if rul is None else f'{rul:.0f}'}")
+    return 0
+
+
+def _cmd_baseline(args) -> int:
+    from .storage.history import History
+
+    robot_id = History(args.db).set_baseline(args.id)
+    print(f"baseline of {robot_id}: assessment {args.id}")
     return 0
 
 
@@ -228,7 +298,37 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("demo", help="run the main job on built-in defaults")
+    p.add_argument("--offline", action="store_true", help="the no-ROS demo of the error model")
+    p.add_argument("--out", default="out", help="folder of the report, bag and history")
+    p.add_argument("--poses", type=int, help="run only the first N poses of the default loop")
+    p.add_argument("--time-scale", type=float, default=2.0, help="simulated s per wall s")
     p.set_defaults(func=_cmd_demo)
+
+    p = sub.add_parser("launch", help="start the node graph of a launch file")
+    p.add_argument("config", help="robot_phm.launch YAML, e.g. config/sim_cell_graph.yaml")
+    p.add_argument("--record", metavar="DIR", help="record every topic to an MCAP bag in DIR")
+    p.set_defaults(func=_cmd_launch)
+
+    p = sub.add_parser("replay", help="feed a recorded MCAP bag through the estimator")
+    p.add_argument("bag")
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--robot", default="ur3")
+    p.add_argument("--robot-id", default="ur3-sim")
+    p.add_argument("--history", help="also store the assessments in this SQLite history")
+    p.add_argument("--min-poses", type=int, default=20)
+    p.set_defaults(func=_cmd_replay)
+
+    p = sub.add_parser("history", help="list the assessments and trends of a history")
+    p.add_argument("--db", default="out/demo/history.sqlite")
+    p.add_argument("--robot-id")
+    p.add_argument("--threshold", type=float, default=0.5e-3, help="mean error (m) for the RUL")
+    p.set_defaults(func=_cmd_history)
+
+    p = sub.add_parser("baseline", help="choose a robot's baseline assessment")
+    p.add_argument("action", choices=["set"])
+    p.add_argument("id", type=int)
+    p.add_argument("--db", default="out/demo/history.sqlite")
+    p.set_defaults(func=_cmd_baseline)
 
     p = sub.add_parser("urdf", help="print a robot model as URDF (tool0 = flange)")
     p.add_argument("--robot", default="ur3", help="ur3 (default), ur3e, ur5, ur10")
@@ -303,7 +403,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except (ValueError, OSError) as exc:
+    except (ValueError, OSError, RuntimeError) as exc:
         print(f"robot-phm {args.command}: error: {exc}", file=sys.stderr)
         return 2
 

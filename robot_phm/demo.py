@@ -1,7 +1,8 @@
-"""`robot-phm demo`: what the project does today, on built-in defaults.
+"""`robot-phm demo`: the main job on built-in defaults.
 
-Builds the default UR3, injects a known wear pattern on joint 2, and shows how far the TCP moves
-from where the controller thinks it is, over a grid that fills the working volume.
+`run` drives the whole graph on the simulated cell (see graph_demo.py); `offline` is the earlier
+no-ROS demo: a known wear pattern on joint 2, the TCP deviation it causes over the working volume,
+and its blind identification from a simulated loop.
 """
 
 from __future__ import annotations
@@ -42,8 +43,8 @@ def _mm(x: float) -> str:
     return f"{x * 1e3:.3f}"
 
 
-def run(console: Console | None = None) -> dict:
-    """Run the demo and print its tables; return the figures it printed."""
+def offline(console: Console | None = None) -> dict:
+    """Run the offline demo (no ROS): the error model and a blind identification."""
     console = console or Console()
     started = time.perf_counter()
     robot = load_robot("ur3")

@@ -18,3 +18,5 @@ STATIC_WINDOW = "/phm/static_window"                # std_msgs/String, JSON (exe
 LOOP_STATUS = "/phm/loop_status"                    # std_msgs/String, JSON (executor -> estimator)
 UR_DRIVER_JOINT_STATES = "/joint_states"            # what the official UR driver publishes
 UR_DRIVER_COMMAND = "/scaled_joint_trajectory_controller/joint_trajectory"
+ASSESSMENT = "/phm/assessment"                      # std_msgs/String, JSON summary of each one
+JOINT_HEALTH = "/phm/joint_health"                  # std_msgs/Float64MultiArray, labelled

@@ -1,0 +1,171 @@
+"""`make demo`: the simulated UR3 cell end to end, as separate processes.
+
+PyBullet UR3 with a worn joint 2 (config/sim_truth.yaml), the simulated stereo camera, the
+executor running the default loop and the health estimator; the run is recorded to an MCAP bag;
+the summary compares the assessment with the simulation's truth; a report goes to out/report/.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+from . import topics
+from .assessment.accuracy import deviation_statistics, pose_deviation
+from .assessment.health import flange_model, root_cause
+from .io.config_file import config_path
+from .kinematics import forward
+from .launch import Graph, load_launch
+from .monitoring.replay import format_record
+from .planning import load_cell, load_loop, save_loop
+from .sim.truth import load_sim_truth
+from .storage.history import History
+from .storage.model_file import load_model
+from .workflow import evaluation_joints
+
+
+def truth_figures(record: dict, stored, sim_time: float) -> dict:
+    """Return the true TCP deviation over the assessment's evaluation joints and its worst joint."""
+    cell = load_cell(config_path("ur3_cell.yaml"))
+    truth = load_sim_truth(config_path("sim_truth.yaml"), cell).model(cell.robot, sim_time)
+    q = evaluation_joints(stored.model)
+    true_flange = flange_model(truth)
+    pos, ori = pose_deviation(forward(cell.robot, q), true_flange.base_from_flange(q))
+    stats = deviation_statistics(pos, ori)
+    return {"mean_m": stats["position_3d"]["mean"], "max_m": stats["position_3d"]["max"],
+            "std_m": stats["position_3d"]["std"],
+            "root_cause_joint": root_cause(true_flange, q)[0]["joint"], "sim_time_s": sim_time}
+
+
+def run(console: Console | None = None, *, out_dir="out", n_poses: int | None = None,
+        time_scale: float = 2.0, timeout: float = 900.0) -> dict:
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from std_msgs.msg import String
+    from std_srvs.srv import Trigger
+
+    console = console or Console()
+    started = time.monotonic()
+    out = Path(out_dir)
+    data = out / "demo"
+    data.mkdir(parents=True, exist_ok=True)
+    loop = load_loop(config_path("ur3_loop.yaml"))
+    if n_poses:
+        loop.poses = loop.poses[:n_poses]
+    loop.cell = str(loop.cell_path().resolve())
+    loop_file = save_loop(loop, data / "loop.yaml")
+    history = History(data / "history.sqlite")
+    previous = history.rows("ur3-sim")
+    # Each demo run continues the cell's simulated life, so repeated runs show wear.
+    start_time = (previous[-1]["stamp"] + 2.0e5) if previous else 0.0
+    history.close()
+    specs, env = load_launch(config_path("sim_cell_graph.yaml"))
+    params = {"joint_state_bridge": {"time_scale": time_scale, "start_time": float(start_time),
+                                     "home": [float(v) for v in loop.poses[0].joints]},
+              "loop_executor": {"loop_file": str(loop_file)},
+              "health_estimator": {"data_dir": str(data), "min_poses": min(20, len(loop.poses))}}
+    for spec in specs:
+        spec.parameters.update(params.get(spec.name, {}))
+    bag = out / "demo_run.mcap"
+    if bag.exists():
+        bag.unlink()
+    from .launch import NodeSpec
+
+    specs.append(NodeSpec("bag_recorder", "bag_recorder", {"path": str(bag),
+                                                           "use_sim_time": True}))
+    console.rule("[bold]robot_phm demo: the simulated UR3 cell, end to end")
+    console.print(f"{len(loop.poses)} poses, simulation at {time_scale:g}x real time; node logs in "
+                  f"{out / 'demo_nodes.log'}; recording {bag}")
+    log = open(out / "demo_nodes.log", "w")
+    context = Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node("demo_probe", context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    windows, events, records = [], [], []
+    node.create_subscription(String, topics.STATIC_WINDOW, lambda m: windows.append(m.data), 100)
+    node.create_subscription(String, topics.LOOP_STATUS,
+                             lambda m: events.append(json.loads(m.data)), 100)
+    node.create_subscription(String, topics.ASSESSMENT,
+                             lambda m: records.append(json.loads(m.data)), 10)
+    client = node.create_client(Trigger, "/loop_executor/run")
+    graph = Graph(specs, env, out=log)
+    graph.start()
+
+    def spin_until(predicate, seconds):
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline and not predicate():
+            executor.spin_once(timeout_sec=0.1)
+            dead = graph.dead()
+            if dead:
+                raise RuntimeError(f"node {dead[0]} exited with status {dead[1]}; see "
+                                   f"{out / 'demo_nodes.log'}")
+        return predicate()
+
+    try:
+        if not spin_until(client.service_is_ready, 60):
+            raise RuntimeError("the loop executor did not come up within 60 s")
+        for _ in range(120):
+            future = client.call_async(Trigger.Request())
+            spin_until(future.done, 10)
+            if future.result() and future.result().success:
+                break
+            time.sleep(0.5)
+        else:
+            raise RuntimeError(f"the loop did not start: {future.result().message}")
+        with Progress(TextColumn("{task.description}"), BarColumn(), TextColumn(
+                "{task.completed}/{task.total} poses"), TimeElapsedColumn(),
+                console=console, transient=False) as progress:
+            task = progress.add_task("running the loop", total=len(loop.poses))
+            while not any(e["event"] in ("complete", "aborted") for e in events):
+                spin_until(lambda: False, 0.5)
+                progress.update(task, completed=len(windows))
+                if time.monotonic() - started > timeout:
+                    raise RuntimeError("the loop did not finish in time")
+            progress.update(task, completed=len(windows), description="assessing")
+            aborted = next((e for e in events if e["event"] == "aborted"), None)
+            if aborted:
+                raise RuntimeError(f"the loop was aborted: {aborted['reason']}")
+            if not spin_until(lambda: records, 300):
+                raise RuntimeError("no assessment within 300 s; see the estimator's log")
+    finally:
+        graph.stop()
+        node.destroy_node()
+        executor.shutdown()
+        rclpy.shutdown(context=context)
+        log.close()
+    record = records[-1]
+    history = History(data / "history.sqlite")
+    summary, model_doc = history.record(record["assessment_id"])
+    model_path = data / "model.json"
+    model_path.write_text(json.dumps(model_doc))
+    stored = load_model(model_path)
+    truth = truth_figures(record, stored, record["stamp"])
+    trend = history.trend("ur3-sim", threshold=0.5e-3)
+    page = write_report_safely(out / "report", record, stored, history.rows("ur3-sim"), trend,
+                               truth)
+    history.close()
+    for line in format_record(record):
+        console.print(line)
+    p = record["accuracy"]["position_3d"]
+    console.print(f"[bold]against the simulation's truth:[/bold] mean {p['mean'] * 1e3:.3f} mm "
+                  f"identified vs {truth['mean_m'] * 1e3:.3f} mm true; max {p['max'] * 1e3:.3f} vs "
+                  f"{truth['max_m'] * 1e3:.3f} mm; root cause joint "
+                  f"{record['root_cause'][0]['joint']} (truth: joint {truth['root_cause_joint']})")
+    console.print(f"trend over {trend['assessments']} demo run(s): "
+                  f"{trend['change_vs_baseline'] * 1e3:+.3f} mm vs baseline")
+    console.print(f"report: {page}; bag: {bag}; took {time.monotonic() - started:.0f} s")
+    return {"record": record, "truth": truth, "trend": trend, "bag": str(bag),
+            "report": str(page), "seconds": time.monotonic() - started}
+
+
+def write_report_safely(out_dir, record, stored, rows, trend, truth):
+    from .report import write_report
+
+    return write_report(out_dir, record, stored, rows, trend, truth)

@@ -1,0 +1,99 @@
+"""MCAP bags in the ros2 profile: a writer for raw CDR messages and a reader that decodes them.
+
+Schemas are the ros2msg definitions of the rosbags Jazzy typestore, so the files open in
+Foxglove, rosbags and mcap_ros2 alike.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from mcap.reader import make_reader
+from mcap.writer import CompressionType, Writer
+from rosbags.typesys import Stores, get_typestore
+
+_TYPESTORE = None
+
+
+def typestore():
+    global _TYPESTORE
+    if _TYPESTORE is None:
+        _TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
+    return _TYPESTORE
+
+
+class BagError(ValueError):
+    """A bag cannot be read (missing, not MCAP, corrupt, or without the expected topics)."""
+
+
+class McapRecorder:
+    """Write raw CDR messages of named types to an MCAP file (ros2 profile)."""
+
+    def __init__(self, path):
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file = open(self.path, "wb")
+        self.writer = Writer(self._file, compression=CompressionType.ZSTD)
+        self.writer.start(profile="ros2", library="robot_phm")
+        self.schemas: dict[str, int] = {}
+        self.channels: dict[str, int] = {}
+        self.count = 0
+
+    def channel(self, topic: str, typename: str) -> int:
+        """Register (once) and return the channel of a topic; typename like sensor_msgs/msg/Image."""
+        if topic not in self.channels:
+            if typename not in self.schemas:
+                text, _ = typestore().generate_msgdef(typename)
+                self.schemas[typename] = self.writer.register_schema(
+                    name=typename, encoding="ros2msg", data=text.encode())
+            self.channels[topic] = self.writer.register_channel(
+                topic=topic, message_encoding="cdr", schema_id=self.schemas[typename])
+        return self.channels[topic]
+
+    def write(self, topic: str, typename: str, data: bytes, log_time_ns: int,
+              publish_time_ns: int | None = None) -> None:
+        self.writer.add_message(channel_id=self.channel(topic, typename), log_time=log_time_ns,
+                                data=data, publish_time=publish_time_ns or log_time_ns,
+                                sequence=self.count)
+        self.count += 1
+
+    def close(self) -> None:
+        if self._file is not None:
+            self.writer.finish()
+            self._file.close()
+            self._file = None
+
+
+def read_messages(path, topics: set[str] | None = None):
+    """Yield (topic, typename, log_time_ns, message) in log-time order, decoded with rosbags."""
+    path = Path(path)
+    if path.is_dir():
+        found = sorted(path.glob("*.mcap"))
+        if not found:
+            raise BagError(f"{path}: no .mcap file in this folder")
+        path = found[0]
+    if not path.exists():
+        raise BagError(f"{path}: no such bag")
+    store = typestore()
+    try:
+        with open(path, "rb") as handle:
+            reader = make_reader(handle)
+            header = reader.get_header()
+            if header.profile not in ("ros2", ""):
+                raise BagError(f"{path}: MCAP profile {header.profile!r}, expected ros2")
+            for schema, channel, message in reader.iter_messages(topics=list(topics) if topics
+                                                                 else None, log_time_order=True):
+                if schema is None or schema.encoding != "ros2msg":
+                    continue
+                typename = schema.name if "/msg/" in schema.name else schema.name.replace(
+                    "/", "/msg/", 1)
+                try:
+                    decoded = store.deserialize_cdr(message.data, typename)
+                except (KeyError, ValueError, TypeError) as exc:
+                    raise BagError(f"{path}: message on {channel.topic} at {message.log_time} ns "
+                                   f"does not decode as {typename} ({exc})") from None
+                yield channel.topic, typename, message.log_time, decoded
+    except BagError:
+        raise
+    except Exception as exc:            # mcap raises its own types for a damaged file
+        raise BagError(f"{path}: not a readable MCAP file ({type(exc).__name__}: {exc})") from None

@@ -1,0 +1,145 @@
+"""`robot-phm launch CONFIG.yaml`: the graph as separate processes (launch_ros is not on PyPI).
+
+Each node gets a parameter file written from the config; its output is prefixed with its name.
+Ctrl-C stops every node (SIGINT, then SIGKILL after a grace period); when one node exits on its
+own, the launcher says which and with what status, and stops the others.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import yaml
+
+from .io.config_file import ConfigError, load_yaml
+
+LAUNCH_FORMAT = "robot_phm.launch"
+EXECUTABLES = ("joint_state_bridge", "stereo_camera", "loop_executor", "health_estimator",
+               "bag_recorder")
+
+
+@dataclass
+class NodeSpec:
+    name: str
+    executable: str
+    parameters: dict = field(default_factory=dict)
+
+
+def load_launch(path) -> tuple[list[NodeSpec], dict]:
+    """Return the node specs and extra environment of a robot_phm.launch file."""
+    doc = load_yaml(path, LAUNCH_FORMAT)
+    specs = []
+    for item in doc.sections("nodes"):
+        executable = item.text("executable", choices=EXECUTABLES)
+        params = item.data.get("parameters") or {}
+        if not isinstance(params, dict):
+            raise ConfigError(f"{item.where}.parameters: expected a mapping")
+        specs.append(NodeSpec(item.text("name", executable), executable, dict(params)))
+    names = [s.name for s in specs]
+    if len(set(names)) != len(names):
+        raise ConfigError(f"{path}: node names must be unique, got {names}")
+    env = {str(k): str(v) for k, v in (doc.data.get("environment") or {}).items()}
+    return specs, env
+
+
+class Graph:
+    """Running node processes with prefixed output."""
+
+    def __init__(self, specs: list[NodeSpec], env: dict | None = None, *, out=None,
+                 grace: float = 10.0):
+        self.specs, self.grace = specs, grace
+        self.out = out or sys.stdout
+        self.env = {**os.environ, **(env or {})}
+        self.tmp = tempfile.TemporaryDirectory(prefix="robot_phm_launch_")
+        self.procs: dict[str, subprocess.Popen] = {}
+        self.threads: list[threading.Thread] = []
+        self.print_lock = threading.Lock()
+
+    def start(self) -> None:
+        bin_dir = Path(sys.executable).parent
+        for spec in self.specs:
+            params = Path(self.tmp.name) / f"{spec.name}.yaml"
+            # One node per process, so the wildcard section is that node's.
+            params.write_text(yaml.safe_dump({"/**": {"ros__parameters": spec.parameters}}))
+            args = [str(bin_dir / spec.executable), "--ros-args", "--params-file", str(params)]
+            if spec.name != spec.executable:
+                args += ["-r", f"__node:={spec.name}"]
+            proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                    env=self.env, text=True, bufsize=1, start_new_session=True)
+            self.procs[spec.name] = proc
+            thread = threading.Thread(target=self._pump, args=(spec.name, proc), daemon=True)
+            thread.start()
+            self.threads.append(thread)
+
+    def _pump(self, name: str, proc: subprocess.Popen) -> None:
+        for line in proc.stdout:
+            with self.print_lock:
+                self.out.write(f"[{name}] {line}")
+                self.out.flush()
+
+    def dead(self) -> tuple[str, int] | None:
+        """Return (name, exit status) of a node that has exited, if any."""
+        for name, proc in self.procs.items():
+            code = proc.poll()
+            if code is not None:
+                return name, code
+        return None
+
+    def stop(self) -> dict[str, int]:
+        for proc in self.procs.values():
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGINT)
+        deadline = time.monotonic() + self.grace
+        codes = {}
+        for name, proc in self.procs.items():
+            try:
+                codes[name] = proc.wait(timeout=max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                codes[name] = proc.wait(timeout=5)
+        for thread in self.threads:
+            thread.join(timeout=2)
+        self.tmp.cleanup()
+        return codes
+
+    def __enter__(self):
+        self.start()
+        return self
+
+    def __exit__(self, *exc):
+        self.stop()
+
+
+def launch(config, *, record: str | None = None, out=None) -> int:
+    """Run the graph until Ctrl-C or a node exits; return 0 on Ctrl-C, 1 when a node died."""
+    specs, env = load_launch(config)
+    if record:
+        specs.append(NodeSpec("bag_recorder", "bag_recorder", {
+            "path": str(Path(record) / time.strftime("run_%Y%m%d_%H%M%S.mcap")),
+            "use_sim_time": any(s.parameters.get("use_sim_time") for s in specs)}))
+    graph = Graph(specs, env, out=out)
+    graph.start()
+    status = 0
+    try:
+        while True:
+            dead = graph.dead()
+            if dead:
+                name, code = dead
+                print(f"robot-phm launch: node {name} exited with status {code}; stopping the "
+                      "others", file=sys.stderr)
+                status = 1
+                break
+            time.sleep(0.2)
+    except KeyboardInterrupt:
+        print("robot-phm launch: stopping", file=sys.stderr)
+    finally:
+        graph.stop()
+    return status

@@ -1,0 +1,112 @@
+"""Health diagnostics from the latest assessment and trend: statuses as plain tuples
+(name suffix, level, message, values) that the estimator node turns into DiagnosticStatus."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class HealthThresholds:
+    """Levels of the health statuses (declared as node parameters)."""
+
+    warn_mean_error_m: float = 0.3e-3
+    error_mean_error_m: float = 0.6e-3
+    warn_joint_mean_m: float = 0.15e-3
+    error_joint_mean_m: float = 0.3e-3
+    warn_chi2_per_dof: float = 3.0
+    warn_change_m: float = 0.05e-3          # mean error change against the baseline
+    warn_hours_to_threshold: float = 500.0  # remaining useful life below this: WARN
+    input_timeout_s: float = 5.0
+
+
+def _level(value: float, warn: float, error: float | None = None) -> str:
+    if error is not None and value >= error:
+        return "ERROR"
+    return "WARN" if value >= warn else "OK"
+
+
+def health_statuses(record: dict | None, trend: dict | None, counts: dict, inputs: dict,
+                    limits: HealthThresholds) -> list[tuple[str, str, str, dict]]:
+    """Return the statuses: accuracy, one per joint, measurement, trend.
+
+    inputs: {"joint_age_s", "camera_age_s", "active_loop", "frames", "windows"} for the
+    measurement status. Without an assessment every health status is STALE.
+    """
+    out = []
+    stale_inputs = [name for name, age in (("joint states", inputs.get("joint_age_s")),
+                                           ("camera", inputs.get("camera_age_s")))
+                    if age is None or age > limits.input_timeout_s]
+    meas_values = {"active_loop": inputs.get("active_loop") or "", "frames": inputs.get("frames", 0),
+                   "windows": inputs.get("windows", 0),
+                   **{f"bad input {k}": v for k, v in sorted(counts.items())}}
+    if record is None:
+        for name in ("positional accuracy", "trend"):
+            out.append((name, "STALE", "no assessment yet", {}))
+        for j in range(1, 7):
+            out.append((f"joint {j}", "STALE", "no assessment yet", {}))
+    else:
+        acc = record["accuracy"]
+        p, o = acc["position_3d"], acc["orientation"]
+        chi2 = record["fit"]["chi2_per_dof"]
+        level = _level(p["mean"], limits.warn_mean_error_m, limits.error_mean_error_m)
+        if level == "OK" and chi2 > limits.warn_chi2_per_dof:
+            level = "WARN"
+        out.append(("positional accuracy", level,
+                    f"mean {p['mean'] * 1e3:.3f} mm, max {p['max'] * 1e3:.3f} mm; {record['verdict']}",
+                    {"mean_error_m": p["mean"], "std_error_m": p["std"], "max_error_m": p["max"],
+                     "mean_error_sigma_m": p.get("mean_sigma", float("nan")),
+                     "mean_orientation_error_rad": o["mean"],
+                     "max_orientation_error_rad": o["max"], "chi2_per_dof": chi2,
+                     "poses": record["poses"], "loop_id": record["loop_id"],
+                     "root_cause_joint": record["root_cause"][0]["joint"]}))
+        for row in record["joints"]:
+            values = {"mean_tcp_error_m": row["mean_m"], "max_tcp_error_m": row["max_m"],
+                      "max_orientation_error_rad": row["orientation_max_rad"],
+                      "share": row["share"], "dominant_component": row["dominant_component"]}
+            for c in row["leading_coefficients"]:
+                values[c["name"]] = c["value"]
+            out.append((f"joint {row['joint']}", _level(row["mean_m"], limits.warn_joint_mean_m,
+                                                         limits.error_joint_mean_m),
+                        f"{row['mean_m'] * 1e3:.3f} mm mean TCP error, mostly "
+                        f"{row['dominant_component']}", values))
+        if trend and trend.get("assessments", 0) > 0:
+            change = trend["change_vs_baseline"]
+            rul = trend.get("hours_to_threshold")
+            level = "WARN" if (change > limits.warn_change_m or (
+                rul is not None and rul < limits.warn_hours_to_threshold)) else "OK"
+            message = f"{change * 1e3:+.3f} mm vs baseline over {trend['assessments']} assessments"
+            if rul is not None:
+                message += f"; {rul:.0f} h to threshold"
+            out.append(("trend", level, message, {
+                "change_vs_baseline_m": change, "change_vs_previous_m": trend["change_vs_previous"],
+                "rate_m_per_hour": trend.get("rate_per_hour") if trend.get("rate_per_hour")
+                is not None else float("nan"),
+                "hours_to_threshold": rul if rul is not None else float("nan"),
+                "assessments": trend["assessments"]}))
+        else:
+            out.append(("trend", "STALE", "no history", {}))
+    if stale_inputs:
+        out.append(("measurement", "STALE", f"no {' and no '.join(stale_inputs)} within "
+                    f"{limits.input_timeout_s:g} s", meas_values))
+    elif counts:
+        out.append(("measurement", "WARN", f"{sum(counts.values())} bad inputs ignored", meas_values))
+    else:
+        out.append(("measurement", "OK", "receiving", meas_values))
+    return out
+
+
+def joint_figures(record: dict | None) -> tuple[list[str], list[float]]:
+    """Return labels and values of the per-joint numbers dashboards plot."""
+    labels, values = [], []
+    if record is None:
+        return labels, values
+    for row in record["joints"]:
+        for key, unit in (("mean_m", "m"), ("max_m", "m"), ("orientation_max_rad", "rad")):
+            labels.append(f"joint{row['joint']}.{key.rsplit('_', 1)[0]}_{unit}")
+            values.append(float(row[key]))
+    labels.append("tcp.mean_error_m")
+    values.append(float(record["accuracy"]["position_3d"]["mean"]))
+    return labels, [float(v) if np.isfinite(v) else float("nan") for v in values]

@@ -1,0 +1,85 @@
+"""Feed a recorded run (MCAP) through the health monitor as fast as it goes; print the result."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .. import topics
+from ..io.bag import BagError, read_messages
+from ..io.messages import covariance_of, joint_order, pose_to_matrix, stamp_to_seconds
+from ..kinematics import RobotModel
+from .assess import assess_loop
+from .monitor import HealthMonitor
+
+INPUTS = {topics.JOINT_STATES, topics.TARGET_POSE, topics.STATIC_WINDOW, topics.LOOP_STATUS}
+
+
+def replay_bag(path, robot: RobotModel, *, robot_id: str, history=None, order: int = 2,
+               min_poses: int = 20, prefix: str = "") -> tuple[list[dict], dict]:
+    """Return (assessment records of the bag's completed loops, input counts)."""
+    import json
+
+    monitor = HealthMonitor(robot, order=order, min_poses=min_poses)
+    records, seen = [], dict.fromkeys(sorted(INPUTS), 0)
+    for topic, _, _, msg in read_messages(path, INPUTS):
+        seen[topic] += 1
+        if topic == topics.JOINT_STATES:
+            try:
+                q = np.asarray(msg.position, dtype=float)[joint_order(list(msg.name),
+                                                                      robot.joint_names, prefix)]
+            except (ValueError, IndexError) as exc:
+                monitor.counts[f"joint states: {exc}"] += 1
+                continue
+            monitor.on_joints(stamp_to_seconds(msg.header.stamp), q)
+        elif topic == topics.TARGET_POSE:
+            try:
+                pose = pose_to_matrix(msg.pose.pose)
+            except ValueError as exc:
+                monitor.counts[f"camera pose: {exc}"] += 1
+                continue
+            monitor.on_camera(stamp_to_seconds(msg.header.stamp), pose, covariance_of(msg))
+        else:
+            try:
+                info = json.loads(msg.data)
+            except ValueError:
+                monitor.counts[f"{topic}: not JSON"] += 1
+                continue
+            if topic == topics.STATIC_WINDOW:
+                monitor.on_window(info)
+            elif monitor.on_loop_status(info):
+                records.append(assess_loop(monitor, info["loop_id"], robot_id=robot_id,
+                                           history=history)[0])
+    missing = [t for t in (topics.JOINT_STATES, topics.TARGET_POSE, topics.STATIC_WINDOW)
+               if seen[t] == 0]
+    if missing:
+        raise BagError(f"{path}: no messages on {', '.join(missing)}; not a recording of the "
+                       "robot_phm graph")
+    if not records:
+        raise BagError(f"{path}: no loop completed in this recording "
+                       f"({len(monitor.loops)} started)")
+    return records, {"messages": seen, "bad_inputs": dict(monitor.counts)}
+
+
+def format_record(record: dict) -> list[str]:
+    """Return the printed summary of an assessment (live, replay and demo print the same)."""
+    acc = record["accuracy"]
+    p, o = acc["position_3d"], acc["orientation"]
+    fit = record["fit"]
+    lines = [f"loop {record['loop_id']} ({record['robot_id']}): {record['poses']} poses, "
+             f"{record['measurement']['frames']} camera frames "
+             f"({record['measurement']['frame_outliers']} outliers)",
+             f"fit: {fit['status']}, chi2/dof {fit['chi2_per_dof']:.2f}, condition "
+             f"{fit['condition']:.0f}",
+             f"TCP position error over the volume: mean {p['mean'] * 1e3:.3f} "
+             f"+- {p.get('mean_sigma', 0) * 1e3:.3f} mm, std {p['std'] * 1e3:.3f} mm, max "
+             f"{p['max'] * 1e3:.3f} mm; orientation mean {o['mean'] * 1e3:.3f} mrad, max "
+             f"{o['max'] * 1e3:.3f} mrad",
+             f"root cause: {record['verdict']}"]
+    for row in sorted(record["joints"], key=lambda r: r["joint"]):
+        lines.append(f"  joint {row['joint']}: {row['mean_m'] * 1e3:.3f} mm mean, "
+                     f"{row['max_m'] * 1e3:.3f} mm max, share {100 * row['share']:.0f}%, "
+                     f"mostly {row['dominant_component']}")
+    for key in ("warning",):
+        if key in record:
+            lines.append(f"warning: {record[key]}")
+    return lines

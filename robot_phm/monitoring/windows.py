@@ -1,0 +1,125 @@
+"""Joint interpolation at camera stamps and the combination of a static window's frames."""
+
+from __future__ import annotations
+
+from bisect import bisect_left
+from collections import Counter, deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..kinematics.se3 import make_transform, so3_exp, so3_log
+
+
+class JointBuffer:
+    """Recent joint samples (stamp s, q (6,) rad) for interpolation; bad samples are counted."""
+
+    def __init__(self, seconds: float = 30.0, max_gap: float = 0.05):
+        self.seconds, self.max_gap = seconds, max_gap
+        self.stamps: deque = deque()
+        self.values: deque = deque()
+        self.rejected: Counter = Counter()
+
+    def add(self, stamp: float, q: np.ndarray) -> bool:
+        q = np.asarray(q, dtype=float)
+        if q.shape != (6,) or not np.all(np.isfinite(q)) or not np.isfinite(stamp):
+            self.rejected["joint state with non-finite values"] += 1
+            return False
+        if self.stamps and stamp <= self.stamps[-1]:
+            self.rejected["joint state out of order or duplicate"] += 1
+            return False
+        self.stamps.append(stamp)
+        self.values.append(q)
+        while self.stamps and self.stamps[0] < stamp - self.seconds:
+            self.stamps.popleft()
+            self.values.popleft()
+        return True
+
+    def at(self, stamp: float) -> np.ndarray | None:
+        """Return q interpolated at stamp, or None if no samples bracket it within max_gap."""
+        stamps = self.stamps
+        i = bisect_left(stamps, stamp)
+        if i == 0 or i == len(stamps):
+            if i < len(stamps) and stamps[i] == stamp:
+                return self.values[i].copy()
+            return None
+        t0, t1 = stamps[i - 1], stamps[i]
+        if t1 - t0 > self.max_gap:
+            return None
+        f = (stamp - t0) / (t1 - t0)
+        return (1 - f) * self.values[i - 1] + f * self.values[i]
+
+    @property
+    def latest(self) -> float | None:
+        return self.stamps[-1] if self.stamps else None
+
+
+@dataclass
+class Frame:
+    """One camera measurement paired with the joints at its stamp."""
+
+    stamp: float
+    joints: np.ndarray           # (6,) rad
+    camera_from_target: np.ndarray   # (4, 4)
+    covariance: np.ndarray       # (6, 6) x y z rx ry rz
+
+    def to_dict(self) -> dict:
+        return {"stamp": self.stamp, "joints": self.joints.tolist(),
+                "camera_from_target": self.camera_from_target.reshape(-1).tolist(),
+                "covariance": self.covariance.reshape(-1).tolist()}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Frame":
+        return cls(float(d["stamp"]), np.array(d["joints"], float),
+                   np.array(d["camera_from_target"], float).reshape(4, 4),
+                   np.array(d["covariance"], float).reshape(6, 6))
+
+
+@dataclass
+class PoseMeasurement:
+    """A static window's combined measurement, ready for the estimator."""
+
+    pose_index: int
+    stamp: float
+    joints: np.ndarray
+    joint_covariance: np.ndarray
+    camera_from_target: np.ndarray
+    covariance: np.ndarray
+    frames: int
+    outliers: int
+
+
+def combine_window(frames: list[Frame], pose_index: int, *, min_frames: int = 3,
+                   joint_sigma_floor: float = 2e-5, outlier_factor: float = 5.0):
+    """Return (PoseMeasurement, None) from a window's frames, or (None, reason).
+
+    Frames whose position is further than outlier_factor robust standard deviations (MAD, but
+    never less than the frames' own predicted sigma) from the median are dropped. The mean pose
+    is the mean of the (dt, dphi) deviations from the median-nearest frame; its covariance is the
+    larger of the sample covariance and the mean predicted one, over n. Joints: mean, with a
+    covariance floor of joint_sigma_floor^2 / n per joint.
+    """
+    if len(frames) < min_frames:
+        return None, f"window of pose {pose_index} has {len(frames)} camera frames (< {min_frames})"
+    positions = np.array([f.camera_from_target[:3, 3] for f in frames])
+    median = np.median(positions, axis=0)
+    dist = np.linalg.norm(positions - median, axis=1)
+    predicted = np.sqrt(np.mean([np.trace(f.covariance[:3, :3]) for f in frames]))
+    scale = max(1.4826 * np.median(dist), predicted)
+    keep = dist <= outlier_factor * scale
+    used = [f for f, k in zip(frames, keep) if k]
+    if len(used) < min_frames:
+        return None, f"window of pose {pose_index}: {len(used)} frames left after outliers"
+    ref = used[int(np.argmin(dist[keep]))].camera_from_target
+    dev = np.array([np.r_[f.camera_from_target[:3, 3] - ref[:3, 3],
+                          so3_log(f.camera_from_target[:3, :3] @ ref[:3, :3].T)] for f in used])
+    mean_dev = dev.mean(axis=0)
+    pose = make_transform(so3_exp(mean_dev[3:]) @ ref[:3, :3], ref[:3, 3] + mean_dev[:3])
+    n = len(used)
+    sample = np.cov(dev.T) if n > 1 else np.zeros((6, 6))
+    predicted_cov = np.mean([f.covariance for f in used], axis=0)
+    cov = (sample if np.trace(sample[:3, :3]) > np.trace(predicted_cov[:3, :3]) else predicted_cov) / n
+    joints = np.array([f.joints for f in used])
+    joint_var = np.maximum(joints.var(axis=0, ddof=1) if n > 1 else 0.0, joint_sigma_floor ** 2)
+    return PoseMeasurement(pose_index, float(np.mean([f.stamp for f in used])), joints.mean(axis=0),
+                           np.diag(joint_var / n), pose, cov, n, int(len(frames) - n)), None

@@ -1,0 +1,192 @@
+"""Health estimator node: joint states + camera poses + static windows -> assessments.
+
+Subscribes /joint_states, /stereo/target_pose, /phm/static_window and /phm/loop_status; keeps
+every frame in the loop journal as it arrives; when a loop completes (or on ~/assess) runs the
+estimator and the assessment in a worker thread, stores the result in the SQLite history, and
+publishes /phm/assessment (JSON), /phm/joint_health (Float64MultiArray) and /diagnostics.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+from geometry_msgs.msg import PoseWithCovarianceStamped
+from rclpy.node import Node
+from rclpy.qos import qos_profile_sensor_data
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String
+from std_srvs.srv import Trigger
+
+from .. import topics
+from ..io.messages import (covariance_of, diagnostic_status, joint_order, pose_to_matrix,
+                           stamp_to_seconds)
+from ..kinematics import load_robot
+from ..monitoring.assess import assess_loop
+from ..monitoring.diagnostics import HealthThresholds, health_statuses, joint_figures
+from ..monitoring.journal import LoopJournal
+from ..monitoring.monitor import HealthMonitor
+from ..storage.history import History
+from .common import DiagnosticsPublisher, declare, now_seconds, run
+
+
+class HealthEstimatorNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__("health_estimator", **kwargs)
+        robot = declare(self, "robot", "ur3", "robot model")
+        self.robot_id = declare(self, "robot_id", "ur3-sim", "robot id in the history")
+        self.hardware_id = declare(self, "hardware_id", self.robot_id, "diagnostics hardware_id")
+        self.prefix = declare(self, "joint_prefix", "", "prefix of the joint names")
+        data = Path(declare(self, "data_dir", "out", "folder of the journal and the history"))
+        self.threshold = declare(self, "rul_threshold_m", 0.5e-3,
+                                 "mean TCP error (m) the remaining useful life is counted to")
+        self.limits = HealthThresholds(
+            warn_mean_error_m=declare(self, "warn_mean_error_m", 0.3e-3, "accuracy WARN (m)"),
+            error_mean_error_m=declare(self, "error_mean_error_m", 0.6e-3, "accuracy ERROR (m)"),
+            warn_joint_mean_m=declare(self, "warn_joint_mean_m", 0.15e-3, "joint WARN (m)"),
+            error_joint_mean_m=declare(self, "error_joint_mean_m", 0.3e-3, "joint ERROR (m)"),
+            warn_chi2_per_dof=declare(self, "warn_chi2_per_dof", 3.0, "fit WARN"),
+            warn_change_m=declare(self, "warn_change_m", 0.05e-3, "trend WARN (m vs baseline)"),
+            warn_hours_to_threshold=declare(self, "warn_hours_to_threshold", 500.0, "RUL WARN (h)"),
+            input_timeout_s=declare(self, "input_timeout_s", 5.0, "inputs STALE after (s)"))
+        self.robot = load_robot(robot)
+        self.monitor = HealthMonitor(self.robot, order=declare(self, "order", 2, "Chebyshev K"),
+                                     journal=LoopJournal(data / "journal"),
+                                     min_poses=declare(self, "min_poses", 20, "poses to assess"))
+        self.history = History(data / "history.sqlite")
+        self.lock = threading.Lock()
+        self.worker: threading.Thread | None = None
+        self.record, self.trend, self.last_error = None, None, ""
+        self.joint_seen, self.camera_seen = None, None
+        self.assess_pub = self.create_publisher(String, topics.ASSESSMENT, 10)
+        self.figures_pub = self.create_publisher(Float64MultiArray, topics.JOINT_HEALTH, 10)
+        self.create_subscription(JointState, topics.JOINT_STATES, self._on_joints, 200)
+        self.create_subscription(PoseWithCovarianceStamped, topics.TARGET_POSE, self._on_camera,
+                                 qos_profile_sensor_data)
+        self.create_subscription(String, topics.STATIC_WINDOW, self._on_window, 100)
+        self.create_subscription(String, topics.LOOP_STATUS, self._on_loop, 100)
+        self.create_service(Trigger, "~/assess", self._on_assess)
+        self.diagnostics = DiagnosticsPublisher(self, self._statuses)
+        rows = self.history.rows(self.robot_id)
+        if rows:
+            self.record = self.history.record(rows[-1]["id"])[0]
+            self.trend = self.history.trend(self.robot_id, threshold=self.threshold)
+        for loop_id in self.monitor.pending():     # completed before a restart
+            self._start_assessment(loop_id)
+
+    def _on_joints(self, msg: JointState) -> None:
+        try:
+            order = joint_order(msg.name, self.robot.joint_names, self.prefix)
+            q = np.array(msg.position, dtype=float)[order]
+        except (ValueError, IndexError) as exc:
+            self._count(f"joint states: {exc}")
+            return
+        with self.lock:
+            self.monitor.on_joints(stamp_to_seconds(msg.header.stamp), q)
+        self.joint_seen = time.monotonic()
+
+    def _on_camera(self, msg: PoseWithCovarianceStamped) -> None:
+        try:
+            pose = pose_to_matrix(msg.pose.pose)
+        except ValueError as exc:
+            self._count(f"camera pose: {exc}")
+            return
+        with self.lock:
+            self.monitor.on_camera(stamp_to_seconds(msg.header.stamp), pose, covariance_of(msg))
+        self.camera_seen = time.monotonic()
+
+    def _json(self, msg: String, what: str):
+        try:
+            value = json.loads(msg.data)
+            if not isinstance(value, dict):
+                raise ValueError
+            return value
+        except ValueError:
+            self._count(f"{what}: not a JSON object")
+            return None
+
+    def _on_window(self, msg: String) -> None:
+        info = self._json(msg, "static window")
+        if info is not None:
+            with self.lock:
+                self.monitor.on_window(info)
+
+    def _on_loop(self, msg: String) -> None:
+        info = self._json(msg, "loop status")
+        if info is None:
+            return
+        with self.lock:
+            completed = self.monitor.on_loop_status(info)
+        if completed:
+            self._start_assessment(completed)
+
+    def _count(self, reason: str) -> None:
+        with self.lock:
+            self.monitor.counts[reason] += 1
+
+    def _on_assess(self, request, response):
+        with self.lock:
+            candidates = [k for k, d in self.monitor.loops.items() if d.windows]
+        if not candidates:
+            response.success, response.message = False, "no loop with static windows yet"
+            return response
+        started = self._start_assessment(candidates[-1])
+        response.success = started
+        response.message = (f"assessing {candidates[-1]}" if started
+                            else "an assessment is already running")
+        return response
+
+    def _start_assessment(self, loop_id: str) -> bool:
+        if self.worker is not None and self.worker.is_alive():
+            return False
+        self.worker = threading.Thread(target=self._assess, args=(loop_id,), daemon=True)
+        self.worker.start()
+        return True
+
+    def _assess(self, loop_id: str) -> None:
+        try:
+            record, _ = assess_loop(self.monitor, loop_id, robot_id=self.robot_id,
+                                    history=self.history)
+        except Exception as exc:            # noqa: BLE001 - reported in diagnostics, node lives on
+            self.last_error = f"assessment of {loop_id} failed: {exc}"
+            self.get_logger().error(self.last_error)
+            return
+        trend = self.history.trend(self.robot_id, threshold=self.threshold)
+        self.record, self.trend, self.last_error = record, trend, ""
+        self.assess_pub.publish(String(data=json.dumps(record)))
+        labels, values = joint_figures(record)
+        msg = Float64MultiArray()
+        msg.layout.dim = [MultiArrayDimension(label=";".join(labels), size=len(values),
+                                              stride=len(values))]
+        msg.data = values
+        self.figures_pub.publish(msg)
+        self.get_logger().info(f"assessed {loop_id}: {record['verdict']}")
+
+    def _statuses(self):
+        now = time.monotonic()
+        with self.lock:
+            counts = dict(self.monitor.counts)
+            counts.pop("loops restored from the journal", None)
+            active = self.monitor.active
+            data = self.monitor.loops.get(active) if active else None
+            inputs = {"joint_age_s": None if self.joint_seen is None else now - self.joint_seen,
+                      "camera_age_s": None if self.camera_seen is None else now - self.camera_seen,
+                      "active_loop": active, "frames": len(data.frames) if data else 0,
+                      "windows": len(data.windows) if data else 0}
+        for name, level, message, values in health_statuses(self.record, self.trend, counts,
+                                                            inputs, self.limits):
+            if name == "positional accuracy" and self.last_error:
+                message = f"{message}; last: {self.last_error}"
+            yield diagnostic_status(f"{self.get_name()}: {name}", level, message,
+                                    self.hardware_id, values)
+
+
+def main(args=None) -> None:
+    run(HealthEstimatorNode, args)
+
+
+if __name__ == "__main__":
+    main()

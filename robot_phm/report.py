@@ -1,0 +1,72 @@
+"""The demo's report: JSON, plots and an HTML page that shows them with the ISO 9283 table and
+the trend of the robot's history."""
+
+from __future__ import annotations
+
+import html
+from pathlib import Path
+
+from .assessment.health import joint_error_functions
+from .assessment.plots import plot_error_distribution, plot_joint_errors
+from .storage.files import write_json_atomic, write_text_atomic
+from .workflow import evaluation_joints
+
+
+def write_report(out_dir, record: dict, stored, history_rows: list[dict], trend: dict,
+                 truth: dict | None = None) -> Path:
+    """Write assessment.json, the two plots and index.html under out_dir; return the page."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(out / "assessment.json", {**record, "truth": truth, "trend": trend})
+    q = evaluation_joints(stored.model)
+    plot_error_distribution(stored.model, q, out / "error_distribution.png")
+    plot_joint_errors(joint_error_functions(stored.model, stored.covariance),
+                      out / "joint_errors.png")
+    acc = record["accuracy"]
+    iso = record.get("iso9283", {})
+
+    def mm(v):
+        return "-" if v is None else f"{v * 1e3:.3f}"
+
+    rows = "".join(
+        f"<tr><td>{r['joint']}</td><td>{mm(r['mean_m'])}</td><td>{mm(r['max_m'])}</td>"
+        f"<td>{r['orientation_max_rad'] * 1e3:.3f}</td><td>{100 * r['share']:.0f}%</td>"
+        f"<td>{html.escape(r['dominant_component'])}</td></tr>"
+        for r in sorted(record["joints"], key=lambda r: r["joint"]))
+    hist = "".join(
+        f"<tr><td>{h['id']}</td><td>{html.escape(h['loop_id'])}</td><td>{h['poses']}</td>"
+        f"<td>{mm(h['mean_error_m'])}</td><td>{mm(h['max_error_m'])}</td>"
+        f"<td>{h['chi2_per_dof']:.2f}</td><td>{h['root_cause_joint']}</td>"
+        f"<td>{'baseline' if h['baseline'] else ''}</td></tr>" for h in history_rows)
+    truth_line = ""
+    if truth:
+        truth_line = (f"<p>Simulation truth over the same volume: mean {mm(truth['mean_m'])} mm, "
+                      f"max {mm(truth['max_m'])} mm; worst joint {truth['root_cause_joint']}.</p>")
+    rate = trend.get("rate_per_hour")
+    page = f"""<!doctype html><html><head><meta charset="utf-8"><title>robot_phm report</title>
+<style>body{{font-family:sans-serif;max-width:960px;margin:2em auto}}table{{border-collapse:collapse}}
+td,th{{border:1px solid #ccc;padding:3px 8px;text-align:right}}img{{max-width:100%}}</style></head><body>
+<h1>Positional health of {html.escape(record['robot_id'])}</h1>
+<p>Loop {html.escape(record['loop_id'])}: {record['poses']} poses. {html.escape(record['verdict'])}.</p>
+<h2>Accuracy over the working volume</h2>
+<p>TCP position error: mean {mm(acc['position_3d']['mean'])} &plusmn;
+{mm(acc['position_3d'].get('mean_sigma'))} mm, std {mm(acc['position_3d']['std'])} mm,
+max {mm(acc['position_3d']['max'])} mm; orientation mean {acc['orientation']['mean'] * 1e3:.3f} mrad.
+Fit chi2/dof {record['fit']['chi2_per_dof']:.2f}.</p>{truth_line}
+<img src="error_distribution.png" alt="error distribution">
+<h2>Joints</h2><table><tr><th>joint</th><th>mean (mm)</th><th>max (mm)</th>
+<th>orientation max (mrad)</th><th>share</th><th>mostly</th></tr>{rows}</table>
+<img src="joint_errors.png" alt="joint error functions with 95% bands">
+<h2>ISO 9283 pose accuracy (measured poses of the loop)</h2>
+<table><tr><th>poses</th><th>AP<sub>P</sub> mean (mm)</th><th>AP<sub>P</sub> max (mm)</th>
+<th>RP<sub>l</sub> max (mm)</th></tr><tr><td>{iso.get('poses', '-')}</td><td>{mm(iso.get('AP_P_mean_m'))}</td>
+<td>{mm(iso.get('AP_P_max_m'))}</td><td>{mm(iso.get('RP_l_max_m'))}</td></tr></table>
+<p>RP needs repeated visits of a pose; a loop visits each pose once.</p>
+<h2>Trend</h2><p>Change against the baseline: {mm(trend.get('change_vs_baseline'))} mm;
+rate {'-' if rate is None else f'{rate * 1e6:.3f} um/h'}; hours to threshold:
+{'-' if trend.get('hours_to_threshold') is None else f"{trend['hours_to_threshold']:.0f}"}.</p>
+<table><tr><th>id</th><th>loop</th><th>poses</th><th>mean (mm)</th><th>max (mm)</th>
+<th>chi2/dof</th><th>root cause</th><th></th></tr>{hist}</table>
+</body></html>
+"""
+    return write_text_atomic(out / "index.html", page)

@@ -1,0 +1,155 @@
+"""Assessment history in SQLite: every assessment, a baseline per robot, trends.
+
+WAL journal mode and one transaction per write keep the file consistent when the writer is
+killed; the schema is versioned (table `meta`), and older files are migrated on open.
+"""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+import time
+from pathlib import Path
+
+import numpy as np
+
+SCHEMA_VERSION = 1
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS assessments (
+    id INTEGER PRIMARY KEY AUTOINCREMENT,
+    time REAL NOT NULL,                 -- seconds since the epoch (wall clock of the assessment)
+    stamp REAL,                         -- the loop's own time (s, the graph's clock)
+    robot_id TEXT NOT NULL,
+    loop_id TEXT NOT NULL,
+    poses INTEGER NOT NULL,
+    chi2_per_dof REAL,
+    mean_error_m REAL, std_error_m REAL, max_error_m REAL,
+    mean_orientation_rad REAL, max_orientation_rad REAL,
+    root_cause_joint INTEGER,
+    summary TEXT NOT NULL,              -- JSON: the whole assessment record
+    model TEXT NOT NULL                 -- JSON: model.json content
+);
+CREATE INDEX IF NOT EXISTS assessments_robot_time ON assessments (robot_id, time);
+CREATE TABLE IF NOT EXISTS baselines (
+    robot_id TEXT PRIMARY KEY,
+    assessment_id INTEGER NOT NULL REFERENCES assessments (id)
+);
+"""
+METRICS = ("mean_error_m", "std_error_m", "max_error_m", "mean_orientation_rad",
+           "max_orientation_rad", "chi2_per_dof")
+
+
+class HistoryError(ValueError):
+    """The history file is not usable (another program's file, a newer schema, ...)."""
+
+
+class History:
+    def __init__(self, path):
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            self.db = sqlite3.connect(self.path, timeout=10.0, check_same_thread=False)
+            self.db.execute("PRAGMA journal_mode=WAL")
+            self.db.execute("PRAGMA synchronous=NORMAL")
+            self.db.execute("PRAGMA foreign_keys=ON")
+            with self.db:
+                self.db.executescript(_SCHEMA)
+                row = self.db.execute("SELECT value FROM meta WHERE key='schema_version'").fetchone()
+                if row is None:
+                    self.db.execute("INSERT INTO meta VALUES ('schema_version', ?)",
+                                    (str(SCHEMA_VERSION),))
+                elif int(row[0]) > SCHEMA_VERSION:
+                    raise HistoryError(f"{self.path}: schema version {row[0]} is newer than this "
+                                       f"program's ({SCHEMA_VERSION})")
+        except sqlite3.DatabaseError as exc:
+            raise HistoryError(f"{self.path}: not a robot_phm history ({exc})") from None
+
+    def close(self) -> None:
+        self.db.close()
+
+    def add(self, record: dict, model: dict) -> int:
+        """Store one assessment record (see monitoring.assess) in one transaction; return its id."""
+        acc = record["accuracy"]
+        with self.db:
+            cur = self.db.execute(
+                "INSERT INTO assessments (time, stamp, robot_id, loop_id, poses, chi2_per_dof, "
+                "mean_error_m, std_error_m, max_error_m, mean_orientation_rad, "
+                "max_orientation_rad, root_cause_joint, summary, model) "
+                "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                (record.get("time", time.time()), record.get("stamp"), record["robot_id"],
+                 record["loop_id"], record["poses"], record["fit"]["chi2_per_dof"],
+                 acc["position_3d"]["mean"], acc["position_3d"]["std"],
+                 acc["position_3d"]["max"], acc["orientation"]["mean"],
+                 acc["orientation"]["max"], record["root_cause"][0]["joint"],
+                 json.dumps(record), json.dumps(model)))
+            new_id = int(cur.lastrowid)
+            # The first assessment of a robot is its baseline until one is chosen.
+            self.db.execute("INSERT OR IGNORE INTO baselines VALUES (?, ?)",
+                            (record["robot_id"], new_id))
+        return new_id
+
+    def set_baseline(self, assessment_id: int) -> str:
+        row = self.db.execute("SELECT robot_id FROM assessments WHERE id=?",
+                              (assessment_id,)).fetchone()
+        if row is None:
+            raise HistoryError(f"{self.path}: no assessment with id {assessment_id}")
+        with self.db:
+            self.db.execute("INSERT OR REPLACE INTO baselines VALUES (?, ?)", (row[0], assessment_id))
+        return row[0]
+
+    def rows(self, robot_id: str | None = None) -> list[dict]:
+        sql = ("SELECT id, time, stamp, robot_id, loop_id, poses, " + ", ".join(METRICS)
+               + ", root_cause_joint FROM assessments")
+        args: tuple = ()
+        if robot_id is not None:
+            sql += " WHERE robot_id=?"
+            args = (robot_id,)
+        cur = self.db.execute(sql + " ORDER BY time, id", args)
+        names = [c[0] for c in cur.description]
+        baselines = dict(self.db.execute("SELECT robot_id, assessment_id FROM baselines"))
+        out = []
+        for row in cur.fetchall():
+            d = dict(zip(names, row))
+            d["baseline"] = baselines.get(d["robot_id"]) == d["id"]
+            out.append(d)
+        return out
+
+    def record(self, assessment_id: int) -> tuple[dict, dict]:
+        row = self.db.execute("SELECT summary, model FROM assessments WHERE id=?",
+                              (assessment_id,)).fetchone()
+        if row is None:
+            raise HistoryError(f"{self.path}: no assessment with id {assessment_id}")
+        return json.loads(row[0]), json.loads(row[1])
+
+    def baseline(self, robot_id: str) -> dict | None:
+        row = self.db.execute("SELECT assessment_id FROM baselines WHERE robot_id=?",
+                              (robot_id,)).fetchone()
+        return None if row is None else next(r for r in self.rows(robot_id) if r["id"] == row[0])
+
+    def trend(self, robot_id: str, metric: str = "mean_error_m",
+              threshold: float | None = None) -> dict:
+        """Return the metric's drift: Theil-Sen rate per hour, change vs baseline and previous,
+        and the estimated hours until `threshold` (remaining useful life)."""
+        from scipy.stats import theilslopes
+
+        rows = self.rows(robot_id)
+        if not rows:
+            return {"assessments": 0}
+        values = np.array([r[metric] for r in rows], dtype=float)
+        hours = np.array([r["time"] for r in rows], dtype=float) / 3600.0
+        base = self.baseline(robot_id) or rows[0]
+        out = {"assessments": len(rows), "metric": metric, "latest": float(values[-1]),
+               "baseline": float(base[metric]), "change_vs_baseline": float(values[-1] - base[metric]),
+               "change_vs_previous": float(values[-1] - values[-2]) if len(rows) > 1 else 0.0,
+               "rate_per_hour": None, "hours_to_threshold": None, "threshold": threshold}
+        if len(rows) >= 3 and np.ptp(hours) > 0:
+            slope, intercept, low, high = theilslopes(values, hours)
+            out["rate_per_hour"] = float(slope)
+            out["rate_per_hour_95"] = [float(low), float(high)]
+            if threshold is not None:
+                if values[-1] >= threshold:
+                    out["hours_to_threshold"] = 0.0
+                elif slope > 0:
+                    out["hours_to_threshold"] = float((threshold - values[-1]) / slope)
+        return out
