@@ -5,10 +5,10 @@ format: robot_phm.sim_truth
 version: 1
 order: 2
 joint_range_deg: [[-360, 360], [-360, 360], [-360, 360], [-360, 360], [-360, 360], [-360, 360]]
-random_errors: {seed: 3, scale: 1.0}   # small errors of realistic size on every joint
+random_errors: {seed: 3, scale: 0.5}   # small errors of realistic size on every joint
 joint_errors:                           # a worn joint 2 (shoulder lift) on top of them
   joint2:
-    ez: [0.0, 4.0e-4, -2.0e-4]
+    ez: [0.0, 6.0e-4, -3.0e-4]
     dx: [0.0, 6.0e-5, 0.0]
     ex: [0.0, 1.5e-4, 0.0]
 wear_per_1000h:                         # and it keeps wearing

@@ -16,7 +16,11 @@ def _cmd_demo(args) -> int:
         return 0
     from . import graph_demo
 
-    graph_demo.run(out_dir=args.out, n_poses=args.poses, time_scale=args.time_scale)
+    from .monitoring.replay import INPUTS
+
+    graph_demo.run(out_dir=args.out, n_poses=args.poses, time_scale=args.time_scale,
+                   record_topics=sorted(INPUTS) if args.record_inputs_only else None,
+                   loop_file=args.loop)
     return 0
 
 
@@ -300,8 +304,11 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("demo", help="run the main job on built-in defaults")
     p.add_argument("--offline", action="store_true", help="the no-ROS demo of the error model")
     p.add_argument("--out", default="out", help="folder of the report, bag and history")
-    p.add_argument("--poses", type=int, help="run only the first N poses of the default loop")
+    p.add_argument("--loop", help="loop file (default config/ur3_loop.yaml)")
+    p.add_argument("--poses", type=int, help="run only the first N poses of the loop")
     p.add_argument("--time-scale", type=float, default=2.0, help="simulated s per wall s")
+    p.add_argument("--record-inputs-only", action="store_true",
+                   help="record only the estimator's inputs (how bags/sample_run.mcap was made)")
     p.set_defaults(func=_cmd_demo)
 
     p = sub.add_parser("launch", help="start the node graph of a launch file")

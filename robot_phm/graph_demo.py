@@ -43,7 +43,12 @@ def truth_figures(record: dict, stored, sim_time: float) -> dict:
 
 
 def run(console: Console | None = None, *, out_dir="out", n_poses: int | None = None,
-        time_scale: float = 2.0, timeout: float = 900.0) -> dict:
+        time_scale: float = 2.0, timeout: float = 900.0,
+        record_topics: list[str] | None = None, loop_file=None) -> dict:
+    """Run the graph on the simulated cell for one loop; print and return the summary.
+
+    record_topics: record only these topics (default: every topic of the graph).
+    """
     import rclpy
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
@@ -55,7 +60,7 @@ def run(console: Console | None = None, *, out_dir="out", n_poses: int | None = 
     out = Path(out_dir)
     data = out / "demo"
     data.mkdir(parents=True, exist_ok=True)
-    loop = load_loop(config_path("ur3_loop.yaml"))
+    loop = load_loop(loop_file or config_path("ur3_loop.yaml"))
     if n_poses:
         loop.poses = loop.poses[:n_poses]
     loop.cell = str(loop.cell_path().resolve())
@@ -77,8 +82,8 @@ def run(console: Console | None = None, *, out_dir="out", n_poses: int | None = 
         bag.unlink()
     from .launch import NodeSpec
 
-    specs.append(NodeSpec("bag_recorder", "bag_recorder", {"path": str(bag),
-                                                           "use_sim_time": True}))
+    specs.append(NodeSpec("bag_recorder", "bag_recorder", {
+        "path": str(bag), "use_sim_time": True, "topics": record_topics or [""]}))
     console.rule("[bold]robot_phm demo: the simulated UR3 cell, end to end")
     console.print(f"{len(loop.poses)} poses, simulation at {time_scale:g}x real time; node logs in "
                   f"{out / 'demo_nodes.log'}; recording {bag}")

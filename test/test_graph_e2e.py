@@ -1,0 +1,30 @@
+"""The whole graph end to end on the simulated cell (what `make demo` runs, on a shorter loop)."""
+
+import json
+
+from robot_phm.io.config_file import config_path
+from robot_phm.kinematics import load_robot
+from robot_phm.monitoring.replay import replay_bag
+
+
+def test_simulated_cell_end_to_end(tmp_path):
+    from robot_phm import graph_demo
+
+    result = graph_demo.run(out_dir=tmp_path, loop_file=config_path(
+        "ur3_loop_short.yaml"), timeout=400)
+    record = result["record"]
+    assert record["poses"] >= 26
+    assert record["fit"]["status"] == "converged"
+    assert record["root_cause"][0]["joint"] == result["truth"]["root_cause_joint"] == 2
+    mean = record["accuracy"]["position_3d"]["mean"]
+    assert 0.5 * result["truth"]["mean_m"] < mean < 2.0 * result["truth"]["mean_m"]
+    report = tmp_path / "report"
+    for name in ("assessment.json", "error_distribution.png", "joint_errors.png", "index.html"):
+        assert (report / name).stat().st_size > 500, name
+    assert "ISO 9283" in (report / "index.html").read_text()
+    assert json.loads((report / "assessment.json").read_text())["truth"]["root_cause_joint"] == 2
+    # The recording replays to the same assessment.
+    records, _ = replay_bag(result["bag"], load_robot("ur3"), robot_id="ur3-sim")
+    assert records[0]["root_cause"][0]["joint"] == 2
+    replayed = records[0]["accuracy"]["position_3d"]["mean"]
+    assert abs(replayed - mean) < 0.15 * mean

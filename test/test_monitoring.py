@@ -1,0 +1,233 @@
+"""The health monitor: bad inputs, aborted loops, restarts, history, diagnostics, and replay."""
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from robot_phm.io.bag import BagError
+from robot_phm.io.config_file import config_path
+from robot_phm.kinematics import load_robot
+from robot_phm.kinematics.se3 import so3_exp
+from robot_phm.monitoring.assess import assess_loop
+from robot_phm.monitoring.diagnostics import HealthThresholds, health_statuses, joint_figures
+from robot_phm.monitoring.journal import LoopJournal
+from robot_phm.monitoring.monitor import HealthMonitor
+from robot_phm.monitoring.replay import replay_bag
+from robot_phm.planning import load_cell, load_loop
+from robot_phm.sim.truth import load_sim_truth
+from robot_phm.storage.history import History, HistoryError
+
+BAGS = Path(__file__).resolve().parents[1] / "bags"
+COV = np.diag([4e-10] * 3 + [2.5e-9] * 3)
+
+
+@pytest.fixture(scope="module")
+def world():
+    cell = load_cell(config_path("ur3_cell.yaml"))
+    truth = load_sim_truth(config_path("sim_truth.yaml"), cell).model(cell.robot, 0.0)
+    return cell.robot, truth, load_loop(config_path("ur3_loop_short.yaml"))
+
+
+def feed_loop(monitor, truth, loop, loop_id="L1", *, t0=0.0, seed=0, poses=None, end="complete"):
+    """Feed a loop's streams: joints at 125 Hz, camera at 5 Hz, windows and events."""
+    rng = np.random.default_rng(seed)
+    t = t0
+    monitor.on_loop_status({"event": "started", "loop_id": loop_id, "stamp": t})
+    for i, pose in enumerate(loop.poses[:poses]):
+        start = t
+        for k in range(250):
+            t += 0.008
+            monitor.on_joints(t, pose.joints + rng.normal(0, 2e-5, 6))
+            if k % 25 == 12:
+                measured = truth.camera_from_target(pose.joints[None])[0]
+                measured[:3, 3] += rng.normal(0, 2e-5, 3)
+                measured[:3, :3] = so3_exp(rng.normal(0, 5e-5, 3)) @ measured[:3, :3]
+                monitor.on_camera(t - 0.004, measured, COV)
+        monitor.on_window({"loop_id": loop_id, "pose_index": i, "start": start, "end": t})
+        t += 1.0
+    return monitor.on_loop_status({"event": end, "loop_id": loop_id, "stamp": t,
+                                   "reason": "stopped on request" if end == "aborted" else ""})
+
+
+def test_bad_inputs_are_counted_and_the_rest_is_kept(world):
+    robot, truth, loop = world
+    mon = HealthMonitor(robot, min_poses=5)
+    mon.on_loop_status({"event": "started", "loop_id": "L", "stamp": 0.0})
+    q = loop.poses[0].joints
+    for k in range(10):
+        mon.on_joints(0.01 * k, q)
+    mon.on_joints(0.05, q)                                # out of order
+    mon.on_joints(0.2, q * np.nan)                        # NaN
+    pose = truth.camera_from_target(q[None])[0]
+    mon.on_camera(0.03, pose * np.nan, COV)               # NaN pose
+    mon.on_camera(0.03, pose, -COV)                       # not positive definite
+    mon.on_camera(0.04, pose, COV)
+    mon.on_camera(0.04, pose, COV)                        # duplicate stamp
+    mon.on_camera(5.0, pose, COV)                         # no joints at that time
+    mon.on_window({"loop_id": "other", "pose_index": 0, "start": 0, "end": 1})
+    mon.on_loop_status({"event": "exploded", "loop_id": "L"})
+    assert dict(mon.counts) == {
+        "joint state out of order or duplicate": 1, "joint state with non-finite values": 1,
+        "camera pose with non-finite values": 1,
+        "camera pose with a covariance that is not positive definite": 1,
+        "camera pose out of order or duplicate": 1,
+        "camera pose without joint states at its stamp": 1,
+        "static window of an unknown loop": 1, "loop status not understood": 1}
+    assert len(mon.loops["L"].frames) == 1
+
+
+def test_an_aborted_loop_keeps_its_data_and_can_be_assessed(world, tmp_path):
+    robot, truth, loop = world
+    mon = HealthMonitor(robot, journal=LoopJournal(tmp_path), min_poses=20)
+    assert feed_loop(mon, truth, loop, poses=24, end="aborted") is None
+    meas, info = mon.measurements("L1")
+    assert len(meas) == 24 and info["status"] == "aborted"
+    record, _ = assess_loop(mon, "L1", robot_id="r1")
+    assert record["root_cause"][0]["joint"] == 2
+    mon_short = HealthMonitor(robot, min_poses=20)
+    feed_loop(mon_short, truth, loop, poses=5, end="aborted")
+    with pytest.raises(ValueError, match="5 usable poses"):
+        mon_short.measurements("L1")
+
+
+def test_restart_loses_no_samples(world, tmp_path):
+    """A writer killed with SIGKILL mid-loop leaves a journal that restores every frame."""
+    script = f"""
+import sys, numpy as np
+sys.path.insert(0, {str(Path(__file__).parent)!r})
+from test_monitoring import feed_loop
+from robot_phm.io.config_file import config_path
+from robot_phm.monitoring.journal import LoopJournal
+from robot_phm.monitoring.monitor import HealthMonitor
+from robot_phm.planning import load_cell, load_loop
+from robot_phm.sim.truth import load_sim_truth
+cell = load_cell(config_path("ur3_cell.yaml"))
+truth = load_sim_truth(config_path("sim_truth.yaml"), cell).model(cell.robot, 0.0)
+mon = HealthMonitor(cell.robot, journal=LoopJournal({str(tmp_path)!r}))
+class Loud:
+    def __getattr__(self, name): return getattr(mon, name)
+    def on_camera(self, *a):
+        mon.on_camera(*a); print(len(mon.loops["L1"].frames), flush=True)
+feed_loop(Loud(), truth, load_loop(config_path("ur3_loop_short.yaml")), end="complete")
+import time; time.sleep(60)
+"""
+    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
+    try:
+        confirmed = 0
+        for line in proc.stdout:
+            confirmed = int(line)
+            if confirmed >= 40:
+                break
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    robot, truth, loop = world
+    restored = HealthMonitor(robot, journal=LoopJournal(tmp_path))
+    assert restored.active == "L1" and restored.loops["L1"].status == "running"
+    assert len(restored.loops["L1"].frames) >= confirmed >= 40
+    assert restored.loops["L1"].windows                  # the windows came back too
+
+
+def test_history_survives_a_killed_writer_and_trends(tmp_path):
+    db = tmp_path / "history.sqlite"
+    script = f"""
+import json, sys
+from robot_phm.storage.history import History
+h = History({str(db)!r})
+record = json.loads({json.dumps(_record(0))!r})
+i = 0
+while True:
+    record["time"] = 1.0e9 + 3600.0 * i
+    record["accuracy"]["position_3d"]["mean"] = 1e-4 + 1e-6 * i
+    h.add(record, {{"model": i}})
+    print(i, flush=True)
+    i += 1
+"""
+    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
+    written = -1
+    for line in proc.stdout:
+        written = int(line)
+        if written >= 30:
+            break
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=10)
+    assert written >= 30, "the writer did not get going"
+    history = History(db)
+    assert history.db.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
+    rows = history.rows("r1")
+    assert len(rows) >= written + 1
+    assert rows[0]["baseline"] and not rows[-1]["baseline"]
+    trend = history.trend("r1", threshold=2e-4)
+    assert trend["rate_per_hour"] == pytest.approx(1e-6, rel=1e-6)
+    assert trend["hours_to_threshold"] == pytest.approx((2e-4 - rows[-1]["mean_error_m"]) / 1e-6,
+                                                       rel=1e-6)
+    robot_id = history.set_baseline(rows[5]["id"])
+    assert robot_id == "r1" and history.baseline("r1")["id"] == rows[5]["id"]
+    with pytest.raises(HistoryError, match="no assessment with id 99999"):
+        history.set_baseline(99999)
+    (tmp_path / "junk.sqlite").write_bytes(b"not a database" * 100)
+    with pytest.raises(HistoryError, match="not a robot_phm history"):
+        History(tmp_path / "junk.sqlite")
+
+
+def _record(i: int) -> dict:
+    stats = {"mean": 1e-4, "std": 2e-5, "max": 3e-4}
+    return {"robot_id": "r1", "loop_id": f"loop{i}", "poses": 30, "time": 1.0e9,
+            "fit": {"chi2_per_dof": 1.0}, "accuracy": {"position_3d": stats, "orientation": stats},
+            "root_cause": [{"joint": 2}]}
+
+
+def test_diagnostics_levels_and_figures(world):
+    robot, truth, loop = world
+    mon = HealthMonitor(robot, min_poses=20)
+    feed_loop(mon, truth, loop)
+    record, _ = assess_loop(mon, "L1", robot_id="r1")
+    limits = HealthThresholds(warn_mean_error_m=1e-3, error_mean_error_m=2e-3,
+                              warn_joint_mean_m=0.1e-3, error_joint_mean_m=1e-3)
+    inputs = {"joint_age_s": 0.1, "camera_age_s": 0.2, "active_loop": None}
+    statuses = {name: (level, values) for name, level, _, values in
+                health_statuses(record, None, {}, inputs, limits)}
+    assert statuses["positional accuracy"][0] == "OK"
+    assert statuses["joint 2"][0] == "WARN"          # the worn joint
+    assert statuses["joint 6"][0] == "OK"
+    assert statuses["measurement"][0] == "OK" and statuses["trend"][0] == "STALE"
+    assert sum(k.startswith("joint2.") for k in statuses["joint 2"][1]) == 3   # leading terms
+    stale = {n: lvl for n, lvl, _, _ in health_statuses(None, None, {"camera pose: NaN": 2},
+                                                         {"joint_age_s": 0.1}, limits)}
+    assert stale["positional accuracy"] == "STALE" and stale["measurement"] == "STALE"
+    labels, values = joint_figures(record)
+    assert len(labels) == len(values) == 19 and labels[0] == "joint1.mean_m"
+
+
+def test_replaying_the_sample_bag_reproduces_the_stored_assessment():
+    stored = json.loads((BAGS / "sample_run.assessment.json").read_text())
+    started = time.monotonic()
+    records, counts = replay_bag(BAGS / "sample_run.mcap", load_robot("ur3"), robot_id="ur3-sim")
+    assert time.monotonic() - started < 30.0
+    assert len(records) == 1
+    got = records[0]
+    assert got["root_cause"][0]["joint"] == stored["root_cause"][0]["joint"] == 2
+    assert abs(got["poses"] - stored["poses"]) <= 2
+    mean, ref = got["accuracy"]["position_3d"]["mean"], stored["accuracy"]["position_3d"]["mean"]
+    assert mean == pytest.approx(ref, rel=0.1)
+    assert counts["messages"]["/joint_states"] > 10_000
+
+
+def test_bad_bags_get_clear_errors(tmp_path):
+    with pytest.raises(BagError, match="no such bag"):
+        list(replay_bag(tmp_path / "none.mcap", load_robot("ur3"), robot_id="x"))
+    (tmp_path / "junk.mcap").write_bytes(b"\x89MCAP0\r\n" + b"garbage" * 50)
+    with pytest.raises(BagError, match="not a readable MCAP file"):
+        replay_bag(tmp_path / "junk.mcap", load_robot("ur3"), robot_id="x")
+    truncated = tmp_path / "cut.mcap"
+    truncated.write_bytes((BAGS / "sample_run.mcap").read_bytes()[:200_000])
+    with pytest.raises(BagError):
+        replay_bag(truncated, load_robot("ur3"), robot_id="x")
