@@ -76,6 +76,8 @@ class HealthEstimatorNode(Node):
             self.trend = self.history.trend(self.robot_id, threshold=self.threshold)
         for loop_id in self.monitor.pending():     # completed before a restart
             self._start_assessment(loop_id)
+        self.get_logger().info(f"ready: {self.robot_id}, history {self.history.path}, "
+                               f"{len(self.monitor.loops)} loops in the journal")
 
     def _on_joints(self, msg: JointState) -> None:
         try:

@@ -54,6 +54,7 @@ class JointStateBridge(Node):
         getattr(self, f"_start_{self.backend_name}")()
         self.create_timer(0.1, self._publish_state)
         self.diagnostics = DiagnosticsPublisher(self, self._statuses)
+        self.get_logger().info(f"ready: {self.backend_name} backend, {robot}, {self.rate:g} Hz")
 
     # --- backends -------------------------------------------------------------------------
     def _start_pybullet(self) -> None:

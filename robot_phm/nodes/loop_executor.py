@@ -65,6 +65,7 @@ class LoopExecutorNode(Node):
         # A steady timer: simulated time stops when the simulator dies, and that must be seen.
         self.create_timer(0.02, self._tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.diagnostics = DiagnosticsPublisher(self, self._statuses)
+        self.get_logger().info(f"ready: {len(self.loop.poses)} poses from {loop_file}")
 
     def _on_joints(self, msg: JointState) -> None:
         try:

@@ -67,6 +67,8 @@ class StereoCameraNode(Node):
         self.frame_count = 0
         getattr(self, f"_start_{self.backend}")(rate)
         self.diagnostics = DiagnosticsPublisher(self, self._statuses)
+        self.get_logger().info(f"ready: {self.backend} backend, rig baseline "
+                               f"{self.rig.baseline * 1e3:.0f} mm")
 
     # --- backends -------------------------------------------------------------------------
     def _start_sim(self, rate: float) -> None:

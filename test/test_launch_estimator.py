@@ -1,0 +1,121 @@
+"""The launcher (processes, prefixed logs, clean stops) and the estimator node's bad inputs."""
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseWithCovarianceStamped
+from rclpy.parameter import Parameter
+from rclpy.qos import qos_profile_sensor_data
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+
+from robot_phm import topics
+from robot_phm.io.messages import joint_state, pose_with_covariance
+from robot_phm.kinematics import UR_JOINT_NAMES
+from robot_phm.nodes.health_estimator import HealthEstimatorNode
+
+ROBOT_PHM = str(Path(sys.executable).parent / "robot-phm")
+
+
+def _launch_file(tmp_path, nodes: str) -> Path:
+    path = tmp_path / "graph.yaml"
+    path.write_text("format: robot_phm.launch\nversion: 1\nnodes:\n" + nodes)
+    return path
+
+
+def _lines_until(proc, needle: str, timeout: float) -> list[str]:
+    lines, deadline = [], time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        line = proc.stdout.readline()
+        if not line:
+            break
+        lines.append(line)
+        if needle in line:
+            return lines
+    raise AssertionError(f"{needle!r} not seen in:\n{''.join(lines)}")
+
+
+def test_launch_prefixes_logs_and_stops_on_ctrl_c(tmp_path):
+    config = _launch_file(tmp_path, "  - {name: joint_state_bridge, executable: joint_state_bridge,"
+                                    " parameters: {time_scale: 1.0}}\n")
+    proc = subprocess.Popen([ROBOT_PHM, "launch", str(config)], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    try:
+        lines = _lines_until(proc, "ready: pybullet backend", 30.0)
+        assert lines[-1].startswith("[joint_state_bridge] ")
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=20) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert "stopping" in proc.stdout.read()
+    assert subprocess.run(["pgrep", "-f", "lib/.*joint_state_bridge|bin/joint_state_bridge"],
+                          capture_output=True).returncode == 1
+
+
+def test_launch_stops_everything_when_a_node_dies(tmp_path):
+    config = _launch_file(tmp_path, (
+        "  - {name: joint_state_bridge, executable: joint_state_bridge}\n"
+        "  - {name: stereo_camera, executable: stereo_camera, parameters: {backend: usb}}\n"))
+    result = subprocess.run([ROBOT_PHM, "launch", str(config)], capture_output=True, text=True,
+                            timeout=60)
+    assert result.returncode == 1
+    assert "node stereo_camera exited with status" in result.stderr
+    assert "[stereo_camera]" in result.stdout and "'usb' is not one of" in result.stdout
+
+
+def test_launch_file_errors_are_named(tmp_path):
+    config = _launch_file(tmp_path, "  - {name: x, executable: rm}\n")
+    result = subprocess.run([ROBOT_PHM, "launch", str(config)], capture_output=True, text=True)
+    assert result.returncode == 2 and "executable: 'rm' is not one of" in result.stderr
+
+
+def test_estimator_node_survives_bad_input_and_says_so(ros, tmp_path):
+    node = ros.add(HealthEstimatorNode(context=ros.context, parameter_overrides=[
+        Parameter("data_dir", value=str(tmp_path)), Parameter("input_timeout_s", value=1.0)]))
+    probe = ros.node("estimator_probe")
+    statuses = {}
+
+    def on_diag(msg):
+        for s in msg.status:
+            statuses[s.name] = (s.level, s.message, {kv.key: kv.value for kv in s.values})
+
+    probe.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diag, 10)
+    joints = probe.create_publisher(JointState, topics.JOINT_STATES, 10)
+    camera = probe.create_publisher(PoseWithCovarianceStamped, topics.TARGET_POSE,
+                                    qos_profile_sensor_data)
+    windows = probe.create_publisher(String, topics.STATIC_WINDOW, 10)
+    assert ros.spin_until(lambda: joints.get_subscription_count() > 0
+                          and camera.get_subscription_count() > 0
+                          and windows.get_subscription_count() > 0)
+    q = np.array([0.1, -1.2, 1.3, -1.4, -1.5, 0.6])
+    joints.publish(joint_state(1.0, ["elbow_joint", "mystery_joint"], q[:2], np.zeros(2)))
+    joints.publish(joint_state(1.1, UR_JOINT_NAMES, q, np.zeros(6)))
+    pose = np.eye(4)
+    pose[:3, 3] = [0.1, 0.0, 1.0]
+    bad = pose_with_covariance(pose, np.eye(6) * 1e-9, 1.05, "left")
+    bad.pose.pose.orientation.w = float("nan")
+    camera.publish(bad)
+    windows.publish(String(data="not json"))
+    key = "bad input joint states: joints missing: shoulder_pan_joint, shoulder_lift_joint, "\
+          "wrist_1_joint, wrist_2_joint, wrist_3_joint; unknown: mystery_joint"
+
+    def counted():
+        values = statuses.get("health_estimator: measurement", (None, None, {}))[2]
+        return (values.get(key) == "1" and values.get("bad input static window: not a JSON object")
+                == "1" and values.get("bad input camera pose: pose has non-finite values") == "1")
+
+    assert ros.spin_until(counted, 10.0), statuses.get("health_estimator: measurement")
+    level, message, _ = statuses["health_estimator: measurement"]
+    assert level in (b"\x01", b"\x03")        # WARN (bad inputs) or STALE (camera silent)
+    assert statuses["health_estimator: positional accuracy"][0] == b"\x03"   # no estimate yet
+    # The camera never delivered a valid frame: after the timeout the measurement is STALE.
+    assert ros.spin_until(lambda: statuses["health_estimator: measurement"][0] == b"\x03", 5.0)
+    assert "no camera" in statuses["health_estimator: measurement"][1]
