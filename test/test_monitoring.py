@@ -96,6 +96,26 @@ def test_an_aborted_loop_keeps_its_data_and_can_be_assessed(world, tmp_path):
         mon_short.measurements("L1")
 
 
+def _kill_when(script: str, count: int) -> int:
+    """Run a Python script that prints a growing number per line; SIGKILL it once it printed
+    `count`; return the last number it printed (what it had done by then)."""
+    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
+    last = -1
+    try:
+        for line in proc.stdout:
+            last = int(line)
+            if last >= count:
+                break
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=10)
+    assert last >= count, "the script did not get going"
+    return last
+
+
 def test_restart_loses_no_samples(world, tmp_path):
     """A writer killed with SIGKILL mid-loop leaves a journal that restores every frame."""
     script = f"""
@@ -117,18 +137,7 @@ class Loud:
 feed_loop(Loud(), truth, load_loop(config_path("ur3_loop_short.yaml")), end="complete")
 import time; time.sleep(60)
 """
-    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
-    try:
-        confirmed = 0
-        for line in proc.stdout:
-            confirmed = int(line)
-            if confirmed >= 40:
-                break
-        proc.send_signal(signal.SIGKILL)
-        proc.wait(timeout=10)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
+    confirmed = _kill_when(script, 40)
     robot, truth, loop = world
     restored = HealthMonitor(robot, journal=LoopJournal(tmp_path))
     assert restored.active == "L1" and restored.loops["L1"].status == "running"
@@ -151,15 +160,7 @@ while True:
     print(i, flush=True)
     i += 1
 """
-    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
-    written = -1
-    for line in proc.stdout:
-        written = int(line)
-        if written >= 30:
-            break
-    proc.send_signal(signal.SIGKILL)
-    proc.wait(timeout=10)
-    assert written >= 30, "the writer did not get going"
+    written = _kill_when(script, 30)
     history = History(db)
     assert history.db.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
     rows = history.rows("r1")
