@@ -112,7 +112,13 @@ class HealthMonitor:
     def _restore(self) -> None:
         for loop_id in self.journal.loops():
             data = LoopData(loop_id)
-            for record in self.journal.read(loop_id):
+            records = self.journal.read(loop_id)
+            if any(r.get("kind") == "assessed" for r in records):
+                # Done with: its assessment is in the history; keep only that it exists.
+                data.status = "assessed"
+                self.loops[loop_id] = data
+                continue
+            for record in records:
                 kind = record.pop("kind")
                 if kind == "frame":
                     data.frames.append(Frame.from_dict(record))
