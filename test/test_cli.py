@@ -22,7 +22,7 @@ def test_unknown_robot_is_a_clear_error_with_exit_2(capsys):
 
 
 def test_demo_names_the_worn_joint(capsys):
-    assert main(["demo"]) == 0
+    assert main(["demo", "--offline"]) == 0
     out = capsys.readouterr().out
     assert "Largest contribution: joint 2 (shoulder_lift_joint)" in out
 
@@ -32,7 +32,7 @@ def test_demo_figures_are_the_injected_wear():
 
     from robot_phm import demo
 
-    result = demo.run(Console(file=open(os.devnull, "w")))
+    result = demo.offline(Console(file=open(os.devnull, "w")))
     assert result["worst_joint"] == 2
     # A 0.2-0.65 mrad shoulder-lift error on a ~0.45 m lever: tenths of a millimetre.
     assert 2e-5 < result["statistics"]["position_3d"]["mean"] < 5e-4
