@@ -11,7 +11,6 @@ import json
 import time
 from pathlib import Path
 
-import numpy as np
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
@@ -20,9 +19,10 @@ from .assessment.accuracy import deviation_statistics, pose_deviation
 from .assessment.health import flange_model, root_cause
 from .io.config_file import config_path
 from .kinematics import forward
-from .launch import Graph, load_launch
+from .launch import Graph, NodeSpec, load_launch
 from .monitoring.replay import format_record
 from .planning import load_cell, load_loop, save_loop
+from .report import write_report
 from .sim.truth import load_sim_truth
 from .storage.history import History
 from .storage.model_file import load_model
@@ -80,8 +80,6 @@ def run(console: Console | None = None, *, out_dir="out", n_poses: int | None = 
     bag = out / "demo_run.mcap"
     if bag.exists():
         bag.unlink()
-    from .launch import NodeSpec
-
     specs.append(NodeSpec("bag_recorder", "bag_recorder", {
         "path": str(bag), "use_sim_time": True, "topics": record_topics or [""]}))
     console.rule("[bold]robot_phm demo: the simulated UR3 cell, end to end")
@@ -156,8 +154,7 @@ def run(console: Console | None = None, *, out_dir="out", n_poses: int | None = 
     stored = load_model(model_path)
     truth = truth_figures(record, stored, record["stamp"])
     trend = history.trend("ur3-sim", threshold=0.5e-3)
-    page = write_report_safely(out / "report", record, stored, history.rows("ur3-sim"), trend,
-                               truth)
+    page = write_report(out / "report", record, stored, history.rows("ur3-sim"), trend, truth)
     history.close()
     for line in format_record(record):
         console.print(line)
@@ -171,9 +168,3 @@ def run(console: Console | None = None, *, out_dir="out", n_poses: int | None = 
     console.print(f"report: {page}; bag: {bag}; took {time.monotonic() - started:.0f} s")
     return {"record": record, "truth": truth, "trend": trend, "bag": str(bag),
             "report": str(page), "seconds": time.monotonic() - started}
-
-
-def write_report_safely(out_dir, record, stored, rows, trend, truth):
-    from .report import write_report
-
-    return write_report(out_dir, record, stored, rows, trend, truth)

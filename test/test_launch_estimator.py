@@ -1,6 +1,5 @@
 """The launcher (processes, prefixed logs, clean stops) and the estimator node's bad inputs."""
 
-import json
 import signal
 import subprocess
 import sys
@@ -8,7 +7,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from rclpy.parameter import Parameter

@@ -30,7 +30,7 @@ from ..monitoring.diagnostics import HealthThresholds, health_statuses, joint_fi
 from ..monitoring.journal import LoopJournal
 from ..monitoring.monitor import HealthMonitor
 from ..storage.history import History
-from .common import DiagnosticsPublisher, declare, now_seconds, run
+from .common import DiagnosticsPublisher, declare, run
 
 
 class HealthEstimatorNode(Node):

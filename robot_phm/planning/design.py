@@ -19,8 +19,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from ..io.config_file import ConfigError, Section
-from ..kinematics import forward, inverse_many
-from ..kinematics.se3 import invert
+from ..kinematics import inverse_many
 from ..model import ParameterLayout
 from .cell import Cell
 from .collision import CollisionWorld
