@@ -140,6 +140,8 @@ def run(console: Console | None = None, *, out_dir="out", n_poses: int | None = 
                 raise RuntimeError(f"the loop was aborted: {aborted['reason']}")
             if not spin_until(lambda: records, 300):
                 raise RuntimeError("no assessment within 300 s; see the estimator's log")
+            if "error" in records[-1]:
+                raise RuntimeError(records[-1]["error"])
     finally:
         graph.stop()
         node.destroy_node()

@@ -83,8 +83,7 @@ def test_hidden_truth_wears_and_the_encoders_are_noisy(cell, truth):
 
 
 def test_bad_truth_file_names_the_key(tmp_path, cell):
-    text = config_path("sim_truth.yaml").read_text().replace("  joint2:\n    ez: [0.0, 4.0e-4",
-                                                              "  joint7:\n    ez: [0.0, 4.0e-4")
+    text = config_path("sim_truth.yaml").read_text().replace("  joint2:\n", "  joint7:\n", 1)
     (tmp_path / "truth.yaml").write_text(text)
     with pytest.raises(ConfigError, match="'joint7' is not joint1..joint6"):
         load_sim_truth(tmp_path / "truth.yaml", cell)
@@ -164,3 +163,18 @@ def test_executor_times_out_when_the_robot_does_not_move(executor):
         executor.on_joints(t, executor.loop.poses[0].joints + 0.1, np.zeros(6), t)
         actions = executor.tick(t, t)
     assert executor.state == "aborted" and "not reached in" in executor.last_error
+
+
+def test_executor_resends_a_command_the_robot_did_not_start(executor):
+    first = executor.start(0.0, "L5")
+    q0 = executor.loop.poses[0].joints + 0.05      # not at the pose, and at rest
+    executor.on_joints(0.5, q0, np.zeros(6), 0.5)
+    assert executor.tick(0.5, 0.5) == []
+    executor.on_joints(1.2, q0, np.zeros(6), 1.2)
+    again = executor.tick(1.2, 1.2)
+    assert len(again) == 1 and again[0].kind == "command"
+    assert np.allclose(again[0].points, first[-1].points)
+    executor.on_joints(1.3, q0 + 0.01, np.full(6, 0.1), 1.3)   # it moves now: no more resends
+    executor.tick(1.3, 1.3)
+    executor.on_joints(3.0, q0 + 0.02, np.zeros(6), 3.0)
+    assert executor.tick(3.0, 3.0) == []

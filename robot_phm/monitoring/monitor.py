@@ -29,7 +29,7 @@ class HealthMonitor:
     """Collect a loop's data, restore it from the journal, and assess it."""
 
     def __init__(self, robot: RobotModel, *, order: int = 2, journal: LoopJournal | None = None,
-                 min_poses: int = 20, min_frames: int = 3):
+                 min_poses: int = 20, min_frames: int = 2):
         self.robot = robot
         self.order = order
         self.journal = journal

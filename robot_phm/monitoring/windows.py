@@ -89,7 +89,7 @@ class PoseMeasurement:
     outliers: int
 
 
-def combine_window(frames: list[Frame], pose_index: int, *, min_frames: int = 3,
+def combine_window(frames: list[Frame], pose_index: int, *, min_frames: int = 2,
                    joint_sigma_floor: float = 2e-5, outlier_factor: float = 5.0):
     """Return (PoseMeasurement, None) from a window's frames, or (None, reason).
 

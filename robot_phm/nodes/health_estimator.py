@@ -155,6 +155,8 @@ class HealthEstimatorNode(Node):
         except Exception as exc:            # noqa: BLE001 - reported in diagnostics, node lives on
             self.last_error = f"assessment of {loop_id} failed: {exc}"
             self.get_logger().error(self.last_error)
+            self.assess_pub.publish(String(data=json.dumps({"loop_id": loop_id,
+                                                            "error": self.last_error})))
             return
         trend = self.history.trend(self.robot_id, threshold=self.threshold)
         self.record, self.trend, self.last_error = record, trend, ""

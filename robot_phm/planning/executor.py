@@ -25,6 +25,7 @@ class ExecutionLimits:
     stale_after: float = 0.5              # no joint sample for this long: abort
     timeout_factor: float = 3.0           # a motion may take this x its predicted time
     timeout_margin: float = 5.0           # ... plus this
+    resend_after: float = 1.0             # at rest, not there, this long after a command: resend
 
 
 @dataclass
@@ -61,6 +62,9 @@ class LoopExecutor:
         self._refused_at_command = 0
         self._deadline = 0.0
         self._since = 0.0
+        self._sent = 0.0
+        self._started_moving = False
+        self._command: Action | None = None
 
     @property
     def progress(self) -> str:
@@ -124,9 +128,14 @@ class LoopExecutor:
         target = self.loop.poses[self.index].joints
         there = np.max(np.abs(self.q - target)) <= lim.position_tolerance
         still = np.max(np.abs(self.qd)) <= lim.rest_speed
+        self._started_moving = self._started_moving or not still
         if self.state == "moving":
             if there and still:
                 self.state, self._since = "settling", now
+            elif still and not self._started_moving and now - self._sent > lim.resend_after:
+                # A bridge that has just (re)started may not have heard the command yet.
+                self._sent = now
+                return [self._command]
             elif now > self._deadline:
                 return self.abort(now, f"pose {self.index} ({self.loop.poses[self.index].name}) "
                                        f"not reached in {self._deadline - self._since:.1f} s")
@@ -181,7 +190,8 @@ class LoopExecutor:
         self.state, self._since = "moving", now
         self._deadline = now + self.limits.timeout_factor * times[-1] + self.limits.timeout_margin
         self._refused_at_command = self.robot_state.get("commands_refused", 0)
-        return [Action("command", points, times)]
+        self._command, self._sent, self._started_moving = Action("command", points, times), now, False
+        return [self._command]
 
     def abort_now(self, now: float, reason: str) -> list[Action]:
         self.state = "moving"

@@ -71,6 +71,7 @@ class StereoRenderer:
         self.texture = s.black + (s.white - s.black) * image
         self.px_per_m = px / target.square_length
         self._maps = [_ideal_map(rig.left), _ideal_map(rig.right)]
+        self._last_trace: dict = {}
         # Background read noise is cut from one fixed field at a random offset per frame: white
         # within a frame, and drawing 1.3 M normals per image would halve the frame rate.
         w = max(rig.left.image_size[0], rig.right.image_size[0])
@@ -109,7 +110,12 @@ class StereoRenderer:
             x1, y1 = np.ceil(pix.max(axis=0)).astype(int) + pad
             x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, w), min(y1, h)
             if x1 > x0 and y1 > y0:
-                roi = self._trace(which, camera, camera_from_target, x0, y0, x1, y1) * gain
+                # A robot at rest shows the same pose frame after frame: trace it once.
+                key = (which, camera_from_target.tobytes())
+                if self._last_trace.get(which, (None,))[0] != key:
+                    self._last_trace[which] = (key, self._trace(which, camera, camera_from_target,
+                                                                x0, y0, x1, y1))
+                roi = self._last_trace[which][1] * gain
                 if s.occlusion_probability > 0 and rng.uniform() < s.occlusion_probability:
                     self._occlude(roi, pix - [x0, y0], rng)
                 if s.blur_sigma_px > 0:
