@@ -96,7 +96,8 @@ def combine_window(frames: list[Frame], pose_index: int, *, min_frames: int = 2,
     Frames whose position is further than outlier_factor robust standard deviations (MAD, but
     never less than the frames' own predicted sigma) from the median are dropped. The mean pose
     is the mean of the (dt, dphi) deviations from the median-nearest frame; its covariance is the
-    larger of the sample covariance and the mean predicted one, over n. Joints: mean, with a
+    mean predicted one, inflated by the ratio of observed to predicted position scatter when
+    that exceeds 1, over n. Joints: mean, with a
     covariance floor of joint_sigma_floor^2 / n per joint.
     """
     if len(frames) < min_frames:
@@ -118,7 +119,10 @@ def combine_window(frames: list[Frame], pose_index: int, *, min_frames: int = 2,
     n = len(used)
     sample = np.cov(dev.T) if n > 1 else np.zeros((6, 6))
     predicted_cov = np.mean([f.covariance for f in used], axis=0)
-    cov = (sample if np.trace(sample[:3, :3]) > np.trace(predicted_cov[:3, :3]) else predicted_cov) / n
+    # A few frames give a rank-deficient sample covariance: keep the predicted shape and inflate
+    # it when the frames scatter more than predicted.
+    inflation = max(1.0, np.trace(sample[:3, :3]) / np.trace(predicted_cov[:3, :3]))
+    cov = inflation * predicted_cov / n
     joints = np.array([f.joints for f in used])
     joint_var = np.maximum(joints.var(axis=0, ddof=1) if n > 1 else 0.0, joint_sigma_floor ** 2)
     return PoseMeasurement(pose_index, float(np.mean([f.stamp for f in used])), joints.mean(axis=0),
