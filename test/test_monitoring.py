@@ -49,7 +49,8 @@ def feed_loop(monitor, truth, loop, loop_id="L1", *, t0=0.0, seed=0, poses=None,
                 measured[:3, 3] += rng.normal(0, 2e-5, 3)
                 measured[:3, :3] = so3_exp(rng.normal(0, 5e-5, 3)) @ measured[:3, :3]
                 monitor.on_camera(t - 0.004, measured, COV)
-        monitor.on_window({"loop_id": loop_id, "pose_index": i, "start": start, "end": t})
+        monitor.on_window({"loop_id": loop_id, "pose_index": i, "start": start, "end": t,
+                           "joints": pose.joints.tolist()})
         t += 1.0
     return monitor.on_loop_status({"event": end, "loop_id": loop_id, "stamp": t,
                                    "reason": "stopped on request" if end == "aborted" else ""})
@@ -232,3 +233,19 @@ def test_bad_bags_get_clear_errors(tmp_path):
     truncated.write_bytes((BAGS / "sample_run.mcap").read_bytes()[:200_000])
     with pytest.raises(BagError):
         replay_bag(truncated, load_robot("ur3"), robot_id="x")
+
+
+def test_trend_compares_gauge_invariant_predictions(world, tmp_path):
+    robot, truth, loop = world
+    history = History(tmp_path / "h.sqlite")
+    worn = truth.with_coefficients(truth.joint_error_coefficients * 1.5)
+    for i, model in enumerate((truth, truth, worn)):
+        mon = HealthMonitor(robot, min_poses=20)
+        feed_loop(mon, model, loop, loop_id=f"L{i}", seed=i)
+        assess_loop(mon, f"L{i}", robot_id="r1", history=history, now=1e9 + 3600 * i)
+        trend = history.trend("r1")
+        if i == 1:
+            same = trend["prediction_change_vs_baseline_rms_m"]
+    assert trend["prediction_poses_compared"] == len(loop.poses)
+    # Re-measuring the same robot moves the predictions by noise only; more wear moves them more.
+    assert same < 30e-6 < trend["prediction_change_vs_baseline_rms_m"]

@@ -44,6 +44,14 @@ def assess_loop(monitor: HealthMonitor, loop_id: str, *, robot_id: str, history=
         "after_compensation_3d_m": report["after_compensation_3d_m"],
     }
     record["iso9283"] = iso9283_pose(stored.model, meas.joints, meas.measured)["summary"]
+    # Gauge-invariant: what the camera would see at the loop's commanded poses. Raw coefficients
+    # depend on the gauge; these predictions do not, so they are what the trend compares.
+    commanded = info.pop("commanded_joints")
+    if commanded:
+        keys = sorted(commanded, key=int)
+        q = np.array([commanded[k] for k in keys], dtype=float)
+        record["predictions_m"] = dict(zip(keys, stored.model.camera_from_target(q)[:, :3, 3]
+                                           .round(9).tolist()))
     if not summary["status"].startswith("converged"):
         record["warning"] = f"the fit did not converge: {summary['message']}"
     model = model_to_dict(stored)

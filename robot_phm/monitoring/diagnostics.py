@@ -85,6 +85,8 @@ def health_statuses(record: dict | None, trend: dict | None, counts: dict, input
                 "rate_m_per_hour": trend.get("rate_per_hour") if trend.get("rate_per_hour")
                 is not None else float("nan"),
                 "hours_to_threshold": rul if rul is not None else float("nan"),
+                "prediction_change_vs_baseline_rms_m": trend.get(
+                    "prediction_change_vs_baseline_rms_m", float("nan")),
                 "assessments": trend["assessments"]}))
         else:
             out.append(("trend", "STALE", "no history", {}))

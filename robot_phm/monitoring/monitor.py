@@ -155,7 +155,7 @@ class HealthMonitor:
         """Return the loop's combined static-window measurements and what was skipped."""
         data = self.loops[loop_id]
         stamps = np.array([f.stamp for f in data.frames])
-        poses, skipped = [], []
+        poses, skipped, commanded = [], [], {}
         for window in data.windows:
             inside = (stamps >= window["start"]) & (stamps <= window["end"])
             frames = [f for f, k in zip(data.frames, inside) if k]
@@ -165,6 +165,7 @@ class HealthMonitor:
                 skipped.append(why)
             else:
                 poses.append(pose)
+                commanded[pose.pose_index] = window.get("joints")
         if len(poses) < max(self.min_poses, 1):
             raise ValueError(f"loop {loop_id}: {len(poses)} usable poses (< {self.min_poses}); "
                              + ("; ".join(skipped[:3]) or f"{len(data.windows)} windows"))
@@ -176,5 +177,6 @@ class HealthMonitor:
         info = {"windows": len(data.windows), "poses": len(poses), "skipped": skipped,
                 "frames": int(sum(p.frames for p in poses)),
                 "frame_outliers": int(sum(p.outliers for p in poses)),
-                "status": data.status, "reason": data.reason}
+                "status": data.status, "reason": data.reason,
+                "commanded_joints": {str(k): v for k, v in commanded.items() if v is not None}}
         return meas, info

@@ -14,6 +14,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
@@ -69,6 +70,12 @@ class HealthEstimatorNode(Node):
         self.create_subscription(String, topics.STATIC_WINDOW, self._on_window, 100)
         self.create_subscription(String, topics.LOOP_STATUS, self._on_loop, 100)
         self.create_service(Trigger, "~/assess", self._on_assess)
+        # The camera's running self-check (board scale from the rig) is relayed into the
+        # measurement status, so a drifting rig is seen beside the health figures.
+        self.camera_status = declare(self, "camera_status_name", "stereo_camera: measurement",
+                                     "diagnostics status of the camera node to relay")
+        self.rig_check: dict = {}
+        self.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._on_diagnostics, 10)
         self.diagnostics = DiagnosticsPublisher(self, self._statuses)
         rows = self.history.rows(self.robot_id)
         if rows:
@@ -124,6 +131,14 @@ class HealthEstimatorNode(Node):
             completed = self.monitor.on_loop_status(info)
         if completed:
             self._start_assessment(completed)
+
+    def _on_diagnostics(self, msg: DiagnosticArray) -> None:
+        for status in msg.status:
+            if status.name == self.camera_status:
+                values = {kv.key: kv.value for kv in status.values}
+                self.rig_check = {f"rig {k}": values[k] for k in (
+                    "self_check_scale_error", "self_check_distance_rms_m", "detection_rate",
+                    "reprojection_rms_px") if k in values}
 
     def _count(self, reason: str) -> None:
         with self.lock:
@@ -184,6 +199,8 @@ class HealthEstimatorNode(Node):
                                                             inputs, self.limits):
             if name == "positional accuracy" and self.last_error:
                 message = f"{message}; last: {self.last_error}"
+            if name == "measurement":
+                values = {**values, **self.rig_check}
             yield diagnostic_status(f"{self.get_name()}: {name}", level, message,
                                     self.hardware_id, values)
 

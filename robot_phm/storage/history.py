@@ -130,7 +130,9 @@ class History:
     def trend(self, robot_id: str, metric: str = "mean_error_m",
               threshold: float | None = None) -> dict:
         """Return the metric's drift: Theil-Sen rate per hour, change vs baseline and previous,
-        and the estimated hours until `threshold` (remaining useful life)."""
+        the estimated hours until `threshold` (remaining useful life), and the RMS change of the
+        gauge-invariant predictions (camera-frame target positions at the loop's commanded
+        poses) against the baseline."""
         from scipy.stats import theilslopes
 
         rows = self.rows(robot_id)
@@ -143,6 +145,13 @@ class History:
                "baseline": float(base[metric]), "change_vs_baseline": float(values[-1] - base[metric]),
                "change_vs_previous": float(values[-1] - values[-2]) if len(rows) > 1 else 0.0,
                "rate_per_hour": None, "hours_to_threshold": None, "threshold": threshold}
+        latest_pred = self.record(rows[-1]["id"])[0].get("predictions_m")
+        base_pred = self.record(base["id"])[0].get("predictions_m")
+        common = sorted(set(latest_pred or {}) & set(base_pred or {}), key=int)
+        if common:
+            gap = np.array([latest_pred[k] for k in common]) - np.array([base_pred[k] for k in common])
+            out["prediction_change_vs_baseline_rms_m"] = float(np.sqrt((gap ** 2).sum(1).mean()))
+            out["prediction_poses_compared"] = len(common)
         if len(rows) >= 3 and np.ptp(hours) > 0:
             slope, intercept, low, high = theilslopes(values, hours)
             out["rate_per_hour"] = float(slope)
