@@ -20,6 +20,14 @@ def declare(node: Node, name: str, default, description: str, *, read_only: bool
     return node.get_parameter(name).value
 
 
+def declare_choice(node: Node, name: str, default: str, choices, description: str) -> str:
+    """Declare a string parameter that must be one of `choices`; refuse others by name."""
+    value = declare(node, name, default, f"{description}: one of {', '.join(choices)}")
+    if value not in choices:
+        raise ValueError(f"parameter {name}: {value!r} is not one of {tuple(choices)}")
+    return value
+
+
 def now_seconds(node: Node) -> float:
     """Return the node's clock (sim time when use_sim_time is set) in seconds."""
     return node.get_clock().now().nanoseconds * 1e-9

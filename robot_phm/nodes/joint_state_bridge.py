@@ -26,7 +26,7 @@ from ..io.config_file import config_path
 from ..io.messages import (diagnostic_status, joint_order, joint_state, joint_trajectory,
                            pose_stamped, seconds_to_stamp, stamp_to_seconds, trajectory_points)
 from ..kinematics import ROBOT_NAMES, load_robot
-from .common import DiagnosticsPublisher, declare, now_seconds, run
+from .common import DiagnosticsPublisher, declare, declare_choice, now_seconds, run
 
 BACKENDS = ("pybullet", "rtde", "ros")
 
@@ -34,10 +34,8 @@ BACKENDS = ("pybullet", "rtde", "ros")
 class JointStateBridge(Node):
     def __init__(self, **kwargs):
         super().__init__("joint_state_bridge", **kwargs)
-        self.backend_name = declare(self, "backend", "pybullet", f"one of {', '.join(BACKENDS)}")
-        if self.backend_name not in BACKENDS:
-            raise ValueError(f"parameter backend: {self.backend_name!r} is not one of {BACKENDS}")
-        robot = declare(self, "robot", "ur3", f"one of {', '.join(ROBOT_NAMES)}")
+        self.backend_name = declare_choice(self, "backend", "pybullet", BACKENDS, "robot source")
+        robot = declare_choice(self, "robot", "ur3", ROBOT_NAMES, "robot model")
         self.prefix = declare(self, "joint_prefix", "", "prefix of the published joint names")
         self.rate = declare(self, "rate", 125.0, "joint state rate (Hz; the sim's step rate)")
         self.hardware_id = declare(self, "hardware_id", f"{robot}-sim", "diagnostics hardware_id")

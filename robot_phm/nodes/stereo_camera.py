@@ -25,7 +25,7 @@ from ..sensing.monitor import MeasurementMonitor, MonitorThresholds
 from ..sensing.rig import load_rig
 from ..sensing.stereo import Acceptance, StereoPoseEstimator
 from ..sensing.target import load_target
-from .common import DiagnosticsPublisher, declare, now_seconds, run
+from .common import DiagnosticsPublisher, declare, declare_choice, now_seconds, run
 
 BACKENDS = ("sim", "v4l2", "topics")
 
@@ -33,9 +33,7 @@ BACKENDS = ("sim", "v4l2", "topics")
 class StereoCameraNode(Node):
     def __init__(self, **kwargs):
         super().__init__("stereo_camera", **kwargs)
-        self.backend = declare(self, "backend", "sim", f"one of {', '.join(BACKENDS)}")
-        if self.backend not in BACKENDS:
-            raise ValueError(f"parameter backend: {self.backend!r} is not one of {BACKENDS}")
+        self.backend = declare_choice(self, "backend", "sim", BACKENDS, "image source")
         rig_file = declare(self, "rig_file", str(config_path("stereo_rig.yaml")), "rig YAML")
         target_file = declare(self, "target_file", str(config_path("charuco_target.yaml")),
                               "target YAML")
