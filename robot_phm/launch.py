@@ -94,17 +94,22 @@ class Graph:
         return None
 
     def stop(self) -> dict[str, int]:
-        for proc in self.procs.values():
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGINT)
-        deadline = time.monotonic() + self.grace
+        """Stop the nodes (SIGINT, SIGKILL after the grace period); recorders go last so that
+        they keep what the others said until the end."""
         codes = {}
-        for name, proc in self.procs.items():
-            try:
-                codes[name] = proc.wait(timeout=max(0.1, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                codes[name] = proc.wait(timeout=5)
+        recorders = [n for n, s in zip(self.procs, self.specs) if s.executable == "bag_recorder"]
+        for group in ([n for n in self.procs if n not in recorders], recorders):
+            for name in group:
+                if self.procs[name].poll() is None:
+                    self.procs[name].send_signal(signal.SIGINT)
+            deadline = time.monotonic() + self.grace
+            for name in group:
+                proc = self.procs[name]
+                try:
+                    codes[name] = proc.wait(timeout=max(0.1, deadline - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                    codes[name] = proc.wait(timeout=5)
         for thread in self.threads:
             thread.join(timeout=2)
         self.tmp.cleanup()

@@ -77,6 +77,9 @@ def test_bridge_and_executor_run_a_short_loop(ros, tmp_path, short_loop):
             procs[1].tail()
         assert probe.event("complete"), probe.events
         assert [w["pose_index"] for w in probe.windows] == list(range(len(loop.poses)))
+        # A busy test process lags behind 250 joint states a second: drain the backlog first.
+        end = probe.windows[-1]["end"]
+        assert ros.spin_until(lambda: probe.joints and probe.joints[-1][0] >= end, 60.0)
         stamps = np.array([s for s, _ in probe.joints])
         positions = np.array([q for _, q in probe.joints])
         assert np.all(np.diff(stamps) > 0), "joint state stamps must increase"

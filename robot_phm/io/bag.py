@@ -33,7 +33,8 @@ class McapRecorder:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file = open(self.path, "wb")
-        self.writer = Writer(self._file, compression=CompressionType.ZSTD)
+        # Small chunks: a recorder that is killed loses at most the last 256 kB.
+        self.writer = Writer(self._file, compression=CompressionType.ZSTD, chunk_size=256 * 1024)
         self.writer.start(profile="ros2", library="robot_phm")
         self.schemas: dict[str, int] = {}
         self.channels: dict[str, int] = {}
