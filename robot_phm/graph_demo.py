@@ -29,7 +29,7 @@ from .storage.model_file import load_model
 from .workflow import evaluation_joints
 
 
-def truth_figures(record: dict, stored, sim_time: float) -> dict:
+def truth_figures(stored, sim_time: float) -> dict:
     """Return the true TCP deviation over the assessment's evaluation joints and its worst joint."""
     cell = load_cell(config_path("ur3_cell.yaml"))
     truth = load_sim_truth(config_path("sim_truth.yaml"), cell).model(cell.robot, sim_time)
@@ -154,7 +154,7 @@ def run(console: Console | None = None, *, out_dir="out", n_poses: int | None = 
     model_path = data / "model.json"
     model_path.write_text(json.dumps(model_doc))
     stored = load_model(model_path)
-    truth = truth_figures(record, stored, record["stamp"])
+    truth = truth_figures(stored, record["stamp"])
     trend = history.trend("ur3-sim", threshold=0.5e-3)
     page = write_report(out / "report", record, stored, history.rows("ur3-sim"), trend, truth)
     history.close()

@@ -46,10 +46,11 @@ class HealthMonitor:
 
     # --- inputs -----------------------------------------------------------------------------
     def on_joints(self, stamp: float, q: np.ndarray) -> None:
-        if self.joints.add(stamp, q):
+        refused = self.joints.add(stamp, q)
+        if refused:
+            self.counts[refused] += 1
+        else:
             self.last_joint_time = stamp
-        self.counts.update(self.joints.rejected)
-        self.joints.rejected.clear()
 
     def on_camera(self, stamp: float, camera_from_target: np.ndarray, covariance: np.ndarray):
         if not (np.all(np.isfinite(camera_from_target)) and np.all(np.isfinite(covariance))):

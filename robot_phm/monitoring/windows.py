@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from bisect import bisect_left
-from collections import Counter, deque
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -12,28 +12,26 @@ from ..kinematics.se3 import make_transform, so3_exp, so3_log
 
 
 class JointBuffer:
-    """Recent joint samples (stamp s, q (6,) rad) for interpolation; bad samples are counted."""
+    """Recent joint samples (stamp s, q (6,) rad) for interpolation; bad samples are refused."""
 
     def __init__(self, seconds: float = 30.0, max_gap: float = 0.05):
         self.seconds, self.max_gap = seconds, max_gap
         self.stamps: deque = deque()
         self.values: deque = deque()
-        self.rejected: Counter = Counter()
 
-    def add(self, stamp: float, q: np.ndarray) -> bool:
+    def add(self, stamp: float, q: np.ndarray) -> str | None:
+        """Keep a sample; return None, or why it was refused."""
         q = np.asarray(q, dtype=float)
         if q.shape != (6,) or not np.all(np.isfinite(q)) or not np.isfinite(stamp):
-            self.rejected["joint state with non-finite values"] += 1
-            return False
+            return "joint state with non-finite values"
         if self.stamps and stamp <= self.stamps[-1]:
-            self.rejected["joint state out of order or duplicate"] += 1
-            return False
+            return "joint state out of order or duplicate"
         self.stamps.append(stamp)
         self.values.append(q)
         while self.stamps and self.stamps[0] < stamp - self.seconds:
             self.stamps.popleft()
             self.values.popleft()
-        return True
+        return None
 
     def at(self, stamp: float) -> np.ndarray | None:
         """Return q interpolated at stamp, or None if no samples bracket it within max_gap."""

@@ -212,6 +212,11 @@ class Candidates:
                 self.rejected[key] = self.rejected.get(key, 0) + 1
         return self._verdict[i]
 
+    @property
+    def checked(self) -> int:
+        """How many candidates were checked for collisions and line of sight."""
+        return len(self._verdict)
+
 
 def candidate_configurations(cell: Cell, settings: PlanSettings,
                              world: CollisionWorld) -> Candidates:
@@ -328,7 +333,7 @@ def plan_loop(cell: Cell, settings: PlanSettings | None = None, *, log=None) -> 
         pool = greedy_selection(info, cand, centres, settings.n_poses + settings.spare_poses,
                                 settings)
         poses, skipped = _tour(world, cand, pool, settings, motion)
-        cand.counts["checked"] = len(cand._verdict)
+        cand.counts["checked"] = cand.checked
         cand.counts["rejected"] = dict(sorted(cand.rejected.items(), key=lambda kv: -kv[1]))
     scores = loop_scores(cell, np.array([p.joints for p in poses]),
                          np.array([p.move_time for p in poses]), np.array([p.dwell for p in poses]),

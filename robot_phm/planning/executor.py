@@ -181,7 +181,9 @@ class LoopExecutor:
         if pose.motion == "linear" and not first:
             path, length = linear_path(self.robot, start, pose.base_from_flange)
             if path is None:
-                return self.abort_now(now, f"straight line to {pose.name}: {length}")
+                # Only reached from the dwelling state (first moves are joint moves), so the
+                # run is active and abort() applies.
+                return self.abort(now, f"straight line to {pose.name}: {length}")
             path[-1] = pose.joints
             points, times = path[1:], path_times(path, length, self.motion)
         else:
@@ -192,7 +194,3 @@ class LoopExecutor:
         self._refused_at_command = self.robot_state.get("commands_refused", 0)
         self._command, self._sent, self._started_moving = Action("command", points, times), now, False
         return [self._command]
-
-    def abort_now(self, now: float, reason: str) -> list[Action]:
-        self.state = "moving"
-        return self.abort(now, reason)

@@ -15,9 +15,6 @@ from ..planning.collision import CollisionWorld
 from .trajectory import JointMotion
 from .truth import SimTruth
 
-ROBOT_MODES = {"RUNNING": 7, "IDLE": 5, "POWER_OFF": 3}
-
-
 @dataclass
 class JointSample:
     """One controller sample: stamp (s), encoder reading q (6,) rad, velocity qd (6,) rad/s."""
