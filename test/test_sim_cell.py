@@ -131,6 +131,25 @@ def test_executor_windows_and_completion(executor):
     assert actions[-1].info["event"] == "complete" and executor.state == "done"
 
 
+def test_executor_dwells_longer_until_the_camera_delivers_frames(cell):
+    loop = load_loop(config_path("ur3_loop.yaml"))
+    loop.poses = loop.poses[:3]
+    ex = LoopExecutor(loop, cell.robot, Motion(cell.robot.max_speed * 0.5),
+                      ExecutionLimits(min_frames=6, max_dwell_factor=3.0))
+    ex.on_joints(0.0, loop.poses[0].joints, np.zeros(6), 0.0)
+    driver = Driver(ex)
+    driver.q = loop.poses[0].joints
+    # A slow camera: one frame per second at poses 0 and 1, none at all at pose 2.
+    camera = lambda d, i: (ex.on_frame(d.t - 0.2) if ex.index < 2 and i % 20 == 0 else None)
+    actions = driver.run(ex.start(0.0, "L1"), fault=camera)
+    windows = [a.info for a in actions if a.kind == "window"]
+    lengths = [w["end"] - w["start"] for w in windows]
+    assert [w["frames"] for w in windows[:2]] == [6, 6]
+    assert 5.0 < lengths[0] < 6.0 and 5.0 < lengths[1] < 6.0      # waited for the sixth frame
+    assert windows[2]["frames"] == 0 and abs(lengths[2] - 6.0) < 0.06    # gave up at 3 x dwell
+    assert ex.state == "done"
+
+
 def test_executor_aborts_on_protective_stop_and_refuses_bad_loops(executor, cell):
     driver = Driver(executor)
     driver.q = executor.loop.poses[0].joints

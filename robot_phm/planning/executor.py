@@ -26,6 +26,8 @@ class ExecutionLimits:
     timeout_factor: float = 3.0           # a motion may take this x its predicted time
     timeout_margin: float = 5.0           # ... plus this
     resend_after: float = 1.0             # at rest, not there, this long after a command: resend
+    min_frames: int = 0                   # camera frames a window waits for (0: dwell only) ...
+    max_dwell_factor: float = 3.0         # ... for at most this x the pose's dwell
 
 
 @dataclass
@@ -65,6 +67,7 @@ class LoopExecutor:
         self._sent = 0.0
         self._started_moving = False
         self._command: Action | None = None
+        self._frames: list[float] = []
 
     @property
     def progress(self) -> str:
@@ -99,6 +102,11 @@ class LoopExecutor:
 
     def on_robot_state(self, state: dict) -> None:
         self.robot_state = state
+
+    def on_frame(self, stamp: float) -> None:
+        """Take the stamp (s, the node's clock) of an accepted camera measurement."""
+        if self.state == "dwelling" and stamp >= self._since:
+            self._frames.append(stamp)
 
     def abort(self, now: float, reason: str) -> list[Action]:
         if self.state not in ("moving", "settling", "dwelling"):
@@ -143,16 +151,21 @@ class LoopExecutor:
             if not (there and still):
                 self._since = now
             elif now - self._since >= lim.settle_time:
-                self.state, self._since = "dwelling", now
+                self.state, self._since, self._frames = "dwelling", now, []
         elif self.state == "dwelling":
             if not (there and still):
                 return self.abort(now, f"the robot moved during the static window of pose "
                                        f"{self.index}")
-            if now - self._since >= self.loop.poses[self.index].dwell:
-                pose = self.loop.poses[self.index]
+            pose = self.loop.poses[self.index]
+            elapsed = now - self._since
+            frames = sum(1 for t in self._frames if t <= now)
+            # A camera that falls behind (or a person passing through its view) gets more time.
+            if elapsed >= pose.dwell and (frames >= lim.min_frames
+                                          or elapsed >= lim.max_dwell_factor * pose.dwell):
                 window = Action("window", info={
                     "loop_id": self.loop_id, "pose_index": self.index, "pose_name": pose.name,
-                    "start": self._since, "end": now, "joints": [float(v) for v in pose.joints]})
+                    "start": self._since, "end": now, "joints": [float(v) for v in pose.joints],
+                    "frames": frames})
                 self.index += 1
                 if self.index == len(self.loop.poses):
                     self.state = "done"
