@@ -13,7 +13,7 @@ nodes:
     parameters: {backend: sim, frame_rate: 5.0, use_sim_time: true}
   - name: loop_executor
     executable: loop_executor
-    parameters: {use_sim_time: true, period_s: 0.0}
+    parameters: {use_sim_time: true, period_s: 0.0, min_frames: 6}
   - name: health_estimator
     executable: health_estimator
     parameters: {use_sim_time: true, data_dir: out, robot_id: ur3-sim}

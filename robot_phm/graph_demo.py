@@ -81,7 +81,8 @@ def run(console: Console | None = None, *, out_dir="out", n_poses: int | None = 
     if bag.exists():
         bag.unlink()
     specs.append(NodeSpec("bag_recorder", "bag_recorder", {
-        "path": str(bag), "use_sim_time": True, "topics": record_topics or [""]}))
+        "path": str(bag), "use_sim_time": True, "topics": record_topics or [""],
+        "exclude": [topics.CLOCK]}))
     console.rule("[bold]robot_phm demo: the simulated UR3 cell, end to end")
     console.print(f"{len(loop.poses)} poses, simulation at {time_scale:g}x real time; node logs in "
                   f"{out / 'demo_nodes.log'}; recording {bag}")
@@ -117,6 +118,16 @@ def run(console: Console | None = None, *, out_dir="out", n_poses: int | None = 
     try:
         if not spin_until(client.service_is_ready, 60):
             raise RuntimeError("the loop executor did not come up within 60 s")
+        # The loop's first events must reach the estimator and the recording.
+        listeners = {topic: {"health_estimator", "bag_recorder"} for topic in (
+            topics.JOINT_STATES, topics.TARGET_POSE, topics.STATIC_WINDOW, topics.LOOP_STATUS)}
+
+        def missing():
+            return sorted(f"{name} on {topic}" for topic, names in listeners.items()
+                          for name in names - {info.node_name for info in
+                                               node.get_subscriptions_info_by_topic(topic)})
+        if not spin_until(lambda: not missing(), 60):
+            raise RuntimeError(f"not subscribed after 60 s: {', '.join(missing())}")
         for _ in range(120):
             future = client.call_async(Trigger.Request())
             spin_until(future.done, 10)

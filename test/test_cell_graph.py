@@ -62,8 +62,9 @@ def _bridge(tmp_path, home, name="bridge", **extra):
 
 
 def _executor(tmp_path, loop_file):
-    return NodeProcess("loop_executor", {"loop_file": str(loop_file), "use_sim_time": True},
-                       tmp_path, "executor")
+    # No camera runs in these tests: windows close after their dwell.
+    return NodeProcess("loop_executor", {"loop_file": str(loop_file), "use_sim_time": True,
+                                         "min_frames": 0}, tmp_path, "executor")
 
 
 def test_bridge_and_executor_run_a_short_loop(ros, tmp_path, short_loop):
@@ -71,6 +72,8 @@ def test_bridge_and_executor_run_a_short_loop(ros, tmp_path, short_loop):
     procs = [_bridge(tmp_path, loop.poses[0].joints), _executor(tmp_path, loop_file)]
     try:
         probe = GraphProbe(ros)
+        # The first window can close within a second: hear the joint states before it starts.
+        assert ros.spin_until(lambda: probe.joints, 30.0), procs[0].tail()
         result = probe.call(ros, "/loop_executor/run")
         assert result.success, result.message + procs[1].tail()
         assert ros.spin_until(lambda: probe.event("complete") or probe.event("aborted"), 60.0), \
@@ -88,7 +91,7 @@ def test_bridge_and_executor_run_a_short_loop(ros, tmp_path, short_loop):
         assert (len(stamps) - 1) / np.ptp(stamps) >= 90.0
         for window, pose in zip(probe.windows, loop.poses):
             inside = (stamps >= window["start"]) & (stamps <= window["end"])
-            assert inside.sum() >= 10
+            assert inside.sum() >= 10, (window, stamps[0], stamps[-1], len(probe.windows))
             assert np.max(np.abs(positions[inside] - pose.joints)) < 2e-3
             assert window["end"] - window["start"] >= pose.dwell - 1e-6
     finally:
@@ -139,7 +142,7 @@ def test_periodic_runs_and_resume_from_a_chosen_pose(ros, short_loop):
         Parameter("time_scale", value=8.0), Parameter("home", value=list(loop.poses[0].joints))]))
     executor = ros.add(LoopExecutorNode(context=ros.context, parameter_overrides=[
         Parameter("loop_file", value=str(loop_file)), Parameter("use_sim_time", value=True),
-        Parameter("period_s", value=1.0)]))
+        Parameter("period_s", value=1.0), Parameter("min_frames", value=0)]))
     probe = GraphProbe(ros)
     done = lambda n: sum(e["event"] == "complete" for e in probe.events) >= n  # noqa: E731
     assert ros.spin_until(lambda: done(2), 60.0), probe.events

@@ -13,6 +13,7 @@ from robot_phm import topics
 from robot_phm.io.config_file import config_path
 from robot_phm.io.messages import joint_state, pose_with_covariance
 from robot_phm.kinematics import UR_JOINT_NAMES
+from robot_phm.nodes.common import LATCHED
 from robot_phm.planning import load_cell, load_loop
 from robot_phm.sim.truth import load_sim_truth
 
@@ -31,7 +32,7 @@ def test_killed_estimator_restarts_from_its_journal(ros, tmp_path):
             "camera": probe.create_publisher(PoseWithCovarianceStamped, topics.TARGET_POSE,
                                              qos_profile_sensor_data),
             "window": probe.create_publisher(String, topics.STATIC_WINDOW, 100),
-            "loop": probe.create_publisher(String, topics.LOOP_STATUS, 100)}
+            "loop": probe.create_publisher(String, topics.LOOP_STATUS, LATCHED)}
     records = []
     probe.create_subscription(String, topics.ASSESSMENT,
                               lambda m: records.append(json.loads(m.data)), 10)

@@ -2,6 +2,8 @@
 
 import json
 
+from mcap.reader import make_reader
+
 from robot_phm.io.config_file import config_path
 from robot_phm.kinematics import load_robot
 from robot_phm.monitoring.replay import replay_bag
@@ -13,7 +15,8 @@ def test_simulated_cell_end_to_end(tmp_path):
     result = graph_demo.run(out_dir=tmp_path, loop_file=config_path(
         "ur3_loop_short.yaml"), timeout=400)
     record = result["record"]
-    assert record["poses"] >= 26
+    # Windows wait for the camera (min_frames 6), so a busy machine loses no pose.
+    assert record["poses"] == 30
     assert record["fit"]["status"] == "converged"
     assert record["root_cause"][0]["joint"] == result["truth"]["root_cause_joint"] == 2
     mean = record["accuracy"]["position_3d"]["mean"]
@@ -24,6 +27,10 @@ def test_simulated_cell_end_to_end(tmp_path):
     assert "ISO 9283" in (report / "index.html").read_text()
     assert json.loads((report / "assessment.json").read_text())["truth"]["root_cause_joint"] == 2
     # The recording replays to the same assessment.
+    with open(result["bag"], "rb") as handle:
+        recorded = {c.topic for c in make_reader(handle).get_summary().channels.values()}
+    assert {"/joint_states", "/stereo/target_pose", "/phm/static_window"} <= recorded
+    assert "/clock" not in recorded                       # the demo's recorder leaves it out
     records, _ = replay_bag(result["bag"], load_robot("ur3"), robot_id="ur3-sim")
     assert records[0]["root_cause"][0]["joint"] == 2
     replayed = records[0]["accuracy"]["position_3d"]["mean"]

@@ -83,6 +83,22 @@ def test_bad_inputs_are_counted_and_the_rest_is_kept(world):
     assert len(mon.loops["L"].frames) == 1
 
 
+def test_a_latched_loop_event_heard_again_changes_nothing(world):
+    robot, truth, loop = world
+    mon = HealthMonitor(robot, min_poses=5)
+    assert feed_loop(mon, truth, loop, poses=6) == "L1"
+    mon.mark_assessed("L1")
+    frames = len(mon.loops["L1"].frames)
+    again = {"event": "complete", "loop_id": "L1", "stamp": 99.0}
+    assert mon.on_loop_status(again) is None                 # no second assessment
+    assert mon.on_loop_status({"event": "started", "loop_id": "L1", "stamp": 0.0}) is None
+    assert mon.loops["L1"].status == "assessed" and len(mon.loops["L1"].frames) == frames
+    assert mon.active is None and mon.counts["loop event heard again"] == 2
+    mon.on_loop_status({"event": "started", "loop_id": "L2", "stamp": 100.0})
+    mon.on_loop_status({"event": "started", "loop_id": "L2", "stamp": 100.0})
+    assert mon.active == "L2" and mon.counts["loop event heard again"] == 3
+
+
 def test_an_aborted_loop_keeps_its_data_and_can_be_assessed(world, tmp_path):
     robot, truth, loop = world
     mon = HealthMonitor(robot, journal=LoopJournal(tmp_path), min_poses=20)

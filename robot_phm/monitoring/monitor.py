@@ -89,8 +89,14 @@ class HealthMonitor:
         if not loop_id or event not in ("started", "complete", "aborted"):
             self.counts["loop status not understood"] += 1
             return None
+        known = self.loops.get(loop_id)
+        if known is not None and (known.status != "running" or event == "started"):
+            # The loop status topic is latched: a (re)subscribing monitor hears the last event
+            # again. Nothing is repeated, above all no assessment.
+            self.counts["loop event heard again"] += 1
+            return None
         if event == "started":
-            data = self.loops.get(loop_id) or LoopData(loop_id, started=info.get("stamp"))
+            data = LoopData(loop_id, started=info.get("stamp"))
             data.status = "running"
             self.loops[loop_id] = data
             self.active = loop_id

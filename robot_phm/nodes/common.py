@@ -9,8 +9,17 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
 from .. import topics
+
+
+# /phm/loop_status is latched: a node (estimator, recorder) whose subscription matches late
+# still hears the event in progress. Events are seconds apart, so one kept sample suffices.
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+LATCHED_LISTENER = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 def declare(node: Node, name: str, default, description: str, *, read_only: bool = True):

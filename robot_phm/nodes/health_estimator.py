@@ -31,7 +31,7 @@ from ..monitoring.diagnostics import HealthThresholds, health_statuses, joint_fi
 from ..monitoring.journal import LoopJournal
 from ..monitoring.monitor import HealthMonitor
 from ..storage.history import History
-from .common import DiagnosticsPublisher, declare, run
+from .common import LATCHED_LISTENER, DiagnosticsPublisher, declare, run
 
 
 class HealthEstimatorNode(Node):
@@ -68,7 +68,7 @@ class HealthEstimatorNode(Node):
         self.create_subscription(PoseWithCovarianceStamped, topics.TARGET_POSE, self._on_camera,
                                  qos_profile_sensor_data)
         self.create_subscription(String, topics.STATIC_WINDOW, self._on_window, 100)
-        self.create_subscription(String, topics.LOOP_STATUS, self._on_loop, 100)
+        self.create_subscription(String, topics.LOOP_STATUS, self._on_loop, LATCHED_LISTENER)
         self.create_service(Trigger, "~/assess", self._on_assess)
         # The camera's running self-check (board scale from the rig) is relayed into the
         # measurement status, so a drifting rig is seen beside the health figures.

@@ -70,6 +70,9 @@ class JointStateBridge(Node):
         scale = declare(self, "time_scale", 1.0, "simulated seconds per wall second")
         self.truth_every = max(1, round(self.rate / declare(self, "truth_rate", 25.0,
                                                             "true target pose rate (Hz, sim)")))
+        # Every node on simulated time handles each /clock message in Python: keep it modest.
+        self.clock_every = max(1, round(self.rate / declare(self, "clock_rate", 50.0,
+                                                            "/clock rate (Hz, sim)")))
         sim = SimCell(cell, truth, rate=self.rate, home=home,
                       seed=declare(self, "seed", 0, "encoder noise seed"),
                       start_time=declare(self, "start_time", 0.0, "simulated time at start (s); "
@@ -123,8 +126,10 @@ class JointStateBridge(Node):
         for sample in self.backend.poll():
             self._publish_joints(sample.stamp, sample.q, sample.qd)
             if self.backend_name == "pybullet":
-                self.clock_pub.publish(Clock(clock=seconds_to_stamp(sample.stamp)))
-                if round(sample.stamp * self.rate) % self.truth_every == 0:
+                tick = round(sample.stamp * self.rate)
+                if tick % self.clock_every == 0:
+                    self.clock_pub.publish(Clock(clock=seconds_to_stamp(sample.stamp)))
+                if tick % self.truth_every == 0:
                     self.truth_pub.publish(pose_stamped(self.backend.true_pose(), sample.stamp,
                                                         topics.LEFT_OPTICAL_FRAME))
 

@@ -3,8 +3,10 @@
 Services (std_srvs/Trigger): ~/run (from the first pose), ~/resume (from where the last run
 stopped), ~/abort. Optionally runs every `period_s`. Publishes trajectory_msgs/JointTrajectory
 on /phm/joint_trajectory, std_msgs/String JSON on /phm/static_window (loop_id, pose_index,
-pose_name, start, end, joints) and /phm/loop_status (started / complete / aborted with the
-reason and resume_from), and /diagnostics (state, progress, last error).
+pose_name, start, end, joints, frames) and /phm/loop_status (started / complete / aborted with the
+reason and resume_from), and /diagnostics (state, progress, last error). A window stays open
+past its dwell until `min_frames` camera poses (/stereo/target_pose) have arrived in it, for at
+most `max_dwell_factor` x the dwell.
 """
 
 from __future__ import annotations
@@ -13,8 +15,10 @@ import json
 import time
 
 import numpy as np
+from geometry_msgs.msg import PoseWithCovarianceStamped
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
+from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
@@ -27,7 +31,7 @@ from ..kinematics import load_robot
 from ..planning import load_loop
 from ..planning.executor import ExecutionLimits, LoopExecutor
 from ..planning.segments import Motion
-from .common import DiagnosticsPublisher, declare, now_seconds, run
+from .common import LATCHED, DiagnosticsPublisher, declare, now_seconds, run
 
 
 class LoopExecutorNode(Node):
@@ -42,7 +46,11 @@ class LoopExecutorNode(Node):
             rest_speed=declare(self, "rest_speed_rad_s", 5e-3, "at rest below this joint speed"),
             settle_time=declare(self, "settle_time_s", 0.3, "at rest this long before a window"),
             stale_after=declare(self, "stale_after_s", 0.5, "abort without joint states (s)"),
-            timeout_factor=declare(self, "timeout_factor", 3.0, "motion timeout / predicted"))
+            timeout_factor=declare(self, "timeout_factor", 3.0, "motion timeout / predicted"),
+            min_frames=declare(self, "min_frames", 5, "camera poses a static window waits for "
+                               "after its dwell (0: dwell only)"),
+            max_dwell_factor=declare(self, "max_dwell_factor", 3.0, "a window waiting for "
+                                     "camera poses closes after this x the dwell anyway"))
         self.period = declare(self, "period_s", 0.0, "run the loop every period (0: on ~/run only)")
         declare(self, "resume_from", -1, "pose index ~/resume starts at (-1: where the last run "
                 "stopped); may be set while running", read_only=False)
@@ -56,9 +64,12 @@ class LoopExecutorNode(Node):
         self.bad_inputs: dict[str, int] = {}
         self.command_pub = self.create_publisher(JointTrajectory, topics.JOINT_COMMAND, 10)
         self.window_pub = self.create_publisher(String, topics.STATIC_WINDOW, 100)
-        self.status_pub = self.create_publisher(String, topics.LOOP_STATUS, 100)
+        self.status_pub = self.create_publisher(String, topics.LOOP_STATUS, LATCHED)
         self.create_subscription(JointState, topics.JOINT_STATES, self._on_joints, 50)
         self.create_subscription(String, topics.ROBOT_STATE, self._on_robot_state, 10)
+        self.create_subscription(PoseWithCovarianceStamped, topics.TARGET_POSE,
+                                 lambda msg: self.runner.on_frame(
+                                     stamp_to_seconds(msg.header.stamp)), qos_profile_sensor_data)
         self.create_service(Trigger, "~/run", lambda req, res: self._start(res, 0))
         self.create_service(Trigger, "~/resume", self._on_resume)
         self.create_service(Trigger, "~/abort", self._on_abort)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import importlib
 
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
 from ..io.bag import McapRecorder
 from .common import declare, run
@@ -21,13 +21,15 @@ class RecorderNode(Node):
         super().__init__("bag_recorder", **kwargs)
         self.recorder = McapRecorder(declare(self, "path", "out/run.mcap", "MCAP file to write"))
         self.only = set(declare(self, "topics", [""], "topics to record (empty: all)")) - {""}
+        self.exclude = set(declare(self, "exclude", [""], "topics not to record")) - {""}
         self.subscribed: set[str] = set()
         self.create_timer(0.5, self._discover)
         self._discover()
 
     def _discover(self) -> None:
         for topic, types in self.get_topic_names_and_types():
-            if topic in self.subscribed or (self.only and topic not in self.only):
+            if (topic in self.subscribed or topic in self.exclude
+                    or (self.only and topic not in self.only)):
                 continue
             if topic.startswith("/rosout") or topic == "/parameter_events" or not types:
                 continue
@@ -37,11 +39,16 @@ class RecorderNode(Node):
             except (ImportError, AttributeError, ValueError):
                 continue
             # Match the publishers: reliable topics (windows, loop events) must not drop a
-            # message; a best-effort subscription is the only one that hears best-effort ones.
-            reliable = all(info.qos_profile.reliability == ReliabilityPolicy.RELIABLE
-                           for info in self.get_publishers_info_by_topic(topic))
+            # message; a best-effort subscription is the only one that hears best-effort ones;
+            # a latched topic (loop events) gives a late subscription its last message.
+            offered = [info.qos_profile for info in self.get_publishers_info_by_topic(topic)]
+            reliable = all(q.reliability == ReliabilityPolicy.RELIABLE for q in offered)
+            latched = bool(offered) and all(
+                q.durability == DurabilityPolicy.TRANSIENT_LOCAL for q in offered)
             qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE if reliable
-                             else ReliabilityPolicy.BEST_EFFORT)
+                             else ReliabilityPolicy.BEST_EFFORT,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL if latched
+                             else DurabilityPolicy.VOLATILE)
             self.create_subscription(cls, topic, lambda data, t=topic, n=typename: self._on(
                 t, n, data), qos, raw=True)
             self.subscribed.add(topic)
