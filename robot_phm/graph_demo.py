@@ -50,6 +50,7 @@ def run(console: Console | None = None, *, out_dir="out", n_poses: int | None = 
     record_topics: record only these topics (default: every topic of the graph).
     """
     import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
     from std_msgs.msg import String
@@ -101,6 +102,13 @@ def run(console: Console | None = None, *, out_dir="out", n_poses: int | None = 
                              lambda m: events.append(json.loads(m.data)), 100)
     node.create_subscription(String, topics.ASSESSMENT,
                              lambda m: records.append(json.loads(m.data)), 10)
+    executor_values: dict = {}
+
+    def on_diagnostics(msg):
+        for status in msg.status:
+            if status.name == "loop_executor: loop":
+                executor_values.update({v.key: v.value for v in status.values})
+    node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diagnostics, 10)
     client = node.create_client(Trigger, "/loop_executor/run")
     graph = Graph(specs, env, out=log)
     graph.start()
@@ -118,16 +126,13 @@ def run(console: Console | None = None, *, out_dir="out", n_poses: int | None = 
     try:
         if not spin_until(client.service_is_ready, 60):
             raise RuntimeError("the loop executor did not come up within 60 s")
-        # The loop's first events must reach the estimator and the recording.
-        listeners = {topic: {"health_estimator", "bag_recorder"} for topic in (
-            topics.JOINT_STATES, topics.TARGET_POSE, topics.STATIC_WINDOW, topics.LOOP_STATUS)}
-
-        def missing():
-            return sorted(f"{name} on {topic}" for topic, names in listeners.items()
-                          for name in names - {info.node_name for info in
-                                               node.get_subscriptions_info_by_topic(topic)})
-        if not spin_until(lambda: not missing(), 60):
-            raise RuntimeError(f"not subscribed after 60 s: {', '.join(missing())}")
+        # The loop's first events must reach the estimator and the recording: wait until the
+        # executor's publishers have matched them (and this probe), as its diagnostics say.
+        wanted = {"window listeners": 3, "status listeners": 3}
+        if not spin_until(lambda: all(int(executor_values.get(k, 0)) >= n
+                                      for k, n in wanted.items()), 60):
+            raise RuntimeError(f"the estimator and the recorder did not connect to the loop "
+                               f"executor within 60 s ({executor_values or 'no diagnostics'})")
         for _ in range(120):
             future = client.call_async(Trigger.Request())
             spin_until(future.done, 10)

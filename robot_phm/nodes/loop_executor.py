@@ -167,6 +167,9 @@ class LoopExecutorNode(Node):
             message = ex.state + (f": {ex.last_error}" if ex.last_error else "")
         values = {"state": ex.state, "progress": ex.progress, "loop_id": ex.loop_id,
                   "last_error": ex.last_error, "runs": self.runs,
+                  # Matched subscriptions: 0 means no estimator hears the windows.
+                  "window listeners": self.window_pub.get_subscription_count(),
+                  "status listeners": self.status_pub.get_subscription_count(),
                   **{f"bad input {k}": v for k, v in self.bad_inputs.items()}}
         yield diagnostic_status(f"{self.get_name()}: loop", level, message, self.hardware_id,
                                 values)

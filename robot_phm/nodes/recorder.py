@@ -42,8 +42,10 @@ class RecorderNode(Node):
             # message; a best-effort subscription is the only one that hears best-effort ones;
             # a latched topic (loop events) gives a late subscription its last message.
             offered = [info.qos_profile for info in self.get_publishers_info_by_topic(topic)]
+            if not offered:
+                continue             # known from a subscriber only: wait for its publisher
             reliable = all(q.reliability == ReliabilityPolicy.RELIABLE for q in offered)
-            latched = bool(offered) and all(
+            latched = all(
                 q.durability == DurabilityPolicy.TRANSIENT_LOCAL for q in offered)
             qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE if reliable
                              else ReliabilityPolicy.BEST_EFFORT,
