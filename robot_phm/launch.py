@@ -1,8 +1,8 @@
 """`robot-phm launch CONFIG.yaml`: the graph as separate processes (launch_ros is not on PyPI).
 
 Each node gets a parameter file written from the config; its output is prefixed with its name.
-Ctrl-C stops every node (SIGINT, then SIGKILL after a grace period); when one node exits on its
-own, the launcher says which and with what status, and stops the others.
+Ctrl-C or SIGTERM stops every node (SIGINT, then SIGKILL after a grace period); when one node
+exits on its own, the launcher says which and with what status, and stops the others.
 """
 
 from __future__ import annotations
@@ -131,6 +131,12 @@ def launch(config, *, record: str | None = None, out=None) -> int:
             "path": str(Path(record) / time.strftime("run_%Y%m%d_%H%M%S.mcap")),
             "use_sim_time": any(s.parameters.get("use_sim_time") for s in specs)}))
     graph = Graph(specs, env, out=out)
+
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt
+    # Set explicitly: a launcher started in the background inherits SIGINT ignored, and a
+    # service manager stops it with SIGTERM; both must stop the graph in order.
+    previous = {sig: signal.signal(sig, interrupt) for sig in (signal.SIGINT, signal.SIGTERM)}
     graph.start()
     status = 0
     try:
@@ -146,5 +152,8 @@ def launch(config, *, record: str | None = None, out=None) -> int:
     except KeyboardInterrupt:
         print("robot-phm launch: stopping", file=sys.stderr)
     finally:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)      # a second Ctrl-C must not orphan nodes
         graph.stop()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     return status

@@ -7,6 +7,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from rclpy.parameter import Parameter
@@ -40,19 +41,31 @@ def _lines_until(proc, needle: str, timeout: float) -> list[str]:
     raise AssertionError(f"{needle!r} not seen in:\n{''.join(lines)}")
 
 
-def test_launch_prefixes_logs_and_stops_on_ctrl_c(tmp_path):
+def _ignore_sigint():
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+# SIGINT as Ctrl-C in a terminal, but with SIGINT ignored as a background job inherits it;
+# SIGTERM as a service manager stops it.
+@pytest.mark.parametrize("stop", [signal.SIGINT, signal.SIGTERM])
+def test_launch_prefixes_logs_and_stops_on_ctrl_c(tmp_path, stop):
     config = _launch_file(tmp_path, "  - {name: joint_state_bridge, executable: joint_state_bridge,"
                                     " parameters: {time_scale: 1.0}}\n")
     proc = subprocess.Popen([ROBOT_PHM, "launch", str(config)], stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True, start_new_session=True)
+                            stderr=subprocess.STDOUT, text=True, start_new_session=True,
+                            preexec_fn=_ignore_sigint)
     try:
         lines = _lines_until(proc, "ready: pybullet backend", 30.0)
         assert lines[-1].startswith("[joint_state_bridge] ")
-        proc.send_signal(signal.SIGINT)
+        proc.send_signal(stop)
         assert proc.wait(timeout=20) == 0
     finally:
         if proc.poll() is None:
-            proc.kill()
+            proc.terminate()                  # lets the launcher stop its nodes
+            try:
+                proc.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                proc.kill()
     assert "stopping" in proc.stdout.read()
     assert subprocess.run(["pgrep", "-f", "lib/.*joint_state_bridge|bin/joint_state_bridge"],
                           capture_output=True).returncode == 1
