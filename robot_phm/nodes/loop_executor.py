@@ -3,8 +3,9 @@
 Services (std_srvs/Trigger): ~/run (from the first pose), ~/resume (from where the last run
 stopped), ~/abort. Optionally runs every `period_s`. Publishes trajectory_msgs/JointTrajectory
 on /phm/joint_trajectory, std_msgs/String JSON on /phm/static_window (loop_id, pose_index,
-pose_name, start, end, joints, frames) and /phm/loop_status (started / complete / aborted with the
-reason and resume_from), and /diagnostics (state, progress, last error). A window stays open
+pose_name, start, end, joints, frames) and, latched, /phm/loop_status (started / complete /
+aborted with the reason and resume_from), and /diagnostics (state, progress, last error, matched
+listeners). A window stays open
 past its dwell until `min_frames` camera poses (/stereo/target_pose) have arrived in it, for at
 most `max_dwell_factor` x the dwell.
 """

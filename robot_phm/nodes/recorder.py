@@ -45,8 +45,7 @@ class RecorderNode(Node):
             if not offered:
                 continue             # known from a subscriber only: wait for its publisher
             reliable = all(q.reliability == ReliabilityPolicy.RELIABLE for q in offered)
-            latched = all(
-                q.durability == DurabilityPolicy.TRANSIENT_LOCAL for q in offered)
+            latched = all(q.durability == DurabilityPolicy.TRANSIENT_LOCAL for q in offered)
             qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE if reliable
                              else ReliabilityPolicy.BEST_EFFORT,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL if latched
