@@ -26,11 +26,11 @@ def test_simulated_cell_end_to_end(tmp_path):
         assert (report / name).stat().st_size > 500, name
     assert "ISO 9283" in (report / "index.html").read_text()
     assert json.loads((report / "assessment.json").read_text())["truth"]["root_cause_joint"] == 2
-    # The recording replays to the same assessment.
     with open(result["bag"], "rb") as handle:
         recorded = {c.topic for c in make_reader(handle).get_summary().channels.values()}
     assert {"/joint_states", "/stereo/target_pose", "/phm/static_window"} <= recorded
     assert "/clock" not in recorded                       # the demo's recorder leaves it out
+    # The recording replays to the same assessment.
     records, _ = replay_bag(result["bag"], load_robot("ur3"), robot_id="ur3-sim")
     assert records[0]["root_cause"][0]["joint"] == 2
     replayed = records[0]["accuracy"]["position_3d"]["mean"]

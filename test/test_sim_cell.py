@@ -139,8 +139,10 @@ def test_executor_dwells_longer_until_the_camera_delivers_frames(cell):
     ex.on_joints(0.0, loop.poses[0].joints, np.zeros(6), 0.0)
     driver = Driver(ex)
     driver.q = loop.poses[0].joints
-    # A slow camera: one frame per second at poses 0 and 1, none at all at pose 2.
-    camera = lambda d, i: (ex.on_frame(d.t - 0.2) if ex.index < 2 and i % 20 == 0 else None)
+    def camera(d, i):
+        """A slow camera: one frame a second at poses 0 and 1, none at all at pose 2."""
+        if ex.index < 2 and i % 20 == 0:
+            ex.on_frame(d.t - 0.2)
     actions = driver.run(ex.start(0.0, "L1"), fault=camera)
     windows = [a.info for a in actions if a.kind == "window"]
     lengths = [w["end"] - w["start"] for w in windows]
