@@ -227,10 +227,9 @@ def stereo(console: Console | None = None, robot_name: str = "ur3", n_poses: int
 
     errors, nees, rejected = [], [], {}
     pnp_errors = []
-    for pose, m, (left, _) in zip(truth, results, pairs):
+    for pose, m in zip(truth, results):
         if not m.accepted:
-            key = m.reason.split(":")[0].split(" (")[0]
-            rejected[key] = rejected.get(key, 0) + 1
+            rejected[m.rejection] = rejected.get(m.rejection, 0) + 1
             continue
         e = _pose_errors(m.camera_from_target, pose)
         errors.append(e)

@@ -8,6 +8,7 @@ the summary compares the assessment with the simulation's truth; a report goes t
 from __future__ import annotations
 
 import json
+import os
 import time
 from pathlib import Path
 
@@ -88,8 +89,6 @@ def run(console: Console | None = None, *, out_dir="out", n_poses: int | None = 
     console.print(f"{len(loop.poses)} poses, simulation at {time_scale:g}x real time; node logs in "
                   f"{out / 'demo_nodes.log'}; recording {bag}")
     log = open(out / "demo_nodes.log", "w")
-    import os
-
     os.environ.update(env)        # the probe below talks to the nodes like they talk to each other
     context = Context()
     rclpy.init(context=context)

@@ -15,6 +15,7 @@ LEVELS = {"OK": DiagnosticStatus.OK, "WARN": DiagnosticStatus.WARN,
 
 
 def stamp_to_seconds(stamp: Time) -> float:
+    """Return seconds of a Time (or a Duration: both have sec and nanosec)."""
     return stamp.sec + 1e-9 * stamp.nanosec
 
 
@@ -156,8 +157,7 @@ def trajectory_points(msg, expected, prefix: str = "") -> tuple[np.ndarray, np.n
     """Return (positions (M, 6) in `expected` order, times_from_start (M,) s) of a JointTrajectory."""
     order = joint_order(msg.joint_names, expected, prefix)
     points = np.array([[p.positions[i] for i in order] for p in msg.points], dtype=float)
-    times = np.array([p.time_from_start.sec + 1e-9 * p.time_from_start.nanosec
-                      for p in msg.points])
+    times = np.array([stamp_to_seconds(p.time_from_start) for p in msg.points])
     if points.size and not np.all(np.isfinite(points)):
         raise ValueError("trajectory has non-finite positions")
     if len(times) > 1 and np.any(np.diff(times) < 0):
@@ -175,7 +175,7 @@ def joint_trajectory(names, points: np.ndarray, times: np.ndarray):
     for q, t in zip(points, times):
         point = JointTrajectoryPoint()
         point.positions = [float(v) for v in q]
-        sec = int(np.floor(t))
-        point.time_from_start = Duration(sec=sec, nanosec=int(round((t - sec) * 1e9)) % 1_000_000_000)
+        stamp = seconds_to_stamp(t)
+        point.time_from_start = Duration(sec=stamp.sec, nanosec=stamp.nanosec)
         msg.points.append(point)
     return msg

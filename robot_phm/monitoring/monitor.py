@@ -136,8 +136,6 @@ class HealthMonitor:
                         data.started, data.status = record.get("stamp"), "running"
                     else:
                         data.status, data.reason = record["event"], record.get("reason", "")
-                elif kind == "assessed":
-                    data.status = "assessed"
             self.loops[loop_id] = data
             if data.status == "running":
                 self.active = loop_id

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 
 from .. import topics
@@ -17,8 +19,6 @@ INPUTS = {topics.JOINT_STATES, topics.TARGET_POSE, topics.STATIC_WINDOW, topics.
 def replay_bag(path, robot: RobotModel, *, robot_id: str, history=None, order: int = 2,
                min_poses: int = 20, prefix: str = "") -> tuple[list[dict], dict]:
     """Return (assessment records of the bag's completed loops, input counts)."""
-    import json
-
     monitor = HealthMonitor(robot, order=order, min_poses=min_poses)
     records, seen = [], dict.fromkeys(sorted(INPUTS), 0)
     for topic, _, _, msg in read_messages(path, INPUTS):
@@ -79,7 +79,6 @@ def format_record(record: dict) -> list[str]:
         lines.append(f"  joint {row['joint']}: {row['mean_m'] * 1e3:.3f} mm mean, "
                      f"{row['max_m'] * 1e3:.3f} mm max, share {100 * row['share']:.0f}%, "
                      f"mostly {row['dominant_component']}")
-    for key in ("warning",):
-        if key in record:
-            lines.append(f"warning: {record[key]}")
+    if "warning" in record:
+        lines.append(f"warning: {record['warning']}")
     return lines

@@ -176,8 +176,8 @@ class JointStateBridge(Node):
         self.get_logger().warning(f"command refused: {reason}")
 
     def _bad_input(self, reason: str) -> None:
-        self.counts.setdefault(f"bad input {reason}", 0)
-        self.counts[f"bad input {reason}"] += 1
+        key = f"bad input {reason}"
+        self.counts[key] = self.counts.get(key, 0) + 1
 
     def _state(self) -> dict:
         state = self.driver_state if self.backend_name == "ros" else self.backend.state()
@@ -194,10 +194,11 @@ class JointStateBridge(Node):
 
     def _statuses(self):
         state = self._state()
-        values = {"joint_state_rate_hz": self._rate(), "connected": state["connected"],
+        rate = self._rate()
+        values = {"joint_state_rate_hz": rate, "connected": state["connected"],
                   "robot_mode": state["mode"], "protective_stop": state["protective_stop"],
                   "emergency_stop": state["emergency_stop"], "moving": state.get("moving", False),
-                  **{k: v for k, v in self.counts.items()}, "last_refusal": self.last_refusal}
+                  **self.counts, "last_refusal": self.last_refusal}
         if not state["connected"]:
             level, message = "ERROR", "not connected to the robot"
         elif state["emergency_stop"] or state["protective_stop"]:
@@ -206,10 +207,10 @@ class JointStateBridge(Node):
                 f"protective stop {state.get('protective_stop_reason', '')}".strip())
         elif not self.published:
             level, message = "STALE", "no joint samples yet"
-        elif self._rate() < 0.8 * self.rate and self.backend_name != "ros":
-            level, message = "WARN", f"joint states at {self._rate():.0f} Hz < {self.rate:.0f} Hz"
+        elif rate < 0.8 * self.rate and self.backend_name != "ros":
+            level, message = "WARN", f"joint states at {rate:.0f} Hz < {self.rate:.0f} Hz"
         else:
-            level, message = "OK", f"{state['mode']}, {self._rate():.0f} Hz"
+            level, message = "OK", f"{state['mode']}, {rate:.0f} Hz"
         yield diagnostic_status(f"{self.get_name()}: robot", level, message, self.hardware_id,
                                 values)
 

@@ -19,6 +19,7 @@ with quiet_output():               # PyBullet prints its build time on import
     from pybullet_utils.bullet_client import BulletClient
 
 from ..kinematics import forward
+from ..kinematics.se3 import quat_from_rotation
 from ..kinematics.urdf import LINK_NAMES, robot_to_urdf
 from .cell import Cell
 
@@ -78,7 +79,6 @@ class CollisionWorld:
         base_from_target = forward(self.cell.robot, q) @ self.cell.target.flange_from_target
         plate_centre = base_from_target @ np.r_[self.cell.target.centre
                                                 + [0, 0, self._plate_half[2]], 1.0]
-        from ..kinematics.se3 import quat_from_rotation
         self.client.resetBasePositionAndOrientation(
             self.plate_id, plate_centre[:3].tolist(),
             quat_from_rotation(base_from_target[:3, :3]).tolist())

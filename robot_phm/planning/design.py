@@ -122,9 +122,8 @@ def settings_from_section(section: Section, base: PlanSettings | None = None) ->
 def approximate_reach(cell: Cell) -> float:
     """Return an upper bound (m) of the target centre's distance from the shoulder joint."""
     robot = cell.robot
-    centre = cell.target.flange_from_target @ np.r_[cell.target.centre, 1.0]
     return float(abs(robot.a[1]) + abs(robot.a[2]) + np.hypot(robot.d[3], robot.d[4])
-                 + robot.d[5] + np.linalg.norm(centre[:3]))
+                 + robot.d[5] + np.linalg.norm(cell.target.centre_in_flange))
 
 
 def candidate_positions(cell: Cell, settings: PlanSettings) -> np.ndarray:
@@ -170,9 +169,9 @@ def visible(cell: Cell, base_from_target: np.ndarray) -> np.ndarray:
     ok = np.ones(len(base_from_target), dtype=bool)
     normal = -base_from_target[:, :3, 2]                 # the printed face looks along target -z
     centre = base_from_target[:, :3, :3] @ cell.target.centre + base_from_target[:, :3, 3]
-    right_from_left = cell.rig.right_from_left
-    for camera, cam_from_left, eye in ((cell.rig.left, np.eye(4), cell.camera_centres()[0]),
-                                       (cell.rig.right, right_from_left, cell.camera_centres()[1])):
+    eyes = cell.camera_centres()
+    for camera, cam_from_left, eye in ((cell.rig.left, np.eye(4), eyes[0]),
+                                       (cell.rig.right, cell.rig.right_from_left, eyes[1])):
         cam_from_base = cam_from_left @ cell.camera_from_base
         local = pts @ cam_from_base[:3, :3].T + cam_from_base[:3, 3]
         ok &= camera.in_view(local.reshape(-1, 3), cell.image_margin_px).reshape(-1, 4).all(axis=1)
@@ -227,10 +226,10 @@ def candidate_configurations(cell: Cell, settings: PlanSettings,
         raise ConfigError("plan settings: no grid point lies in the shell, outside the dead zone "
                           "and above the table; widen shell_outer or lower min_height")
     rot = facing_rotations(cell, positions, settings).reshape(-1, 3, 3)
-    centre_f = cell.target.flange_from_target @ np.r_[cell.target.centre, 1.0]
     flange = np.tile(np.eye(4), (len(rot), 1, 1))
     flange[:, :3, :3] = rot
-    flange[:, :3, 3] = np.repeat(positions, len(settings.orientations), axis=0) - rot @ centre_f[:3]
+    flange[:, :3, 3] = (np.repeat(positions, len(settings.orientations), axis=0)
+                        - rot @ cell.target.centre_in_flange)
     seen = visible(cell, flange @ cell.target.flange_from_target)
     flange = flange[seen]
     counts = {"grid_positions": int(len(positions)), "poses": int(len(rot)),
@@ -364,12 +363,10 @@ def _tour(world: CollisionWorld, cand: Candidates, pool: list[int], settings: Pl
     robot = world.cell.robot
     queue = list(pool[:settings.n_poses])
     spares = list(pool[settings.n_poses:])
-    used_pose_ids: set[int] = set()
     poses: list[LoopPose] = []
     skipped: list[str] = []
     current = cand.joints[queue.pop(0)]
     first_id = int(cand.pose_id[pool[0]])
-    used_pose_ids.add(first_id)
     poses.append(LoopPose("p000", current, cand.base_from_flange[first_id], "joint",
                           settings.dwell, 0.0))
     while queue:
@@ -383,9 +380,10 @@ def _tour(world: CollisionWorld, cand: Candidates, pool: list[int], settings: Pl
             reached, how, seconds = path[-1], "linear", motion.linear_move_time(path, info)
         else:
             why.append(info)
-            alternatives = [a for a in np.nonzero(cand.pose_id == pid)[0]
-                            if a == c or cand.check(int(a)) is None]
-            order = [c] + sorted((a for a in alternatives if a != c),
+            # This branch first, then the pose's other feasible branches, nearest first.
+            others = [a for a in np.nonzero(cand.pose_id == pid)[0]
+                      if a != c and cand.check(int(a)) is None]
+            order = [c] + sorted(others,
                                  key=lambda a: motion.joint_move_time(current, cand.joints[a]))
             for option in order:
                 goal = nearest_representation(cand.joints[option], current, robot)
@@ -402,7 +400,6 @@ def _tour(world: CollisionWorld, cand: Candidates, pool: list[int], settings: Pl
             if spares:
                 queue.append(spares.pop(0))
             continue
-        used_pose_ids.add(pid)
         poses.append(LoopPose(f"p{len(poses):03d}", reached, target, how, settings.dwell, seconds))
         current = reached
     return poses, skipped

@@ -56,7 +56,7 @@ def plot_loop(cell: Cell, loop: Loop, path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    offset = cell.target.flange_from_target @ np.r_[cell.target.centre, 1.0]
+    offset = np.r_[cell.target.centre_in_flange, 1.0]
 
     def centres(q):
         return (forward(cell.robot, q) @ offset)[..., :3]

@@ -30,15 +30,20 @@ class Singularity:
     elbow: float = np.radians(10.0)      # |sin q3| >= sin(elbow)
     shoulder: float = 0.05               # wrist centre this far (m) from joint 1's axis plane
 
+    @staticmethod
+    def shoulder_gap_sq(robot: RobotModel, q: np.ndarray) -> np.ndarray:
+        """Return c^2 (N,) m^2: the wrist centre's squared distance from the plane through joint
+        1's axis and the shoulder offset (the radial distance c of the IK, r^2 = c^2 + d4^2)."""
+        pose = forward(robot, np.atleast_2d(q))
+        p5 = pose[:, :3, 3] - robot.d[5] * pose[:, :3, 2]
+        return p5[:, 0] ** 2 + p5[:, 1] ** 2 - robot.d[3] ** 2
+
     def clear(self, robot: RobotModel, q: np.ndarray) -> np.ndarray:
         """Return (N,) bool: configurations q (N, 6) that keep all three margins."""
         q = np.atleast_2d(q)
-        pose = forward(robot, q)
-        p5 = pose[:, :3, 3] - robot.d[5] * pose[:, :3, 2]
-        c_sq = p5[:, 0] ** 2 + p5[:, 1] ** 2 - robot.d[3] ** 2
         return ((np.abs(np.sin(q[:, 4])) >= np.sin(self.wrist))
                 & (np.abs(np.sin(q[:, 2])) >= np.sin(self.elbow))
-                & (c_sq >= self.shoulder ** 2))
+                & (self.shoulder_gap_sq(robot, q) >= self.shoulder ** 2))
 
     def reason(self, robot: RobotModel, q: np.ndarray) -> str | None:
         """Return None if q (6,) keeps the margins, else which singularity is near."""
@@ -46,11 +51,7 @@ class Singularity:
             return f"wrist singularity (q5 = {np.degrees(q[4]):.1f} deg)"
         if abs(np.sin(q[2])) < np.sin(self.elbow):
             return f"elbow singularity (q3 = {np.degrees(q[2]):.1f} deg)"
-        # The shoulder singularity: wrist centre on the plane through joint 1's axis and the
-        # shoulder offset, i.e. the radial distance c in the IK (r^2 = c^2 + d4^2) near zero.
-        pose = forward(robot, q)
-        p5 = pose[:3, 3] - robot.d[5] * pose[:3, 2]
-        c = np.sqrt(max(p5[0] ** 2 + p5[1] ** 2 - robot.d[3] ** 2, 0.0))
+        c = np.sqrt(max(float(self.shoulder_gap_sq(robot, q)[0]), 0.0))
         if c < self.shoulder:
             return f"shoulder singularity (wrist centre {c * 1e3:.0f} mm from joint 1's axis)"
         return None
@@ -84,6 +85,22 @@ def trapezoid_fraction(t: float, duration: float, distance: float, speed: float,
     return min(s / distance, 1.0), ds / distance
 
 
+def synchronised_profile(delta: np.ndarray, speed: np.ndarray,
+                         acceleration) -> tuple[float, float] | None:
+    """Return (speed, acceleration) of the shared profile s(t) in [0, 1] of a synchronised move.
+
+    All joints start and stop together, so the most constrained joint bounds the profile:
+    |delta_j| ds/dt <= speed_j and |delta_j| d2s/dt2 <= acceleration_j. None: nothing moves.
+    """
+    delta = np.abs(np.asarray(delta, dtype=float))
+    moving = delta > 1e-12
+    if not moving.any():
+        return None
+    acceleration = np.broadcast_to(np.asarray(acceleration, dtype=float), delta.shape)
+    return (float(np.min(np.asarray(speed)[moving] / delta[moving])),
+            float(np.min(acceleration[moving] / delta[moving])))
+
+
 @dataclass(frozen=True)
 class Motion:
     """Limits of the loop's motions: joint speed/acceleration (rad/s, rad/s^2), TCP (m/s, m/s^2)."""
@@ -94,18 +111,10 @@ class Motion:
     linear_acceleration: float = 1.2
 
     def joint_move_time(self, q_from: np.ndarray, q_to: np.ndarray) -> float:
-        """Return the time (s) of a synchronised joint move (all joints start and stop together).
-
-        The joints share one profile s(t) in [0, 1]; its speed and acceleration are set by the
-        most constrained joint, as in sim.trajectory.JointMotion.
-        """
-        delta = np.abs(np.asarray(q_to, float) - np.asarray(q_from, float))
-        moving = delta > 1e-12
-        if not moving.any():
-            return 0.0
-        speed = float(np.min(self.joint_speed[moving] / delta[moving]))
-        acceleration = float(self.joint_acceleration / delta.max())
-        return float(trapezoid_time(1.0, speed, acceleration))
+        """Return the time (s) of a synchronised joint move (all joints start and stop together)."""
+        profile = synchronised_profile(np.asarray(q_to, float) - np.asarray(q_from, float),
+                                       self.joint_speed, self.joint_acceleration)
+        return 0.0 if profile is None else float(trapezoid_time(1.0, *profile))
 
     def linear_move_time(self, path: np.ndarray, length: float) -> float:
         """Return the time (s) of a straight move of `length` m through joint samples (M, 6)."""

@@ -30,7 +30,10 @@ class MeasurementMonitor:
     rejected: Counter = field(default_factory=Counter)
     bad_inputs: Counter = field(default_factory=Counter)
     last_frame_time: float | None = None
-    _recent: deque = field(default_factory=deque)
+    _recent: deque = field(init=False)
+
+    def __post_init__(self):
+        self._recent = deque(maxlen=self.window)
 
     def record(self, result: StereoMeasurement, now: float) -> None:
         self.frames += 1
@@ -38,14 +41,12 @@ class MeasurementMonitor:
         if result.accepted:
             self.accepted += 1
         else:
-            self.rejected[result.reason.split(":")[0].split(" (")[0]] += 1
+            self.rejected[result.rejection] += 1
         self._recent.append((now, result.accepted, result.reprojection_rms_px, result.skew,
                              result.self_check.get("scale_error"),
                              result.self_check.get("distance_error_rms_m")))
-        while len(self._recent) > self.window:
-            self._recent.popleft()
 
-    def bad_input(self, reason: str, now: float | None = None) -> None:
+    def bad_input(self, reason: str) -> None:
         self.bad_inputs[reason] += 1
 
     def status(self, now: float, limits: MonitorThresholds) -> tuple[str, str, dict]:

@@ -45,6 +45,11 @@ class StereoMeasurement:
     self_check: dict = field(default_factory=dict)
 
     @property
+    def rejection(self) -> str | None:
+        """Return the kind of rejection (the reason without its figures), for counting."""
+        return None if self.reason is None else self.reason.split(":")[0].split(" (")[0]
+
+    @property
     def position(self) -> np.ndarray:
         return self.camera_from_target[:3, 3]
 

@@ -39,6 +39,11 @@ class CharucoTarget:
         w, h = self.size
         return np.array([w / 2, h / 2, 0.0])
 
+    @property
+    def centre_in_flange(self) -> np.ndarray:
+        """Return the board centre (3,) m in the flange frame (nominal mounting)."""
+        return self.flange_from_target[:3, :3] @ self.centre + self.flange_from_target[:3, 3]
+
     def outline(self) -> np.ndarray:
         """Return the four outer corners of the printed board (4, 3) m in the target frame."""
         w, h = self.size

@@ -15,6 +15,7 @@ from ..planning.collision import CollisionWorld
 from .trajectory import JointMotion
 from .truth import SimTruth
 
+
 @dataclass
 class JointSample:
     """One controller sample: stamp (s), encoder reading q (6,) rad, velocity qd (6,) rad/s."""

@@ -1,9 +1,11 @@
 """A small RTDE protocol server (Universal Robots' Real-Time Data Exchange, protocol v2).
 
 It speaks enough of the protocol for RTDE clients such as ur_rtde's RTDEReceiveInterface:
-protocol version, controller version, output setup, start/pause and data packages at the
-requested frequency, with values from a `state()` callback. Used to test the rtde backend on
-loopback, and to serve the simulated cell to RTDE tools. Not a controller: no inputs are executed.
+protocol version, controller version, output and input setup, start/pause, data packages at the
+requested frequency with values from a `state()` callback, and input packages handed to
+`on_inputs`. ControllerEmulator adds the dashboard and script ports and carries out the moveJ,
+moveL and stop commands of ur_rtde's control script on a simulated cell. Used to test the rtde
+backend on loopback, and to serve the simulated cell to RTDE tools.
 """
 
 from __future__ import annotations
@@ -11,8 +13,8 @@ from __future__ import annotations
 import select
 import socket
 import struct
-import threading
 import sys
+import threading
 import time
 
 import numpy as np
@@ -77,127 +79,6 @@ def _packet(kind: int, payload: bytes = b"") -> bytes:
     return struct.pack(">HB", 3 + len(payload), kind) + payload
 
 
-class RtdeServer:
-    """Serve RTDE on (host, port); state() returns {variable: value} for each data package."""
-
-    def __init__(self, state, host: str = "127.0.0.1", port: int = 30004, on_inputs=None,
-                 controller_version=(5, 11, 0, 0), verbose: bool = False):
-        self.verbose = verbose
-        self.on_inputs = on_inputs
-        self.state = state
-        self.controller_version = controller_version
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        self.sock.bind((host, port))
-        self.sock.listen(4)
-        self.address = self.sock.getsockname()
-        self.running = True
-        self.clients = 0
-        self.packages_sent = 0
-        self.log: list[str] = []
-        self._threads = [threading.Thread(target=self._accept, daemon=True)]
-        self._threads[0].start()
-
-    def close(self) -> None:
-        self.running = False
-        try:
-            self.sock.close()
-        finally:
-            for thread in self._threads:
-                thread.join(timeout=2.0)
-
-    def _accept(self) -> None:
-        self.sock.settimeout(0.2)
-        while self.running:
-            try:
-                conn, _ = self.sock.accept()
-            except (socket.timeout, OSError):
-                continue
-            self.clients += 1
-            thread = threading.Thread(target=self._serve, args=(conn,), daemon=True)
-            self._threads.append(thread)
-            thread.start()
-
-    def _read(self, conn: socket.socket, n: int) -> bytes:
-        data = b""
-        while len(data) < n and self.running:
-            try:
-                chunk = conn.recv(n - len(data))
-            except socket.timeout:
-                continue
-            if not chunk:
-                raise ConnectionError("client closed")
-            data += chunk
-        return data
-
-    def _serve(self, conn: socket.socket) -> None:
-        conn.settimeout(0.05)
-        recipe: list[str] = []
-        input_recipes: list[tuple[list[str], list[str]]] = []
-        period, next_send, streaming = 1 / 125, 0.0, False
-        try:
-            while self.running:
-                wait = max(0.0, next_send - time.monotonic()) if streaming else 0.05
-                readable, _, _ = select.select([conn], [], [], wait)
-                if streaming and time.monotonic() >= next_send:
-                    conn.sendall(_packet(DATA_PACKAGE, bytes([1]) + self._values(recipe)))
-                    self.packages_sent += 1
-                    next_send = max(next_send + period, time.monotonic() - period)
-                if not readable:
-                    continue
-                size, kind = struct.unpack(">HB", self._read(conn, 3))
-                payload = self._read(conn, size - 3)
-                self.log.append(chr(kind))
-                if self.verbose:
-                    print(f"rtde server: got {chr(kind)!r} {payload[:80]!r}", file=sys.stderr, flush=True)
-                if kind == REQUEST_PROTOCOL_VERSION:
-                    (version,) = struct.unpack(">H", payload)
-                    conn.sendall(_packet(kind, bytes([1 if version in (1, 2) else 0])))
-                elif kind == GET_URCONTROL_VERSION:
-                    conn.sendall(_packet(kind, struct.pack(">IIII", *self.controller_version)))
-                elif kind == SETUP_OUTPUTS:
-                    (frequency,) = struct.unpack(">d", payload[:8])
-                    # ur_rtde ends the list with a comma
-                    recipe = [v for v in payload[8:].decode().split(",") if v]
-                    period = 1.0 / frequency if frequency > 0 else 1 / 125
-                    types = [variable_type(v) for v in recipe]
-                    conn.sendall(_packet(kind, bytes([1]) + ",".join(types).encode()))
-                elif kind == SETUP_INPUTS:
-                    names = [v for v in payload.decode().split(",") if v]
-                    types = [variable_type(v) for v in names]
-                    if self.on_inputs is None or "NOT_FOUND" in types:
-                        conn.sendall(_packet(kind, bytes([0]) + ",".join(types).encode()))
-                    else:
-                        input_recipes.append((names, types))
-                        conn.sendall(_packet(kind, bytes([len(input_recipes)])
-                                             + ",".join(types).encode()))
-                elif kind == DATA_PACKAGE and self.on_inputs is not None:
-                    recipe_id = payload[0]
-                    if 1 <= recipe_id <= len(input_recipes):
-                        names, types = input_recipes[recipe_id - 1]
-                        self.on_inputs(dict(zip(names, _unpack(types, payload[1:]))))
-                elif kind == START:
-                    streaming, next_send = True, time.monotonic()
-                    conn.sendall(_packet(kind, bytes([1])))
-                elif kind == PAUSE:
-                    streaming = False
-                    conn.sendall(_packet(kind, bytes([1])))
-        except (ConnectionError, OSError):
-            return
-        finally:
-            conn.close()
-
-    def _values(self, recipe: list[str]) -> bytes:
-        state = self.state()
-        out = b""
-        for name in recipe:
-            kind = variable_type(name)
-            value = state.get(name, 0)
-            out += struct.pack(_PACK[kind], *value) if kind.startswith("VECTOR") else struct.pack(
-                _PACK[kind], value)
-        return out
-
-
 class _TcpService:
     """A loopback TCP service that hands each client connection to `handle(conn)` in a thread."""
 
@@ -232,6 +113,99 @@ class _TcpService:
         self.running = False
         self.sock.close()
         self.thread.join(timeout=2.0)
+
+
+class RtdeServer:
+    """Serve RTDE on (host, port); state() returns {variable: value} for each data package."""
+
+    def __init__(self, state, host: str = "127.0.0.1", port: int = 30004, on_inputs=None,
+                 controller_version=(5, 11, 0, 0), verbose: bool = False):
+        self.verbose = verbose
+        self.on_inputs = on_inputs
+        self.state = state
+        self.controller_version = controller_version
+        self.service = _TcpService(port, self._serve, host)
+        self.address = self.service.sock.getsockname()
+
+    @property
+    def running(self) -> bool:
+        return self.service.running
+
+    def close(self) -> None:
+        self.service.close()
+
+    def _read(self, conn: socket.socket, n: int) -> bytes:
+        data = b""
+        while len(data) < n and self.running:
+            try:
+                chunk = conn.recv(n - len(data))
+            except socket.timeout:
+                continue
+            if not chunk:
+                raise ConnectionError("client closed")
+            data += chunk
+        return data
+
+    def _serve(self, conn: socket.socket) -> None:
+        conn.settimeout(0.05)
+        recipe: list[str] = []
+        input_recipes: list[tuple[list[str], list[str]]] = []
+        period, next_send, streaming = 1 / 125, 0.0, False
+        while self.running:
+            wait = max(0.0, next_send - time.monotonic()) if streaming else 0.05
+            readable, _, _ = select.select([conn], [], [], wait)
+            if streaming and time.monotonic() >= next_send:
+                conn.sendall(_packet(DATA_PACKAGE, bytes([1]) + self._values(recipe)))
+                next_send = max(next_send + period, time.monotonic() - period)
+            if not readable:
+                continue
+            size, kind = struct.unpack(">HB", self._read(conn, 3))
+            payload = self._read(conn, size - 3)
+            if self.verbose:
+                print(f"rtde server: got {chr(kind)!r} {payload[:80]!r}", file=sys.stderr,
+                      flush=True)
+            if kind == REQUEST_PROTOCOL_VERSION:
+                (version,) = struct.unpack(">H", payload)
+                conn.sendall(_packet(kind, bytes([1 if version in (1, 2) else 0])))
+            elif kind == GET_URCONTROL_VERSION:
+                conn.sendall(_packet(kind, struct.pack(">IIII", *self.controller_version)))
+            elif kind == SETUP_OUTPUTS:
+                (frequency,) = struct.unpack(">d", payload[:8])
+                # ur_rtde ends the list with a comma
+                recipe = [v for v in payload[8:].decode().split(",") if v]
+                period = 1.0 / frequency if frequency > 0 else 1 / 125
+                types = [variable_type(v) for v in recipe]
+                conn.sendall(_packet(kind, bytes([1]) + ",".join(types).encode()))
+            elif kind == SETUP_INPUTS:
+                names = [v for v in payload.decode().split(",") if v]
+                types = [variable_type(v) for v in names]
+                if self.on_inputs is None or "NOT_FOUND" in types:
+                    conn.sendall(_packet(kind, bytes([0]) + ",".join(types).encode()))
+                else:
+                    input_recipes.append((names, types))
+                    conn.sendall(_packet(kind, bytes([len(input_recipes)])
+                                         + ",".join(types).encode()))
+            elif kind == DATA_PACKAGE and self.on_inputs is not None:
+                recipe_id = payload[0]
+                if 1 <= recipe_id <= len(input_recipes):
+                    names, types = input_recipes[recipe_id - 1]
+                    self.on_inputs(dict(zip(names, _unpack(types, payload[1:]))))
+            elif kind == START:
+                streaming, next_send = True, time.monotonic()
+                conn.sendall(_packet(kind, bytes([1])))
+            elif kind == PAUSE:
+                streaming = False
+                conn.sendall(_packet(kind, bytes([1])))
+
+    def _values(self, recipe: list[str]) -> bytes:
+        state = self.state()
+        out = b""
+        for name in recipe:
+            kind = variable_type(name)
+            value = state.get(name, 0)
+            out += struct.pack(_PACK[kind], *value) if kind.startswith("VECTOR") else struct.pack(
+                _PACK[kind], value)
+        return out
 
 
 # ur_rtde's control script: input_int_register_0 carries the command, output_int_register_0 the

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..planning.segments import trapezoid_fraction, trapezoid_time
+from ..planning.segments import synchronised_profile, trapezoid_fraction, trapezoid_time
 
 
 class JointMotion:
@@ -24,15 +24,11 @@ class JointMotion:
         self.max_speed = np.asarray(max_speed, dtype=float)
         self.max_acceleration = np.broadcast_to(np.asarray(max_acceleration, float), (6,))
         if len(self.points) == 1:
-            # One normalised profile s(t) in [0, 1] for all joints: its speed and acceleration
-            # are bounded by the most constrained joint, so every joint stays inside its limits.
-            delta = np.abs(self.points[0] - self.q_start)
-            moving = delta > 1e-12
-            self.s_speed = float(np.min(self.max_speed[moving] / delta[moving])) if moving.any() \
-                else 1.0
-            self.s_acc = float(np.min(self.max_acceleration[moving] / delta[moving])) \
-                if moving.any() else 1.0
-            minimum = float(trapezoid_time(1.0, self.s_speed, self.s_acc)) if moving.any() else 0.0
+            # One normalised profile s(t) in [0, 1] for all joints, within every joint's limits.
+            profile = synchronised_profile(self.points[0] - self.q_start, self.max_speed,
+                                           self.max_acceleration)
+            self.s_speed, self.s_acc = profile or (1.0, 1.0)
+            minimum = 0.0 if profile is None else float(trapezoid_time(1.0, *profile))
             self.times = np.array([max(float(times[0]), minimum)])
         else:
             knots = np.vstack([self.q_start, self.points])

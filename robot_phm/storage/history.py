@@ -1,7 +1,7 @@
 """Assessment history in SQLite: every assessment, a baseline per robot, trends.
 
 WAL journal mode and one transaction per write keep the file consistent when the writer is
-killed; the schema is versioned (table `meta`), and older files are migrated on open.
+killed; the schema is versioned (table `meta`): a file of a newer schema is refused.
 """
 
 from __future__ import annotations
@@ -140,7 +140,7 @@ class History:
             return {"assessments": 0}
         values = np.array([r[metric] for r in rows], dtype=float)
         hours = np.array([r["time"] for r in rows], dtype=float) / 3600.0
-        base = self.baseline(robot_id) or rows[0]
+        base = next((r for r in rows if r["baseline"]), rows[0])
         out = {"assessments": len(rows), "metric": metric, "latest": float(values[-1]),
                "baseline": float(base[metric]), "change_vs_baseline": float(values[-1] - base[metric]),
                "change_vs_previous": float(values[-1] - values[-2]) if len(rows) > 1 else 0.0,
