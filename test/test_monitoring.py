@@ -93,10 +93,11 @@ def test_a_latched_loop_event_heard_again_changes_nothing(world):
     assert mon.on_loop_status(again) is None                 # no second assessment
     assert mon.on_loop_status({"event": "started", "loop_id": "L1", "stamp": 0.0}) is None
     assert mon.loops["L1"].status == "assessed" and len(mon.loops["L1"].frames) == frames
-    assert mon.active is None and mon.counts["loop event heard again"] == 2
+    assert mon.active is None and mon.notes["loop event heard again"] == 2
+    assert not mon.counts                        # a repeated latched event is not bad input
     mon.on_loop_status({"event": "started", "loop_id": "L2", "stamp": 100.0})
     mon.on_loop_status({"event": "started", "loop_id": "L2", "stamp": 100.0})
-    assert mon.active == "L2" and mon.counts["loop event heard again"] == 3
+    assert mon.active == "L2" and mon.notes["loop event heard again"] == 3
 
 
 def test_an_aborted_loop_keeps_its_data_and_can_be_assessed(world, tmp_path):
@@ -217,6 +218,13 @@ def test_diagnostics_levels_and_figures(world):
     assert statuses["joint 2"][0] == "WARN"          # the worn joint
     assert statuses["joint 6"][0] == "OK"
     assert statuses["measurement"][0] == "OK" and statuses["trend"][0] == "STALE"
+    # Normal events are shown but do not warn; bad inputs do.
+    noted = {n: (lvl, v) for n, lvl, _, v in health_statuses(
+        record, None, {}, inputs, limits, {"camera frames outside a loop": 40})}["measurement"]
+    assert noted[0] == "OK" and noted[1]["note camera frames outside a loop"] == 40
+    warned = {n: lvl for n, lvl, _, _ in health_statuses(
+        record, None, {"camera pose: NaN": 1}, inputs, limits)}["measurement"]
+    assert warned == "WARN"
     assert sum(k.startswith("joint2.") for k in statuses["joint 2"][1]) == 3   # leading terms
     stale = {n: lvl for n, lvl, _, _ in health_statuses(None, None, {"camera pose: NaN": 2},
                                                          {"joint_age_s": 0.1}, limits)}

@@ -29,11 +29,14 @@ def _level(value: float, warn: float, error: float | None = None) -> str:
 
 
 def health_statuses(record: dict | None, trend: dict | None, counts: dict, inputs: dict,
-                    limits: HealthThresholds) -> list[tuple[str, str, str, dict]]:
+                    limits: HealthThresholds,
+                    notes: dict | None = None) -> list[tuple[str, str, str, dict]]:
     """Return the statuses: accuracy, one per joint, measurement, trend.
 
-    inputs: {"joint_age_s", "camera_age_s", "active_loop", "frames", "windows"} for the
-    measurement status. Without an assessment every health status is STALE.
+    counts: bad inputs by reason (they make the measurement WARN); notes: normal events by
+    kind (shown, never a warning). inputs: {"joint_age_s", "camera_age_s", "active_loop",
+    "frames", "windows"} for the measurement status. Without an assessment every health status
+    is STALE.
     """
     out = []
     stale_inputs = [name for name, age in (("joint states", inputs.get("joint_age_s")),
@@ -41,7 +44,8 @@ def health_statuses(record: dict | None, trend: dict | None, counts: dict, input
                     if age is None or age > limits.input_timeout_s]
     meas_values = {"active_loop": inputs.get("active_loop") or "", "frames": inputs.get("frames", 0),
                    "windows": inputs.get("windows", 0),
-                   **{f"bad input {k}": v for k, v in sorted(counts.items())}}
+                   **{f"bad input {k}": v for k, v in sorted(counts.items())},
+                   **{f"note {k}": v for k, v in sorted((notes or {}).items())}}
     if record is None:
         for name in ("positional accuracy", "trend"):
             out.append((name, "STALE", "no assessment yet", {}))

@@ -38,7 +38,8 @@ class HealthMonitor:
         self.joints = JointBuffer()
         self.loops: dict[str, LoopData] = {}
         self.active: str | None = None
-        self.counts: Counter = Counter()
+        self.counts: Counter = Counter()       # bad inputs, by reason
+        self.notes: Counter = Counter()        # what happens in normal operation, for the record
         self.last_camera_time: float | None = None
         self.last_joint_time: float | None = None
         if journal is not None:
@@ -69,7 +70,7 @@ class HealthMonitor:
             self.counts["camera pose without joint states at its stamp"] += 1
             return
         if self.active is None:
-            self.counts["camera frames outside a loop"] += 1
+            self.notes["camera frames outside a loop"] += 1
             return
         frame = Frame(stamp, joints, camera_from_target, cov)
         self.loops[self.active].frames.append(frame)
@@ -93,7 +94,7 @@ class HealthMonitor:
         if known is not None and (known.status != "running" or event == "started"):
             # The loop status topic is latched: a (re)subscribing monitor hears the last event
             # again. Nothing is repeated, above all no assessment.
-            self.counts["loop event heard again"] += 1
+            self.notes["loop event heard again"] += 1
             return None
         if event == "started":
             data = LoopData(loop_id, started=info.get("stamp"))
@@ -142,7 +143,7 @@ class HealthMonitor:
             if data.frames:
                 self.last_camera_time = max(self.last_camera_time or -np.inf,
                                             data.frames[-1].stamp)
-        self.counts["loops restored from the journal"] = len(self.loops)
+        self.notes["loops restored from the journal"] = len(self.loops)
 
     def pending(self) -> list[str]:
         """Return loops that completed but were not assessed yet (e.g. before a restart)."""

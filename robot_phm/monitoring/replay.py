@@ -57,7 +57,8 @@ def replay_bag(path, robot: RobotModel, *, robot_id: str, history=None, order: i
     if not records:
         raise BagError(f"{path}: no loop completed in this recording "
                        f"({len(monitor.loops)} started)")
-    return records, {"messages": seen, "bad_inputs": dict(monitor.counts)}
+    return records, {"messages": seen, "bad_inputs": dict(monitor.counts),
+                     "notes": dict(monitor.notes)}
 
 
 def format_record(record: dict) -> list[str]:

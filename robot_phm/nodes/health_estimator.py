@@ -187,8 +187,7 @@ class HealthEstimatorNode(Node):
     def _statuses(self):
         now = time.monotonic()
         with self.lock:
-            counts = dict(self.monitor.counts)
-            counts.pop("loops restored from the journal", None)
+            counts, notes = dict(self.monitor.counts), dict(self.monitor.notes)
             active = self.monitor.active
             data = self.monitor.loops.get(active) if active else None
             inputs = {"joint_age_s": None if self.joint_seen is None else now - self.joint_seen,
@@ -196,7 +195,7 @@ class HealthEstimatorNode(Node):
                       "active_loop": active, "frames": len(data.frames) if data else 0,
                       "windows": len(data.windows) if data else 0}
         for name, level, message, values in health_statuses(self.record, self.trend, counts,
-                                                            inputs, self.limits):
+                                                            inputs, self.limits, notes):
             if name == "positional accuracy" and self.last_error:
                 message = f"{message}; last: {self.last_error}"
             if name == "measurement":
