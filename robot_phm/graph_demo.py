@@ -52,10 +52,14 @@ def run(console: Console | None = None, *, out_dir="out", n_poses: int | None = 
     """
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
+    from geometry_msgs.msg import PoseWithCovarianceStamped
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
     from std_msgs.msg import String
     from std_srvs.srv import Trigger
+
+    from .io.messages import stamp_to_seconds
+    from .nodes.common import CAMERA_POSES
 
     console = console or Console()
     started = time.monotonic()
@@ -101,6 +105,11 @@ def run(console: Console | None = None, *, out_dir="out", n_poses: int | None = 
                              lambda m: events.append(json.loads(m.data)), 100)
     node.create_subscription(String, topics.ASSESSMENT,
                              lambda m: records.append(json.loads(m.data)), 10)
+    # An independent count of what the camera published, to check that the estimator kept all.
+    camera_stamps: list[float] = []
+    node.create_subscription(PoseWithCovarianceStamped, topics.TARGET_POSE,
+                             lambda m: camera_stamps.append(stamp_to_seconds(m.header.stamp)),
+                             CAMERA_POSES)
     executor_values: dict = {}
 
     def on_diagnostics(msg):
@@ -183,5 +192,10 @@ def run(console: Console | None = None, *, out_dir="out", n_poses: int | None = 
     console.print(f"trend over {trend['assessments']} demo run(s): "
                   f"{trend['change_vs_baseline'] * 1e3:+.3f} mm vs baseline")
     console.print(f"report: {page}; bag: {bag}; took {time.monotonic() - started:.0f} s")
+    span = [e["stamp"] for e in events if e["loop_id"] == record["loop_id"]]
+    published = sum(min(span) <= t <= max(span) for t in camera_stamps)
+    console.print(f"camera frames in the loop: {published} published, "
+                  f"{record['measurement']['frames_journaled']} kept by the estimator")
     return {"record": record, "truth": truth, "trend": trend, "bag": str(bag),
-            "report": str(page), "seconds": time.monotonic() - started}
+            "report": str(page), "seconds": time.monotonic() - started,
+            "camera_frames_published": published, "events": events}

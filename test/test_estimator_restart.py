@@ -5,7 +5,6 @@ import signal
 
 import numpy as np
 from geometry_msgs.msg import PoseWithCovarianceStamped
-from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
@@ -13,7 +12,7 @@ from robot_phm import topics
 from robot_phm.io.config_file import config_path
 from robot_phm.io.messages import joint_state, pose_with_covariance
 from robot_phm.kinematics import UR_JOINT_NAMES
-from robot_phm.nodes.common import LATCHED
+from robot_phm.nodes.common import CAMERA_POSES, LATCHED
 from robot_phm.planning import load_cell, load_loop
 from robot_phm.sim.truth import load_sim_truth
 
@@ -30,7 +29,7 @@ def test_killed_estimator_restarts_from_its_journal(ros, tmp_path):
     probe = ros.node("restart_probe")
     pubs = {"joints": probe.create_publisher(JointState, topics.JOINT_STATES, 200),
             "camera": probe.create_publisher(PoseWithCovarianceStamped, topics.TARGET_POSE,
-                                             qos_profile_sensor_data),
+                                             CAMERA_POSES),
             "window": probe.create_publisher(String, topics.STATIC_WINDOW, 100),
             "loop": probe.create_publisher(String, topics.LOOP_STATUS, LATCHED)}
     records = []

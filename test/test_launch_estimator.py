@@ -11,13 +11,13 @@ import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from rclpy.parameter import Parameter
-from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
 from robot_phm import topics
 from robot_phm.io.messages import joint_state, pose_with_covariance
 from robot_phm.kinematics import UR_JOINT_NAMES
+from robot_phm.nodes.common import CAMERA_POSES
 from robot_phm.nodes.health_estimator import HealthEstimatorNode
 
 ROBOT_PHM = str(Path(sys.executable).parent / "robot-phm")
@@ -101,7 +101,7 @@ def test_estimator_node_survives_bad_input_and_says_so(ros, tmp_path):
     probe.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diag, 10)
     joints = probe.create_publisher(JointState, topics.JOINT_STATES, 10)
     camera = probe.create_publisher(PoseWithCovarianceStamped, topics.TARGET_POSE,
-                                    qos_profile_sensor_data)
+                                    CAMERA_POSES)
     windows = probe.create_publisher(String, topics.STATIC_WINDOW, 10)
     assert ros.spin_until(lambda: joints.get_subscription_count() > 0
                           and camera.get_subscription_count() > 0

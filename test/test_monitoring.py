@@ -52,13 +52,25 @@ def feed_loop(monitor, truth, loop, loop_id="L1", *, t0=0.0, seed=0, poses=None,
         monitor.on_window({"loop_id": loop_id, "pose_index": i, "start": start, "end": t,
                            "joints": pose.joints.tolist()})
         t += 1.0
-    return monitor.on_loop_status({"event": end, "loop_id": loop_id, "stamp": t,
-                                   "reason": "stopped on request" if end == "aborted" else ""})
+    monitor.on_loop_status({"event": end, "loop_id": loop_id, "stamp": t,
+                            "reason": "stopped on request" if end == "aborted" else ""})
+    monitor.end_of_input()                     # like a replayed recording that ends here
+    ready = monitor.take_ready()
+    return ready[0] if ready else None
+
+
+class FakeClock:
+    def __init__(self):
+        self.now = 0.0
+
+    def __call__(self):
+        return self.now
 
 
 def test_bad_inputs_are_counted_and_the_rest_is_kept(world):
     robot, truth, loop = world
-    mon = HealthMonitor(robot, min_poses=5)
+    clock = FakeClock()
+    mon = HealthMonitor(robot, min_poses=5, clock=clock, sync_wait_s=2.0)
     mon.on_loop_status({"event": "started", "loop_id": "L", "stamp": 0.0})
     q = loop.poses[0].joints
     for k in range(10):
@@ -70,17 +82,78 @@ def test_bad_inputs_are_counted_and_the_rest_is_kept(world):
     mon.on_camera(0.03, pose, -COV)                       # not positive definite
     mon.on_camera(0.04, pose, COV)
     mon.on_camera(0.04, pose, COV)                        # duplicate stamp
-    mon.on_camera(5.0, pose, COV)                         # no joints at that time
+    mon.on_camera(5.0, pose, COV)                         # joints never reach its stamp
     mon.on_window({"loop_id": "other", "pose_index": 0, "start": 0, "end": 1})
     mon.on_loop_status({"event": "exploded", "loop_id": "L"})
+    mon.on_loop_status({"event": "complete", "loop_id": "L", "stamp": "late"})
+    clock.now = 1.9
+    mon.poll()
+    assert len(mon.waiting) == 1                          # still within its wait
+    clock.now = 2.1
+    mon.poll()
     assert dict(mon.counts) == {
         "joint state out of order or duplicate": 1, "joint state with non-finite values": 1,
         "camera pose with non-finite values": 1,
         "camera pose with a covariance that is not positive definite": 1,
         "camera pose out of order or duplicate": 1,
-        "camera pose without joint states at its stamp": 1,
-        "static window of an unknown loop": 1, "loop status not understood": 1}
-    assert len(mon.loops["L"].frames) == 1
+        "camera pose whose joint states did not arrive within 2 s": 1,
+        "static window of an unknown loop": 1, "loop status not understood": 1,
+        "loop status with a stamp that is not a number": 1}
+    assert len(mon.loops["L"].frames) == 1 and not mon.waiting
+
+
+def test_frames_wait_for_their_joint_states(world):
+    """Under load the fast joint stream queues behind: a frame that arrives before the joints
+    of its stamp is kept, and the loop is handed out only once its last frames are in."""
+    robot, truth, loop = world
+    clock = FakeClock()
+    mon = HealthMonitor(robot, min_poses=1, clock=clock, sync_wait_s=2.0)
+    q = loop.poses[0].joints
+    pose = truth.camera_from_target(q[None])[0]
+    mon.on_loop_status({"event": "started", "loop_id": "L", "stamp": 0.0})
+    mon.on_joints(0.0, q)
+    for k in range(1, 6):                                 # frames at 0.1 .. 0.5 s, joints behind
+        mon.on_camera(0.1 * k, pose, COV)
+    mon.on_window({"loop_id": "L", "pose_index": 0, "start": 0.05, "end": 0.45,
+                   "joints": q.tolist(), "frames": 5})
+    mon.on_loop_status({"event": "complete", "loop_id": "L", "stamp": 0.46})
+    assert mon.take_ready() == [] and len(mon.waiting) == 5
+    clock.now = 1.0
+    for k in range(1, 70):                                # the joints catch up, at 125 Hz
+        mon.on_joints(0.008 * k, q)
+        mon.poll()
+    assert not mon.waiting and not mon.counts
+    # The frame at 0.5 s is past the loop's end; the camera has passed it, so the loop is ready.
+    assert mon.take_ready() == ["L"] and mon.take_ready() == []
+    assert len(mon.loops["L"].frames) == 4
+    meas, info = mon.measurements("L")
+    assert info["window_frames"] == [[0, 5, 4]] and info["frames_journaled"] == 4
+
+
+def test_a_completed_loop_waits_for_its_last_frames(world):
+    """The loop's completion can overtake its last camera frames (another stream)."""
+    robot, truth, loop = world
+    clock = FakeClock()
+    mon = HealthMonitor(robot, min_poses=1, clock=clock, sync_wait_s=2.0)
+    q = loop.poses[0].joints
+    pose = truth.camera_from_target(q[None])[0]
+    mon.on_loop_status({"event": "started", "loop_id": "L", "stamp": 0.0})
+    for k in range(100):
+        mon.on_joints(0.008 * k, q)
+    mon.on_loop_status({"event": "complete", "loop_id": "L", "stamp": 0.5})
+    clock.now = 1.0
+    assert mon.take_ready() == []                         # the camera has not passed 0.5 s
+    mon.on_camera(0.45, pose, COV)                        # the last frame, late
+    assert mon.take_ready() == []
+    mon.on_camera(0.55, pose, COV)
+    assert mon.take_ready() == ["L"] and len(mon.loops["L"].frames) == 1
+    # A camera that went silent: the loop is handed out sync_wait_s after its completion.
+    mon.on_loop_status({"event": "started", "loop_id": "M", "stamp": 0.7})
+    mon.on_loop_status({"event": "complete", "loop_id": "M", "stamp": 0.75})
+    clock.now = 2.9
+    assert mon.take_ready() == []
+    clock.now = 3.1
+    assert mon.take_ready() == ["M"]
 
 
 def test_a_latched_loop_event_heard_again_changes_nothing(world):

@@ -13,7 +13,7 @@ import numpy as np
 
 from ..kinematics import forward
 from ..kinematics.robots import RobotModel
-from ..sim.cell import JointSample
+from .samples import JointSample
 
 VARIABLES = ["timestamp", "actual_q", "actual_qd", "robot_mode", "safety_mode",
              "runtime_state", "robot_status_bits", "safety_status_bits"]

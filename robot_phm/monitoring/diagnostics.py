@@ -44,6 +44,7 @@ def health_statuses(record: dict | None, trend: dict | None, counts: dict, input
                     if age is None or age > limits.input_timeout_s]
     meas_values = {"active_loop": inputs.get("active_loop") or "", "frames": inputs.get("frames", 0),
                    "windows": inputs.get("windows", 0),
+                   "frames_waiting_for_joints": inputs.get("waiting", 0),
                    **{f"bad input {k}": v for k, v in sorted(counts.items())},
                    **{f"note {k}": v for k, v in sorted((notes or {}).items())}}
     if record is None:

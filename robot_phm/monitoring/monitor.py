@@ -1,10 +1,18 @@
 """The health monitor: streams in (joints, camera poses, static windows, loop events), an
-assessment out when a loop completes. Shared by the estimator node and `robot-phm replay`."""
+assessment out when a loop completes. Shared by the estimator node and `robot-phm replay`.
+
+Camera frames and joint states arrive on separate streams with no order between them: a frame
+may arrive before the joint states of its stamp (a 500 Hz stream queues behind under load). A
+frame therefore waits until the joint stream has passed its stamp, for at most `sync_wait_s` of
+arrival time, and a completed loop is handed out for assessment only once every frame up to its
+end has been paired (or dropped with its reason) and the camera has passed its end, or
+`sync_wait_s` after its completion arrived.
+"""
 
 from __future__ import annotations
 
 import time
-from collections import Counter
+from collections import Counter, deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -22,20 +30,42 @@ class LoopData:
     windows: list = field(default_factory=list)
     status: str = "running"          # running, complete, aborted, assessed
     reason: str = ""
-    started: float | None = None
+    started: float | None = None     # stamps (s) of its first and last event
+    ended: float | None = None
+    completed_at: float | None = None   # arrival time (s, the monitor's clock) of "complete"
+
+    def covers(self, stamp: float) -> bool:
+        return ((self.started is None or stamp >= self.started)
+                and (self.ended is None or stamp <= self.ended))
+
+
+@dataclass
+class WaitingFrame:
+    stamp: float
+    camera_from_target: np.ndarray
+    covariance: np.ndarray
+    received: float
 
 
 class HealthMonitor:
     """Collect a loop's data, restore it from the journal, and assess it."""
 
     def __init__(self, robot: RobotModel, *, order: int = 2, journal: LoopJournal | None = None,
-                 min_poses: int = 20, min_frames: int = 2):
+                 min_poses: int = 20, min_frames: int = 2, sync_wait_s: float = 5.0,
+                 clock=time.monotonic):
+        """sync_wait_s: how long (s of `clock`) a camera frame waits for its joint states."""
+        if not sync_wait_s > 0:
+            raise ValueError(f"sync_wait_s must be positive, got {sync_wait_s}")
         self.robot = robot
         self.order = order
         self.journal = journal
         self.min_poses = min_poses
         self.min_frames = min_frames
+        self.sync_wait = sync_wait_s
+        self.clock = clock
         self.joints = JointBuffer()
+        self.waiting: deque[WaitingFrame] = deque()
+        self._handed: set[str] = set()         # loops returned by take_ready()
         self.loops: dict[str, LoopData] = {}
         self.active: str | None = None
         self.counts: Counter = Counter()       # bad inputs, by reason
@@ -50,10 +80,14 @@ class HealthMonitor:
         refused = self.joints.add(stamp, q)
         if refused:
             self.counts[refused] += 1
-        else:
-            self.last_joint_time = stamp
+            return
+        self.last_joint_time = stamp
+        if self.waiting and stamp >= self.waiting[0].stamp:
+            self._release()
 
-    def on_camera(self, stamp: float, camera_from_target: np.ndarray, covariance: np.ndarray):
+    def on_camera(self, stamp: float, camera_from_target: np.ndarray, covariance: np.ndarray,
+                  received: float | None = None) -> None:
+        """Take a camera frame; `received`: its arrival time on the monitor's clock (default now)."""
         if not (np.all(np.isfinite(camera_from_target)) and np.all(np.isfinite(covariance))):
             self.counts["camera pose with non-finite values"] += 1
             return
@@ -65,16 +99,73 @@ class HealthMonitor:
             self.counts["camera pose out of order or duplicate"] += 1
             return
         self.last_camera_time = stamp
-        joints = self.joints.at(stamp)
+        self.waiting.append(WaitingFrame(stamp, np.asarray(camera_from_target, float), cov,
+                                         self.clock() if received is None else received))
+        self._release()
+
+    def poll(self, now: float | None = None) -> None:
+        """Drop frames that waited longer than sync_wait_s for their joints (call it often)."""
+        now = self.clock() if now is None else now
+        while self.waiting and now - self.waiting[0].received > self.sync_wait:
+            self.waiting.popleft()
+            self.counts[f"camera pose whose joint states did not arrive within "
+                        f"{self.sync_wait:g} s"] += 1
+            self._release()
+
+    def end_of_input(self, reason: str = "the input ended before the joint states reached its "
+                     "stamp") -> None:
+        """Settle everything now (a replayed bag ended): pair or drop every waiting frame and
+        make every completed loop ready."""
+        self._release()
+        while self.waiting:
+            self.waiting.popleft()
+            self.counts[f"camera pose dropped: {reason}"] += 1
+        for data in self.loops.values():
+            if data.status == "complete":
+                data.completed_at = -np.inf
+
+    def take_ready(self, now: float | None = None) -> list[str]:
+        """Return completed loops whose frames are all in (each once): assess them."""
+        now = self.clock() if now is None else now
+        ready = []
+        for loop_id, data in self.loops.items():
+            if data.status != "complete" or loop_id in self._handed:
+                continue
+            end = data.ended if data.ended is not None else np.inf
+            if self.waiting and self.waiting[0].stamp <= end:
+                continue                    # its frames are still waiting for joint states
+            camera_passed = self.last_camera_time is not None and self.last_camera_time > end
+            if camera_passed or now - (data.completed_at or now) > self.sync_wait:
+                self._handed.add(loop_id)
+                ready.append(loop_id)
+        return ready
+
+    def _release(self) -> None:
+        """Pair waiting frames whose stamp the joint stream has passed, oldest first."""
+        latest = self.joints.latest
+        while self.waiting and latest is not None and latest >= self.waiting[0].stamp:
+            self._pair(self.waiting.popleft())
+
+    def _pair(self, waiting: WaitingFrame) -> None:
+        joints, why = self.joints.lookup(waiting.stamp)
         if joints is None:
-            self.counts["camera pose without joint states at its stamp"] += 1
+            self.counts[f"camera pose without joint states: {why}"] += 1
             return
-        if self.active is None:
+        loop_id = self._loop_at(waiting.stamp)
+        if loop_id is None:
             self.notes["camera frames outside a loop"] += 1
             return
-        frame = Frame(stamp, joints, camera_from_target, cov)
-        self.loops[self.active].frames.append(frame)
-        self._journal(self.active, "frame", frame.to_dict())
+        frame = Frame(waiting.stamp, joints, waiting.camera_from_target, waiting.covariance)
+        self.loops[loop_id].frames.append(frame)
+        self._journal(loop_id, "frame", frame.to_dict())
+
+    def _loop_at(self, stamp: float) -> str | None:
+        """Return the latest unassessed loop whose events span the stamp."""
+        for loop_id in reversed(list(self.loops)):
+            data = self.loops[loop_id]
+            if data.status != "assessed" and loop_id not in self._handed and data.covers(stamp):
+                return loop_id
+        return None
 
     def on_window(self, info: dict) -> None:
         loop_id = info.get("loop_id")
@@ -84,11 +175,16 @@ class HealthMonitor:
         self.loops[loop_id].windows.append(info)
         self._journal(loop_id, "window", info)
 
-    def on_loop_status(self, info: dict) -> str | None:
-        """Take a loop event; return the loop id when a loop has completed (assess it)."""
+    def on_loop_status(self, info: dict, received: float | None = None) -> None:
+        """Take a loop event; a completed loop is handed out by take_ready() once its frames
+        are in."""
         loop_id, event = info.get("loop_id"), info.get("event")
         if not loop_id or event not in ("started", "complete", "aborted"):
             self.counts["loop status not understood"] += 1
+            return None
+        stamp = info.get("stamp")
+        if stamp is not None and not (isinstance(stamp, (int, float)) and np.isfinite(stamp)):
+            self.counts["loop status with a stamp that is not a number"] += 1
             return None
         known = self.loops.get(loop_id)
         if known is not None and (known.status != "running" or event == "started"):
@@ -103,14 +199,15 @@ class HealthMonitor:
             self.active = loop_id
         elif loop_id in self.loops:
             data = self.loops[loop_id]
-            data.status, data.reason = event, info.get("reason", "")
+            data.status, data.reason, data.ended = event, info.get("reason", ""), stamp
+            data.completed_at = self.clock() if received is None else received
             if self.active == loop_id:
                 self.active = None
         else:
             self.counts["loop status of an unknown loop"] += 1
             return None
         self._journal(loop_id, "loop", info)
-        return loop_id if event == "complete" else None
+        return None
 
     # --- state ------------------------------------------------------------------------------
     def _journal(self, loop_id: str, kind: str, payload: dict) -> None:
@@ -137,6 +234,7 @@ class HealthMonitor:
                         data.started, data.status = record.get("stamp"), "running"
                     else:
                         data.status, data.reason = record["event"], record.get("reason", "")
+                        data.ended = record.get("stamp")
             self.loops[loop_id] = data
             if data.status == "running":
                 self.active = loop_id
@@ -148,6 +246,12 @@ class HealthMonitor:
     def pending(self) -> list[str]:
         """Return loops that completed but were not assessed yet (e.g. before a restart)."""
         return [k for k, d in self.loops.items() if d.status == "complete"]
+
+    def restored_ready(self) -> list[str]:
+        """Hand out the loops that completed before a restart (their frames are journaled)."""
+        ready = [k for k in self.pending() if k not in self._handed]
+        self._handed.update(ready)
+        return ready
 
     def mark_assessed(self, loop_id: str) -> None:
         if loop_id in self.loops:
@@ -161,10 +265,12 @@ class HealthMonitor:
         """Return the loop's combined static-window measurements and what was skipped."""
         data = self.loops[loop_id]
         stamps = np.array([f.stamp for f in data.frames])
-        poses, skipped, commanded = [], [], {}
+        poses, skipped, commanded, counted = [], [], {}, []
         for window in data.windows:
             inside = (stamps >= window["start"]) & (stamps <= window["end"])
             frames = [f for f, k in zip(data.frames, inside) if k]
+            # What the executor counted when it closed the window, and what reached us.
+            counted.append([int(window["pose_index"]), window.get("frames"), len(frames)])
             pose, why = combine_window(frames, int(window["pose_index"]),
                                        min_frames=self.min_frames)
             if pose is None:
@@ -183,6 +289,8 @@ class HealthMonitor:
         info = {"windows": len(data.windows), "poses": len(poses), "skipped": skipped,
                 "frames": int(sum(p.frames for p in poses)),
                 "frame_outliers": int(sum(p.outliers for p in poses)),
+                "frames_journaled": len(data.frames),
+                "window_frames": counted,     # [pose index, executor's count, journaled]
                 "status": data.status, "reason": data.reason,
                 "commanded_joints": {str(k): v for k, v in commanded.items() if v is not None}}
         return meas, info

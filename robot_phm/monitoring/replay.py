@@ -13,16 +13,31 @@ from ..kinematics import RobotModel
 from .assess import assess_loop
 from .monitor import HealthMonitor
 
-INPUTS = {topics.JOINT_STATES, topics.TARGET_POSE, topics.STATIC_WINDOW, topics.LOOP_STATUS}
+INPUT_TYPES = {topics.JOINT_STATES: "sensor_msgs/msg/JointState",
+               topics.TARGET_POSE: "geometry_msgs/msg/PoseWithCovarianceStamped",
+               topics.STATIC_WINDOW: "std_msgs/msg/String", topics.LOOP_STATUS: "std_msgs/msg/String"}
+INPUTS = set(INPUT_TYPES)
 
 
 def replay_bag(path, robot: RobotModel, *, robot_id: str, history=None, order: int = 2,
                min_poses: int = 20, prefix: str = "") -> tuple[list[dict], dict]:
     """Return (assessment records of the bag's completed loops, input counts)."""
-    monitor = HealthMonitor(robot, order=order, min_poses=min_poses)
+    # The monitor's clock is the recording's log time: frames wait for their joints as they did
+    # when they were recorded, however fast the replay runs.
+    now = [0.0]
+    monitor = HealthMonitor(robot, order=order, min_poses=min_poses, clock=lambda: now[0])
     records, seen = [], dict.fromkeys(sorted(INPUTS), 0)
-    for topic, _, _, msg in read_messages(path, INPUTS):
+
+    def assess_ready():
+        for loop_id in monitor.take_ready():
+            records.append(assess_loop(monitor, loop_id, robot_id=robot_id, history=history)[0])
+
+    for topic, typename, log_time, msg in read_messages(path, INPUTS):
+        if typename != INPUT_TYPES[topic]:
+            raise BagError(f"{path}: topic {topic} carries {typename}, expected "
+                           f"{INPUT_TYPES[topic]}; not a recording of the robot_phm graph")
         seen[topic] += 1
+        now[0] = log_time * 1e-9
         if topic == topics.JOINT_STATES:
             try:
                 q = np.asarray(msg.position, dtype=float)[joint_order(list(msg.name),
@@ -46,9 +61,12 @@ def replay_bag(path, robot: RobotModel, *, robot_id: str, history=None, order: i
                 continue
             if topic == topics.STATIC_WINDOW:
                 monitor.on_window(info)
-            elif monitor.on_loop_status(info):
-                records.append(assess_loop(monitor, info["loop_id"], robot_id=robot_id,
-                                           history=history)[0])
+            else:
+                monitor.on_loop_status(info)
+        monitor.poll()
+        assess_ready()
+    monitor.end_of_input("the recording ended before the joint states reached its stamp")
+    assess_ready()
     missing = [t for t in (topics.JOINT_STATES, topics.TARGET_POSE, topics.STATIC_WINDOW)
                if seen[t] == 0]
     if missing:

@@ -35,17 +35,26 @@ class JointBuffer:
 
     def at(self, stamp: float) -> np.ndarray | None:
         """Return q interpolated at stamp, or None if no samples bracket it within max_gap."""
+        q, _ = self.lookup(stamp)
+        return q
+
+    def lookup(self, stamp: float) -> tuple[np.ndarray | None, str]:
+        """Return (q interpolated at stamp, "") or (None, why there is none)."""
         stamps = self.stamps
         i = bisect_left(stamps, stamp)
-        if i == 0 or i == len(stamps):
-            if i < len(stamps) and stamps[i] == stamp:
-                return self.values[i].copy()
-            return None
+        if i < len(stamps) and stamps[i] == stamp:
+            return self.values[i].copy(), ""
+        if not stamps:
+            return None, "no joint states received"
+        if i == len(stamps):
+            return None, "joint states have not reached its stamp"
+        if i == 0:
+            return None, "its stamp is older than the buffered joint states"
         t0, t1 = stamps[i - 1], stamps[i]
         if t1 - t0 > self.max_gap:
-            return None
+            return None, f"joint states have a gap of more than {self.max_gap:g} s at its stamp"
         f = (stamp - t0) / (t1 - t0)
-        return (1 - f) * self.values[i - 1] + f * self.values[i]
+        return (1 - f) * self.values[i - 1] + f * self.values[i], ""
 
     @property
     def latest(self) -> float | None:

@@ -7,7 +7,7 @@ import sys
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
@@ -20,6 +20,16 @@ LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 LATCHED_LISTENER = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
                               durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+# Queue depths are rate x the worst latency a stream must ride out (a reader held up by a busy
+# machine, a journal fsync, a garbage collection): KEEP_LAST drops the oldest sample beyond it.
+WORST_LATENCY_S = 10.0
+# Joint states, 125 Hz (CB3) to 500 Hz (e-Series RTDE): reliable, 10 s at 500 Hz. A camera frame
+# is paired with the joints at its stamp, so a lost joint sample can cost a frame.
+JOINT_STREAM = QoSProfile(depth=int(500 * WORST_LATENCY_S), reliability=ReliabilityPolicy.RELIABLE)
+# Camera poses, 10-30 Hz: few and precious (every one is a measurement): reliable, 60 s at 30 Hz.
+# A best-effort subscriber (a plotting tool) still matches this reliable publisher.
+CAMERA_POSES = QoSProfile(depth=30 * 60, reliability=ReliabilityPolicy.RELIABLE)
 
 
 def declare(node: Node, name: str, default, description: str, *, read_only: bool = True):
@@ -58,13 +68,18 @@ class DiagnosticsPublisher:
         self.publisher.publish(msg)
 
 
-def run(node_class, args=None) -> None:
-    """Init rclpy, spin one node until Ctrl-C or shutdown, and clean up (Jazzy-safe)."""
+def run(node_class, args=None, *, threads: int = 1) -> None:
+    """Init rclpy, spin one node until Ctrl-C or shutdown, and clean up (Jazzy-safe).
+
+    threads > 1: a multi-threaded executor, for a node whose callback groups must not wait for
+    each other (a fast stream must not starve a slow one).
+    """
     rclpy.init(args=sys.argv if args is None else args)
     node = None
     try:
         node = node_class()
-        rclpy.spin(node)
+        rclpy.spin(node, executor=MultiThreadedExecutor(num_threads=threads) if threads > 1
+                   else None)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

@@ -1,14 +1,21 @@
 """Health estimator node: joint states + camera poses + static windows -> assessments.
 
-Subscribes /joint_states, /stereo/target_pose, /phm/static_window and /phm/loop_status; keeps
-every frame in the loop journal as it arrives; when a loop completes (or on ~/assess) runs the
-estimator and the assessment in a worker thread, stores the result in the SQLite history, and
-publishes /phm/assessment (JSON), /phm/joint_health (Float64MultiArray) and /diagnostics.
+Subscribes /joint_states, /stereo/target_pose, /phm/static_window and /phm/loop_status; pairs
+every camera frame with the joints at its stamp once the joint stream has passed it (waiting
+`sync_wait_s` at most) and keeps it in the loop journal; when a loop completes and its frames
+are in (or on ~/assess) runs the estimator and the assessment in a worker thread, stores the
+result in the SQLite history, and publishes /phm/assessment (JSON), /phm/joint_health
+(Float64MultiArray) and /diagnostics.
+
+Threading: joint states, camera poses and the rest (events, services, timers) are three
+mutually exclusive callback groups on a multi-threaded executor, so the 125-500 Hz joint stream
+never holds up a camera frame or a loop event, and the other way round.
 """
 
 from __future__ import annotations
 
 import json
+import queue
 import threading
 import time
 from pathlib import Path
@@ -16,8 +23,8 @@ from pathlib import Path
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseWithCovarianceStamped
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
-from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String
 from std_srvs.srv import Trigger
@@ -31,7 +38,8 @@ from ..monitoring.diagnostics import HealthThresholds, health_statuses, joint_fi
 from ..monitoring.journal import LoopJournal
 from ..monitoring.monitor import HealthMonitor
 from ..storage.history import History
-from .common import LATCHED_LISTENER, DiagnosticsPublisher, declare, run
+from .common import (CAMERA_POSES, JOINT_STREAM, LATCHED_LISTENER, DiagnosticsPublisher,
+                     declare, run)
 
 
 class HealthEstimatorNode(Node):
@@ -54,22 +62,31 @@ class HealthEstimatorNode(Node):
             warn_hours_to_threshold=declare(self, "warn_hours_to_threshold", 500.0, "RUL WARN (h)"),
             input_timeout_s=declare(self, "input_timeout_s", 5.0, "inputs STALE after (s)"))
         self.robot = load_robot(robot)
-        self.monitor = HealthMonitor(self.robot, order=declare(self, "order", 2, "Chebyshev K"),
-                                     journal=LoopJournal(data / "journal"),
-                                     min_poses=declare(self, "min_poses", 20, "poses to assess"))
+        self.monitor = HealthMonitor(
+            self.robot, order=declare(self, "order", 2, "Chebyshev K"),
+            journal=LoopJournal(data / "journal"),
+            min_poses=declare(self, "min_poses", 20, "poses to assess"),
+            sync_wait_s=declare(self, "sync_wait_s", 5.0, "a camera frame waits this long (s, "
+                                "wall) for the joint states of its stamp"))
         self.history = History(data / "history.sqlite")
         self.lock = threading.Lock()
-        self.worker: threading.Thread | None = None
+        self.queue: queue.Queue = queue.Queue()      # loops to assess, one after the other
+        self.busy = False
+        self.worker = threading.Thread(target=self._work, daemon=True)
+        self.worker.start()
         self.record, self.trend, self.last_error = None, None, ""
         self.joint_seen, self.camera_seen = None, None
         self.assess_pub = self.create_publisher(String, topics.ASSESSMENT, 10)
         self.figures_pub = self.create_publisher(Float64MultiArray, topics.JOINT_HEALTH, 10)
-        self.create_subscription(JointState, topics.JOINT_STATES, self._on_joints, 200)
+        joints, camera = MutuallyExclusiveCallbackGroup(), MutuallyExclusiveCallbackGroup()
+        self.create_subscription(JointState, topics.JOINT_STATES, self._on_joints, JOINT_STREAM,
+                                 callback_group=joints)
         self.create_subscription(PoseWithCovarianceStamped, topics.TARGET_POSE, self._on_camera,
-                                 qos_profile_sensor_data)
+                                 CAMERA_POSES, callback_group=camera)
         self.create_subscription(String, topics.STATIC_WINDOW, self._on_window, 100)
         self.create_subscription(String, topics.LOOP_STATUS, self._on_loop, LATCHED_LISTENER)
         self.create_service(Trigger, "~/assess", self._on_assess)
+        self.create_timer(0.1, self._poll)
         # The camera's running self-check (board scale from the rig) is relayed into the
         # measurement status, so a drifting rig is seen beside the health figures.
         self.camera_status = declare(self, "camera_status_name", "stereo_camera: measurement",
@@ -81,8 +98,8 @@ class HealthEstimatorNode(Node):
         if rows:
             self.record = self.history.record(rows[-1]["id"])[0]
             self.trend = self.history.trend(self.robot_id, threshold=self.threshold)
-        for loop_id in self.monitor.pending():     # completed before a restart
-            self._start_assessment(loop_id)
+        for loop_id in self.monitor.restored_ready():     # completed before a restart
+            self.queue.put(loop_id)
         self.get_logger().info(f"ready: {self.robot_id}, history {self.history.path}, "
                                f"{len(self.monitor.loops)} loops in the journal")
 
@@ -128,9 +145,15 @@ class HealthEstimatorNode(Node):
         if info is None:
             return
         with self.lock:
-            completed = self.monitor.on_loop_status(info)
-        if completed:
-            self._start_assessment(completed)
+            self.monitor.on_loop_status(info)
+        self._poll()
+
+    def _poll(self) -> None:
+        with self.lock:
+            self.monitor.poll()
+            ready = self.monitor.take_ready()
+        for loop_id in ready:
+            self.queue.put(loop_id)
 
     def _on_diagnostics(self, msg: DiagnosticArray) -> None:
         for status in msg.status:
@@ -150,18 +173,23 @@ class HealthEstimatorNode(Node):
         if not candidates:
             response.success, response.message = False, "no loop with static windows yet"
             return response
-        started = self._start_assessment(candidates[-1])
-        response.success = started
-        response.message = (f"assessing {candidates[-1]}" if started
-                            else "an assessment is already running")
+        if self.busy or not self.queue.empty():
+            response.success, response.message = False, "an assessment is already running"
+            return response
+        self.queue.put(candidates[-1])
+        response.success, response.message = True, f"assessing {candidates[-1]}"
         return response
 
-    def _start_assessment(self, loop_id: str) -> bool:
-        if self.worker is not None and self.worker.is_alive():
-            return False
-        self.worker = threading.Thread(target=self._assess, args=(loop_id,), daemon=True)
-        self.worker.start()
-        return True
+    def _work(self) -> None:
+        while True:
+            loop_id = self.queue.get()
+            if loop_id is None:
+                return
+            self.busy = True
+            try:
+                self._assess(loop_id)
+            finally:
+                self.busy = False
 
     def _assess(self, loop_id: str) -> None:
         try:
@@ -193,7 +221,8 @@ class HealthEstimatorNode(Node):
             inputs = {"joint_age_s": None if self.joint_seen is None else now - self.joint_seen,
                       "camera_age_s": None if self.camera_seen is None else now - self.camera_seen,
                       "active_loop": active, "frames": len(data.frames) if data else 0,
-                      "windows": len(data.windows) if data else 0}
+                      "windows": len(data.windows) if data else 0,
+                      "waiting": len(self.monitor.waiting)}
         for name, level, message, values in health_statuses(self.record, self.trend, counts,
                                                             inputs, self.limits, notes):
             if name == "positional accuracy" and self.last_error:
@@ -204,8 +233,13 @@ class HealthEstimatorNode(Node):
                                     self.hardware_id, values)
 
 
+    def destroy_node(self):
+        self.queue.put(None)
+        return super().destroy_node()
+
+
 def main(args=None) -> None:
-    run(HealthEstimatorNode, args)
+    run(HealthEstimatorNode, args, threads=3)
 
 
 if __name__ == "__main__":

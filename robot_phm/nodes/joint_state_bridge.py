@@ -26,7 +26,8 @@ from ..io.config_file import config_path
 from ..io.messages import (diagnostic_status, joint_order, joint_state, joint_trajectory,
                            pose_stamped, seconds_to_stamp, stamp_to_seconds, trajectory_points)
 from ..kinematics import ROBOT_NAMES, load_robot
-from .common import DiagnosticsPublisher, declare, declare_choice, now_seconds, run
+from .common import (JOINT_STREAM, DiagnosticsPublisher, declare, declare_choice, now_seconds,
+                     run)
 
 BACKENDS = ("pybullet", "rtde", "ros")
 
@@ -41,7 +42,7 @@ class JointStateBridge(Node):
         self.hardware_id = declare(self, "hardware_id", f"{robot}-sim", "diagnostics hardware_id")
         self.robot = load_robot(robot)
         self.names = [self.prefix + n for n in self.robot.joint_names]
-        self.joint_pub = self.create_publisher(JointState, topics.JOINT_STATES, 50)
+        self.joint_pub = self.create_publisher(JointState, topics.JOINT_STATES, JOINT_STREAM)
         self.state_pub = self.create_publisher(String, topics.ROBOT_STATE, 10)
         self.create_subscription(JointTrajectory, topics.JOINT_COMMAND, self._on_command, 10)
         self.published = deque(maxlen=500)        # sample stamps, for the rate
@@ -68,8 +69,8 @@ class JointStateBridge(Node):
         home = declare(self, "home", [0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0],
                        "initial joints (rad)")
         scale = declare(self, "time_scale", 1.0, "simulated seconds per wall second")
-        self.truth_every = max(1, round(self.rate / declare(self, "truth_rate", 25.0,
-                                                            "true target pose rate (Hz, sim)")))
+        truth_every = max(1, round(self.rate / declare(self, "truth_rate", 25.0,
+                                                       "true target pose rate (Hz, sim)")))
         # Every node on simulated time handles each /clock message in Python: keep it modest.
         self.clock_every = max(1, round(self.rate / declare(self, "clock_rate", 50.0,
                                                             "/clock rate (Hz, sim)")))
@@ -77,7 +78,7 @@ class JointStateBridge(Node):
                       seed=declare(self, "seed", 0, "encoder noise seed"),
                       start_time=declare(self, "start_time", 0.0, "simulated time at start (s); "
                                          "wear follows it"))
-        self.backend = SimBackend(sim, scale)
+        self.backend = SimBackend(sim, scale, truth_every)
         self.clock_pub = self.create_publisher(Clock, topics.CLOCK, 10)
         self.truth_pub = self.create_publisher(PoseStamped, topics.SIM_TRUE_TARGET_POSE,
                                                qos_profile_sensor_data)
@@ -129,9 +130,9 @@ class JointStateBridge(Node):
                 tick = round(sample.stamp * self.rate)
                 if tick % self.clock_every == 0:
                     self.clock_pub.publish(Clock(clock=seconds_to_stamp(sample.stamp)))
-                if tick % self.truth_every == 0:
-                    self.truth_pub.publish(pose_stamped(self.backend.true_pose(), sample.stamp,
-                                                        topics.LEFT_OPTICAL_FRAME))
+                if sample.true_camera_from_target is not None:
+                    self.truth_pub.publish(pose_stamped(sample.true_camera_from_target,
+                                                        sample.stamp, topics.LEFT_OPTICAL_FRAME))
 
     def _publish_joints(self, stamp: float, q: np.ndarray, qd: np.ndarray) -> None:
         if stamp <= self.last_stamp:

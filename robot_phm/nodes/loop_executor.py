@@ -19,7 +19,6 @@ import numpy as np
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
@@ -32,7 +31,7 @@ from ..kinematics import load_robot
 from ..planning import load_loop
 from ..planning.executor import ExecutionLimits, LoopExecutor
 from ..planning.segments import Motion
-from .common import LATCHED, DiagnosticsPublisher, declare, now_seconds, run
+from .common import CAMERA_POSES, LATCHED, DiagnosticsPublisher, declare, now_seconds, run
 
 
 class LoopExecutorNode(Node):
@@ -70,7 +69,7 @@ class LoopExecutorNode(Node):
         self.create_subscription(String, topics.ROBOT_STATE, self._on_robot_state, 10)
         self.create_subscription(PoseWithCovarianceStamped, topics.TARGET_POSE,
                                  lambda msg: self.runner.on_frame(
-                                     stamp_to_seconds(msg.header.stamp)), qos_profile_sensor_data)
+                                     stamp_to_seconds(msg.header.stamp)), CAMERA_POSES)
         self.create_service(Trigger, "~/run", lambda req, res: self._start(res, 0))
         self.create_service(Trigger, "~/resume", self._on_resume)
         self.create_service(Trigger, "~/abort", self._on_abort)

@@ -25,7 +25,8 @@ from ..sensing.monitor import MeasurementMonitor, MonitorThresholds
 from ..sensing.rig import load_rig
 from ..sensing.stereo import Acceptance, StereoPoseEstimator
 from ..sensing.target import load_target
-from .common import DiagnosticsPublisher, declare, declare_choice, now_seconds, run
+from .common import (CAMERA_POSES, DiagnosticsPublisher, declare, declare_choice, now_seconds,
+                     run)
 
 BACKENDS = ("sim", "v4l2", "topics")
 
@@ -58,7 +59,7 @@ class StereoCameraNode(Node):
         self.estimator = StereoPoseEstimator(self.rig, self.target, acceptance)
         self.monitor = MeasurementMonitor()
         self.pose_pub = self.create_publisher(PoseWithCovarianceStamped, topics.TARGET_POSE,
-                                              qos_profile_sensor_data)
+                                              CAMERA_POSES)
         self.image_pubs = (self.create_publisher(Image, topics.LEFT_IMAGE, qos_profile_sensor_data),
                            self.create_publisher(Image, topics.RIGHT_IMAGE,
                                                  qos_profile_sensor_data))

@@ -6,19 +6,26 @@ import time
 
 import numpy as np
 
-from .cell import JointSample, SimCell
+from ..io.samples import JointSample
+from .cell import SimCell
 
 
 class SimBackend:
-    """Run a SimCell at time_scale x real time; poll() returns the samples that fell due."""
+    """Run a SimCell at time_scale x real time; poll() returns the samples that fell due.
+
+    Every `truth_every`-th sample carries the true target pose at its own stamp (computed right
+    after that step, not after the batch: the camera renders it as the measurement at that
+    stamp).
+    """
 
     max_steps_per_poll = 100
 
-    def __init__(self, sim: SimCell, time_scale: float = 1.0):
+    def __init__(self, sim: SimCell, time_scale: float = 1.0, truth_every: int = 0):
         if time_scale <= 0:
             raise ValueError(f"time_scale must be positive, got {time_scale}")
         self.sim = sim
         self.time_scale = time_scale
+        self.truth_every = truth_every
         self._wall_start = time.monotonic()
         self._steps = 0
 
@@ -29,7 +36,13 @@ class SimBackend:
     def poll(self) -> list[JointSample]:
         due = int(round((time.monotonic() - self._wall_start) * self.time_scale / self.sim.dt))
         n = min(due - self._steps, self.max_steps_per_poll)
-        samples = [self.sim.step() for _ in range(max(n, 0))]
+        samples = []
+        for _ in range(max(n, 0)):
+            sample = self.sim.step()
+            tick = round(sample.stamp / self.sim.dt)
+            if self.truth_every and tick % self.truth_every == 0:
+                sample.true_camera_from_target = self.sim.true_camera_from_target()
+            samples.append(sample)
         self._steps = max(self._steps + len(samples), due - self.max_steps_per_poll)
         return samples
 
@@ -44,9 +57,6 @@ class SimBackend:
                 "protective_stop": self.sim.protective_stop is not None,
                 "protective_stop_reason": self.sim.protective_stop or "",
                 "emergency_stop": self.sim.emergency_stop, "moving": self.sim.moving}
-
-    def true_pose(self) -> np.ndarray:
-        return self.sim.true_camera_from_target()
 
     def close(self) -> None:
         self.sim.close()

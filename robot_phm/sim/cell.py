@@ -6,23 +6,13 @@ Time is simulated: `step()` advances it by one controller period. Nothing here k
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
+from ..io.samples import JointSample
 from ..planning.cell import Cell
 from ..planning.collision import CollisionWorld
 from .trajectory import JointMotion
 from .truth import SimTruth
-
-
-@dataclass
-class JointSample:
-    """One controller sample: stamp (s), encoder reading q (6,) rad, velocity qd (6,) rad/s."""
-
-    stamp: float
-    q: np.ndarray
-    qd: np.ndarray
 
 
 class SimCell:
