@@ -2,7 +2,9 @@
 
 Each node gets a parameter file written from the config; its output is prefixed with its name.
 Ctrl-C or SIGTERM stops every node (SIGINT, then SIGKILL after a grace period); when one node
-exits on its own, the launcher says which and with what status, and stops the others.
+exits on its own, the launcher says which and with what status, and stops the others. A node
+never outlives the launcher: it asks the kernel for SIGTERM when its parent dies
+(PR_SET_PDEATHSIG), so even a SIGKILLed launcher leaves no node behind.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from pathlib import Path
 import yaml
 
 from .io.config_file import ConfigError, load_yaml
+from .process import PARENT_ENV
 
 LAUNCH_FORMAT = "robot_phm.launch"
 EXECUTABLES = ("joint_state_bridge", "stereo_camera", "loop_executor", "health_estimator",
@@ -57,7 +60,7 @@ class Graph:
                  grace: float = 10.0):
         self.specs, self.grace = specs, grace
         self.out = out or sys.stdout
-        self.env = {**os.environ, **(env or {})}
+        self.env = {**os.environ, **(env or {}), PARENT_ENV: str(os.getpid())}
         self.tmp = tempfile.TemporaryDirectory(prefix="robot_phm_launch_")
         self.procs: dict[str, subprocess.Popen] = {}
         self.threads: list[threading.Thread] = []

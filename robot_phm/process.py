@@ -33,3 +33,24 @@ def quiet_output():
         for fd, copy in zip((1, 2), saved):
             os.dup2(copy, fd)
             os.close(copy)
+
+
+# The launcher names itself here; a node started by it asks the kernel to end it when the
+# launcher goes, however the launcher goes (even SIGKILL, which no handler sees).
+PARENT_ENV = "ROBOT_PHM_PARENT_PID"
+_PR_SET_PDEATHSIG = 1
+
+
+def die_with_parent(signum: int = 15) -> None:
+    """End this process with `signum` (default SIGTERM) when the launcher that started it exits.
+
+    Acts only when the environment names the parent (PARENT_ENV); if the parent is already gone
+    (it died before this line ran), exit at once.
+    """
+    expected = os.environ.get(PARENT_ENV)
+    if not expected or not sys.platform.startswith("linux"):
+        return
+    if _LIBC.prctl(_PR_SET_PDEATHSIG, signum, 0, 0, 0) != 0:
+        return
+    if str(os.getppid()) != expected:
+        os._exit(128 + signum)

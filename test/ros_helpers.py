@@ -64,8 +64,10 @@ class NodeProcess:
                 else str(value))
             args += ["-p", f"{key}:={text}"]
         self.log = open(self.log_path, "w")
+        # The node dies with this test process, however it ends (see robot_phm.process).
+        env = {**os.environ, "ROBOT_PHM_PARENT_PID": str(os.getpid())}
         self.process = subprocess.Popen(args, stdout=self.log, stderr=subprocess.STDOUT,
-                                        env=dict(os.environ), start_new_session=True)
+                                        env=env, start_new_session=True)
 
     def alive(self) -> bool:
         return self.process.poll() is None

@@ -1,5 +1,6 @@
 """The launcher (processes, prefixed logs, clean stops) and the estimator node's bad inputs."""
 
+import os
 import signal
 import subprocess
 import sys
@@ -130,3 +131,46 @@ def test_estimator_node_survives_bad_input_and_says_so(ros, tmp_path):
     # The camera never delivered a valid frame: after the timeout the measurement is STALE.
     assert ros.spin_until(lambda: statuses["health_estimator: measurement"][0] == b"\x03", 5.0)
     assert "no camera" in statuses["health_estimator: measurement"][1]
+
+
+def _processes_mentioning(text: str) -> list[int]:
+    """Return the pids whose command line contains text."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                cmdline = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode()
+            except OSError:
+                continue
+            if text in cmdline and int(entry.name) != os.getpid():
+                found.append(int(entry.name))
+    return found
+
+
+def test_nodes_never_outlive_a_killed_launcher(tmp_path):
+    config = _launch_file(tmp_path, (
+        "  - {name: joint_state_bridge, executable: joint_state_bridge}\n"
+        "  - {name: loop_executor, executable: loop_executor, parameters: {use_sim_time: true}}\n"))
+    # The parameter files go under tmp_path: every node's command line names it.
+    env = {**os.environ, "TMPDIR": str(tmp_path)}
+    proc = subprocess.Popen([ROBOT_PHM, "launch", str(config)], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, start_new_session=True, env=env)
+    try:
+        seen = "".join(_lines_until(proc, "ready:", 60.0))
+        seen += "".join(_lines_until(proc, "ready:", 60.0))
+        assert "[joint_state_bridge]" in seen and "[loop_executor]" in seen, seen
+        nodes = [p for p in _processes_mentioning(str(tmp_path)) if p != proc.pid]
+        assert len(nodes) == 2, nodes
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=10)
+        deadline = time.monotonic() + 20.0
+        while _processes_mentioning(str(tmp_path)) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        left = _processes_mentioning(str(tmp_path))
+        assert not left, f"nodes left running after the launcher was killed: {left}"
+    finally:
+        for pid in _processes_mentioning(str(tmp_path)):
+            os.kill(pid, signal.SIGKILL)
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=10)

@@ -199,3 +199,33 @@ def test_executor_resends_a_command_the_robot_did_not_start(executor):
     executor.tick(1.3, 1.3)
     executor.on_joints(3.0, q0 + 0.02, np.zeros(6), 3.0)
     assert executor.tick(3.0, 3.0) == []
+
+
+def test_true_pose_belongs_to_its_sample_while_moving(cell, truth):
+    """A batch of samples simulated at once: each true pose is the one at its own stamp."""
+    import time
+
+    from robot_phm.sim.backend import SimBackend
+
+    sim, reference = SimCell(cell, truth), SimCell(cell, truth)
+    backend = SimBackend(sim, time_scale=20.0, truth_every=5)
+    try:
+        target = HOME + np.array([0.8, 0.3, -0.4, 0.5, 0.6, -0.7])
+        assert sim.command(target[None], [0.0]) is None
+        assert reference.command(target[None], [0.0]) is None
+        time.sleep(0.25)                                  # ~ 600 samples fall due at once
+        samples = backend.poll()
+        assert len(samples) == SimBackend.max_steps_per_poll
+        with_truth = [s for s in samples if s.true_camera_from_target is not None]
+        assert len(with_truth) == len(samples) // 5
+        for sample in samples:
+            reference.step()
+            if sample.true_camera_from_target is not None:
+                assert np.allclose(sample.true_camera_from_target,
+                                   reference.true_camera_from_target(), atol=1e-12)
+        moved = [np.linalg.norm(a.true_camera_from_target[:3, 3] - b.true_camera_from_target[:3, 3])
+                 for a, b in zip(with_truth, with_truth[1:])]
+        assert min(moved) > 0                             # no pose repeats its predecessor
+    finally:
+        sim.close()
+        reference.close()

@@ -12,6 +12,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
 from .. import topics
+from ..process import die_with_parent
 
 
 # /phm/loop_status is latched: a node (estimator, recorder) whose subscription matches late
@@ -74,6 +75,7 @@ def run(node_class, args=None, *, threads: int = 1) -> None:
     threads > 1: a multi-threaded executor, for a node whose callback groups must not wait for
     each other (a fast stream must not starve a slow one).
     """
+    die_with_parent()              # never outlive the launcher, even a SIGKILLed one
     rclpy.init(args=sys.argv if args is None else args)
     node = None
     try:
