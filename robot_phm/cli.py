@@ -44,6 +44,8 @@ def _cmd_replay(args) -> int:
         print(json.dumps({"assessments": records, "inputs": counts}, indent=2))
     else:
         print(f"{args.bag}: {sum(counts['messages'].values())} messages read")
+        if counts["salvaged"]:
+            print(counts["salvaged"])
         for record in records:
             print("\n".join(format_record(record)))
         if counts["bad_inputs"]:

@@ -346,3 +346,36 @@ def test_trend_compares_gauge_invariant_predictions(world, tmp_path):
     assert trend["prediction_poses_compared"] == len(loop.poses)
     # Re-measuring the same robot moves the predictions by noise only; more wear moves them more.
     assert same < 30e-6 < trend["prediction_change_vs_baseline_rms_m"]
+
+
+def test_a_bag_cut_short_is_salvaged_and_assessed(tmp_path):
+    data = (BAGS / "sample_run.mcap").read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[:int(0.99 * len(data))])
+    records, counts = replay_bag(cut, load_robot("ur3"), robot_id="ur3-sim")
+    assert "salvaged" in counts["salvaged"] and "complete chunks" in counts["salvaged"]
+    assert sum(counts["messages"].values()) >= 21_000
+    assert records[0]["root_cause"][0]["joint"] == 2
+
+
+def test_a_killed_recorder_leaves_a_bag_that_is_salvaged(tmp_path):
+    """A writer SIGKILLed mid-recording: every chunk it completed is read back."""
+    from robot_phm.io.bag import BagReport, read_messages
+
+    bag = tmp_path / "killed.mcap"
+    script = f"""
+from mcap.reader import make_reader
+from robot_phm.io.bag import McapRecorder
+recorder = McapRecorder({str(bag)!r})
+with open({str(BAGS / "sample_run.mcap")!r}, "rb") as handle:
+    for i, (schema, channel, message) in enumerate(make_reader(handle).iter_messages()):
+        recorder.write(channel.topic, schema.name, message.data, message.log_time)
+        if i % 500 == 0:
+            print(i, flush=True)
+"""
+    written = _kill_when(script, 10_000)
+    report = BagReport()
+    salvaged = sum(1 for _ in read_messages(bag, None, report))
+    assert report.salvaged and salvaged == report.messages
+    # At most the chunk in progress (256 kB, ~1,300 messages here) is lost.
+    assert written - 2_000 <= salvaged <= written + 500

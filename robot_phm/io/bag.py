@@ -6,6 +6,7 @@ Foxglove, rosbags and mcap_ros2 alike.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 from mcap.reader import make_reader
@@ -65,8 +66,29 @@ class McapRecorder:
             self._file = None
 
 
-def read_messages(path, topics: set[str] | None = None):
-    """Yield (topic, typename, log_time_ns, message) in log-time order, decoded with rosbags."""
+MAGIC = b"\x89MCAP0\r\n"
+
+
+@dataclass
+class BagReport:
+    """How a bag was read: whole, or salvaged from a file its writer never closed."""
+
+    salvaged: bool = False
+    messages: int = 0                  # messages read (of the topics asked for)
+    reason: str = ""                   # why a salvage read stopped
+
+    def describe(self, path) -> str:
+        return (f"{path}: not closed by its writer (killed?); salvaged {self.messages} messages "
+                f"from its complete chunks ({self.reason})")
+
+
+def read_messages(path, topics: set[str] | None = None, report: BagReport | None = None):
+    """Yield (topic, typename, log_time_ns, message) in log-time order, decoded with rosbags.
+
+    A file without its closing footer (a recorder killed with SIGKILL) is read linearly: every
+    complete chunk is recovered, in the order it was written (the recorder's log-time order),
+    and `report` says so.
+    """
     path = Path(path)
     if path.is_dir():
         found = sorted(path.glob("*.mcap"))
@@ -75,26 +97,77 @@ def read_messages(path, topics: set[str] | None = None):
         path = found[0]
     if not path.exists():
         raise BagError(f"{path}: no such bag")
+    report = report if report is not None else BagReport()
     store = typestore()
+
+    def decode(schema, channel, message):
+        typename = schema.name if "/msg/" in schema.name else schema.name.replace("/", "/msg/", 1)
+        try:
+            decoded = store.deserialize_cdr(message.data, typename)
+        except (KeyError, ValueError, TypeError) as exc:
+            raise BagError(f"{path}: message on {channel.topic} at {message.log_time} ns "
+                           f"does not decode as {typename} ({exc})") from None
+        report.messages += 1
+        return channel.topic, typename, message.log_time, decoded
+
     try:
         with open(path, "rb") as handle:
+            closed = _ends_with_magic(handle)
             reader = make_reader(handle)
             header = reader.get_header()
             if header.profile not in ("ros2", ""):
                 raise BagError(f"{path}: MCAP profile {header.profile!r}, expected ros2")
+            if not closed:
+                handle.seek(0)
+                yield from _salvage(handle, topics, report, decode)
+                return
             for schema, channel, message in reader.iter_messages(topics=list(topics) if topics
                                                                  else None, log_time_order=True):
                 if schema is None or schema.encoding != "ros2msg":
                     continue
-                typename = schema.name if "/msg/" in schema.name else schema.name.replace(
-                    "/", "/msg/", 1)
-                try:
-                    decoded = store.deserialize_cdr(message.data, typename)
-                except (KeyError, ValueError, TypeError) as exc:
-                    raise BagError(f"{path}: message on {channel.topic} at {message.log_time} ns "
-                                   f"does not decode as {typename} ({exc})") from None
-                yield channel.topic, typename, message.log_time, decoded
+                yield decode(schema, channel, message)
     except BagError:
         raise
     except Exception as exc:            # mcap raises its own types for a damaged file
         raise BagError(f"{path}: not a readable MCAP file ({type(exc).__name__}: {exc})") from None
+
+
+def _ends_with_magic(handle) -> bool:
+    handle.seek(0, 2)
+    size = handle.tell()
+    if size < 2 * len(MAGIC):
+        return False
+    handle.seek(size - len(MAGIC))
+    closed = handle.read(len(MAGIC)) == MAGIC
+    handle.seek(0)
+    return closed
+
+
+def _salvage(handle, topics, report: BagReport, decode):
+    """Yield what the complete records of an unclosed MCAP file hold, until the damage."""
+    from mcap.records import Channel, Message, Schema
+    from mcap.stream_reader import StreamReader
+
+    report.salvaged = True
+    schemas, channels = {}, {}
+    records = StreamReader(handle, skip_magic=False).records
+    while True:
+        try:
+            record = next(records)
+        except StopIteration:
+            report.reason = "ended without a footer"
+            return
+        except Exception as exc:         # the torn last chunk (EndOfFile, a bad length, ...)
+            report.reason = f"stopped at byte {handle.tell()}: {type(exc).__name__} {exc}".strip()
+            return
+        if isinstance(record, Schema):
+            schemas[record.id] = record
+        elif isinstance(record, Channel):
+            channels[record.id] = record
+        elif isinstance(record, Message):
+            channel = channels.get(record.channel_id)
+            schema = schemas.get(channel.schema_id) if channel else None
+            if (channel is None or schema is None or schema.encoding != "ros2msg"
+                    or (topics and channel.topic not in topics)):
+                continue
+            yield decode(schema, channel, record)

@@ -7,7 +7,7 @@ import json
 import numpy as np
 
 from .. import topics
-from ..io.bag import BagError, read_messages
+from ..io.bag import BagError, BagReport, read_messages
 from ..io.messages import covariance_of, joint_order, pose_to_matrix, stamp_to_seconds
 from ..kinematics import RobotModel
 from .assess import assess_loop
@@ -32,7 +32,8 @@ def replay_bag(path, robot: RobotModel, *, robot_id: str, history=None, order: i
         for loop_id in monitor.take_ready():
             records.append(assess_loop(monitor, loop_id, robot_id=robot_id, history=history)[0])
 
-    for topic, typename, log_time, msg in read_messages(path, INPUTS):
+    report = BagReport()
+    for topic, typename, log_time, msg in read_messages(path, INPUTS, report):
         if typename != INPUT_TYPES[topic]:
             raise BagError(f"{path}: topic {topic} carries {typename}, expected "
                            f"{INPUT_TYPES[topic]}; not a recording of the robot_phm graph")
@@ -67,6 +68,14 @@ def replay_bag(path, robot: RobotModel, *, robot_id: str, history=None, order: i
         assess_ready()
     monitor.end_of_input("the recording ended before the joint states reached its stamp")
     assess_ready()
+    if report.salvaged:
+        # A killed recorder cut the loop in progress short: assess the windows it holds.
+        for loop_id, data in monitor.loops.items():
+            if data.status == "running" and len(data.windows) >= max(min_poses, 1):
+                record = assess_loop(monitor, loop_id, robot_id=robot_id, history=history)[0]
+                record["warning"] = (f"the recording ends inside loop {loop_id}: assessed from "
+                                     f"its first {len(data.windows)} static windows")
+                records.append(record)
     missing = [t for t in (topics.JOINT_STATES, topics.TARGET_POSE, topics.STATIC_WINDOW)
                if seen[t] == 0]
     if missing:
@@ -76,7 +85,8 @@ def replay_bag(path, robot: RobotModel, *, robot_id: str, history=None, order: i
         raise BagError(f"{path}: no loop completed in this recording "
                        f"({len(monitor.loops)} started)")
     return records, {"messages": seen, "bad_inputs": dict(monitor.counts),
-                     "notes": dict(monitor.notes)}
+                     "notes": dict(monitor.notes),
+                     "salvaged": report.describe(path) if report.salvaged else ""}
 
 
 def format_record(record: dict) -> list[str]:
