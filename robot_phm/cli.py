@@ -37,6 +37,7 @@ def _cmd_replay(args) -> int:
     from .monitoring.replay import format_record, replay_bag
     from .storage.history import History
 
+    # Opened (and checked writable) before the replay, not found unwritable at its end.
     history = History(args.history) if args.history else None
     records, counts = replay_bag(args.bag, load_robot(args.robot), robot_id=args.robot_id,
                                  history=history, min_poses=args.min_poses)
@@ -50,7 +51,10 @@ def _cmd_replay(args) -> int:
             print("\n".join(format_record(record)))
         if counts["bad_inputs"]:
             print(f"bad inputs ignored: {counts['bad_inputs']}")
-    return 0
+    failed = [r["history_error"] for r in records if "history_error" in r]
+    for message in failed:
+        print(f"robot-phm replay: error: {message}", file=sys.stderr)
+    return 2 if failed else 0
 
 
 def _cmd_history(args) -> int:
@@ -59,21 +63,28 @@ def _cmd_history(args) -> int:
 
     from .storage.history import History
 
-    history = History(args.db)
+    history = History(args.db, create=False, writable=False)
     rows = history.rows(args.robot_id)
     table = Table(title=f"assessments in {args.db}")
     for col in ("id", "robot", "loop", "poses", "mean mm", "max mm", "chi2/dof", "root cause",
                 ""):
         table.add_column(col)
+    def number(value, scale=1.0, digits=3):
+        return "-" if value is None else f"{value * scale:.{digits}f}"   # NULL: not recorded
+
     for r in rows:
         table.add_row(str(r["id"]), r["robot_id"], r["loop_id"], str(r["poses"]),
-                      f"{r['mean_error_m'] * 1e3:.3f}", f"{r['max_error_m'] * 1e3:.3f}",
-                      f"{r['chi2_per_dof']:.2f}", f"joint {r['root_cause_joint']}",
+                      number(r["mean_error_m"], 1e3), number(r["max_error_m"], 1e3),
+                      number(r["chi2_per_dof"], digits=2),
+                      "-" if r["root_cause_joint"] is None else f"joint {r['root_cause_joint']}",
                       "baseline" if r["baseline"] else "")
     console = Console()
     console.print(table)
     for robot_id in sorted({r["robot_id"] for r in rows}):
         t = history.trend(robot_id, threshold=args.threshold)
+        if not t["assessments"]:
+            console.print(f"{robot_id}: no assessment with figures")
+            continue
         rate = t.get("rate_per_hour")
         rul = t.get("hours_to_threshold")
         console.print(f"{robot_id}: {t['change_vs_baseline'] * 1e3:+.3f} mm vs baseline, "
@@ -86,7 +97,7 @@ def _cmd_history(args) -> int:
 def _cmd_baseline(args) -> int:
     from .storage.history import History
 
-    robot_id = History(args.db).set_baseline(args.id)
+    robot_id = History(args.db, create=False).set_baseline(args.id)
     print(f"baseline of {robot_id}: assessment {args.id}")
     return 0
 
@@ -322,7 +333,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("bag")
     p.add_argument("--json", action="store_true")
     p.add_argument("--robot", default="ur3")
-    p.add_argument("--robot-id", default="ur3-sim")
+    p.add_argument("--robot-id", help="the arm's id (default: the one recorded in the bag)")
     p.add_argument("--history", help="also store the assessments in this SQLite history")
     p.add_argument("--min-poses", type=int, default=20)
     p.set_defaults(func=_cmd_replay)

@@ -22,6 +22,7 @@ from pathlib import Path
 import yaml
 
 from .io.config_file import ConfigError, load_yaml
+from .launch_check import check_parameters
 from .process import PARENT_ENV
 
 LAUNCH_FORMAT = "robot_phm.launch"
@@ -49,6 +50,11 @@ def load_launch(path) -> tuple[list[NodeSpec], dict]:
     names = [s.name for s in specs]
     if len(set(names)) != len(names):
         raise ConfigError(f"{path}: node names must be unique, got {names}")
+    errors, warnings = check_parameters(specs)
+    for warning in warnings:
+        print(f"robot-phm launch: warning: {path}: {warning}", file=sys.stderr)
+    if errors:
+        raise ConfigError(f"{path}: " + "; ".join(errors))
     env = {str(k): str(v) for k, v in (doc.data.get("environment") or {}).items()}
     return specs, env
 

@@ -174,3 +174,20 @@ def test_nodes_never_outlive_a_killed_launcher(tmp_path):
         if proc.poll() is None:
             proc.kill()
             proc.wait(timeout=10)
+
+
+def test_launch_parameters_are_checked_before_anything_starts(tmp_path):
+    config = _launch_file(tmp_path, (
+        "  - {name: joint_state_bridge, executable: joint_state_bridge,"
+        " parameters: {time_scale: 5, home: [0, -1.57, 1.57, -1.57, -1.57, 0]}}\n"
+        "  - {name: health_estimator, executable: health_estimator,"
+        " parameters: {order: two, ordr: 3, use_sim_time: true}}\n"))
+    result = subprocess.run([ROBOT_PHM, "launch", str(config)], capture_output=True, text=True,
+                            timeout=60)
+    assert result.returncode == 2, result.stderr
+    assert "Traceback" not in result.stderr and "[joint_state_bridge]" not in result.stdout
+    assert ("node joint_state_bridge: parameter time_scale: 5 is an integer; ROS needs a float "
+            "here (write 5.0)") in result.stderr
+    assert "parameter home: item 0 is an integer" in result.stderr
+    assert "node health_estimator: parameter order: 'two' is not an integer" in result.stderr
+    assert "unknown parameter 'ordr' (did you mean order?)" in result.stderr

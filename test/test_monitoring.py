@@ -130,6 +130,20 @@ def test_frames_wait_for_their_joint_states(world):
     assert info["window_frames"] == [[0, 5, 4]] and info["frames_journaled"] == 4
 
 
+def test_frames_that_overtake_their_loops_start_are_kept(world):
+    robot, truth, loop = world
+    mon = HealthMonitor(robot, min_poses=1)
+    q = loop.poses[0].joints
+    pose = truth.camera_from_target(q[None])[0]
+    for k in range(100):
+        mon.on_joints(0.008 * k, q)
+    mon.on_camera(0.3, pose, COV)                          # before the loop: not kept
+    mon.on_camera(0.6, pose, COV)                          # after its start, heard first
+    mon.on_loop_status({"event": "started", "loop_id": "L", "stamp": 0.5})
+    assert [f.stamp for f in mon.loops["L"].frames] == [0.6]
+    assert mon.notes["camera frames outside a loop"] == 1
+
+
 def test_a_completed_loop_waits_for_its_last_frames(world):
     """The loop's completion can overtake its last camera frames (another stream)."""
     robot, truth, loop = world
@@ -257,9 +271,11 @@ while True:
     rows = history.rows("r1")
     assert len(rows) >= written + 1
     assert rows[0]["baseline"] and not rows[-1]["baseline"]
-    trend = history.trend("r1", threshold=2e-4)
+    # The writer goes on for a while after the line that got it killed: a threshold it cannot
+    # reach by then (it adds 1 um per row).
+    trend = history.trend("r1", threshold=5e-3)
     assert trend["rate_per_hour"] == pytest.approx(1e-6, rel=1e-6)
-    assert trend["hours_to_threshold"] == pytest.approx((2e-4 - rows[-1]["mean_error_m"]) / 1e-6,
+    assert trend["hours_to_threshold"] == pytest.approx((5e-3 - rows[-1]["mean_error_m"]) / 1e-6,
                                                        rel=1e-6)
     robot_id = history.set_baseline(rows[5]["id"])
     assert robot_id == "r1" and history.baseline("r1")["id"] == rows[5]["id"]
@@ -354,7 +370,10 @@ def test_a_bag_cut_short_is_salvaged_and_assessed(tmp_path):
     cut.write_bytes(data[:int(0.99 * len(data))])
     records, counts = replay_bag(cut, load_robot("ur3"), robot_id="ur3-sim")
     assert "salvaged" in counts["salvaged"] and "complete chunks" in counts["salvaged"]
-    assert sum(counts["messages"].values()) >= 21_000
+    from robot_phm.io.bag import read_messages
+
+    whole = sum(1 for _ in read_messages(BAGS / "sample_run.mcap"))
+    assert sum(counts["messages"].values()) >= 0.97 * whole      # all but the torn last chunk
     assert records[0]["root_cause"][0]["joint"] == 2
 
 
@@ -379,3 +398,20 @@ with open({str(BAGS / "sample_run.mcap")!r}, "rb") as handle:
     assert report.salvaged and salvaged == report.messages
     # At most the chunk in progress (256 kB, ~1,300 messages here) is lost.
     assert written - 2_000 <= salvaged <= written + 500
+
+
+def test_journal_retention_prunes_only_assessed_loops(world, tmp_path):
+    robot, truth, loop = world
+    mon = HealthMonitor(robot, journal=LoopJournal(tmp_path), min_poses=1)
+    for i in range(5):
+        feed_loop(mon, truth, loop, loop_id=f"L{i}", t0=100.0 * i, poses=2)
+        if i < 4:
+            mon.mark_assessed(f"L{i}")               # L4 completed, not assessed yet
+    mon.on_loop_status({"event": "started", "loop_id": "L5", "stamp": 600.0})   # running
+    assert mon.prune_journal(keep_loops=2) == ["L0", "L1"]
+    assert sorted(p.stem for p in tmp_path.glob("*.jsonl")) == ["L2", "L3", "L4", "L5"]
+    assert "L0" not in mon.loops and mon.loops["L4"].status == "complete"
+    assert mon.prune_journal(keep_days=1e-9) == ["L2", "L3"]      # older than ~0 s
+    assert sorted(p.stem for p in tmp_path.glob("*.jsonl")) == ["L4", "L5"]
+    restored = HealthMonitor(robot, journal=LoopJournal(tmp_path))
+    assert restored.pending() == ["L4"] and restored.active == "L5"

@@ -7,6 +7,7 @@ import time
 import numpy as np
 
 from ..assessment.health import iso9283_pose
+from ..storage.history import HistoryError
 from ..storage.model_file import model_to_dict
 from ..workflow import assess, calibrate
 from .monitor import HealthMonitor
@@ -56,6 +57,9 @@ def assess_loop(monitor: HealthMonitor, loop_id: str, *, robot_id: str, history=
         record["warning"] = f"the fit did not converge: {summary['message']}"
     model = model_to_dict(stored)
     if history is not None:
-        record["assessment_id"] = history.add(record, model)
+        try:
+            record["assessment_id"] = history.add(record, model)
+        except HistoryError as exc:           # the assessment itself still goes out
+            record["history_error"] = str(exc)
     monitor.mark_assessed(loop_id)
     return record, stored

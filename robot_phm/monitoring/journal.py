@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import time
 from pathlib import Path
 
 
@@ -49,3 +50,35 @@ class LoopJournal:
             except json.JSONDecodeError:
                 continue
         return records
+
+    def prune(self, keep_loops: int = 0, keep_days: float = 0.0,
+              now: float | None = None) -> list[str]:
+        """Delete assessed journals beyond the newest keep_loops, or older than keep_days
+        (0: no limit of that kind); return the loop ids removed. A journal that is not marked
+        assessed (its loop is still open, or its assessment is not in the history yet) is
+        never removed."""
+        now = time.time() if now is None else now
+        assessed = [p for p in sorted(self.folder.glob("*.jsonl"), key=lambda p: p.stat().st_mtime)
+                    if p.stem not in self._handles and _last_kind(p) == "assessed"]
+        doomed = set()
+        if keep_loops > 0 and len(assessed) > keep_loops:
+            doomed.update(assessed[:len(assessed) - keep_loops])
+        if keep_days > 0:
+            doomed.update(p for p in assessed if now - p.stat().st_mtime > keep_days * 86400.0)
+        for path in doomed:
+            path.unlink(missing_ok=True)
+        return sorted(p.stem for p in doomed)
+
+
+def _last_kind(path: Path) -> str | None:
+    """Return the kind of a journal's last complete record (reads only the file's tail)."""
+    with open(path, "rb") as handle:
+        handle.seek(0, 2)
+        handle.seek(max(0, handle.tell() - 4096))
+        lines = handle.read().splitlines()
+    for line in reversed(lines):
+        try:
+            return json.loads(line).get("kind")
+        except (ValueError, AttributeError):
+            continue
+    return None

@@ -66,6 +66,9 @@ class HealthMonitor:
         self.joints = JointBuffer()
         self.waiting: deque[WaitingFrame] = deque()
         self._handed: set[str] = set()         # loops returned by take_ready()
+        # Frames paired while no loop covered their stamp, kept for a while: a loop's "started"
+        # event may arrive after frames stamped after its start (another stream).
+        self._unassigned: deque[Frame] = deque()
         self.loops: dict[str, LoopData] = {}
         self.active: str | None = None
         self.counts: Counter = Counter()       # bad inputs, by reason
@@ -151,11 +154,17 @@ class HealthMonitor:
         if joints is None:
             self.counts[f"camera pose without joint states: {why}"] += 1
             return
+        frame = Frame(waiting.stamp, joints, waiting.camera_from_target, waiting.covariance)
         loop_id = self._loop_at(waiting.stamp)
         if loop_id is None:
             self.notes["camera frames outside a loop"] += 1
+            self._unassigned.append(frame)
+            while self._unassigned and self._unassigned[0].stamp < frame.stamp - self.joints.seconds:
+                self._unassigned.popleft()
             return
-        frame = Frame(waiting.stamp, joints, waiting.camera_from_target, waiting.covariance)
+        self._keep(loop_id, frame)
+
+    def _keep(self, loop_id: str, frame: Frame) -> None:
         self.loops[loop_id].frames.append(frame)
         self._journal(loop_id, "frame", frame.to_dict())
 
@@ -193,10 +202,22 @@ class HealthMonitor:
             self.notes["loop event heard again"] += 1
             return None
         if event == "started":
-            data = LoopData(loop_id, started=info.get("stamp"))
+            robot = info.get("robot", self.robot.name)
+            if robot != self.robot.name:
+                self.counts[f"loop of a {robot}, but this monitor models a {self.robot.name}"] += 1
+                return None
+            data = LoopData(loop_id, started=stamp)
             data.status = "running"
             self.loops[loop_id] = data
             self.active = loop_id
+            self._journal(loop_id, "loop", info)
+            late = [f for f in self._unassigned if data.covers(f.stamp)]
+            for frame in late:                  # frames that overtook the loop's start
+                self._keep(loop_id, frame)
+                self.notes["camera frames outside a loop"] -= 1
+                self.notes["camera frames taken in after their loop's start arrived"] += 1
+            self._unassigned = deque(f for f in self._unassigned if not data.covers(f.stamp))
+            return None
         elif loop_id in self.loops:
             data = self.loops[loop_id]
             data.status, data.reason, data.ended = event, info.get("reason", ""), stamp
@@ -254,11 +275,24 @@ class HealthMonitor:
         return ready
 
     def mark_assessed(self, loop_id: str) -> None:
+        """Record that the loop's assessment is stored; its frames are let go (memory stays
+        bounded over many loops; the journal keeps them until it is pruned)."""
         if loop_id in self.loops:
-            self.loops[loop_id].status = "assessed"
+            data = self.loops[loop_id]
+            data.status, data.frames, data.windows = "assessed", [], []
             self._journal(loop_id, "assessed", {"time": time.time()})
             if self.journal is not None:
                 self.journal.close(loop_id)
+
+    def prune_journal(self, keep_loops: int = 0, keep_days: float = 0.0) -> list[str]:
+        """Delete assessed loops' journals beyond the retention (see LoopJournal.prune)."""
+        if self.journal is None:
+            return []
+        removed = self.journal.prune(keep_loops, keep_days)
+        for loop_id in removed:
+            if self.loops.get(loop_id) is not None and self.loops[loop_id].status == "assessed":
+                del self.loops[loop_id]
+        return removed
 
     # --- measurements -----------------------------------------------------------------------
     def measurements(self, loop_id: str) -> tuple[Measurements, dict]:

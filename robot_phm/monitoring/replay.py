@@ -19,18 +19,28 @@ INPUT_TYPES = {topics.JOINT_STATES: "sensor_msgs/msg/JointState",
 INPUTS = set(INPUT_TYPES)
 
 
-def replay_bag(path, robot: RobotModel, *, robot_id: str, history=None, order: int = 2,
-               min_poses: int = 20, prefix: str = "") -> tuple[list[dict], dict]:
-    """Return (assessment records of the bag's completed loops, input counts)."""
+def replay_bag(path, robot: RobotModel, *, robot_id: str | None = None, history=None,
+               order: int = 2, min_poses: int = 20, prefix: str = "") -> tuple[list[dict], dict]:
+    """Return (assessment records of the bag's completed loops, input counts).
+
+    robot_id: the arm's id in the records (default: the one the bag's loop events name, else
+    "ur3-sim" as in older recordings). A loop run on another robot model is refused.
+    """
     # The monitor's clock is the recording's log time: frames wait for their joints as they did
     # when they were recorded, however fast the replay runs.
     now = [0.0]
     monitor = HealthMonitor(robot, order=order, min_poses=min_poses, clock=lambda: now[0])
     records, seen = [], dict.fromkeys(sorted(INPUTS), 0)
 
+    recorded_ids: dict[str, str] = {}
+
+    def assess(loop_id):
+        arm = robot_id or recorded_ids.get(loop_id, "ur3-sim")
+        return assess_loop(monitor, loop_id, robot_id=arm, history=history)[0]
+
     def assess_ready():
         for loop_id in monitor.take_ready():
-            records.append(assess_loop(monitor, loop_id, robot_id=robot_id, history=history)[0])
+            records.append(assess(loop_id))
 
     report = BagReport()
     for topic, typename, log_time, msg in read_messages(path, INPUTS, report):
@@ -57,12 +67,21 @@ def replay_bag(path, robot: RobotModel, *, robot_id: str, history=None, order: i
         else:
             try:
                 info = json.loads(msg.data)
+                if not isinstance(info, dict):
+                    raise ValueError
             except ValueError:
-                monitor.counts[f"{topic}: not JSON"] += 1
+                monitor.counts[f"{topic}: not a JSON object"] += 1
                 continue
             if topic == topics.STATIC_WINDOW:
                 monitor.on_window(info)
             else:
+                recorded = info.get("robot", robot.name)
+                if recorded != robot.name:
+                    raise BagError(f"{path}: loop {info.get('loop_id')} was run on a {recorded}; "
+                                   f"replaying it with the {robot.name} model would assess the "
+                                   f"wrong arm (use --robot {recorded})")
+                if "robot_id" in info:
+                    recorded_ids[str(info.get("loop_id"))] = str(info["robot_id"])
                 monitor.on_loop_status(info)
         monitor.poll()
         assess_ready()
@@ -72,7 +91,7 @@ def replay_bag(path, robot: RobotModel, *, robot_id: str, history=None, order: i
         # A killed recorder cut the loop in progress short: assess the windows it holds.
         for loop_id, data in monitor.loops.items():
             if data.status == "running" and len(data.windows) >= max(min_poses, 1):
-                record = assess_loop(monitor, loop_id, robot_id=robot_id, history=history)[0]
+                record = assess(loop_id)
                 record["warning"] = (f"the recording ends inside loop {loop_id}: assessed from "
                                      f"its first {len(data.windows)} static windows")
                 records.append(record)

@@ -68,6 +68,10 @@ class HealthEstimatorNode(Node):
             min_poses=declare(self, "min_poses", 20, "poses to assess"),
             sync_wait_s=declare(self, "sync_wait_s", 5.0, "a camera frame waits this long (s, "
                                 "wall) for the joint states of its stamp"))
+        self.keep_loops = declare(self, "journal_keep_loops", 100, "assessed loops whose journal "
+                                  "is kept (0: all)")
+        self.keep_days = declare(self, "journal_keep_days", 0.0, "assessed journals older than "
+                                 "this are deleted (days; 0: no age limit)")
         self.history = History(data / "history.sqlite")
         self.lock = threading.Lock()
         self.queue: queue.Queue = queue.Queue()      # loops to assess, one after the other
@@ -201,6 +205,8 @@ class HealthEstimatorNode(Node):
             self.assess_pub.publish(String(data=json.dumps({"loop_id": loop_id,
                                                             "error": self.last_error})))
             return
+        with self.lock:
+            self.monitor.prune_journal(self.keep_loops, self.keep_days)
         trend = self.history.trend(self.robot_id, threshold=self.threshold)
         self.record, self.trend, self.last_error = record, trend, ""
         self.assess_pub.publish(String(data=json.dumps(record)))

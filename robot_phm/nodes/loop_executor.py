@@ -149,6 +149,8 @@ class LoopExecutorNode(Node):
             elif action.kind == "window":
                 self.window_pub.publish(String(data=json.dumps(action.info)))
             elif action.kind == "loop":
+                if action.info["event"] == "started":     # which arm, on record in every bag
+                    action.info["robot_id"] = self.hardware_id
                 self.status_pub.publish(String(data=json.dumps(action.info)))
                 text = (f"loop {action.info['loop_id']} {action.info['event']}"
                         + (f": {action.info['reason']}" if "reason" in action.info else ""))

@@ -89,9 +89,10 @@ class LoopExecutor:
         if problem:
             raise ValueError(f"robot not ready: {problem}")
         self.loop_id, self.index, self.last_error = loop_id, from_index, ""
+        # The robot model goes on record: a recording replayed with another model is refused.
         started = Action("loop", info={"event": "started", "loop_id": loop_id,
                                        "from_index": from_index, "poses": len(self.loop.poses),
-                                       "stamp": now})
+                                       "robot": self.robot.name, "stamp": now})
         return [started, *self._move(now, first=True)]
 
     def on_joints(self, stamp: float, q: np.ndarray, qd: np.ndarray,

@@ -45,31 +45,86 @@ class HistoryError(ValueError):
 
 
 class History:
-    def __init__(self, path):
+    """An assessment history file.
+
+    create=False: the file must exist (a reader: `robot-phm history`); a mistyped path is "not
+    found", never an empty new history. A SQLite file of another program (tables but no
+    robot_phm schema) is refused and left untouched. writable=True checks up front that the
+    file can be written, so a long replay does not fail at its end.
+    """
+
+    def __init__(self, path, *, create: bool = True, writable: bool = True):
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
+        if not self.path.exists():
+            if not create:
+                raise HistoryError(f"{self.path}: history not found")
+            self.path.parent.mkdir(parents=True, exist_ok=True)
         try:
-            self.db = sqlite3.connect(self.path, timeout=10.0, check_same_thread=False)
-            self.db.execute("PRAGMA journal_mode=WAL")
-            self.db.execute("PRAGMA synchronous=NORMAL")
-            self.db.execute("PRAGMA foreign_keys=ON")
-            with self.db:
-                self.db.executescript(_SCHEMA)
-                row = self.db.execute("SELECT value FROM meta WHERE key='schema_version'").fetchone()
-                if row is None:
-                    self.db.execute("INSERT INTO meta VALUES ('schema_version', ?)",
-                                    (str(SCHEMA_VERSION),))
-                elif int(row[0]) > SCHEMA_VERSION:
-                    raise HistoryError(f"{self.path}: schema version {row[0]} is newer than this "
-                                       f"program's ({SCHEMA_VERSION})")
+            self.db = sqlite3.connect(self.path, timeout=30.0, check_same_thread=False)
+            tables = {r[0] for r in self.db.execute(
+                "SELECT name FROM sqlite_master WHERE type='table'")}
+            if tables and "meta" not in tables:
+                raise HistoryError(f"{self.path}: a SQLite file of another program (tables "
+                                   f"{', '.join(sorted(tables))}), not a robot_phm history; "
+                                   "left untouched")
+            if writable:
+                self._set_up()
+            elif "meta" not in tables:
+                raise HistoryError(f"{self.path}: an empty file, not a robot_phm history")
+            self._check_version()
         except sqlite3.DatabaseError as exc:
+            if isinstance(exc, sqlite3.OperationalError) and "readonly" in str(exc):
+                raise HistoryError(f"{self.path}: cannot write to this history ({exc})") from None
             raise HistoryError(f"{self.path}: not a robot_phm history ({exc})") from None
+
+    def _set_up(self) -> None:
+        """Create the schema in one write transaction taken up front (BEGIN IMMEDIATE waits for
+        another process creating the same file, where a read-then-write would fail "locked")."""
+        # Switching to WAL does not wait for the busy handler while another process switches
+        # the same new file: retry it for as long as the busy timeout would have waited.
+        deadline = time.monotonic() + 30.0
+        while True:
+            try:
+                self.db.execute("PRAGMA journal_mode=WAL")
+                break
+            except sqlite3.OperationalError as exc:
+                if "locked" not in str(exc) or time.monotonic() > deadline:
+                    raise
+                time.sleep(0.01)
+        self.db.execute("PRAGMA synchronous=NORMAL")
+        self.db.execute("PRAGMA foreign_keys=ON")
+        self.db.commit()
+        self.db.execute("BEGIN IMMEDIATE")
+        try:
+            for statement in _SCHEMA.split(";"):
+                if statement.strip():
+                    self.db.execute(statement)
+            self.db.execute("INSERT OR IGNORE INTO meta VALUES ('schema_version', ?)",
+                            (str(SCHEMA_VERSION),))
+            self.db.commit()
+        except BaseException:
+            self.db.rollback()
+            raise
+
+    def _check_version(self) -> None:
+        row = self.db.execute("SELECT value FROM meta WHERE key='schema_version'").fetchone()
+        if row is None:
+            raise HistoryError(f"{self.path}: no schema version; not a robot_phm history")
+        if int(row[0]) > SCHEMA_VERSION:
+            raise HistoryError(f"{self.path}: schema version {row[0]} is newer than this "
+                               f"program's ({SCHEMA_VERSION})")
 
     def close(self) -> None:
         self.db.close()
 
     def add(self, record: dict, model: dict) -> int:
         """Store one assessment record (see monitoring.assess) in one transaction; return its id."""
+        try:
+            return self._add(record, model)
+        except sqlite3.Error as exc:
+            raise HistoryError(f"{self.path}: the assessment could not be stored ({exc})") from None
+
+    def _add(self, record: dict, model: dict) -> int:
         acc = record["accuracy"]
         with self.db:
             cur = self.db.execute(
@@ -120,7 +175,14 @@ class History:
                               (assessment_id,)).fetchone()
         if row is None:
             raise HistoryError(f"{self.path}: no assessment with id {assessment_id}")
-        return json.loads(row[0]), json.loads(row[1])
+        out = []
+        for column, text in zip(("summary", "model"), row):
+            try:
+                out.append(json.loads(text))
+            except (TypeError, ValueError) as exc:
+                raise HistoryError(f"{self.path}: assessment {assessment_id}: column {column} is "
+                                   f"not valid JSON ({exc})") from None
+        return out[0], out[1]
 
     def baseline(self, robot_id: str) -> dict | None:
         row = self.db.execute("SELECT assessment_id FROM baselines WHERE robot_id=?",
@@ -135,7 +197,7 @@ class History:
         poses) against the baseline."""
         from scipy.stats import theilslopes
 
-        rows = self.rows(robot_id)
+        rows = [r for r in self.rows(robot_id) if r[metric] is not None]
         if not rows:
             return {"assessments": 0}
         values = np.array([r[metric] for r in rows], dtype=float)

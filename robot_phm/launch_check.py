@@ -1,0 +1,97 @@
+"""Check a launch file's parameters against what each node declares, before anything starts.
+
+The nodes' `declare(...)` calls are the one place their parameters are defined; they are read
+here from the node modules' source (not imported: no ROS, no side effects). ROS parameters are
+statically typed: a float parameter given the integer 5 or a string given to an integer makes
+the node die at start, so such a value is an error here; a name no node declares is most likely
+misspelt and gets a warning (ROS would ignore it silently).
+"""
+
+from __future__ import annotations
+
+import ast
+from functools import lru_cache
+from pathlib import Path
+
+MODULES = {"joint_state_bridge": "joint_state_bridge", "stereo_camera": "stereo_camera",
+           "loop_executor": "loop_executor", "health_estimator": "health_estimator",
+           "bag_recorder": "recorder"}
+BUILT_IN = {"use_sim_time": bool}       # declared by rclpy itself
+UNKNOWN = object()                       # default not a literal: any type is let through
+
+
+def _literal_type(node: ast.expr):
+    """Return the Python type of a default written in the source (list -> (list, item type))."""
+    if isinstance(node, ast.Constant) and node.value is not None:
+        return type(node.value)
+    if isinstance(node, ast.UnaryOp) and isinstance(node.op, ast.USub):     # -1, -1.5708
+        return _literal_type(node.operand)
+    if isinstance(node, ast.JoinedStr) or (isinstance(node, ast.Call) and isinstance(
+            node.func, ast.Name) and node.func.id == "str"):
+        return str
+    if isinstance(node, ast.List) and node.elts:
+        kinds = {_literal_type(e) for e in node.elts}
+        return (list, kinds.pop()) if len(kinds) == 1 else UNKNOWN
+    return UNKNOWN
+
+
+@lru_cache(maxsize=None)
+def declared_parameters(executable: str) -> dict:
+    """Return {name: type} of the parameters the node declares (type UNKNOWN if not literal)."""
+    source = Path(__file__).parent / "nodes" / f"{MODULES[executable]}.py"
+    found = dict(BUILT_IN)
+    for call in ast.walk(ast.parse(source.read_text(), str(source))):
+        if (isinstance(call, ast.Call) and isinstance(call.func, ast.Name)
+                and call.func.id in ("declare", "declare_choice") and len(call.args) >= 3
+                and isinstance(call.args[1], ast.Constant) and isinstance(call.args[1].value, str)):
+            found[call.args[1].value] = _literal_type(call.args[2])
+    return found
+
+
+def _type_name(kind) -> str:
+    if isinstance(kind, tuple):
+        return f"a list of {_type_name(kind[1])}s"
+    return {bool: "a boolean", int: "an integer", float: "a float", str: "a string"}[kind]
+
+
+def _value_error(value, kind) -> str | None:
+    """Say why value does not fit a ROS parameter of type kind, or None."""
+    if kind is UNKNOWN:
+        return None
+    if isinstance(kind, tuple):
+        if not isinstance(value, list):
+            return f"{value!r} is not a list"
+        for item in value:
+            problem = _value_error(item, kind[1])
+            if problem:
+                return f"item {problem}"
+        return None
+    if kind is float and type(value) is int:
+        return f"{value!r} is an integer; ROS needs a float here (write {float(value)!r})"
+    if type(value) is not kind:
+        return f"{value!r} is not {_type_name(kind)}"
+    return None
+
+
+def check_parameters(specs) -> tuple[list[str], list[str]]:
+    """Return (errors, warnings) of the node specs' parameters."""
+    errors, warnings = [], []
+    for spec in specs:
+        declared = declared_parameters(spec.executable)
+        for name, value in spec.parameters.items():
+            if name not in declared:
+                close = [k for k in declared if _similar(k, name)]
+                hint = f" (did you mean {', '.join(close)}?)" if close else ""
+                warnings.append(f"node {spec.name}: unknown parameter {name!r}{hint}; "
+                                "ROS would ignore it")
+                continue
+            problem = _value_error(value, declared[name])
+            if problem:
+                errors.append(f"node {spec.name}: parameter {name}: {problem}")
+    return errors, warnings
+
+
+def _similar(a: str, b: str) -> bool:
+    from difflib import SequenceMatcher
+
+    return SequenceMatcher(None, a, b).ratio() >= 0.8
