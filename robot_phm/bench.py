@@ -181,7 +181,92 @@ def estimator(console: Console | None = None, robot_name: str = "ur3") -> dict:
                   f"{fit.iterations} iterations, chi2/dof {fit.chi2_per_dof:.3f}, "
                   f"{len(fit.free)} identifiable parameters.")
     results["points_fit_s"] = t_pts
+    results["realistic"] = realistic_case(console)
     return results
+
+
+def realistic_case(console: Console | None = None, n: int = 1000, seed: int = 21) -> dict:
+    """The estimator on data that break the simulator's promises (a laser tracker on a UR5).
+
+    1,000 3-D points clustered in part of the workspace; true noise 3x the sigmas the fit is
+    told (6e-5 m and 6e-5 rad against 2e-5 and 2e-5); an unmodelled gravity sag of joints 2 and
+    3 (1e-5 rad x cos of the link angles); 5 % gross outliers of 1-3 mm. Against the truth on
+    1,000 held-out poses of the same region, and against the CRB at the true noise.
+    """
+    from .estimation import cramer_rao_covariance, estimate
+    from .kinematics import load_robot
+    from .model import loop_residual
+    from .sim.synthetic import make_measurements, realistic_truth, spread_joints
+    from .workflow import layout_from_data
+
+    console = console or Console()
+    robot = load_robot("ur5")
+    half = np.array([1.2, 1.0, 1.2, np.pi, np.pi, np.pi])
+    centre = np.array([0.0, -1.6, 1.0, -1.2, 0.0, 0.0])
+    q = centre + spread_joints(robot, n, seed=seed, half_range=half)
+    layout = layout_from_data(q, 2)
+    truth = realistic_truth(robot, layout, seed=3)
+    true_sigma, told = (6e-5, 6e-5), (2e-5, 2e-5)          # (joint rad, position m)
+
+    def sag(joints):
+        out = np.zeros_like(joints)
+        out[:, 1] = 1e-5 * np.cos(joints[:, 1])
+        out[:, 2] = 1e-5 * np.cos(joints[:, 1] + joints[:, 2])
+        return out
+
+    rng = np.random.default_rng(seed)
+    data = make_measurements(truth, q + sag(q), sigma_joint=true_sigma[0],
+                             sigma_position=true_sigma[1], sigma_rotation=None, kind="point",
+                             seed=seed, n_outliers=n // 20, outlier_size=1e-3)
+    meas = data.measurements
+    extra = rng.uniform(0, 2e-3, size=(len(data.outlier_indices), 3))
+    measured = meas.measured.copy()
+    measured[data.outlier_indices] += extra                 # outliers of 1 to ~3 mm
+    commanded = q + (meas.joints - (q + sag(q)))            # the encoders read q + noise
+    from .estimation import Measurements
+
+    claimed = Measurements.isotropic(commanded, measured, sigma_joint=told[0],
+                                     sigma_position=told[1])
+    started = time.perf_counter()
+    fit = estimate(claimed, robot=robot, layout=layout)
+    seconds = time.perf_counter() - started
+    q_held = centre + spread_joints(robot, 1000, seed=seed + 1, half_range=half)
+    true_points = truth.camera_from_target(q_held + sag(q_held))[:, :3, 3]
+    rms = float(np.sqrt(np.mean(np.sum((fit.model.camera_from_target(q_held)[:, :3, 3]
+                                        - true_points) ** 2, axis=1))))
+    honest = Measurements.isotropic(commanded, measured, sigma_joint=true_sigma[0],
+                                    sigma_position=true_sigma[1])
+    good = np.setdiff1d(np.arange(n), data.outlier_indices)
+    crb = cramer_rao_covariance(truth, honest.subset(good), fit.free)
+    g = loop_residual(truth, q_held, truth.camera_from_target(q_held)[:, :3, 3]).d_parameters
+    g = g[:, :, fit.free]
+    crb_rms = float(np.sqrt(np.mean(np.einsum("nia,ab,nib->n", g, crb, g))))
+    flagged = set(np.nonzero(fit.outliers)[0].tolist())
+    injected = set(data.outlier_indices.tolist())
+    factors = {k: v["factor"] for k, v in fit.variance_factors.items()}
+    truth_factors = {"joints": true_sigma[0] / told[0], "positions": true_sigma[1] / told[1]}
+    table = Table(title=f"realistic case: UR5, {n} 3-D points clustered, noise 3x the given "
+                        "sigmas, unmodelled gravity sag, 5 % gross outliers")
+    for col in ("figure", "value", "target"):
+        table.add_column(col)
+    table.add_row("RMS vs truth, held-out (um)", f"{rms * 1e6:.1f}", "")
+    table.add_row("CRB at the true noise (um)", f"{crb_rms * 1e6:.1f}", "")
+    table.add_row("RMS / CRB", f"{rms / crb_rms:.2f}", "<= 1.2")
+    for k in factors:
+        table.add_row(f"sigma factor {k}: estimated / true",
+                      f"{factors[k]:.2f} +- {fit.variance_factors[k]['factor_sd']:.2f} / "
+                      f"{truth_factors[k]:.2f}", "within 10 %")
+    table.add_row("gross outliers flagged / injected", f"{len(flagged & injected)} / "
+                  f"{len(injected)}", ">= 95 %")
+    table.add_row("good poses flagged", f"{len(flagged - injected)} of {n - len(injected)}",
+                  "<= 1 %")
+    table.add_row("status, iterations", f"{fit.status}, {fit.iterations}", "converged")
+    table.add_row("fit time (s, one BLAS thread)", f"{seconds:.2f}", "<= 1")
+    console.print(table)
+    return {"rms_m": rms, "crb_rms_m": crb_rms, "factors": factors,
+            "flagged_true": len(flagged & injected), "injected": len(injected),
+            "flagged_false": len(flagged - injected), "status": fit.status,
+            "iterations": fit.iterations, "seconds": seconds}
 
 
 def _pose_errors(estimated: np.ndarray, truth: np.ndarray) -> np.ndarray:

@@ -5,7 +5,22 @@ from __future__ import annotations
 import argparse
 import sys
 
+from .estimation.gauss_helmert import PRIOR_SIGMA
 from .workflow import DEFAULT_SIGMA_JOINT, DEFAULT_SIGMA_POSITION, DEFAULT_SIGMA_ROTATION
+
+
+def _positive(text: str) -> float:
+    value = float(text)
+    if not (value > 0 and value < float("inf")):
+        raise argparse.ArgumentTypeError(f"{text!r} must be a positive number")
+    return value
+
+
+def _non_negative(text: str) -> float:
+    value = float(text)
+    if not (value >= 0 and value < float("inf")):
+        raise argparse.ArgumentTypeError(f"{text!r} must be zero or a positive number")
+    return value
 
 
 def _cmd_demo(args) -> int:
@@ -118,7 +133,16 @@ def _cmd_bench(args) -> int:
     # Figures are per core: BLAS threads only add overhead on these small matrices, and on a
     # 2-core machine they would also make the numbers depend on what else runs.
     with threadpool_limits(limits=1):
-        getattr(bench, args.what)(robot_name=args.robot)
+        if args.what in ("graph", "soak"):
+            from . import bench_graph
+
+            options = {"poses": args.poses, "time_scale": args.time_scale}
+            if args.what == "soak":
+                options["loops"] = args.loops
+            getattr(bench_graph, args.what)(robot_name=args.robot, **{
+                k: v for k, v in options.items() if v is not None})
+        else:
+            getattr(bench, args.what)(robot_name=args.robot)
     return 0
 
 
@@ -243,6 +267,8 @@ def _cmd_calibrate_rig(args) -> int:
 
 
 def _cmd_calibrate(args) -> int:
+    from threadpoolctl import threadpool_limits
+
     from .estimation import Measurements
     from .io.csv_io import read_measurement_csv
     from .kinematics import load_robot
@@ -250,27 +276,45 @@ def _cmd_calibrate(args) -> int:
     from .workflow import calibrate
 
     robot = load_robot(args.robot)
-    stamps, joints, measured = read_measurement_csv(args.measurements)
-    print(f"{args.measurements}: {len(joints)} {'6-D poses' if measured.ndim == 3 else '3-D points'}"
-          f"; sigma joint {args.sigma_joint:g} rad, position {args.sigma_pos:g} m"
-          + (f", rotation {args.sigma_rot:g} rad" if measured.ndim == 3 else ""))
+    stamps, joints, measured = read_measurement_csv(args.measurements, robot=robot)
+    six_d = measured.ndim == 3
+    print(f"{args.measurements}: {len(joints)} {'6-D poses' if six_d else '3-D points'}"
+          f"; given sigmas: joint {args.sigma_joint:g} rad, position {args.sigma_pos:g} m"
+          + (f", rotation {args.sigma_rot:g} rad" if six_d else ""))
     meas = Measurements.isotropic(joints, measured, sigma_joint=args.sigma_joint,
                                   sigma_position=args.sigma_pos,
-                                  sigma_rotation=args.sigma_rot if measured.ndim == 3 else None,
+                                  sigma_rotation=args.sigma_rot if six_d else None,
                                   stamps=stamps)
-    stored, result, summary = calibrate(robot, meas, args.order)
+    # One BLAS thread, as the bench: these matrices are small, threads only add overhead.
+    with threadpool_limits(limits=1):
+        stored, result, summary = calibrate(robot, meas, args.order,
+                                            prior_sigma=args.prior_sigma or None)
     save_model(args.out, stored)
-    print(f"status: {summary['status']} ({summary['message']})")
-    print(f"chi2/dof: {summary['chi2_per_dof']:.3f} ({summary['chi2']:.1f} / {summary['dof']})")
+    print(f"status: {summary['status']} ({summary['message']}), {summary['iterations']} "
+          "iterations")
+    given = {"joints": (args.sigma_joint, "rad"), "positions": (args.sigma_pos, "m"),
+             "rotations": (args.sigma_rot, "rad")}
+    for group, vc in summary["variance_factors"].items():
+        sigma, unit = given[group]
+        how = "estimated from the residuals" if vc["estimated"] else "kept (too little redundancy)"
+        spread = "" if vc["factor_sd"] is None else f" +- {sigma * vc['factor_sd']:.2g}"
+        print(f"sigma {group}: {sigma * vc['factor']:.3g} {unit}{spread} ({vc['factor']:.2f} x "
+              f"given; {how}, redundancy {vc['redundancy']:.0f})")
+    print(f"chi2/dof against the given sigmas: {summary['chi2_per_dof']:.3f} "
+          f"({summary['chi2']:.1f} / {summary['dof']})")
     print(f"condition: {summary['condition']:.1f}; free parameters {summary['free_parameters']}; "
           f"fixed {len(summary['fixed'])}")
-    print(f"outliers: {len(summary['outliers'])}")
+    if summary["weakly_constrained"]:
+        print(f"weakly constrained, held by the prior (sigma {args.prior_sigma:g}): "
+              f"{', '.join(summary['weakly_constrained'])}")
+    print(f"gross outliers excluded: {len(summary['outliers'])}; poses downweighted by the "
+          f"robust loss: {summary['downweighted_poses']}")
     for reason in summary["outliers"].values():
         print(f"  {reason}")
     print(f"prediction RMS at the measured poses: before {summary['prediction_rms_before_m'] * 1e3:.4f}"
           f" mm (nominal kinematics), after {summary['prediction_rms_after_m'] * 1e3:.4f} mm")
-    if summary["chi2_per_dof"] > 3:
-        print("warning: chi2/dof well above 1: unmodelled effects or sigmas too small")
+    for warning in summary["warnings"]:
+        print(f"warning: {warning}")
     print(f"wrote {args.out}")
     return 0 if result.success else 1
 
@@ -282,7 +326,7 @@ def _cmd_predict(args) -> int:
     from .storage.model_file import load_model
 
     stored = load_model(args.model)
-    joints = read_joints_csv(args.joints)
+    joints = read_joints_csv(args.joints, robot=stored.model.robot)
     layout = stored.model.layout
     outside = np.any((joints < layout.joint_lower) | (joints > layout.joint_upper), axis=1)
     predicted = stored.model.camera_from_target(joints)
@@ -360,12 +404,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--robot", default="ur3")
     p.add_argument("--order", type=int, default=2, help="Chebyshev order K (default 2)")
     p.add_argument("--out", required=True, help="model.json to write")
-    p.add_argument("--sigma-joint", type=float, default=DEFAULT_SIGMA_JOINT,
-                   help=f"encoder noise, rad (default {DEFAULT_SIGMA_JOINT:g})")
-    p.add_argument("--sigma-pos", type=float, default=DEFAULT_SIGMA_POSITION,
+    p.add_argument("--sigma-joint", type=_positive, default=DEFAULT_SIGMA_JOINT,
+                   help=f"encoder noise, rad (default {DEFAULT_SIGMA_JOINT:g}); a start: the "
+                        "fit estimates it")
+    p.add_argument("--sigma-pos", type=_positive, default=DEFAULT_SIGMA_POSITION,
                    help=f"instrument position noise, m (default {DEFAULT_SIGMA_POSITION:g})")
-    p.add_argument("--sigma-rot", type=float, default=DEFAULT_SIGMA_ROTATION,
+    p.add_argument("--sigma-rot", type=_positive, default=DEFAULT_SIGMA_ROTATION,
                    help=f"instrument rotation noise, rad (default {DEFAULT_SIGMA_ROTATION:g})")
+    p.add_argument("--prior-sigma", type=_non_negative, default=PRIOR_SIGMA,
+                   help=f"prior sigma of every joint-error coefficient, m or rad (default "
+                        f"{PRIOR_SIGMA:g}; 0: no prior)")
     p.set_defaults(func=_cmd_calibrate)
 
     p = sub.add_parser("predict", help="predict measurements from joints with a model")
@@ -413,8 +461,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_calibrate_rig)
 
     p = sub.add_parser("bench", help="print throughput and accuracy figures")
-    p.add_argument("what", choices=["kinematics", "estimator", "stereo"])
+    p.add_argument("what", choices=["kinematics", "estimator", "stereo", "graph", "soak"])
     p.add_argument("--robot", default="ur3")
+    p.add_argument("--poses", type=int, help="graph, soak: poses of the short loop (default 30)")
+    p.add_argument("--time-scale", type=float,
+                   help="graph, soak: simulation speed (default 1 and 4)")
+    p.add_argument("--loops", type=int, help="soak: consecutive loops (default 20)")
     p.set_defaults(func=_cmd_bench)
     return parser
 

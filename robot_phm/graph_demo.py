@@ -43,6 +43,123 @@ def truth_figures(stored, sim_time: float) -> dict:
             "root_cause_joint": root_cause(true_flange, q)[0]["joint"], "sim_time_s": sim_time}
 
 
+class SimGraph:
+    """The simulated cell's graph as processes, and a probe node that talks to it as the nodes
+    talk to each other: what the demo and `bench graph` run.
+
+    The probe keeps the static windows, loop events and assessments it hears, and each camera
+    pose's stamp with its arrival time (time.monotonic, comparable across processes).
+    """
+
+    def __init__(self, specs, env: dict, log):
+        self.specs, self.env, self.log_file = specs, env, log
+        self.windows, self.events, self.records, self.camera = [], [], [], []
+        self.executor_values: dict = {}
+
+    def __enter__(self):
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from geometry_msgs.msg import PoseWithCovarianceStamped
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+        from std_msgs.msg import String
+        from std_srvs.srv import Trigger
+
+        from .io.messages import stamp_to_seconds
+        from .nodes.common import CAMERA_POSES
+
+        os.environ.update(self.env)    # the probe talks to the nodes like they talk to each other
+        self.context = Context()
+        rclpy.init(context=self.context)
+        node = self.node = rclpy.create_node("demo_probe", context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(node)
+        node.create_subscription(String, topics.STATIC_WINDOW,
+                                 lambda m: self.windows.append(json.loads(m.data)), 100)
+        node.create_subscription(String, topics.LOOP_STATUS,
+                                 lambda m: self.events.append(json.loads(m.data)), 100)
+        node.create_subscription(String, topics.ASSESSMENT,
+                                 lambda m: self.records.append(json.loads(m.data)), 10)
+        # An independent count of what the camera published, to check that the estimator kept all.
+        node.create_subscription(PoseWithCovarianceStamped, topics.TARGET_POSE, lambda m: (
+            self.camera.append((stamp_to_seconds(m.header.stamp), time.monotonic()))),
+            CAMERA_POSES)
+
+        def on_diagnostics(msg):
+            for status in msg.status:
+                if status.name == "loop_executor: loop":
+                    self.executor_values.update({v.key: v.value for v in status.values})
+        node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diagnostics, 10)
+        self.client = node.create_client(Trigger, "/loop_executor/run")
+        self._trigger = Trigger
+        self.graph = Graph(self.specs, self.env, out=self.log_file)
+        self.graph.start()
+        return self
+
+    def __exit__(self, *exc):
+        import rclpy
+
+        self.graph.stop()
+        self.node.destroy_node()
+        self.executor.shutdown()
+        rclpy.shutdown(context=self.context)
+
+    def spin_until(self, predicate, seconds: float) -> bool:
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline and not predicate():
+            self.executor.spin_once(timeout_sec=0.1)
+            dead = self.graph.dead()
+            if dead:
+                raise RuntimeError(f"node {dead[0]} exited with status {dead[1]}; see "
+                                   f"{self.log_file.name}")
+        return predicate()
+
+    def wait_ready(self, listeners: int = 3) -> None:
+        """Wait for the executor, and for `listeners` subscribers of its windows and events."""
+        if not self.spin_until(self.client.service_is_ready, 60):
+            raise RuntimeError("the loop executor did not come up within 60 s")
+        # The loop's first events must reach the estimator and the recording: wait until the
+        # executor's publishers have matched them (and this probe), as its diagnostics say.
+        wanted = {"window listeners": listeners, "status listeners": listeners}
+        if not self.spin_until(lambda: all(int(self.executor_values.get(k, 0)) >= n
+                                           for k, n in wanted.items()), 60):
+            raise RuntimeError(f"the estimator and the recorder did not connect to the loop "
+                               f"executor within 60 s ({self.executor_values or 'no diagnostics'})")
+
+    def start_loop(self) -> None:
+        for _ in range(120):
+            future = self.client.call_async(self._trigger.Request())
+            self.spin_until(future.done, 10)
+            if future.result() and future.result().success:
+                return
+            time.sleep(0.5)
+        raise RuntimeError(f"the loop did not start: {future.result().message}")
+
+    def ended(self) -> list[dict]:
+        """Return the loop events heard so far that end a loop (complete or aborted)."""
+        return [e for e in self.events if e["event"] in ("complete", "aborted")]
+
+    def camera_in(self, loop_id: str) -> list[tuple[float, float]]:
+        """Return the camera poses (stamp, arrival) the probe heard inside the loop's events."""
+        span = [e["stamp"] for e in self.events if e["loop_id"] == loop_id]
+        return [c for c in self.camera if min(span) <= c[0] <= max(span)]
+
+
+def sim_specs(*, data: Path, loop_file, time_scale: float, start_time: float, home,
+              min_poses: int, overrides: dict | None = None):
+    """Return the node specs and environment of config/sim_cell_graph.yaml for a run."""
+    specs, env = load_launch(config_path("sim_cell_graph.yaml"))
+    params = {"joint_state_bridge": {"time_scale": time_scale, "start_time": float(start_time),
+                                     "home": [float(v) for v in home]},
+              "loop_executor": {"loop_file": str(loop_file)},
+              "health_estimator": {"data_dir": str(data), "min_poses": min_poses}}
+    for name, values in (overrides or {}).items():
+        params.setdefault(name, {}).update(values)
+    for spec in specs:
+        spec.parameters.update(params.get(spec.name, {}))
+    return specs, env
+
+
 def run(console: Console | None = None, *, out_dir="out", n_poses: int | None = None,
         time_scale: float = 2.0, timeout: float = 900.0,
         record_topics: list[str] | None = None, loop_file=None) -> dict:
@@ -50,17 +167,6 @@ def run(console: Console | None = None, *, out_dir="out", n_poses: int | None = 
 
     record_topics: record only these topics (default: every topic of the graph).
     """
-    import rclpy
-    from diagnostic_msgs.msg import DiagnosticArray
-    from geometry_msgs.msg import PoseWithCovarianceStamped
-    from rclpy.context import Context
-    from rclpy.executors import SingleThreadedExecutor
-    from std_msgs.msg import String
-    from std_srvs.srv import Trigger
-
-    from .io.messages import stamp_to_seconds
-    from .nodes.common import CAMERA_POSES
-
     console = console or Console()
     started = time.monotonic()
     out = Path(out_dir)
@@ -76,13 +182,9 @@ def run(console: Console | None = None, *, out_dir="out", n_poses: int | None = 
     # Each demo run continues the cell's simulated life, so repeated runs show wear.
     start_time = (previous[-1]["stamp"] + 2.0e5) if previous else 0.0
     history.close()
-    specs, env = load_launch(config_path("sim_cell_graph.yaml"))
-    params = {"joint_state_bridge": {"time_scale": time_scale, "start_time": float(start_time),
-                                     "home": [float(v) for v in loop.poses[0].joints]},
-              "loop_executor": {"loop_file": str(loop_file)},
-              "health_estimator": {"data_dir": str(data), "min_poses": min(20, len(loop.poses))}}
-    for spec in specs:
-        spec.parameters.update(params.get(spec.name, {}))
+    specs, env = sim_specs(data=data, loop_file=loop_file, time_scale=time_scale,
+                           start_time=start_time, home=loop.poses[0].joints,
+                           min_poses=min(20, len(loop.poses)))
     bag = out / "demo_run.mcap"
     if bag.exists():
         bag.unlink()
@@ -92,87 +194,27 @@ def run(console: Console | None = None, *, out_dir="out", n_poses: int | None = 
     console.rule("[bold]robot_phm demo: the simulated UR3 cell, end to end")
     console.print(f"{len(loop.poses)} poses, simulation at {time_scale:g}x real time; node logs in "
                   f"{out / 'demo_nodes.log'}; recording {bag}")
-    log = open(out / "demo_nodes.log", "w")
-    os.environ.update(env)        # the probe below talks to the nodes like they talk to each other
-    context = Context()
-    rclpy.init(context=context)
-    node = rclpy.create_node("demo_probe", context=context)
-    executor = SingleThreadedExecutor(context=context)
-    executor.add_node(node)
-    windows, events, records = [], [], []
-    node.create_subscription(String, topics.STATIC_WINDOW, lambda m: windows.append(m.data), 100)
-    node.create_subscription(String, topics.LOOP_STATUS,
-                             lambda m: events.append(json.loads(m.data)), 100)
-    node.create_subscription(String, topics.ASSESSMENT,
-                             lambda m: records.append(json.loads(m.data)), 10)
-    # An independent count of what the camera published, to check that the estimator kept all.
-    camera_stamps: list[float] = []
-    node.create_subscription(PoseWithCovarianceStamped, topics.TARGET_POSE,
-                             lambda m: camera_stamps.append(stamp_to_seconds(m.header.stamp)),
-                             CAMERA_POSES)
-    executor_values: dict = {}
-
-    def on_diagnostics(msg):
-        for status in msg.status:
-            if status.name == "loop_executor: loop":
-                executor_values.update({v.key: v.value for v in status.values})
-    node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diagnostics, 10)
-    client = node.create_client(Trigger, "/loop_executor/run")
-    graph = Graph(specs, env, out=log)
-    graph.start()
-
-    def spin_until(predicate, seconds):
-        deadline = time.monotonic() + seconds
-        while time.monotonic() < deadline and not predicate():
-            executor.spin_once(timeout_sec=0.1)
-            dead = graph.dead()
-            if dead:
-                raise RuntimeError(f"node {dead[0]} exited with status {dead[1]}; see "
-                                   f"{out / 'demo_nodes.log'}")
-        return predicate()
-
-    try:
-        if not spin_until(client.service_is_ready, 60):
-            raise RuntimeError("the loop executor did not come up within 60 s")
-        # The loop's first events must reach the estimator and the recording: wait until the
-        # executor's publishers have matched them (and this probe), as its diagnostics say.
-        wanted = {"window listeners": 3, "status listeners": 3}
-        if not spin_until(lambda: all(int(executor_values.get(k, 0)) >= n
-                                      for k, n in wanted.items()), 60):
-            raise RuntimeError(f"the estimator and the recorder did not connect to the loop "
-                               f"executor within 60 s ({executor_values or 'no diagnostics'})")
-        for _ in range(120):
-            future = client.call_async(Trigger.Request())
-            spin_until(future.done, 10)
-            if future.result() and future.result().success:
-                break
-            time.sleep(0.5)
-        else:
-            raise RuntimeError(f"the loop did not start: {future.result().message}")
+    with open(out / "demo_nodes.log", "w") as log, SimGraph(specs, env, log) as sim:
+        sim.wait_ready(listeners=3)
+        sim.start_loop()
         with Progress(TextColumn("{task.description}"), BarColumn(), TextColumn(
                 "{task.completed}/{task.total} poses"), TimeElapsedColumn(),
                 console=console, transient=False) as progress:
             task = progress.add_task("running the loop", total=len(loop.poses))
-            while not any(e["event"] in ("complete", "aborted") for e in events):
-                spin_until(lambda: False, 0.5)
-                progress.update(task, completed=len(windows))
+            while not sim.ended():
+                sim.spin_until(lambda: False, 0.5)
+                progress.update(task, completed=len(sim.windows))
                 if time.monotonic() - started > timeout:
                     raise RuntimeError("the loop did not finish in time")
-            progress.update(task, completed=len(windows), description="assessing")
-            aborted = next((e for e in events if e["event"] == "aborted"), None)
+            progress.update(task, completed=len(sim.windows), description="assessing")
+            aborted = next((e for e in sim.ended() if e["event"] == "aborted"), None)
             if aborted:
                 raise RuntimeError(f"the loop was aborted: {aborted['reason']}")
-            if not spin_until(lambda: records, 300):
+            if not sim.spin_until(lambda: sim.records, 300):
                 raise RuntimeError("no assessment within 300 s; see the estimator's log")
-            if "error" in records[-1]:
-                raise RuntimeError(records[-1]["error"])
-    finally:
-        graph.stop()
-        node.destroy_node()
-        executor.shutdown()
-        rclpy.shutdown(context=context)
-        log.close()
-    record = records[-1]
+            if "error" in sim.records[-1]:
+                raise RuntimeError(sim.records[-1]["error"])
+    record = sim.records[-1]
     history = History(data / "history.sqlite")
     summary, model_doc = history.record(record["assessment_id"])
     model_path = data / "model.json"
@@ -191,11 +233,10 @@ def run(console: Console | None = None, *, out_dir="out", n_poses: int | None = 
                   f"{record['root_cause'][0]['joint']} (truth: joint {truth['root_cause_joint']})")
     console.print(f"trend over {trend['assessments']} demo run(s): "
                   f"{trend['change_vs_baseline'] * 1e3:+.3f} mm vs baseline")
-    console.print(f"report: {page}; bag: {bag}; took {time.monotonic() - started:.0f} s")
-    span = [e["stamp"] for e in events if e["loop_id"] == record["loop_id"]]
-    published = sum(min(span) <= t <= max(span) for t in camera_stamps)
+    published = len(sim.camera_in(record["loop_id"]))
     console.print(f"camera frames in the loop: {published} published, "
                   f"{record['measurement']['frames_journaled']} kept by the estimator")
+    console.print(f"report: {page}; bag: {bag}; took {time.monotonic() - started:.0f} s")
     return {"record": record, "truth": truth, "trend": trend, "bag": str(bag),
             "report": str(page), "seconds": time.monotonic() - started,
-            "camera_frames_published": published, "events": events}
+            "camera_frames_published": published, "events": sim.events}

@@ -55,6 +55,9 @@ def calibrate(robot: RobotModel, measurements: Measurements, order: int, **kwarg
         "outliers": {str(k): v for k, v in result.outlier_reasons.items()},
         "prediction_rms_before_m": before, "prediction_rms_after_m": after,
         "correlated_pairs": [list(p) for p in result.correlated_pairs[:20]],
+        "variance_factors": result.variance_factors,
+        "downweighted_poses": int(np.sum((result.pose_weights > 0) & (result.pose_weights < 1))),
+        "weakly_constrained": result.weak, "warnings": result.warnings,
     }
     stored = StoredModel(result.model, measurements.kind, result.covariance, summary)
     return stored, result, summary

@@ -35,7 +35,8 @@ def _prediction_z_scores(result, q):
 
 def test_recovers_a_known_truth_within_its_reported_covariance():
     result = estimate(_data().measurements, robot=ROBOT, layout=LAYOUT)
-    assert result.success and result.iterations <= 10
+    # LM iterations over all rounds of the variance components and the robust weights
+    assert result.success and result.iterations <= 20
     z = _prediction_z_scores(result, Q_HELD)
     assert np.abs(z).max() < 4.5            # 900 correlated z-scores: 3 sigma nearly everywhere
     assert np.mean(np.abs(z) < 3) > 0.98
@@ -52,8 +53,76 @@ def test_chi2_flags_a_wrong_noise_model():
     meas = data.measurements
     wrong = Measurements(meas.joints, meas.measured, meas.joint_covariance,
                          meas.measurement_covariance / 25)
-    result = estimate(wrong, robot=ROBOT, layout=LAYOUT, max_outlier_rounds=0)
-    assert result.chi2_per_dof > 5
+    result = estimate(wrong, robot=ROBOT, layout=LAYOUT)
+    assert result.chi2_per_dof > 5                       # against the given sigmas
+    assert result.variance_factors["positions"]["factor"] == pytest.approx(5.0, rel=0.15)
+    assert not result.outliers.any()                     # too small sigmas make no outliers
+
+
+def test_noise_levels_are_estimated_from_the_data():
+    """True noise 3x the given sigmas: the fit says so, excludes nobody, and its covariance
+    is that of the true noise."""
+    data = _data(sigma_joint=6e-5, sigma_position=6e-5, sigma_rotation=1.5e-4)
+    meas = data.measurements
+    claimed = Measurements(meas.joints, meas.measured, meas.joint_covariance / 9,
+                           meas.measurement_covariance / 9)
+    result = estimate(claimed, robot=ROBOT, layout=LAYOUT)
+    honest = estimate(meas, robot=ROBOT, layout=LAYOUT, variance_components=False)
+    assert result.success and not result.outliers.any()
+    for group in ("positions", "rotations"):
+        vc = result.variance_factors[group]
+        assert vc["estimated"] and abs(vc["factor"] - 3.0) < max(3 * vc["factor_sd"], 0.3)
+        assert 0 < vc["factor_sd"] < 0.2 * vc["factor"]
+    joints = result.variance_factors["joints"]
+    assert abs(joints["factor"] - 3.0) < 3 * joints["factor_sd"]
+    # The same covariance as a fit told the true sigmas, within the factors' uncertainty.
+    ratio = np.sqrt(np.diag(result.covariance)[result.free] / np.diag(honest.covariance)[
+        honest.free])
+    assert np.median(ratio) == pytest.approx(1.0, abs=0.15)
+    without = estimate(claimed, robot=ROBOT, layout=LAYOUT, variance_components=False,
+                       robust=False)
+    assert np.median(np.sqrt(np.diag(without.covariance)[without.free]) /
+                     np.sqrt(np.diag(honest.covariance)[honest.free])) < 0.5
+
+
+def test_a_robust_loss_instead_of_mass_exclusion():
+    """5 % gross outliers in 3x-too-noisy data: the gross ones are excluded with reasons, the
+    bulk is kept."""
+    data = _data(sigma_joint=6e-5, sigma_position=6e-5, sigma_rotation=1.5e-4, n_outliers=6,
+                 outlier_size=2e-3)
+    meas = data.measurements
+    claimed = Measurements(meas.joints, meas.measured, meas.joint_covariance / 9,
+                           meas.measurement_covariance / 9)
+    result = estimate(claimed, robot=ROBOT, layout=LAYOUT)
+    flagged = set(np.nonzero(result.outliers)[0].tolist())
+    assert flagged >= set(data.outlier_indices.tolist())
+    assert len(flagged - set(data.outlier_indices.tolist())) <= 1
+    assert all("standardised residual" in why for why in result.outlier_reasons.values())
+    assert result.variance_factors["positions"]["factor"] == pytest.approx(3.0, rel=0.2)
+    assert result.warnings and "gross outliers" in result.warnings[0]     # 5 % > 3 %
+
+
+def test_a_direction_the_data_barely_see_is_held_and_listed():
+    """3-D points 0.45 mm off joint 6's axis: the rotation about it is not identifiable, and
+    the fit converges instead of letting it drift."""
+    from robot_phm.kinematics.se3 import make_transform
+
+    q = spread_joints(ROBOT, 300, seed=2)
+    layout = layout_from_data(q, 2)
+    base = realistic_truth(ROBOT, layout, seed=3)
+    truth = JointErrorModel(ROBOT, layout, base.joint_error_coefficients,
+                            base.camera_from_base,
+                            make_transform(np.eye(3), np.array([0.00045, 0.0, 0.08])))
+    data = make_measurements(truth, q, sigma_joint=2e-5, sigma_position=2e-5,
+                             sigma_rotation=None, kind="point", seed=4)
+    result = estimate(data.measurements, robot=ROBOT, layout=layout)
+    assert result.success, result.message
+    names = layout.names()
+    assert "joint5.ez.T0" in result.fixed_reasons or "joint5.ez.T0" in result.weak
+    coeffs = result.model.joint_error_coefficients.reshape(-1)
+    assert np.abs(coeffs).max() < 1e-2                   # nothing drifted to radians
+    assert all(names[i] in result.fixed_reasons for i in range(len(names))
+               if i not in result.free)
 
 
 def test_position_only_fit_uses_the_same_path_with_a_larger_null_space():
@@ -78,6 +147,7 @@ def test_outliers_are_found_excluded_and_explained():
     np.testing.assert_array_equal(np.nonzero(result.outliers)[0], data.outlier_indices)
     assert set(result.outlier_reasons) == set(data.outlier_indices.tolist())
     assert all("statistic" in why for why in result.outlier_reasons.values())
+    assert not result.warnings                           # 3 of 120: a few, no alarm
     assert result.pose_statistic.shape == (120,)
     assert 0.8 < result.chi2_per_dof < 1.2
 
@@ -90,11 +160,15 @@ def test_converges_from_a_camera_far_from_the_guess_without_the_closed_form_star
     assert 0.8 < result.chi2_per_dof < 1.2
 
 
-def test_prior_regularises_and_counts_in_the_degrees_of_freedom():
-    result = estimate(_data().measurements, robot=ROBOT, layout=LAYOUT, prior_sigma=1e-3)
-    assert result.success
-    # The prior is on the joint errors; the 10 free transform parameters still cost a dof each.
-    assert result.dof == 120 * 6 - 10
+def test_degrees_of_freedom_are_the_redundancy_of_the_readings():
+    # A prior the data overrule costs a degree of freedom like no prior at all; one that holds
+    # a parameter against the data gives it back.
+    weak = estimate(_data().measurements, robot=ROBOT, layout=LAYOUT, prior_sigma=1e-2)
+    none = estimate(_data().measurements, robot=ROBOT, layout=LAYOUT, prior_sigma=None)
+    assert weak.success and none.success
+    assert none.dof == 120 * 6 - 102 and abs(weak.dof - none.dof) <= 1
+    strong = estimate(_data().measurements, robot=ROBOT, layout=LAYOUT, prior_sigma=1e-6)
+    assert strong.dof > none.dof + 50 and len(strong.weak) > 50
 
 
 def test_too_few_poses_and_unspread_joints_are_clear_errors():

@@ -31,7 +31,8 @@ def test_calibrate_predict_assess_round_trip(measurement_csv, tmp_path, capsys):
     assert main(["calibrate", str(path), "--robot", "ur3", "--order", "2", "--out",
                  str(model_path), "--sigma-pos", "2e-5", "--sigma-rot", "5e-5"]) == 0
     out = capsys.readouterr().out
-    assert "chi2/dof" in out and "outliers: 1" in out and "before" in out
+    assert "chi2/dof" in out and "gross outliers excluded: 1" in out and "before" in out
+    assert "sigma positions:" in out and "estimated from the residuals" in out
     doc = json.loads(model_path.read_text())
     assert doc["format"] == "robot_phm.joint_error_model" and doc["measurement"] == "pose"
     assert len(doc["joint_error_coefficients"]["elbow_joint"]["ez"]) == 3
@@ -99,3 +100,79 @@ def test_bad_input_on_the_command_line_exits_2_and_leaves_no_model(tmp_path, cap
     assert list(tmp_path.iterdir()) == [bad]
     assert main(["predict", str(tmp_path / "missing.json"), str(bad), "--out", "x.csv"]) == 2
     assert "no such model file" in capsys.readouterr().err
+
+
+def _variant(measurement_csv, tmp_path, change, name):
+    """Write the module's measurements after change(stamps, joints, xyz_quat) -> same."""
+    path, data = measurement_csv
+    lines = path.read_text().splitlines()
+    table = np.array([[float(v) for v in line.split(",")] for line in lines[1:]])
+    stamps, joints, rest = change(table[:, 0].copy(), table[:, 1:7].copy(), table[:, 7:].copy())
+    out = tmp_path / name
+    rows = np.column_stack([stamps, joints, rest])
+    out.write_text(lines[0] + "\n" + "\n".join(",".join(repr(float(v)) for v in r) for r in rows) + "\n")
+    return out
+
+
+def _mm(stamps, joints, rest):
+    rest[:, :3] *= 1000.0
+    return stamps, joints, rest
+
+
+def _degrees(stamps, joints, rest):
+    return stamps, np.degrees(joints), rest
+
+
+def _typo(stamps, joints, rest):
+    joints[7, 0] = 100.0
+    return stamps, joints, rest
+
+
+def _doubled(stamps, joints, rest):
+    return np.r_[stamps, stamps], np.r_[joints, joints], np.r_[rest, rest]
+
+
+@pytest.mark.parametrize("change, message", [
+    (_mm, r"meas_mm.csv:\d+: columns x,y,z: .* look like millimetres; positions must be in metres"),
+    (_degrees, r"column 'q\d'.*outside the ur3's limits.*look like degrees"),
+    (_typo, r"meas_typo.csv:9: column 'q1': 100 rad is outside the ur3's limits .*a typo\?"),
+    (_doubled, r"meas_doubled.csv:102: column 'stamp': 0 repeats row 2; 100 repeated stamps"),
+])
+def test_reading_mistakes_are_named(measurement_csv, tmp_path, capsys, change, message):
+    name = f"meas_{change.__name__.strip('_')}.csv"
+    path = _variant(measurement_csv, tmp_path, change, name)
+    assert main(["calibrate", str(path), "--out", str(tmp_path / "m.json")]) == 2
+    err = capsys.readouterr().err
+    import re
+
+    assert re.search(message, err), err
+    assert not (tmp_path / "m.json").exists()
+
+
+def test_bad_numbers_in_a_model_file_are_named(measurement_csv, tmp_path, capsys):
+    path, _ = measurement_csv
+    model_path = tmp_path / "model.json"
+    assert main(["calibrate", str(path), "--out", str(model_path)]) == 0
+    capsys.readouterr()
+    text = model_path.read_text()
+    doc = json.loads(text)
+    doc["joint_error_coefficients"]["elbow_joint"]["ez"][1] = float("nan")
+    bad = tmp_path / "nan.json"
+    bad.write_text(json.dumps(doc))
+    assert main(["predict", str(bad), str(path), "--out", str(tmp_path / "p.csv")]) == 2
+    assert "joint_error_coefficients.elbow_joint.ez: nan is not a finite number" in \
+        capsys.readouterr().err
+    doc = json.loads(text)
+    doc["covariance"][3][3] = -1e-9
+    bad.write_text(json.dumps(doc))
+    assert main(["predict", str(bad), str(path), "--out", str(tmp_path / "p.csv")]) == 2
+    assert "covariance[3][3] (joint1.dy.T0): variance -1e-09 is negative" in \
+        capsys.readouterr().err
+
+
+def test_negative_sigmas_are_refused(measurement_csv, tmp_path, capsys):
+    path, _ = measurement_csv
+    with pytest.raises(SystemExit) as exit_info:
+        main(["calibrate", str(path), "--out", str(tmp_path / "m.json"), "--sigma-pos=-2e-5"])
+    assert exit_info.value.code == 2
+    assert "'-2e-5' must be a positive number" in capsys.readouterr().err

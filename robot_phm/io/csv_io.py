@@ -2,7 +2,9 @@
 
 Joints in rad; x, y, z the measured target point (m) in the instrument frame; with the quaternion
 (xyzw) the row is a 6-D camera_from_target pose, without it a 3-D point. Extra columns are
-ignored. Errors name the file, the row (1 = header) and the column.
+ignored. Errors name the file, the row (1 = header) and the column. Given the robot, the readings
+are also checked for what a person gets wrong: joints outside the robot's limits (a typo, or
+degrees), positions whose size says millimetres, and repeated rows.
 """
 
 from __future__ import annotations
@@ -26,6 +28,13 @@ class CsvError(ValueError):
     """A CSV file that cannot be read as measurements: says which file, row and column."""
 
 
+# The fit's memory is linear in the poses (about 30 kB a pose at order 2 with its working
+# copies): a file larger than this is refused up front rather than swapping the machine.
+MAX_ROWS = 100_000
+# A robot arm measured from a few metres away: target positions beyond this are not metres.
+MAX_POSITION_M = 20.0
+
+
 def _read_rows(path: Path, required: tuple[str, ...]):
     try:
         text = path.read_text(encoding="utf-8-sig")
@@ -33,6 +42,11 @@ def _read_rows(path: Path, required: tuple[str, ...]):
         raise CsvError(f"{path}: no such file") from None
     except UnicodeDecodeError:
         raise CsvError(f"{path}: not a text (UTF-8) file") from None
+    lines = text.count("\n")
+    if lines > MAX_ROWS + 1:
+        raise CsvError(f"{path}: {lines - 1:,} rows; at most {MAX_ROWS:,} poses are fitted at once "
+                       f"(memory grows by ~30 kB a pose); a loop needs tens to a few thousand: "
+                       "subsample the file")
     reader = csv.reader(io.StringIO(text))
     try:
         header = [h.strip() for h in next(reader)]
@@ -73,8 +87,40 @@ def _numbers(path, header, rows, columns) -> np.ndarray:
     return out
 
 
-def read_measurement_csv(path):
-    """Return (stamps (N,) s, joints (N, 6) rad, measured (N, 4, 4) poses or (N, 3) points)."""
+def _check_readings(path, rows, stamps, joints, xyz, robot) -> None:
+    """Refuse readings that are a unit mistake, outside the robot, or repeated."""
+    line = [r[0] for r in rows]
+    outside = ~((joints >= robot.lower) & (joints <= robot.upper))
+    if outside.any():
+        i, j = (int(v[0]) for v in np.nonzero(outside))
+        col = JOINT_COLUMNS[j]
+        hint = ""
+        largest = np.abs(joints[:, j]).max()
+        if 2 * np.pi < largest <= 400 and np.mean(np.abs(joints) > 2 * np.pi) > 0.05:
+            hint = f"; column {col} reaches {largest:.1f}: the joints look like degrees, not rad"
+        elif outside.sum() == 1:
+            hint = "; the only such reading: a typo?"
+        raise CsvError(f"{path}:{line[i]}: column {col!r}: {joints[i, j]:g} rad is outside the "
+                       f"{robot.name}'s limits [{robot.lower[j]:g}, {robot.upper[j]:g}]{hint}")
+    size = np.linalg.norm(xyz, axis=1)
+    if np.median(size) > MAX_POSITION_M:
+        i = int(np.argmax(size))
+        raise CsvError(f"{path}:{line[i]}: columns x,y,z: a target {size[i]:g} from the "
+                       f"instrument, median {np.median(size):g}: these look like millimetres; "
+                       "positions must be in metres")
+    order = np.argsort(stamps, kind="stable")
+    same = np.nonzero(np.diff(stamps[order]) == 0)[0]
+    if same.size:
+        a, b = sorted((int(order[same[0]]), int(order[same[0] + 1])))
+        raise CsvError(f"{path}:{line[b]}: column 'stamp': {stamps[b]:g} repeats row {line[a]}; "
+                       f"{same.size} repeated stamps: every pose must be read once")
+
+
+def read_measurement_csv(path, robot=None):
+    """Return (stamps (N,) s, joints (N, 6) rad, measured (N, 4, 4) poses or (N, 3) points).
+
+    robot: check the joints against its limits and the units (see the module's docstring).
+    """
     path = Path(path)
     header, rows = _read_rows(path, ("stamp",) + JOINT_COLUMNS + POINT_COLUMNS)
     has_quat = [c in header for c in QUAT_COLUMNS]
@@ -85,6 +131,8 @@ def read_measurement_csv(path):
     stamps = _numbers(path, header, rows, ("stamp",))[:, 0]
     joints = _numbers(path, header, rows, JOINT_COLUMNS)
     xyz = _numbers(path, header, rows, POINT_COLUMNS)
+    if robot is not None:
+        _check_readings(path, rows, stamps, joints, xyz, robot)
     if not all(has_quat):
         return stamps, joints, xyz
     quat = _numbers(path, header, rows, QUAT_COLUMNS)
@@ -97,11 +145,19 @@ def read_measurement_csv(path):
     return stamps, joints, pose_from_xyz_quat(xyz, quat / norm[:, None])
 
 
-def read_joints_csv(path) -> np.ndarray:
-    """Return the joints (N, 6) rad of a CSV with columns q1..q6 (others ignored)."""
+def read_joints_csv(path, robot=None) -> np.ndarray:
+    """Return the joints (N, 6) rad of a CSV with columns q1..q6 (others ignored); with a robot,
+    every joint is checked against its limits."""
     path = Path(path)
     header, rows = _read_rows(path, JOINT_COLUMNS)
-    return _numbers(path, header, rows, JOINT_COLUMNS)
+    joints = _numbers(path, header, rows, JOINT_COLUMNS)
+    if robot is not None:
+        outside = ~((joints >= robot.lower) & (joints <= robot.upper))
+        if outside.any():
+            i, j = (int(v[0]) for v in np.nonzero(outside))
+            raise CsvError(f"{path}:{rows[i][0]}: column {JOINT_COLUMNS[j]!r}: {joints[i, j]:g} "
+                           f"rad is outside the {robot.name}'s limits")
+    return joints
 
 
 def _measurement_columns(measured) -> tuple[list[str], np.ndarray]:

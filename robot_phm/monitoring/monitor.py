@@ -138,7 +138,8 @@ class HealthMonitor:
             if self.waiting and self.waiting[0].stamp <= end:
                 continue                    # its frames are still waiting for joint states
             camera_passed = self.last_camera_time is not None and self.last_camera_time > end
-            if camera_passed or now - (data.completed_at or now) > self.sync_wait:
+            arrived = now if data.completed_at is None else data.completed_at
+            if camera_passed or now - arrived > self.sync_wait:
                 self._handed.add(loop_id)
                 ready.append(loop_id)
         return ready
@@ -162,11 +163,13 @@ class HealthMonitor:
             while self._unassigned and self._unassigned[0].stamp < frame.stamp - self.joints.seconds:
                 self._unassigned.popleft()
             return
-        self._keep(loop_id, frame)
+        self._keep(loop_id, frame, waiting.received)
 
-    def _keep(self, loop_id: str, frame: Frame) -> None:
+    def _keep(self, loop_id: str, frame: Frame, received: float | None = None) -> None:
         self.loops[loop_id].frames.append(frame)
-        self._journal(loop_id, "frame", frame.to_dict())
+        # When it arrived and when it was kept (the monitor's clock): the latency figures.
+        times = {} if received is None else {"received": received, "journaled": self.clock()}
+        self._journal(loop_id, "frame", {**frame.to_dict(), **times})
 
     def _loop_at(self, stamp: float) -> str | None:
         """Return the latest unassessed loop whose events span the stamp."""

@@ -7,7 +7,7 @@ import sys
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
@@ -69,19 +69,14 @@ class DiagnosticsPublisher:
         self.publisher.publish(msg)
 
 
-def run(node_class, args=None, *, threads: int = 1) -> None:
-    """Init rclpy, spin one node until Ctrl-C or shutdown, and clean up (Jazzy-safe).
-
-    threads > 1: a multi-threaded executor, for a node whose callback groups must not wait for
-    each other (a fast stream must not starve a slow one).
-    """
+def run(node_class, args=None) -> None:
+    """Init rclpy, spin one node until Ctrl-C or shutdown, and clean up (Jazzy-safe)."""
     die_with_parent()              # never outlive the launcher, even a SIGKILLed one
     rclpy.init(args=sys.argv if args is None else args)
     node = None
     try:
         node = node_class()
-        rclpy.spin(node, executor=MultiThreadedExecutor(num_threads=threads) if threads > 1
-                   else None)
+        rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

@@ -7,9 +7,12 @@ are in (or on ~/assess) runs the estimator and the assessment in a worker thread
 result in the SQLite history, and publishes /phm/assessment (JSON), /phm/joint_health
 (Float64MultiArray) and /diagnostics.
 
-Threading: joint states, camera poses and the rest (events, services, timers) are three
-mutually exclusive callback groups on a multi-threaded executor, so the 125-500 Hz joint stream
-never holds up a camera frame or a loop event, and the other way round.
+Threading: one single-threaded executor for every callback (it serves each ready subscription
+once per cycle, so the 125-500 Hz joint stream cannot starve the camera poses, and a camera pose
+that arrives before its joints waits for them in the monitor) and a worker thread for the
+assessments. Measured with `robot-phm bench graph` at 500 Hz with one core busy, rclpy's
+multi-threaded executor with a callback group per stream cost this node 60 % of a core and up
+to 4.7 s of camera-to-journal latency; the single-threaded one 32 % and 18 ms.
 """
 
 from __future__ import annotations
@@ -23,7 +26,6 @@ from pathlib import Path
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseWithCovarianceStamped
-from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String
@@ -66,7 +68,7 @@ class HealthEstimatorNode(Node):
             self.robot, order=declare(self, "order", 2, "Chebyshev K"),
             journal=LoopJournal(data / "journal"),
             min_poses=declare(self, "min_poses", 20, "poses to assess"),
-            sync_wait_s=declare(self, "sync_wait_s", 5.0, "a camera frame waits this long (s, "
+            sync_wait_s=declare(self, "sync_wait_s", 10.0, "a camera frame waits this long (s, "
                                 "wall) for the joint states of its stamp"))
         self.keep_loops = declare(self, "journal_keep_loops", 100, "assessed loops whose journal "
                                   "is kept (0: all)")
@@ -82,11 +84,9 @@ class HealthEstimatorNode(Node):
         self.joint_seen, self.camera_seen = None, None
         self.assess_pub = self.create_publisher(String, topics.ASSESSMENT, 10)
         self.figures_pub = self.create_publisher(Float64MultiArray, topics.JOINT_HEALTH, 10)
-        joints, camera = MutuallyExclusiveCallbackGroup(), MutuallyExclusiveCallbackGroup()
-        self.create_subscription(JointState, topics.JOINT_STATES, self._on_joints, JOINT_STREAM,
-                                 callback_group=joints)
+        self.create_subscription(JointState, topics.JOINT_STATES, self._on_joints, JOINT_STREAM)
         self.create_subscription(PoseWithCovarianceStamped, topics.TARGET_POSE, self._on_camera,
-                                 CAMERA_POSES, callback_group=camera)
+                                 CAMERA_POSES)
         self.create_subscription(String, topics.STATIC_WINDOW, self._on_window, 100)
         self.create_subscription(String, topics.LOOP_STATUS, self._on_loop, LATCHED_LISTENER)
         self.create_service(Trigger, "~/assess", self._on_assess)
@@ -245,7 +245,7 @@ class HealthEstimatorNode(Node):
 
 
 def main(args=None) -> None:
-    run(HealthEstimatorNode, args, threads=3)
+    run(HealthEstimatorNode, args)
 
 
 if __name__ == "__main__":

@@ -52,6 +52,8 @@ class LoopExecutorNode(Node):
             max_dwell_factor=declare(self, "max_dwell_factor", 3.0, "a window waiting for "
                                      "camera poses closes after this x the dwell anyway"))
         self.period = declare(self, "period_s", 0.0, "run the loop every period (0: on ~/run only)")
+        self.min_listeners = declare(self, "min_listeners", 1, "a periodic run starts only when "
+                                     "this many subscribers hear the static windows")
         declare(self, "resume_from", -1, "pose index ~/resume starts at (-1: where the last run "
                 "stopped); may be set while running", read_only=False)
         self.loop = load_loop(loop_file)
@@ -135,7 +137,8 @@ class LoopExecutorNode(Node):
         now = now_seconds(self)
         if (self.period > 0 and self.runner.state in ("idle", "done")
                 and (self.last_run_start is None or now - self.last_run_start >= self.period)
-                and self.runner.q is not None):
+                and self.runner.q is not None
+                and self.window_pub.get_subscription_count() >= self.min_listeners):
             self._start(Trigger.Response(), 0)
         self._carry_out(self.runner.tick(now, time.monotonic()))
 

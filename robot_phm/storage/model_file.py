@@ -95,6 +95,36 @@ def load_model(path) -> StoredModel:
         cov = np.asarray(data["covariance"], dtype=float)
         if cov.shape != (layout.n_parameters, layout.n_parameters):
             raise ValueError(f"covariance must be {layout.n_parameters} x {layout.n_parameters}")
+        _check_numbers(coeffs, cov, data, layout)
         return StoredModel(model, data["measurement"], cov, data.get("fit", {}))
     except (KeyError, TypeError, ValueError) as exc:
         raise ValueError(f"{path}: malformed model file: {exc}") from None
+
+
+def _check_numbers(coeffs, cov, data, layout) -> None:
+    """Raise naming the key of the first number that cannot be a model's."""
+    bad = np.argwhere(~np.isfinite(coeffs))
+    if bad.size:
+        j, c = bad[0][:2]
+        name = data["robot"]["joint_names"][j]
+        raise ValueError(f"joint_error_coefficients.{name}.{ERROR_COMPONENTS[c]}: "
+                         f"{coeffs[tuple(bad[0])]} is not a finite number")
+    for key in ("camera_from_base", "flange_from_target"):
+        matrix = np.asarray(data[key]["matrix"], dtype=float)
+        if matrix.shape != (4, 4) or not np.all(np.isfinite(matrix)):
+            raise ValueError(f"{key}.matrix: not a finite 4 x 4 transform")
+    names = layout.names()
+    bad = np.argwhere(~np.isfinite(cov))
+    if bad.size:
+        i, k = bad[0]
+        raise ValueError(f"covariance[{i}][{k}] ({names[i]}, {names[k]}): {cov[i, k]} is not a "
+                         "finite number")
+    if not np.allclose(cov, cov.T, rtol=1e-6, atol=1e-18):
+        raise ValueError("covariance: not symmetric")
+    negative = np.nonzero(np.diag(cov) < 0)[0]
+    if negative.size:
+        raise ValueError(f"covariance[{negative[0]}][{negative[0]}] ({names[negative[0]]}): "
+                         f"variance {cov[negative[0], negative[0]]:g} is negative")
+    smallest = np.linalg.eigvalsh(cov).min() if cov.size else 0.0
+    if smallest < -1e-9 * max(np.abs(np.diag(cov)).max(initial=0.0), 1e-300):
+        raise ValueError(f"covariance: not positive semi-definite (eigenvalue {smallest:g})")
