@@ -102,14 +102,19 @@ def test_bad_inputs_are_counted_and_the_rest_is_kept(world):
     assert len(mon.loops["L"].frames) == 1 and not mon.waiting
 
 
+def _monitor_at_one_pose(world):
+    """Return (monitor on a fake clock with a 2 s sync wait, the clock, joints, their pose)."""
+    robot, truth, loop = world
+    clock = FakeClock()
+    q = loop.poses[0].joints
+    return (HealthMonitor(robot, min_poses=1, clock=clock, sync_wait_s=2.0), clock, q,
+            truth.camera_from_target(q[None])[0])
+
+
 def test_frames_wait_for_their_joint_states(world):
     """Under load the fast joint stream queues behind: a frame that arrives before the joints
     of its stamp is kept, and the loop is handed out only once its last frames are in."""
-    robot, truth, loop = world
-    clock = FakeClock()
-    mon = HealthMonitor(robot, min_poses=1, clock=clock, sync_wait_s=2.0)
-    q = loop.poses[0].joints
-    pose = truth.camera_from_target(q[None])[0]
+    mon, clock, q, pose = _monitor_at_one_pose(world)
     mon.on_loop_status({"event": "started", "loop_id": "L", "stamp": 0.0})
     mon.on_joints(0.0, q)
     for k in range(1, 6):                                 # frames at 0.1 .. 0.5 s, joints behind
@@ -146,11 +151,7 @@ def test_frames_that_overtake_their_loops_start_are_kept(world):
 
 def test_a_completed_loop_waits_for_its_last_frames(world):
     """The loop's completion can overtake its last camera frames (another stream)."""
-    robot, truth, loop = world
-    clock = FakeClock()
-    mon = HealthMonitor(robot, min_poses=1, clock=clock, sync_wait_s=2.0)
-    q = loop.poses[0].joints
-    pose = truth.camera_from_target(q[None])[0]
+    mon, clock, q, pose = _monitor_at_one_pose(world)
     mon.on_loop_status({"event": "started", "loop_id": "L", "stamp": 0.0})
     for k in range(100):
         mon.on_joints(0.008 * k, q)
