@@ -182,7 +182,39 @@ def estimator(console: Console | None = None, robot_name: str = "ur3") -> dict:
                   f"{len(fit.free)} identifiable parameters.")
     results["points_fit_s"] = t_pts
     results["realistic"] = realistic_case(console)
+    results["compliance"] = compliance_case(console, robot, q_fit, layout, truth, q_held)
     return results
+
+
+def compliance_case(console, robot, q_fit, layout, truth, q_held) -> dict:
+    """Injected joint compliance recovered; the term on data without compliance costs nothing."""
+    from .estimation import estimate
+    from .model import JointErrorModel
+    from .sim.synthetic import make_measurements
+    from .workflow import layout_from_data, prediction_rms
+
+    layout_c = layout_from_data(q_fit, 2, compliance=True)
+    kappa = np.array([0.0, 1.0e-4, 1.5e-4, 2.0e-4, 2.0e-4, 0.0])      # rad/Nm
+    soft = JointErrorModel(robot, layout_c, truth.joint_error_coefficients,
+                           truth.camera_from_base, truth.flange_from_target, kappa)
+    args = dict(sigma_joint=2e-5, sigma_position=2e-5, sigma_rotation=5e-5, seed=11)
+    fit = estimate(make_measurements(soft, q_fit, **args).measurements, robot=robot,
+                   layout=layout_c)
+    sd = fit.parameter_sigma()[layout_c.compliance_slice]
+    stiff = make_measurements(truth, q_fit, **args).measurements
+    true_points = truth.camera_from_target(q_held)[:, :3, 3]
+    without = prediction_rms(estimate(stiff, robot=robot, layout=layout).model, q_held,
+                             true_points)
+    with_term = prediction_rms(estimate(stiff, robot=robot, layout=layout_c).model, q_held,
+                               true_points)
+    cells = ", ".join(f"joint {j + 1} {fit.model.joint_compliance[j] * 1e6:.0f} +- "
+                      f"{sd[j] * 1e6:.0f} (true {kappa[j] * 1e6:.0f})" for j in range(1, 5))
+    console.print(f"Joint compliance (UR3, 120 6-D poses, urad/Nm): {cells}; joints 1 and 6 "
+                  f"carry no gravity torque (not identifiable). On data without compliance the "
+                  f"term moves the held-out RMS from {without * 1e6:.1f} to "
+                  f"{with_term * 1e6:.1f} um.")
+    return {"kappa": fit.model.joint_compliance.tolist(), "sigma": sd.tolist(),
+            "rms_without_term_m": without, "rms_with_term_m": with_term}
 
 
 def realistic_case(console: Console | None = None, n: int = 1000, seed: int = 21) -> dict:

@@ -287,7 +287,7 @@ def _cmd_calibrate(args) -> int:
                                   stamps=stamps)
     # One BLAS thread, as the bench: these matrices are small, threads only add overhead.
     with threadpool_limits(limits=1):
-        stored, result, summary = calibrate(robot, meas, args.order,
+        stored, result, summary = calibrate(robot, meas, args.order, compliance=args.compliance,
                                             prior_sigma=args.prior_sigma or None)
     save_model(args.out, stored)
     print(f"status: {summary['status']} ({summary['message']}), {summary['iterations']} "
@@ -304,6 +304,11 @@ def _cmd_calibrate(args) -> int:
           f"({summary['chi2']:.1f} / {summary['dof']})")
     print(f"condition: {summary['condition']:.1f}; free parameters {summary['free_parameters']}; "
           f"fixed {len(summary['fixed'])}")
+    for j, c in enumerate(summary.get("joint_compliance_rad_per_Nm", [])):
+        name = f"joint{j + 1}.compliance"
+        state = "not identifiable" if name in summary["fixed"] else (
+            f"{c['value']:.3g} +- {c['sigma']:.2g} rad/Nm")
+        print(f"compliance of joint {j + 1}: {state}")
     if summary["weakly_constrained"]:
         print(f"weakly constrained, held by the prior (sigma {args.prior_sigma:g}): "
               f"{', '.join(summary['weakly_constrained'])}")
@@ -411,6 +416,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"instrument position noise, m (default {DEFAULT_SIGMA_POSITION:g})")
     p.add_argument("--sigma-rot", type=_positive, default=DEFAULT_SIGMA_ROTATION,
                    help=f"instrument rotation noise, rad (default {DEFAULT_SIGMA_ROTATION:g})")
+    p.add_argument("--compliance", action="store_true",
+                   help="also identify one compliance per joint times its gravity torque")
     p.add_argument("--prior-sigma", type=_non_negative, default=PRIOR_SIGMA,
                    help=f"prior sigma of every joint-error coefficient, m or rad (default "
                         f"{PRIOR_SIGMA:g}; 0: no prior)")

@@ -19,8 +19,10 @@ DEFAULT_SIGMA_POSITION = 5e-5   # m: a calibrated low-cost stereo rig near 1 m
 DEFAULT_SIGMA_ROTATION = 1e-4   # rad
 
 
-def layout_from_data(joints: np.ndarray, order: int, margin: float = 0.01) -> ParameterLayout:
-    """Return a layout normalising each joint over the range its readings span (+ margin)."""
+def layout_from_data(joints: np.ndarray, order: int, margin: float = 0.01,
+                     compliance: bool = False) -> ParameterLayout:
+    """Return a layout normalising each joint over the range its readings span (+ margin);
+    compliance: with a joint compliance term (see model.error_model)."""
     lo, hi = joints.min(axis=0), joints.max(axis=0)
     span = hi - lo
     flat = np.nonzero(span < 1e-6)[0]
@@ -28,7 +30,7 @@ def layout_from_data(joints: np.ndarray, order: int, margin: float = 0.01) -> Pa
         raise ValueError(f"joint(s) {', '.join(str(j + 1) for j in flat)} do not move in the data;"
                          f" their error functions of order {order} cannot be identified")
     span = np.maximum(span, 1e-6)
-    return ParameterLayout.from_range(order, lo - margin * span, hi + margin * span)
+    return ParameterLayout.from_range(order, lo - margin * span, hi + margin * span, compliance)
 
 
 def prediction_rms(model: JointErrorModel, joints, measured) -> float:
@@ -38,9 +40,10 @@ def prediction_rms(model: JointErrorModel, joints, measured) -> float:
     return float(np.sqrt(np.mean(np.sum((predicted - points) ** 2, axis=1))))
 
 
-def calibrate(robot: RobotModel, measurements: Measurements, order: int, **kwargs):
+def calibrate(robot: RobotModel, measurements: Measurements, order: int, *,
+              compliance: bool = False, **kwargs):
     """Return (StoredModel, EstimationResult, summary dict) for one measurement set."""
-    layout = layout_from_data(measurements.joints, order)
+    layout = layout_from_data(measurements.joints, order, compliance=compliance)
     result = estimate(measurements, robot=robot, layout=layout, **kwargs)
     used = ~result.outliers
     # "Before" is the start: nominal kinematics with the closed-form camera and target transforms.
@@ -59,6 +62,11 @@ def calibrate(robot: RobotModel, measurements: Measurements, order: int, **kwarg
         "downweighted_poses": int(np.sum((result.pose_weights > 0) & (result.pose_weights < 1))),
         "weakly_constrained": result.weak, "warnings": result.warnings,
     }
+    if compliance:
+        sd = result.parameter_sigma()[layout.compliance_slice]
+        summary["joint_compliance_rad_per_Nm"] = [
+            {"value": float(v), "sigma": float(e)} for v, e in zip(result.model.joint_compliance,
+                                                                    sd)]
     stored = StoredModel(result.model, measurements.kind, result.covariance, summary)
     return stored, result, summary
 

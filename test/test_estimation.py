@@ -202,3 +202,41 @@ def test_observability_indices_of_a_known_matrix():
     assert o["O2"] == pytest.approx(1 / np.sqrt(3))
     assert o["O1"] == pytest.approx(0.75 ** 0.25 / np.sqrt(2))
     assert o["O4"] == pytest.approx(0.5 / np.sqrt(1.5))
+
+
+def test_joint_compliance_is_recovered_and_costs_nothing_without_it():
+    """Gravity deflection injected in the truth: the compliance term finds the stiffnesses;
+    on data without it, the term does not make predictions worse."""
+    from robot_phm.model import loop_residual
+
+    layout_c = layout_from_data(Q_FIT, 2, compliance=True)
+    kappa = np.array([0.0, 1.0e-4, 1.5e-4, 2.0e-4, 2.0e-4, 0.0])      # rad/Nm
+    truth = JointErrorModel(ROBOT, layout_c, TRUTH.joint_error_coefficients,
+                            TRUTH.camera_from_base, TRUTH.flange_from_target, kappa)
+    # The analytic Jacobian of the compliance against a central difference.
+    res = loop_residual(truth, Q_FIT[:5], truth.camera_from_target(Q_FIT[:5]))
+    for j in (1, 2):
+        step = np.zeros(layout_c.n_parameters)
+        step[layout_c.compliance_slice.start + j] = 1e-7
+        plus = loop_residual(truth.retract(step), Q_FIT[:5], truth.camera_from_target(Q_FIT[:5]),
+                             jacobians=False).f
+        minus = loop_residual(truth.retract(-step), Q_FIT[:5],
+                              truth.camera_from_target(Q_FIT[:5]), jacobians=False).f
+        np.testing.assert_allclose(res.d_parameters[:, :, layout_c.compliance_slice.start + j],
+                                   (plus - minus) / 2e-7, rtol=1e-3, atol=1e-9)
+    data = make_measurements(truth, Q_FIT, sigma_joint=2e-5, sigma_position=2e-5,
+                             sigma_rotation=5e-5, seed=11)
+    fit = estimate(data.measurements, robot=ROBOT, layout=layout_c)
+    assert fit.success
+    sd = fit.parameter_sigma()[layout_c.compliance_slice]
+    for j in (1, 2, 3):
+        assert abs(fit.model.joint_compliance[j] - kappa[j]) < 4 * sd[j] + 1e-12, j
+        assert sd[j] < 0.25 * kappa[j]                      # identified, not just bounded
+    assert "joint1.compliance" in fit.fixed_reasons          # no gravity torque on joint 1
+    plain = estimate(_data().measurements, robot=ROBOT, layout=LAYOUT)
+    extra = estimate(_data().measurements, robot=ROBOT, layout=layout_c)
+
+    def rms(model):
+        gap = model.camera_from_target(Q_HELD)[:, :3, 3] - TRUTH.camera_from_target(Q_HELD)[:, :3, 3]
+        return np.sqrt(np.mean(np.sum(gap ** 2, axis=1)))
+    assert rms(extra.model) < 1.1 * rms(plain.model)

@@ -227,6 +227,15 @@ def _identifiable(model, meas: Measurements, candidates: np.ndarray, tolerance: 
     lin = _linearise(model, meas, np.zeros_like(meas.joints),
                      np.zeros((len(meas), meas.size)), candidates, None, None)
     whitened, _ = lin.whitened()
+    # A compliance (rad/Nm) at its physical size: 1 mrad of deflection at the largest torque.
+    torques = model.gravity_torques(meas.joints)
+    if torques is not None:
+        peak = np.abs(torques).max(axis=0)
+        is_kappa = candidates >= model.layout.compliance_slice.start
+        joint = candidates[is_kappa] - model.layout.compliance_slice.start
+        # a joint gravity does not load (joint 1 of an upright arm) has nothing to show
+        loaded = peak[joint] > 1e-3
+        whitened[:, is_kappa] *= np.where(loaded, 1.0 / np.maximum(peak[joint], 1e-3), 0.0)
     norms = np.linalg.norm(whitened, axis=0)
     seen = norms > 0                   # a column the data do not touch at all is dropped outright
     _, r, piv = linalg.qr(whitened[:, seen], mode="economic", pivoting=True)

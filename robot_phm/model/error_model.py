@@ -3,6 +3,11 @@
 Loop (METHOD.md section 2): camera_from_target = camera_from_base * prod_j [A_j(q_j) E_j(q_j)] *
 flange_from_target, with E_j = exp(xi_j(q_j)^) and xi_j = sum_k c_jk T_k(u_j).
 
+With a compliance term (layout.compliance) q_j is the link's angle, not the encoder's: the link
+deflects under the gravity torque tau_j(q) by kappa_j tau_j (kappa, rad/Nm, one per joint), so
+every joint function is evaluated at q + kappa tau(q). The readings' Jacobian leaves out
+kappa d tau / d q (of order 1e-4 of the rest).
+
 Measurement conventions
 - 6-D: the measured pose M = camera_from_target (4, 4). A measurement correction (dt, dphi) moves it
   to (exp(dphi^) R, t + dt): position and rotation vector in the camera frame, the order and frame
@@ -42,6 +47,7 @@ class JointErrorModel:
     joint_error_coefficients: np.ndarray
     camera_from_base: np.ndarray = field(default_factory=lambda: np.eye(4))
     flange_from_target: np.ndarray = field(default_factory=lambda: np.eye(4))
+    joint_compliance: np.ndarray | None = None       # (6,) rad/Nm with layout.compliance
 
     def __post_init__(self):
         c = np.asarray(self.joint_error_coefficients, dtype=float)
@@ -49,6 +55,13 @@ class JointErrorModel:
             raise ValueError(f"joint_error_coefficients must have shape "
                              f"{self.layout.coefficient_shape}, got {c.shape}")
         object.__setattr__(self, "joint_error_coefficients", c)
+        n = self.layout.n_compliances
+        kappa = np.zeros(n) if self.joint_compliance is None else np.asarray(
+            self.joint_compliance, dtype=float).reshape(-1)
+        if kappa.shape != (n,):
+            raise ValueError(f"joint_compliance needs {n} values for this layout, got "
+                             f"{kappa.shape}")
+        object.__setattr__(self, "joint_compliance", kappa)
 
     @classmethod
     def nominal(cls, robot: RobotModel, layout: ParameterLayout, camera_from_base=None,
@@ -64,7 +77,24 @@ class JointErrorModel:
         dc, dx, dz = self.layout.split(delta)
         return replace(self, joint_error_coefficients=self.joint_error_coefficients + dc,
                        camera_from_base=self.camera_from_base @ se3_exp(dx),
-                       flange_from_target=self.flange_from_target @ se3_exp(dz))
+                       flange_from_target=self.flange_from_target @ se3_exp(dz),
+                       joint_compliance=self.joint_compliance + self.layout.compliances(delta))
+
+    def gravity_torques(self, q) -> np.ndarray | None:
+        """Return the gravity torques (..., 6) Nm at q with a compliance term, else None."""
+        if not self.layout.compliance:
+            return None
+        from ..kinematics.dynamics import gravity_torques
+
+        return gravity_torques(self.robot, q)
+
+    def link_angles(self, q, torques=None) -> np.ndarray:
+        """Return the links' angles (..., 6) at joint readings q: q + kappa tau(q)."""
+        q = np.asarray(q, dtype=float)
+        if not self.layout.compliance:
+            return q
+        torques = self.gravity_torques(q) if torques is None else torques
+        return q + self.joint_compliance * torques
 
     def joint_errors(self, q) -> np.ndarray:
         """Return the error twists xi_j(q_j), shape (..., 6, 6), at joints q (..., 6)."""
@@ -72,6 +102,7 @@ class JointErrorModel:
 
     def base_from_flange(self, q) -> np.ndarray:
         """Return the attained base_from_flange poses (..., 4, 4) at joint readings q (..., 6)."""
+        q = self.link_angles(q)
         g = dh_transforms(self.robot, q) @ se3_exp(self.joint_errors(q))
         out = g[..., 0, :, :]
         for j in range(1, self.robot.n_joints):
@@ -134,6 +165,8 @@ def loop_residual(model: JointErrorModel, q, measured, *, jacobians: bool = True
     if q.ndim != 2 or len(q) != len(measured):
         raise ValueError(f"need one joint vector per measurement: q {q.shape}, "
                          f"measured {measured.shape}")
+    torques = model.gravity_torques(q)
+    q = model.link_angles(q, torques)
     xi, suffix = _chain(model, q)
     predicted = model.camera_from_base @ suffix[:, 0]
     if kind == "pose":
@@ -156,8 +189,10 @@ def loop_residual(model: JointErrorModel, q, measured, *, jacobians: bool = True
     d_q = (ad_suffix_inv[:, :-1, :, 5]
            + np.einsum("njam,njm->nja", per_joint, dxi_dq))            # (N, 6 joints, 6)
     d_q = np.swapaxes(d_q, 1, 2)
-    d_end = np.concatenate([d_coeff, ad_suffix_inv[:, 0], np.broadcast_to(np.eye(6),
-                                                                          (n, 6, 6))], axis=2)
+    parts = [d_coeff, ad_suffix_inv[:, 0], np.broadcast_to(np.eye(6), (n, 6, 6))]
+    if torques is not None:
+        parts.append(d_q * torques[:, None, :])                        # d / d kappa_j
+    d_end = np.concatenate(parts, axis=2)
     if kind == "pose":
         to_f = np.linalg.inv(se3_right_jacobian(f))
         r_m = measured[:, :3, :3]

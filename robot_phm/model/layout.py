@@ -1,7 +1,8 @@
 """Parameter layout of the joint-error model: names, flat vector <-> structured arrays, gauge.
 
 The flat parameter vector p (P,) = [joint_error_coefficients (6 * 6 * (K+1)), camera_from_base
-increment (6), flange_from_target increment (6)]. Coefficients are ordered joint-major, then
+increment (6), flange_from_target increment (6), and with `compliance` one joint compliance per
+joint (6, rad/Nm: the link deflects by compliance x the gravity torque at the joint)]. Coefficients are ordered joint-major, then
 component (dx, dy, dz, ex, ey, ez), then Chebyshev order k. The two transform increments are twists
 (x, y, z, rx, ry, rz) applied on the right: camera_from_base <- camera_from_base exp(dX^), which
 acts in the base frame, and flange_from_target <- flange_from_target exp(dZ^), in the target frame.
@@ -27,12 +28,14 @@ class ParameterLayout:
     """Where each parameter lives in the flat vector, and the Chebyshev normalisation per joint.
 
     order: K, the highest Chebyshev order; joint_mid, joint_half: (n_joints,) rad, the range
-    [mid - half, mid + half] over which each joint's angle is normalised to [-1, 1].
+    [mid - half, mid + half] over which each joint's angle is normalised to [-1, 1];
+    compliance: also a stiffness term per joint (its inverse, rad/Nm) times the gravity torque.
     """
 
     order: int
     joint_mid: np.ndarray
     joint_half: np.ndarray
+    compliance: bool = False
 
     def __post_init__(self):
         if int(self.order) != self.order or self.order < 0:
@@ -48,10 +51,10 @@ class ParameterLayout:
         object.__setattr__(self, "joint_half", half)
 
     @classmethod
-    def from_range(cls, order: int, lower, upper) -> "ParameterLayout":
+    def from_range(cls, order: int, lower, upper, compliance: bool = False) -> "ParameterLayout":
         """Return a layout normalising each joint over [lower_j, upper_j] (rad)."""
         lower, upper = np.asarray(lower, dtype=float), np.asarray(upper, dtype=float)
-        return cls(order, 0.5 * (lower + upper), 0.5 * (upper - lower))
+        return cls(order, 0.5 * (lower + upper), 0.5 * (upper - lower), compliance)
 
     @property
     def n_joints(self) -> int:
@@ -71,8 +74,16 @@ class ParameterLayout:
         return int(np.prod(self.coefficient_shape))
 
     @property
+    def n_compliances(self) -> int:
+        return self.n_joints if self.compliance else 0
+
+    @property
     def n_parameters(self) -> int:
-        return self.n_coefficients + 12
+        return self.n_coefficients + 12 + self.n_compliances
+
+    @property
+    def compliance_slice(self) -> slice:
+        return slice(self.n_coefficients + 12, self.n_parameters)
 
     @property
     def camera_from_base_slice(self) -> slice:
@@ -101,13 +112,13 @@ class ParameterLayout:
                for c in ERROR_COMPONENTS for k in range(self.n_terms)]
         for name in TRANSFORM_NAMES:
             out += [f"{name}.{c}" for c in TRANSFORM_COMPONENTS]
-        return out
+        return out + [f"joint{j + 1}.compliance" for j in range(self.n_compliances)]
 
     def units(self) -> list[str]:
-        """Return the SI unit of each parameter ('m' or 'rad')."""
+        """Return the SI unit of each parameter ('m', 'rad' or 'rad/Nm')."""
         per_twist = ["m", "m", "m", "rad", "rad", "rad"]
         return ([u for _ in range(self.n_joints) for u in per_twist for _ in range(self.n_terms)]
-                + per_twist * 2)
+                + per_twist * 2 + ["rad/Nm"] * self.n_compliances)
 
     def split(self, vector) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Return (coefficients (6, 6, K+1), camera_from_base twist (6,), flange_from_target (6,))."""
@@ -118,6 +129,10 @@ class ParameterLayout:
         return (vector[: self.n_coefficients].reshape(self.coefficient_shape),
                 vector[self.camera_from_base_slice], vector[self.flange_from_target_slice])
 
+    def compliances(self, vector) -> np.ndarray:
+        """Return the compliance part (n_compliances,) of a flat vector (P,)."""
+        return np.asarray(vector, dtype=float)[self.compliance_slice]
+
     def join(self, coefficients, camera_twist=None, target_twist=None) -> np.ndarray:
         """Return the flat vector (P,) from structured parts (missing twists are zero)."""
         coefficients = np.asarray(coefficients, dtype=float)
@@ -126,7 +141,8 @@ class ParameterLayout:
                              f"got {coefficients.shape}")
         return np.concatenate([coefficients.reshape(-1),
                                np.zeros(6) if camera_twist is None else camera_twist,
-                               np.zeros(6) if target_twist is None else target_twist])
+                               np.zeros(6) if target_twist is None else target_twist,
+                               np.zeros(self.n_compliances)])
 
     def gauge_indices(self) -> np.ndarray:
         """Return the 18 flat indices of constants that are not identifiable from 6-D loops.

@@ -62,6 +62,11 @@ def model_to_dict(stored: StoredModel) -> dict:
                        "sigma": sigma.tolist()},
         "covariance": stored.covariance.tolist(),
         "fit": stored.fit,
+        **({"joint_compliance": {
+            "rad_per_Nm": model.joint_compliance.tolist(),
+            "model": "link angle = reading + rad_per_Nm x gravity torque (pinocchio RNEA on the "
+                     "URDF of `robot-phm urdf`); every joint function is of the link angle"}}
+           if layout.compliance else {}),
     }
 
 
@@ -86,12 +91,18 @@ def load_model(path) -> StoredModel:
     try:
         robot = load_robot(data["robot"]["name"])
         rng = np.asarray(data["chebyshev"]["joint_range"], dtype=float)
-        layout = ParameterLayout.from_range(int(data["chebyshev"]["order"]), rng[:, 0], rng[:, 1])
+        compliance = data.get("joint_compliance")
+        layout = ParameterLayout.from_range(int(data["chebyshev"]["order"]), rng[:, 0], rng[:, 1],
+                                            compliance is not None)
         coeffs = np.array([[data["joint_error_coefficients"][name][c] for c in ERROR_COMPONENTS]
                            for name in data["robot"]["joint_names"]], dtype=float)
         model = JointErrorModel(robot, layout, coeffs,
                                 np.asarray(data["camera_from_base"]["matrix"], dtype=float),
-                                np.asarray(data["flange_from_target"]["matrix"], dtype=float))
+                                np.asarray(data["flange_from_target"]["matrix"], dtype=float),
+                                None if compliance is None else np.asarray(
+                                    compliance["rad_per_Nm"], dtype=float))
+        if not np.all(np.isfinite(model.joint_compliance)):
+            raise ValueError("joint_compliance.rad_per_Nm: not finite numbers")
         cov = np.asarray(data["covariance"], dtype=float)
         if cov.shape != (layout.n_parameters, layout.n_parameters):
             raise ValueError(f"covariance must be {layout.n_parameters} x {layout.n_parameters}")
