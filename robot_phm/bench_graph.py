@@ -64,9 +64,10 @@ def _run_loops(console, *, rate: float, frame_rate: float, poses: int, time_scal
     data = out / "data"
     data.mkdir(parents=True, exist_ok=True)
     loop_file = save_loop(loop, out / "loop.yaml")
-    executor = {"min_listeners": 2} if period else {}
+    # Wall-clock staleness bound: a busy machine can hold the simulator up past the default.
+    executor = {"stale_after_s": 2.0}
     if period:
-        executor["period_s"] = period
+        executor.update(period_s=period, min_listeners=2)
     specs, env = sim_specs(data=data, loop_file=loop_file, time_scale=time_scale, start_time=0.0,
                            home=loop.poses[0].joints, min_poses=min(20, poses), overrides={
                                "joint_state_bridge": {"rate": rate,
@@ -85,9 +86,15 @@ def _run_loops(console, *, rate: float, frame_rate: float, poses: int, time_scal
             if not sim.spin_until(lambda: len(sim.ended()) > k, 1800):
                 raise RuntimeError(f"loop {k + 1} did not end within 30 min")
             ended = sim.ended()[k]
-            if ended["event"] == "aborted":
-                raise RuntimeError(f"loop {k + 1} was aborted: {ended['reason']}")
             loop_id = ended["loop_id"]
+            if ended["event"] == "aborted":
+                if not period:
+                    raise RuntimeError(f"loop {k + 1} was aborted: {ended['reason']}")
+                figures["loops"].append({"loop_id": loop_id, "published": 0, "journaled": 0,
+                                         "used": 0, "poses": 0, "latency_s": [],
+                                         "error": f"aborted: {ended['reason']}"})
+                figures["memory"].append({n: _memory_mb(p)[0] for n, p in pids.items()})
+                continue
             if not sim.spin_until(lambda: any(r.get("loop_id") == loop_id for r in sim.records),
                                   300):
                 raise RuntimeError(f"no assessment of {loop_id} within 300 s")
@@ -188,7 +195,11 @@ def soak(console: Console | None = None, robot_name: str = "ur3", *, loops: int 
     growth = {n: last[n] - first[n] for n in names}
     console.print(f"growth from loop 2 to loop {loops} (MB): "
                   + ", ".join(f"{n} {g:+.0f}" for n, g in growth.items()))
-    console.print(f"history rows: {fig['history_rows']} for {loops} loops; journals kept: "
+    aborted = [r["error"] for r in fig["loops"] if r["error"].startswith("aborted")]
+    if aborted:
+        console.print(f"aborted loops (no assessment expected): {len(aborted)}: {aborted[0]}")
+    console.print(f"history rows: {fig['history_rows']} for {loops - len(aborted)} completed "
+                  f"loops; journals kept: "
                   f"{fig['journals']} (retention 5 assessed loops); {fig['wall_s']:.0f} s")
     lost = sum(r["published"] - (r["journaled"] or 0) for r in fig["loops"])
     console.print(f"camera poses published but not journaled over the soak: {lost}")

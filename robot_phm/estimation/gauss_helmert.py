@@ -259,10 +259,11 @@ def estimate(measurements: Measurements, model: JointErrorModel | None = None, *
     (n_coeff,) standard deviations of a zero-mean Gaussian prior on the joint-error coefficients.
 
     variance_components: estimate each group's variance factor (the given covariances are the
-    start). robust: Huber weights on each pose's standardised residual s_i = sqrt(w'Ww / r_i)
-    (r_i its redundancy), kinked at the chi2 huber_quantile; a pose is a gross outlier and is
-    excluded when s_i^2 exceeds gross_factor x the chi2 quantile 1 - outlier_alpha / N (per
-    residual dof). Excluded poses are listed with the reason, never dropped silently.
+    start). robust: Huber weights on each pose's standardised residual s_i, sqrt(w'Ww / r_i)
+    (r_i its redundancy) over a robust scale (see _standardised), kinked at the chi2
+    huber_quantile; a pose is a gross outlier and is excluded when s_i^2 exceeds gross_factor x
+    the chi2 quantile 1 - outlier_alpha / N (per residual dof). Excluded poses are listed with
+    the reason, never dropped silently.
     """
     meas = measurements
     if model is None:
@@ -304,6 +305,7 @@ def estimate(measurements: Measurements, model: JointErrorModel | None = None, *
     gross = np.sqrt(gross_factor * stats.chi2.ppf(1 - outlier_alpha / len(meas), m) / m)
     iterations, fit, red = 0, None, None
     for _round in range(20):
+        used = factors                  # the factors this round's fit is made with
         scaled = meas.scaled(factors)
         fit = _solve(model, scaled, free, prior, max_iterations, omega,
                      fit["v_q"] if fit else None, fit["v_m"] if fit else None)
@@ -353,7 +355,7 @@ def estimate(measurements: Measurements, model: JointErrorModel | None = None, *
                        "redundancy": float(red[g]),
                        "estimated": bool(variance_components and g not in kept)}
     # chi2 against the given sigmas over the redundancy: the overall variance factor.
-    given = sum(fit["numerator"][g] * factors[g] ** 2 for g in groups)
+    given = sum(fit["numerator"][g] * used[g] ** 2 for g in groups)
     weak = {}
     if prior is not None:
         share = prior * np.diag(fit["covariance"])
