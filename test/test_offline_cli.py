@@ -176,3 +176,12 @@ def test_negative_sigmas_are_refused(measurement_csv, tmp_path, capsys):
         main(["calibrate", str(path), "--out", str(tmp_path / "m.json"), "--sigma-pos=-2e-5"])
     assert exit_info.value.code == 2
     assert "'-2e-5' must be a positive number" in capsys.readouterr().err
+
+
+def test_a_file_too_large_to_fit_is_refused_up_front(tmp_path, monkeypatch):
+    import robot_phm.io.csv_io as csv_io
+
+    monkeypatch.setattr(csv_io, "MAX_ROWS", 10)
+    path = _write(tmp_path, HEADER + ROW * 11, "big.csv")
+    with pytest.raises(CsvError, match="big.csv: 11 rows; at most 10 poses"):
+        read_measurement_csv(path)

@@ -28,9 +28,10 @@ class CsvError(ValueError):
     """A CSV file that cannot be read as measurements: says which file, row and column."""
 
 
-# The fit's memory is linear in the poses (about 30 kB a pose at order 2 with its working
-# copies): a file larger than this is refused up front rather than swapping the machine.
-MAX_ROWS = 100_000
+# The fit's memory is linear in the poses: measured 1.35 GB peak for 20,000 3-D poses at order
+# 2 (~60 kB a pose with its working copies, 29 s). A file larger than this (~3 GB) is refused
+# up front rather than swapping the machine.
+MAX_ROWS = 50_000
 # A robot arm measured from a few metres away: target positions beyond this are not metres.
 MAX_POSITION_M = 20.0
 
@@ -45,7 +46,7 @@ def _read_rows(path: Path, required: tuple[str, ...]):
     lines = text.count("\n")
     if lines > MAX_ROWS + 1:
         raise CsvError(f"{path}: {lines - 1:,} rows; at most {MAX_ROWS:,} poses are fitted at once "
-                       f"(memory grows by ~30 kB a pose); a loop needs tens to a few thousand: "
+                       f"(memory grows by ~60 kB a pose); a loop needs tens to a few thousand: "
                        "subsample the file")
     reader = csv.reader(io.StringIO(text))
     try:
