@@ -12,7 +12,7 @@ once per cycle, so the 125-500 Hz joint stream cannot starve the camera poses, a
 that arrives before its joints waits for them in the monitor) and a worker thread for the
 assessments. Measured with `robot-phm bench graph` at 500 Hz with one core busy, rclpy's
 multi-threaded executor with a callback group per stream cost this node 60 % of a core and up
-to 4.7 s of camera-to-journal latency; the single-threaded one 32 % and 18 ms.
+to 4.7 s of camera-to-journal latency; the single-threaded one 29-31 % and 25 ms at most.
 """
 
 from __future__ import annotations
@@ -237,7 +237,6 @@ class HealthEstimatorNode(Node):
                 values = {**values, **self.rig_check}
             yield diagnostic_status(f"{self.get_name()}: {name}", level, message,
                                     self.hardware_id, values)
-
 
     def destroy_node(self):
         self.queue.put(None)
