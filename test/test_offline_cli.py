@@ -132,14 +132,20 @@ def _doubled(stamps, joints, rest):
     return np.r_[stamps, stamps], np.r_[joints, joints], np.r_[rest, rest]
 
 
+def _doubled_unstamped(stamps, joints, rest):
+    return _doubled(np.zeros_like(stamps), joints, rest)
+
+
 @pytest.mark.parametrize("change, message", [
     (_mm, r"meas_mm.csv:\d+: columns x,y,z: .* look like millimetres; positions must be in metres"),
     (_degrees, r"column 'q\d'.*outside the ur3's limits.*look like degrees"),
     (_typo, r"meas_typo.csv:9: column 'q1': 100 rad is outside the ur3's limits .*a typo\?"),
-    (_doubled, r"meas_doubled.csv:102: column 'stamp': 0 repeats row 2; 100 repeated stamps"),
+    (_doubled, r"meas_doubled.csv:102: column 'stamp': 0 repeats row 2; 100 repeated poses"),
+    (_doubled_unstamped, r"meas_doubled_unstamped.csv:102: the same readings as row 2; 100 "
+                         "repeated"),
 ])
 def test_reading_mistakes_are_named(measurement_csv, tmp_path, capsys, change, message):
-    name = f"meas_{change.__name__.strip('_')}.csv"
+    name = f"meas_{change.__name__.lstrip('_')}.csv"
     path = _variant(measurement_csv, tmp_path, change, name)
     assert main(["calibrate", str(path), "--out", str(tmp_path / "m.json")]) == 2
     err = capsys.readouterr().err
@@ -185,3 +191,10 @@ def test_a_file_too_large_to_fit_is_refused_up_front(tmp_path, monkeypatch):
     path = _write(tmp_path, HEADER + ROW * 11, "big.csv")
     with pytest.raises(CsvError, match="big.csv: 11 rows; at most 10 poses"):
         read_measurement_csv(path)
+
+
+def test_unused_stamps_are_no_duplicates(measurement_csv, tmp_path):
+    path = _variant(measurement_csv, tmp_path, lambda st, q, r: (np.zeros_like(st), q, r),
+                    "unstamped.csv")
+    _, joints, _ = read_measurement_csv(path, robot=ROBOT)
+    assert len(joints) == 100

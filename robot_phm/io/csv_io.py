@@ -109,12 +109,19 @@ def _check_readings(path, rows, stamps, joints, xyz, robot) -> None:
         raise CsvError(f"{path}:{line[i]}: columns x,y,z: a target {size[i]:g} from the "
                        f"instrument, median {np.median(size):g}: these look like millimetres; "
                        "positions must be in metres")
-    order = np.argsort(stamps, kind="stable")
-    same = np.nonzero(np.diff(stamps[order]) == 0)[0]
-    if same.size:
-        a, b = sorted((int(order[same[0]]), int(order[same[0] + 1])))
-        raise CsvError(f"{path}:{line[b]}: column 'stamp': {stamps[b]:g} repeats row {line[a]}; "
-                       f"{same.size} repeated stamps: every pose must be read once")
+    # A pose read twice (a file appended to itself) would count twice in the fit. Stamps left
+    # all equal (unused) are no evidence: then identical readings are.
+    keys = stamps[:, None] if np.ptp(stamps) > 0 else np.column_stack([joints, xyz])
+    _, first, counts = np.unique(keys, axis=0, return_index=True, return_counts=True)
+    if np.any(counts > 1):
+        seen = np.zeros(len(stamps), bool)
+        seen[first] = True
+        b = int(np.argmax(~seen))
+        a = int(np.nonzero(np.all(keys == keys[b], axis=1))[0][0])
+        what = (f"column 'stamp': {stamps[b]:g} repeats row {line[a]}" if keys.shape[1] == 1
+                else f"the same readings as row {line[a]}")
+        raise CsvError(f"{path}:{line[b]}: {what}; {int(np.sum(counts - 1))} repeated poses: "
+                       "every pose must be read once")
 
 
 def read_measurement_csv(path, robot=None):
