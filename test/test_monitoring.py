@@ -416,3 +416,21 @@ def test_journal_retention_prunes_only_assessed_loops(world, tmp_path):
     assert sorted(p.stem for p in tmp_path.glob("*.jsonl")) == ["L4", "L5"]
     restored = HealthMonitor(robot, journal=LoopJournal(tmp_path))
     assert restored.pending() == ["L4"] and restored.active == "L5"
+
+
+def test_optimistic_sigmas_corrected_by_the_fit_do_not_warn_about_accuracy(world):
+    robot, truth, loop = world
+    mon = HealthMonitor(robot, min_poses=20)
+    feed_loop(mon, truth, loop)
+    record, _ = assess_loop(mon, "L1", robot_id="r1")
+    limits = HealthThresholds(warn_mean_error_m=1e-3, error_mean_error_m=2e-3)
+    inputs = {"joint_age_s": 0.1, "camera_age_s": 0.2, "active_loop": None}
+    record["fit"]["chi2_per_dof"] = 9.0                # the given sigmas 3x too small
+    status = {n: (lvl, msg, v) for n, lvl, msg, v in health_statuses(
+        record, None, {}, inputs, limits)}["positional accuracy"]
+    assert status[0] == "OK" and "3.0x optimistic, corrected from the data" in status[1]
+    assert "sigma_factor_positions" in status[2]
+    for v in record["fit"]["variance_factors"].values():
+        v["estimated"] = False                         # a fit told to trust them: warn
+    assert {n: lvl for n, lvl, _, _ in health_statuses(
+        record, None, {}, inputs, limits)}["positional accuracy"] == "WARN"

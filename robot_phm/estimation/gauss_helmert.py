@@ -464,10 +464,11 @@ def _variance_factors(fit: dict, meas: Measurements, red: dict, omega, factors,
     With the covariances scaled by the current factors, the quadratic forms q_g = sum v_g' (P
     v)_g and T of `_redundancy` give the update theta = T^-1 q of each group's variance; for
     groups that do not share poses' residuals it is Forstner's q_g / r_g, and it stays right
-    when they do (joint and camera noise both enter every pose's misclosure). A group these
-    data cannot separate from the others (too little redundancy, a variance that comes out
-    negative, or one uncertain by more than 40 %) keeps its factor and is added to `kept`, for
-    good: the other groups are estimated without it.
+    when they do (joint and camera noise both enter every pose's misclosure). When the groups
+    cannot be told apart (too little redundancy, a variance that comes out negative, or one
+    uncertain by more than 40 %), the doubtful group with the least redundancy (usually the
+    joints, whose data sheet is the more trustworthy) goes back to its given sigma and into
+    `kept`; the others are estimated without it.
     """
     out = dict(factors)
     while True:
@@ -475,6 +476,7 @@ def _variance_factors(fit: dict, meas: Measurements, red: dict, omega, factors,
         for g in groups:
             if red[g] < 5:
                 kept.add(g)
+                out[g] = 1.0
         groups = [g for g in groups if g not in kept]
         if not groups:
             return out
@@ -488,12 +490,12 @@ def _variance_factors(fit: dict, meas: Measurements, red: dict, omega, factors,
             # relative: var(theta) = 2 theta^2 T^-1 at the scaled covariances
             relative_sd = np.sqrt(np.maximum(2 * np.diag(np.linalg.inv(t)), 0.0))
         except np.linalg.LinAlgError:
-            kept.add(groups[int(np.argmin([red[g] for g in groups]))])
-            continue
-        doubtful = [(relative_sd[k] if theta[k] > 0 else np.inf, g)
-                    for k, g in enumerate(groups) if theta[k] <= 0 or relative_sd[k] > 0.8]
+            relative_sd, theta = np.full(len(groups), np.inf), np.ones(len(groups))
+        doubtful = [g for k, g in enumerate(groups) if theta[k] <= 0 or relative_sd[k] > 0.8]
         if doubtful:
-            kept.add(max(doubtful)[1])
+            weakest = min(doubtful, key=lambda g: red[g])
+            kept.add(weakest)
+            out[weakest] = 1.0
             continue
         for g, th in zip(groups, theta):
             out[g] = float(np.clip(factors[g] * np.sqrt(th), 1e-3, 1e4))

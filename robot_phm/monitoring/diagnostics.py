@@ -56,12 +56,21 @@ def health_statuses(record: dict | None, trend: dict | None, counts: dict, input
         acc = record["accuracy"]
         p, o = acc["position_3d"], acc["orientation"]
         chi2 = record["fit"]["chi2_per_dof"]
+        factors = record["fit"].get("variance_factors", {})
+        # With the noise levels estimated from the data the covariance is honest whatever the
+        # given sigmas were: a large chi2 then says "your sigmas are optimistic", not "distrust
+        # this accuracy".
+        corrected = any(v.get("estimated") for v in factors.values())
         level = _level(p["mean"], limits.warn_mean_error_m, limits.error_mean_error_m)
-        if level == "OK" and chi2 > limits.warn_chi2_per_dof:
+        if level == "OK" and chi2 > limits.warn_chi2_per_dof and not corrected:
             level = "WARN"
+        note = (f"; given sigmas {np.sqrt(chi2):.1f}x optimistic, corrected from the data"
+                if corrected and chi2 > limits.warn_chi2_per_dof else "")
         out.append(("positional accuracy", level,
-                    f"mean {p['mean'] * 1e3:.3f} mm, max {p['max'] * 1e3:.3f} mm; {record['verdict']}",
-                    {"mean_error_m": p["mean"], "std_error_m": p["std"], "max_error_m": p["max"],
+                    f"mean {p['mean'] * 1e3:.3f} mm, max {p['max'] * 1e3:.3f} mm; "
+                    f"{record['verdict']}{note}",
+                    {**{f"sigma_factor_{g}": v["factor"] for g, v in factors.items()},
+                     "mean_error_m": p["mean"], "std_error_m": p["std"], "max_error_m": p["max"],
                      "mean_error_sigma_m": p.get("mean_sigma", float("nan")),
                      "mean_orientation_error_rad": o["mean"],
                      "max_orientation_error_rad": o["max"], "chi2_per_dof": chi2,
