@@ -304,27 +304,46 @@ def estimate(measurements: Measurements, model: JointErrorModel | None = None, *
     huber = np.sqrt(stats.chi2.ppf(huber_quantile, m) / m)
     gross = np.sqrt(gross_factor * stats.chi2.ppf(1 - outlier_alpha / len(meas), m) / m)
     iterations, fit, red = 0, None, None
+    # While the weights and factors still move, each fit stops at 0.05 sigma; once they hold,
+    # one more round converges to 1e-3 sigma.
+    strict = not (robust or variance_components)
     for _round in range(20):
         used = factors                  # the factors this round's fit is made with
         scaled = meas.scaled(factors)
         fit = _solve(model, scaled, free, prior, max_iterations, omega,
-                     fit["v_q"] if fit else None, fit["v_m"] if fit else None)
+                     fit["v_q"] if fit else None, fit["v_m"] if fit else None,
+                     tolerance=1e-3 if strict else 5e-2, lam=fit["lam"] if fit else 1e-3)
         model, iterations = fit["model"], iterations + fit["iterations"]
         red = _redundancy(fit["lin"], scaled, fit["covariance"])
         changed = False
         if robust:
             s = _standardised(fit["statistic"], red["pose"], m)
             new_omega = np.where(s > gross, 0.0, np.minimum(1.0, huber / np.maximum(s, 1e-12)))
-            changed = bool(np.any(np.abs(new_omega - omega) > 0.05))
+            # settled: no pose crossed the gross limit, and weights moved for under 1 % of poses
+            changed = bool(np.any((new_omega == 0) != (omega == 0))
+                           or np.mean(np.abs(new_omega - omega) > 0.05) > 0.01)
             omega = new_omega
         if variance_components:
             if _round < 3:              # decide what is separable once the weights settled
                 kept = set()
             new = _variance_factors(fit, scaled, red, omega, factors, kept)
-            changed = changed or any(abs(new[g] / factors[g] - 1) > 0.01 for g in groups)
+            # settled: every factor moves by less than 1 %, or a quarter of its own uncertainty
+            sd = _variance_factor_sd(red, new, kept)
+            changed = changed or any(
+                abs(new[g] - factors[g]) > max(0.01 * factors[g], 0.25 * np.nan_to_num(sd[g]))
+                for g in groups)
             factors = new
         if not changed:
-            break
+            if strict:
+                break
+            strict = True
+    if not strict:                      # the rounds ran out before settling: converge anyway
+        used = factors
+        scaled = meas.scaled(factors)
+        fit = _solve(model, scaled, free, prior, max_iterations, omega, fit["v_q"], fit["v_m"],
+                     lam=fit["lam"])
+        model, iterations = fit["model"], iterations + fit["iterations"]
+        red = _redundancy(fit["lin"], scaled, fit["covariance"])
 
     excluded = omega == 0
     s = _standardised(fit["statistic"], red["pose"], m)
@@ -426,8 +445,7 @@ def _redundancy(lin: _Linearisation, meas: Measurements, covariance: np.ndarray)
     g_blocks = sbw @ b                                              # G_i
     u = sbw @ lin.a                                                 # U_i (N, 6 + m, P)
     v = lin.omega[:, None, None] * np.swapaxes(lin.a, 1, 2) @ lin.weight @ b   # V_i (N, P, 6+m)
-    uc = u @ covariance
-    diag = g_blocks - np.einsum("nap,npb->nab", uc, v)              # R_ii
+    diag = g_blocks - (u @ covariance) @ v                          # R_ii
     kept = lin.omega > 0
     slices = _group_slices(m)
     out = {"pose": np.trace(diag, axis1=1, axis2=2)}
@@ -436,23 +454,26 @@ def _redundancy(lin: _Linearisation, meas: Measurements, covariance: np.ndarray)
     out["total"] = sum(out[g] for g in slices)
     gk, uk, vk = g_blocks[kept], u[kept], v[kept]
     p = lin.a.shape[2]
-
-    def stacked(x, sl, left: bool):
-        """Stack a group's rows of U (or columns of V) over the poses: (N |g|, P) / (P, N |g|)."""
-        part = x[:, sl, :] if left else x[:, :, sl]
-        return part.reshape(-1, p) if left else np.swapaxes(part, 0, 1).reshape(p, -1)
-
-    f = {g: stacked(vk, sl, False) @ stacked(uk, sl, True) for g, sl in slices.items()}
+    # Each group's rows of U and columns of V stacked over the poses: (N |g|, P) and (P, N |g|).
+    u_rows = {g: np.ascontiguousarray(uk[:, sl, :]).reshape(-1, p) for g, sl in slices.items()}
+    v_cols = {g: np.swapaxes(vk[:, :, sl], 0, 1).reshape(p, -1) for g, sl in slices.items()}
+    f = {g: v_cols[g] @ u_rows[g] for g in slices}
+    cf = {g: covariance @ f[g] for g in slices}
+    # E_gh = sum_i V_i,g G_i,gh U_i,h, and its trace against C
+    tr_ce = {}
+    for g, sg in slices.items():
+        for h, sh in slices.items():
+            vg = np.swapaxes(vk[:, :, sg] @ gk[:, sg, sh], 0, 1).reshape(p, -1)
+            tr_ce[(g, h)] = float(np.sum(covariance * (vg @ u_rows[h]).T))
     t = {}
     for g, sg in slices.items():
         for h, sh in slices.items():
+            if (h, g) in t:
+                t[(g, h)] = t[(h, g)]
+                continue
             first = float(np.sum(gk[:, sg, sh] * np.swapaxes(gk[:, sh, sg], 1, 2)))
-            vg = vk[:, :, sg] @ gk[:, sg, sh]                       # (N, P, |h|)
-            e_gh = np.swapaxes(vg, 0, 1).reshape(p, -1) @ uk[:, sh, :].reshape(-1, p)
-            vh = vk[:, :, sh] @ gk[:, sh, sg]
-            e_hg = np.swapaxes(vh, 0, 1).reshape(p, -1) @ uk[:, sg, :].reshape(-1, p)
-            t[(g, h)] = (first - float(np.sum(covariance * e_gh.T)) - float(np.sum(
-                covariance * e_hg.T)) + float(np.sum((covariance @ f[h]) * (covariance @ f[g]).T)))
+            t[(g, h)] = (first - tr_ce[(g, h)] - tr_ce[(h, g)]
+                         + float(np.sum(cf[h] * cf[g].T)))
     out["T"] = t
     return out
 
@@ -539,7 +560,7 @@ def _check_spread(meas: Measurements, layout) -> None:
 
 
 def _solve(model, meas: Measurements, free, prior, max_iterations, omega, v_q=None, v_m=None,
-           tolerance: float = 1e-3):
+           tolerance: float = 1e-3, lam: float = 1e-3):
     """Levenberg-Marquardt on the reduced cost at fixed covariances and pose weights.
 
     Converged when the Gauss-Newton step left is below `tolerance` in sigma units (its
@@ -562,7 +583,7 @@ def _solve(model, meas: Measurements, free, prior, max_iterations, omega, v_q=No
     v_q = np.zeros((n, 6)) if v_q is None else v_q
     v_m = np.zeros((n, m)) if v_m is None else v_m
     lin = _linearise(model, meas, v_q, v_m, free, prior_inv, prior_offset(model), omega)
-    lam, status, message, it = 1e-3, "max_iterations", "iteration limit reached", 0
+    status, message, it = "max_iterations", "iteration limit reached", 0
     for it in range(1, max_iterations + 1):
         a_w, w_w = lin.whitened()
         normal, grad = a_w.T @ a_w, a_w.T @ w_w
@@ -610,7 +631,7 @@ def _solve(model, meas: Measurements, free, prior, max_iterations, omega, v_q=No
     statistic = np.einsum("ni,nij,nj->n", lin.w, lin.weight, lin.w)
     return {"model": model, "covariance": linalg.inv(normal), "iterations": it,
             "status": status, "message": message, "whitened": whitened, "v_q": v_q, "v_m": v_m,
-            "statistic": statistic, "lin": lin,
+            "statistic": statistic, "lin": lin, "lam": lam,
             "numerator": _group_numerators(meas, v_q, v_m, omega)}
 
 
