@@ -63,6 +63,12 @@ def test_another_programs_sqlite_file_is_never_written(tmp_path, capsys):
         History(foreign)                                   # not as a writer either
     assert hashlib.sha256(foreign.read_bytes()).hexdigest() == digest
     assert sorted(p.name for p in tmp_path.iterdir()) == ["crm.sqlite"]
+    with sqlite3.connect(foreign) as raw:                 # a table named like ours is not enough
+        raw.execute("CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT)")
+    digest = hashlib.sha256(foreign.read_bytes()).hexdigest()
+    with pytest.raises(HistoryError, match="another program"):
+        History(foreign)
+    assert hashlib.sha256(foreign.read_bytes()).hexdigest() == digest
 
 
 def test_a_mistyped_path_is_not_found_and_not_created(tmp_path, capsys):

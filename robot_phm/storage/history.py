@@ -63,13 +63,13 @@ class History:
             self.db = sqlite3.connect(self.path, timeout=30.0, check_same_thread=False)
             tables = {r[0] for r in self.db.execute(
                 "SELECT name FROM sqlite_master WHERE type='table'")}
-            if tables and "meta" not in tables:
+            if tables and not {"meta", "assessments"} <= tables:
                 raise HistoryError(f"{self.path}: a SQLite file of another program (tables "
                                    f"{', '.join(sorted(tables))}), not a robot_phm history; "
                                    "left untouched")
             if writable:
                 self._set_up()
-            elif "meta" not in tables:
+            elif not tables:
                 raise HistoryError(f"{self.path}: an empty file, not a robot_phm history")
             self._check_version()
         except sqlite3.DatabaseError as exc:
