@@ -296,7 +296,8 @@ def _cmd_calibrate(args) -> int:
              "rotations": (args.sigma_rot, "rad")}
     for group, vc in summary["variance_factors"].items():
         sigma, unit = given[group]
-        how = "estimated from the residuals" if vc["estimated"] else "kept (too little redundancy)"
+        how = ("estimated from the residuals" if vc["estimated"] else
+               "kept as given: these data cannot tell it from the other groups")
         spread = "" if vc["factor_sd"] is None else f" +- {sigma * vc['factor_sd']:.2g}"
         print(f"sigma {group}: {sigma * vc['factor']:.3g} {unit}{spread} ({vc['factor']:.2f} x "
               f"given; {how}, redundancy {vc['redundancy']:.0f})")
