@@ -55,6 +55,7 @@ class SimGraph:
         self.specs, self.env, self.log_file = specs, env, log
         self.windows, self.events, self.records, self.camera = [], [], [], []
         self.executor_values: dict = {}
+        self.estimator_inputs = ""          # the estimator's measurement status, as it says it
 
     def __enter__(self):
         import rclpy
@@ -89,6 +90,8 @@ class SimGraph:
             for status in msg.status:
                 if status.name == "loop_executor: loop":
                     self.executor_values.update({v.key: v.value for v in status.values})
+                elif status.name == "health_estimator: measurement":
+                    self.estimator_inputs = status.message
         node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diagnostics, 10)
         self.client = node.create_client(Trigger, "/loop_executor/run")
         self._trigger = Trigger
@@ -125,6 +128,12 @@ class SimGraph:
                                            for k, n in wanted.items()), 60):
             raise RuntimeError(f"the estimator and the recorder did not connect to the loop "
                                f"executor within 60 s ({self.executor_values or 'no diagnostics'})")
+        # ... and the estimator must be hearing joints and camera: a camera pose from before its
+        # first joint state could not be paired.
+        if not self.spin_until(lambda: self.estimator_inputs and not self.estimator_inputs
+                               .startswith("no "), 60):
+            raise RuntimeError(f"the estimator hears no joints or camera within 60 s "
+                               f"({self.estimator_inputs or 'no diagnostics'})")
 
     def start_loop(self) -> None:
         for _ in range(120):
@@ -142,7 +151,11 @@ class SimGraph:
     def camera_in(self, loop_id: str) -> list[tuple[float, float]]:
         """Return the camera poses (stamp, arrival) the probe heard inside the loop's events."""
         span = [e["stamp"] for e in self.events if e["loop_id"] == loop_id]
-        return [c for c in self.camera if min(span) <= c[0] <= max(span)]
+        heard = {}
+        for stamp, arrival in self.camera:
+            if min(span) <= stamp <= max(span):
+                heard.setdefault(stamp, (stamp, arrival))     # a pose heard twice counts once
+        return list(heard.values())
 
 
 def sim_specs(*, data: Path, loop_file, time_scale: float, start_time: float, home,
@@ -234,6 +247,9 @@ def run(console: Console | None = None, *, out_dir="out", n_poses: int | None = 
     console.print(f"trend over {trend['assessments']} demo run(s): "
                   f"{trend['change_vs_baseline'] * 1e3:+.3f} mm vs baseline")
     published = len(sim.camera_in(record["loop_id"]))
+    heard = [c[0] for c in sim.camera]
+    if len(set(heard)) != len(heard):
+        console.print(f"note: the probe heard {len(heard) - len(set(heard))} camera poses twice")
     console.print(f"camera frames in the loop: {published} published, "
                   f"{record['measurement']['frames_journaled']} kept by the estimator")
     console.print(f"report: {page}; bag: {bag}; took {time.monotonic() - started:.0f} s")

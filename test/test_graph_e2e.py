@@ -18,12 +18,12 @@ def test_simulated_cell_end_to_end(tmp_path):
     # Windows wait for the camera (min_frames 6), so a busy machine loses no pose.
     assert record["poses"] == 30
     # Every frame the camera published inside the loop reached the estimator's journal, and
-    # every window holds at least the frames the executor counted when it closed it.
+    # per window the estimator holds exactly the frames the executor counted in it.
     measurement = record["measurement"]
     assert measurement["frames_journaled"] == result["camera_frames_published"] > 0
     assert len(measurement["window_frames"]) == 30
     for index, counted, journaled in measurement["window_frames"]:
-        assert journaled >= counted, (index, counted, journaled)
+        assert journaled == counted, (index, counted, journaled)
     assert record["fit"]["status"] == "converged"
     assert record["root_cause"][0]["joint"] == result["truth"]["root_cause_joint"] == 2
     mean = record["accuracy"]["position_3d"]["mean"]

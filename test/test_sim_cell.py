@@ -229,3 +229,45 @@ def test_true_pose_belongs_to_its_sample_while_moving(cell, truth):
     finally:
         sim.close()
         reference.close()
+
+
+def test_executor_counts_late_frames_and_completes_when_the_camera_passed(cell):
+    """A camera 0.3 s behind: frames of a window's span that arrive after it closed still count,
+    and the loop completes, with the final counts, once the camera has passed the last end."""
+    loop = load_loop(config_path("ur3_loop.yaml"))
+    loop.poses = loop.poses[:3]
+    ex = LoopExecutor(loop, cell.robot, Motion(cell.robot.max_speed * 0.5), ExecutionLimits())
+    ex.on_joints(0.0, loop.poses[0].joints, np.zeros(6), 0.0)
+    driver = Driver(ex)
+    driver.q = loop.poses[0].joints
+    stamps = []
+
+    def camera(d, i):
+        if i % 4 == 0 and d.t > 0.5:          # 5 Hz, each frame heard 0.3 s after its stamp
+            stamps.append(d.t - 0.3)
+            ex.on_frame(d.t - 0.3)
+    actions = driver.run(ex.start(0.0, "L1"), fault=camera)
+    windows = [a.info for a in actions if a.kind == "window"]
+    complete = actions[-1].info
+    assert complete["event"] == "complete" and ex.state == "done"
+    for w in windows:
+        inside = sum(w["start"] <= t <= w["end"] for t in stamps)
+        assert complete["window_frames"][str(w["pose_index"])] == inside
+        assert w["frames"] < inside                       # the close itself saw fewer
+    assert max(stamps) > windows[-1]["end"]                # it waited for the camera
+
+
+def test_a_frame_stamped_at_the_window_start_counts(executor):
+    """Clocks tick in steps: a frame stamped at the very tick the window opens, heard just
+    before it, is the window's (the estimator's window includes its start)."""
+    driver = Driver(executor)
+    driver.q = executor.loop.poses[0].joints
+    heard = []
+
+    def camera(d, i):
+        if executor.state == "settling" and d.t - executor._since >= 0.3 - 1e-9 and not heard:
+            executor.on_frame(d.t)              # stamped at this tick, when dwelling begins
+            heard.append(d.t)
+    actions = driver.run(executor.start(0.0, "L1"), fault=camera)
+    first = next(a.info for a in actions if a.kind == "window")
+    assert first["start"] == pytest.approx(heard[0]) and first["frames"] == 1

@@ -33,6 +33,7 @@ class LoopData:
     started: float | None = None     # stamps (s) of its first and last event
     ended: float | None = None
     completed_at: float | None = None   # arrival time (s, the monitor's clock) of "complete"
+    executor_counts: dict | None = None  # the executor's final frames per window, at completion
 
     def covers(self, stamp: float) -> bool:
         return ((self.started is None or stamp >= self.started)
@@ -225,6 +226,7 @@ class HealthMonitor:
             data = self.loops[loop_id]
             data.status, data.reason, data.ended = event, info.get("reason", ""), stamp
             data.completed_at = self.clock() if received is None else received
+            data.executor_counts = info.get("window_frames")
             if self.active == loop_id:
                 self.active = None
         else:
@@ -259,6 +261,7 @@ class HealthMonitor:
                     else:
                         data.status, data.reason = record["event"], record.get("reason", "")
                         data.ended = record.get("stamp")
+                        data.executor_counts = record.get("window_frames")
             self.loops[loop_id] = data
             if data.status == "running":
                 self.active = loop_id
@@ -306,8 +309,11 @@ class HealthMonitor:
         for window in data.windows:
             inside = (stamps >= window["start"]) & (stamps <= window["end"])
             frames = [f for f, k in zip(data.frames, inside) if k]
-            # What the executor counted when it closed the window, and what reached us.
-            counted.append([int(window["pose_index"]), window.get("frames"), len(frames)])
+            # What the executor counted in the window (its final count, late frames included,
+            # when the loop completed; else at the window's close), and what reached us.
+            index = int(window["pose_index"])
+            final = (data.executor_counts or {}).get(str(index), window.get("frames"))
+            counted.append([index, final, len(frames)])
             pose, why = combine_window(frames, int(window["pose_index"]),
                                        min_frames=self.min_frames)
             if pose is None:
@@ -326,7 +332,8 @@ class HealthMonitor:
         info = {"windows": len(data.windows), "poses": len(poses), "skipped": skipped,
                 "frames": int(sum(p.frames for p in poses)),
                 "frame_outliers": int(sum(p.outliers for p in poses)),
-                "frames_journaled": len(data.frames),
+                # a frame paired before the loop's end was known may lie past it
+                "frames_journaled": int(sum(data.covers(f.stamp) for f in data.frames)),
                 "window_frames": counted,     # [pose index, executor's count, journaled]
                 "status": data.status, "reason": data.reason,
                 "commanded_joints": {str(k): v for k, v in commanded.items() if v is not None}}

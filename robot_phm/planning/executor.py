@@ -4,6 +4,7 @@ the loop executor node feeds it joint samples, robot state and time, and carries
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -12,7 +13,7 @@ from ..kinematics import RobotModel
 from .loop_file import Loop
 from .segments import Motion, linear_path, path_times
 
-STATES = ("idle", "moving", "settling", "dwelling", "done", "aborted")
+STATES = ("idle", "moving", "settling", "dwelling", "finishing", "done", "aborted")
 
 
 @dataclass(frozen=True)
@@ -28,6 +29,8 @@ class ExecutionLimits:
     resend_after: float = 1.0             # at rest, not there, this long after a command: resend
     min_frames: int = 0                   # camera frames a window waits for (0: dwell only) ...
     max_dwell_factor: float = 3.0         # ... for at most this x the pose's dwell
+    finish_wait: float = 2.0              # after the last window, wait this long at most for
+                                          # camera frames of its span still on their way
 
 
 @dataclass
@@ -68,6 +71,14 @@ class LoopExecutor:
         self._started_moving = False
         self._command: Action | None = None
         self._frames: list[float] = []
+        # Camera frames per closed window, counted on: a frame of a window's span that arrives
+        # after the window closed (the camera's latency) still belongs to it. The final counts go
+        # out with the loop's completion, once the camera has passed the last window's end.
+        self.window_frames: dict[int, int] = {}
+        self._spans: list[tuple[int, float, float]] = []
+        self._last_frame = -np.inf
+        self._recent: deque = deque(maxlen=64)     # stamps of the frames heard lately
+        self._complete: Action | None = None
 
     @property
     def progress(self) -> str:
@@ -76,7 +87,7 @@ class LoopExecutor:
     def start(self, now: float, loop_id: str, from_index: int = 0,
               steady: float | None = None) -> list[Action]:
         """Begin (or resume) the loop at pose `from_index`; returns the first actions."""
-        if self.state in ("moving", "settling", "dwelling"):
+        if self.state in ("moving", "settling", "dwelling", "finishing"):
             raise ValueError(f"a loop is already running ({self.loop_id}, pose {self.progress})")
         if not 0 <= from_index < len(self.loop.poses):
             raise ValueError(f"resume index {from_index} is outside 0..{len(self.loop.poses) - 1}")
@@ -89,6 +100,7 @@ class LoopExecutor:
         if problem:
             raise ValueError(f"robot not ready: {problem}")
         self.loop_id, self.index, self.last_error = loop_id, from_index, ""
+        self.window_frames, self._spans, self._complete = {}, [], None
         # The robot model goes on record: a recording replayed with another model is refused.
         started = Action("loop", info={"event": "started", "loop_id": loop_id,
                                        "from_index": from_index, "poses": len(self.loop.poses),
@@ -106,8 +118,13 @@ class LoopExecutor:
 
     def on_frame(self, stamp: float) -> None:
         """Take the stamp (s, the node's clock) of an accepted camera measurement."""
+        self._last_frame = max(self._last_frame, stamp)
+        self._recent.append(stamp)
         if self.state == "dwelling" and stamp >= self._since:
             self._frames.append(stamp)
+        for index, start, end in self._spans[-2:]:          # late frames of closed windows
+            if start <= stamp <= end:
+                self.window_frames[index] += 1
 
     def abort(self, now: float, reason: str) -> list[Action]:
         if self.state not in ("moving", "settling", "dwelling"):
@@ -123,6 +140,14 @@ class LoopExecutor:
         Staleness is judged on `steady` (s, a clock that runs even when simulated time stops
         because the simulator died) against the steady time the last sample was received.
         """
+        if self.state == "finishing":
+            if self._last_frame > self._spans[-1][2] or now - self._spans[-1][2] > \
+                    self.limits.finish_wait:
+                self.state = "done"
+                self._complete.info["window_frames"] = {str(k): v for k, v in
+                                                        self.window_frames.items()}
+                return [self._complete]
+            return []
         if self.state not in ("moving", "settling", "dwelling"):
             return []
         lim = self.limits
@@ -152,7 +177,9 @@ class LoopExecutor:
             if not (there and still):
                 self._since = now
             elif now - self._since >= lim.settle_time:
-                self.state, self._since, self._frames = "dwelling", now, []
+                # a frame stamped at the very start may have been heard before this tick
+                self.state, self._since = "dwelling", now
+                self._frames = [t for t in self._recent if t >= now]
         elif self.state == "dwelling":
             if not (there and still):
                 return self.abort(now, f"the robot moved during the static window of pose "
@@ -167,13 +194,16 @@ class LoopExecutor:
                     "loop_id": self.loop_id, "pose_index": self.index, "pose_name": pose.name,
                     "start": self._since, "end": now, "joints": [float(v) for v in pose.joints],
                     "frames": frames})
+                self.window_frames[self.index] = frames
+                self._spans.append((self.index, self._since, now))
                 self.index += 1
                 if self.index == len(self.loop.poses):
-                    self.state = "done"
-                    return [window, Action("loop", info={"event": "complete",
-                                                         "loop_id": self.loop_id,
-                                                         "poses": len(self.loop.poses),
-                                                         "stamp": now})]
+                    self.state = "finishing"
+                    self._complete = Action("loop", info={"event": "complete",
+                                                          "loop_id": self.loop_id,
+                                                          "poses": len(self.loop.poses),
+                                                          "stamp": now})
+                    return [window, *self.tick(now, steady)]
                 return [window, *self._move(now)]
         return []
 
