@@ -128,12 +128,15 @@ class SimGraph:
                                            for k, n in wanted.items()), 60):
             raise RuntimeError(f"the estimator and the recorder did not connect to the loop "
                                f"executor within 60 s ({self.executor_values or 'no diagnostics'})")
-        # ... and the estimator must be hearing joints and camera: a camera pose from before its
-        # first joint state could not be paired.
+        # ... and the estimator must be hearing joints and camera (a camera pose from before its
+        # first joint state could not be paired), the executor the camera (its windows count
+        # camera poses).
         if not self.spin_until(lambda: self.estimator_inputs and not self.estimator_inputs
-                               .startswith("no "), 60):
-            raise RuntimeError(f"the estimator hears no joints or camera within 60 s "
-                               f"({self.estimator_inputs or 'no diagnostics'})")
+                               .startswith("no ") and int(self.executor_values.get(
+                                   "camera poses heard", 0)) > 0, 60):
+            raise RuntimeError(f"the estimator or the executor hears no joints or camera within "
+                               f"60 s ({self.estimator_inputs or 'no diagnostics'}; executor: "
+                               f"{self.executor_values.get('camera poses heard', 0)} camera poses)")
 
     def start_loop(self) -> None:
         for _ in range(120):

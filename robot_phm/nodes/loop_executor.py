@@ -69,9 +69,9 @@ class LoopExecutorNode(Node):
         self.status_pub = self.create_publisher(String, topics.LOOP_STATUS, LATCHED)
         self.create_subscription(JointState, topics.JOINT_STATES, self._on_joints, 50)
         self.create_subscription(String, topics.ROBOT_STATE, self._on_robot_state, 10)
-        self.create_subscription(PoseWithCovarianceStamped, topics.TARGET_POSE,
-                                 lambda msg: self.runner.on_frame(
-                                     stamp_to_seconds(msg.header.stamp)), CAMERA_POSES)
+        self.frames_heard = 0
+        self.create_subscription(PoseWithCovarianceStamped, topics.TARGET_POSE, self._on_frame,
+                                 CAMERA_POSES)
         self.create_service(Trigger, "~/run", lambda req, res: self._start(res, 0))
         self.create_service(Trigger, "~/resume", self._on_resume)
         self.create_service(Trigger, "~/abort", self._on_abort)
@@ -163,6 +163,10 @@ class LoopExecutorNode(Node):
                 else:
                     self.get_logger().info(text)
 
+    def _on_frame(self, msg: PoseWithCovarianceStamped) -> None:
+        self.frames_heard += 1
+        self.runner.on_frame(stamp_to_seconds(msg.header.stamp))
+
     def _statuses(self):
         ex = self.runner
         level = {"aborted": "ERROR", "idle": "OK", "done": "OK"}.get(ex.state, "OK")
@@ -175,6 +179,8 @@ class LoopExecutorNode(Node):
                   # Matched subscriptions: 0 means no estimator hears the windows.
                   "window listeners": self.window_pub.get_subscription_count(),
                   "status listeners": self.status_pub.get_subscription_count(),
+                  # Windows count camera poses: 0 means the camera is not heard (yet).
+                  "camera poses heard": self.frames_heard,
                   **{f"bad input {k}": v for k, v in self.bad_inputs.items()}}
         yield diagnostic_status(f"{self.get_name()}: loop", level, message, self.hardware_id,
                                 values)
