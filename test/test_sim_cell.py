@@ -271,3 +271,12 @@ def test_a_frame_stamped_at_the_window_start_counts(executor):
     actions = driver.run(executor.start(0.0, "L1"), fault=camera)
     first = next(a.info for a in actions if a.kind == "window")
     assert first["start"] == pytest.approx(heard[0]) and first["frames"] == 1
+
+
+def test_a_dead_bridges_queued_samples_do_not_move_the_arm(executor):
+    q0 = executor.loop.poses[0].joints
+    executor.on_joints(10.0, q0, np.zeros(6), 10.0)
+    executor.on_joints(9.8, q0 + 0.01, np.full(6, 0.2), 10.1)    # late, from the dead bridge
+    assert executor.sample_time == 10.0 and not executor.qd.any()
+    executor.on_joints(0.5, q0, np.zeros(6), 10.2)                # a bridge whose clock restarted
+    assert executor.sample_time == 0.5

@@ -109,7 +109,13 @@ class LoopExecutor:
 
     def on_joints(self, stamp: float, q: np.ndarray, qd: np.ndarray,
                   received: float | None = None) -> None:
-        """Take a joint sample (stamp on the node's clock); `received` is steady time (s)."""
+        """Take a joint sample (stamp on the node's clock); `received` is steady time (s).
+
+        A sample up to a second older than the latest is dropped: after a bridge restarts, the
+        dead one's last samples (still queued) must not make the arm look as if it were moving.
+        One further back is a source whose clock started again, and is taken."""
+        if self.sample_time is not None and self.sample_time - 1.0 < stamp <= self.sample_time:
+            return
         self.sample_time, self.q, self.qd = stamp, np.asarray(q, float), np.asarray(qd, float)
         self.received = stamp if received is None else received
 
