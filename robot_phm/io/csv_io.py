@@ -88,8 +88,8 @@ def _numbers(path, header, rows, columns) -> np.ndarray:
     return out
 
 
-def _check_readings(path, rows, stamps, joints, xyz, robot) -> None:
-    """Refuse readings that are a unit mistake, outside the robot, or repeated."""
+def _check_limits(path, rows, joints, robot) -> None:
+    """Refuse joints outside the robot's limits, naming the row and column (degrees? a typo?)."""
     line = [r[0] for r in rows]
     outside = ~((joints >= robot.lower) & (joints <= robot.upper))
     if outside.any():
@@ -103,6 +103,12 @@ def _check_readings(path, rows, stamps, joints, xyz, robot) -> None:
             hint = "; the only such reading: a typo?"
         raise CsvError(f"{path}:{line[i]}: column {col!r}: {joints[i, j]:g} rad is outside the "
                        f"{robot.name}'s limits [{robot.lower[j]:g}, {robot.upper[j]:g}]{hint}")
+
+
+def _check_readings(path, rows, stamps, joints, xyz, robot) -> None:
+    """Refuse readings that are a unit mistake, outside the robot, or repeated."""
+    line = [r[0] for r in rows]
+    _check_limits(path, rows, joints, robot)
     size = np.linalg.norm(xyz, axis=1)
     if np.median(size) > MAX_POSITION_M:
         i = int(np.argmax(size))
@@ -160,11 +166,7 @@ def read_joints_csv(path, robot=None) -> np.ndarray:
     header, rows = _read_rows(path, JOINT_COLUMNS)
     joints = _numbers(path, header, rows, JOINT_COLUMNS)
     if robot is not None:
-        outside = ~((joints >= robot.lower) & (joints <= robot.upper))
-        if outside.any():
-            i, j = (int(v[0]) for v in np.nonzero(outside))
-            raise CsvError(f"{path}:{rows[i][0]}: column {JOINT_COLUMNS[j]!r}: {joints[i, j]:g} "
-                           f"rad is outside the {robot.name}'s limits")
+        _check_limits(path, rows, joints, robot)
     return joints
 
 

@@ -114,7 +114,6 @@ class HealthMonitor:
             self.waiting.popleft()
             self.counts[f"camera pose whose joint states did not arrive within "
                         f"{self.sync_wait:g} s"] += 1
-            self._release()
 
     def end_of_input(self, reason: str = "the input ended before the joint states reached its "
                      "stamp") -> None:
