@@ -76,13 +76,14 @@ def _cmd_history(args) -> int:
     from rich.console import Console
     from rich.table import Table
 
+    from .monitoring.assess import describe_change
     from .storage.history import History
 
     history = History(args.db, create=False, writable=False)
     rows = history.rows(args.robot_id)
     table = Table(title=f"assessments in {args.db}")
     for col in ("id", "robot", "loop", "poses", "mean mm", "max mm", "chi2/dof", "root cause",
-                ""):
+                "change vs baseline", "drift p", ""):
         table.add_column(col)
     def number(value, scale=1.0, digits=3):
         return "-" if value is None else f"{value * scale:.{digits}f}"   # NULL: not recorded
@@ -92,6 +93,7 @@ def _cmd_history(args) -> int:
                       number(r["mean_error_m"], 1e3), number(r["max_error_m"], 1e3),
                       number(r["chi2_per_dof"], digits=2),
                       "-" if r["root_cause_joint"] is None else f"joint {r['root_cause_joint']}",
+                      _change_cell(r), number(r["drift_p_value"], digits=3),
                       "baseline" if r["baseline"] else "")
     console = Console()
     console.print(table)
@@ -101,12 +103,21 @@ def _cmd_history(args) -> int:
             console.print(f"{robot_id}: no assessment with figures")
             continue
         rate = t.get("rate_per_hour")
-        rul = t.get("hours_to_threshold")
-        console.print(f"{robot_id}: {t['change_vs_baseline'] * 1e3:+.3f} mm vs baseline, "
-                      f"{t['change_vs_previous'] * 1e3:+.3f} mm vs previous; rate "
-                      f"{'-' if rate is None else f'{rate * 1e6:+.3f} um/h'}; hours to "
-                      f"{args.threshold * 1e3:.2f} mm: {'-' if rul is None else f'{rul:.0f}'}")
+        console.print(f"{robot_id}: mean error {t['change_vs_baseline'] * 1e3:+.3f} mm vs "
+                      f"baseline, {t['change_vs_previous'] * 1e3:+.3f} mm vs previous; rate "
+                      f"{'-' if rate is None else f'{rate * 1e6:+.3f} um/h'}; remaining life "
+                      f"to {args.threshold * 1e3:.2f} mm: {t['remaining_life']['message']}")
+        for line in describe_change(t.get("change")):
+            console.print(f"  {line}", markup=False)
     return 0
+
+
+def _change_cell(row: dict) -> str:
+    """Return the history table's change column: level, size and p-value, or '-'."""
+    if row["change_p_value"] is None:
+        return "-"
+    size = "-" if row["change_size_m"] is None else f"{row['change_size_m'] * 1e6:.1f} um"
+    return f"{row['change_level']} {size} p={row['change_p_value']:.2g}"
 
 
 def _cmd_baseline(args) -> int:
@@ -141,6 +152,10 @@ def _cmd_bench(args) -> int:
                 options["loops"] = args.loops
             getattr(bench_graph, args.what)(robot_name=args.robot, **{
                 k: v for k, v in options.items() if v is not None})
+        elif args.what == "detection":
+            from . import bench_detection
+
+            bench_detection.detection(robot_name=args.robot, repeats=args.repeats)
         else:
             getattr(bench, args.what)(robot_name=args.robot)
     return 0
@@ -469,12 +484,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_calibrate_rig)
 
     p = sub.add_parser("bench", help="print throughput and accuracy figures")
-    p.add_argument("what", choices=["kinematics", "estimator", "stereo", "graph", "soak"])
+    p.add_argument("what", choices=["kinematics", "estimator", "stereo", "graph", "soak",
+                                    "detection"])
     p.add_argument("--robot", default="ur3")
     p.add_argument("--poses", type=int, help="graph, soak: poses of the short loop (default 30)")
     p.add_argument("--time-scale", type=float,
                    help="graph, soak: simulation speed (default 1 and 4)")
     p.add_argument("--loops", type=int, help="soak: consecutive loops (default 20)")
+    p.add_argument("--repeats", type=_positive, default=1.0,
+                   help="detection: factor on the Monte Carlo counts (default 1: 200 no-change "
+                        "pairs, 100 per change; about 15 min)")
     p.set_defaults(func=_cmd_bench)
     return parser
 

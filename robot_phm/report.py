@@ -8,6 +8,7 @@ from pathlib import Path
 
 from .assessment.health import joint_error_functions
 from .assessment.plots import plot_error_distribution, plot_joint_errors
+from .monitoring.assess import describe_change
 from .storage.files import write_json_atomic, write_text_atomic
 from .workflow import evaluation_joints
 
@@ -43,6 +44,9 @@ def write_report(out_dir, record: dict, stored, history_rows: list[dict], trend:
         truth_line = (f"<p>Simulation truth over the same volume: mean {mm(truth['mean_m'])} mm, "
                       f"max {mm(truth['max_m'])} mm; worst joint {truth['root_cause_joint']}.</p>")
     rate = trend.get("rate_per_hour")
+    life = trend.get("remaining_life") or {}
+    change = "".join(f"<li>{html.escape(line)}</li>" for line in describe_change(
+        record.get("change")))
     page = f"""<!doctype html><html><head><meta charset="utf-8"><title>robot_phm report</title>
 <style>body{{font-family:sans-serif;max-width:960px;margin:2em auto}}table{{border-collapse:collapse}}
 td,th{{border:1px solid #ccc;padding:3px 8px;text-align:right}}img{{max-width:100%}}</style></head><body>
@@ -62,9 +66,10 @@ Fit chi2/dof {record['fit']['chi2_per_dof']:.2f}.</p>{truth_line}
 <th>RP<sub>l</sub> max (mm)</th></tr><tr><td>{iso.get('poses', '-')}</td><td>{mm(iso.get('AP_P_mean_m'))}</td>
 <td>{mm(iso.get('AP_P_max_m'))}</td><td>{mm(iso.get('RP_l_max_m'))}</td></tr></table>
 <p>RP needs repeated visits of a pose; a loop visits each pose once.</p>
-<h2>Trend</h2><p>Change against the baseline: {mm(trend.get('change_vs_baseline'))} mm;
-rate {'-' if rate is None else f'{rate * 1e6:.3f} um/h'}; hours to threshold:
-{'-' if trend.get('hours_to_threshold') is None else f"{trend['hours_to_threshold']:.0f}"}.</p>
+<h2>Change and trend</h2><ul>{change}</ul>
+<p>Mean error against the baseline: {mm(trend.get('change_vs_baseline'))} mm;
+rate {'-' if rate is None else f'{rate * 1e6:.3f} um/h'}; remaining life to
+{mm(trend.get('threshold'))} mm: {html.escape(life.get('message', '-'))}.</p>
 <table><tr><th>id</th><th>loop</th><th>poses</th><th>mean (mm)</th><th>max (mm)</th>
 <th>chi2/dof</th><th>root cause</th><th></th></tr>{hist}</table>
 </body></html>

@@ -116,6 +116,22 @@ class JointErrorModel:
     def with_coefficients(self, coefficients) -> "JointErrorModel":
         return replace(self, joint_error_coefficients=np.asarray(coefficients, dtype=float))
 
+    def in_layout(self, layout: ParameterLayout) -> "JointErrorModel":
+        """Return the same error functions written on another layout (its normalisation range
+        and order): a least-squares fit on each joint's new range, exact when the new order is
+        at least the old one (a polynomial stays a polynomial)."""
+        if layout.n_compliances != self.layout.n_compliances:
+            raise ValueError("in_layout keeps the compliance terms: both layouts need them or not")
+        c = np.zeros(layout.coefficient_shape)
+        for j in range(layout.n_joints):
+            angles = np.linspace(layout.joint_lower[j], layout.joint_upper[j],
+                                 4 * max(layout.n_terms, self.layout.n_terms))
+            old = basis(normalise(angles, self.layout.joint_mid[j], self.layout.joint_half[j]),
+                        self.layout.order) @ self.joint_error_coefficients[j].T      # (n, 6)
+            new = basis(normalise(angles, layout.joint_mid[j], layout.joint_half[j]), layout.order)
+            c[j] = np.linalg.lstsq(new, old, rcond=None)[0].T
+        return replace(self, layout=layout, joint_error_coefficients=c)
+
 
 @dataclass(frozen=True)
 class LoopResidual:

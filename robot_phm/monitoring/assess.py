@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
+from ..assessment.change import DEFAULT_ALPHA, Fit, change_test, verdict
+from ..assessment.drift import DEFAULT_WINDOW, drift_test
 from ..assessment.health import iso9283_pose
 from ..storage.history import HistoryError
-from ..storage.model_file import model_to_dict
+from ..storage.model_file import model_from_dict, model_to_dict
 from ..workflow import assess, calibrate
 from .monitor import HealthMonitor
 
@@ -27,17 +30,103 @@ def leading_coefficients(stored, joint: int, count: int = 3) -> list[dict]:
     return out
 
 
+@dataclass(frozen=True)
+class ChangeSettings:
+    """How the change and drift tests read (declared as the estimator node's parameters)."""
+
+    alpha: float = DEFAULT_ALPHA             # false-alarm rate of one comparison
+    practical_m: float = 10e-6               # an arm change below this RMS size is not reported
+    rig_practical_m: float = 1e-4            # a camera / target move below these is not reported
+    rig_practical_rad: float = 1e-4
+    drift_alpha: float = DEFAULT_ALPHA
+    drift_window: int = DEFAULT_WINDOW
+
+
+def _noise(meas, summary) -> tuple[float, float]:
+    """Return the measurements' typical per-pose position (m) and rotation (rad) sigma, with the
+    fit's variance factors: the weights of positions against rotations in the change test."""
+    diag = np.diagonal(meas.measurement_covariance, axis1=1, axis2=2)
+    factors = {k: v["factor"] for k, v in summary.get("variance_factors", {}).items()}
+    pos = float(np.sqrt(np.mean(diag[:, :3]))) * factors.get("positions", 1.0)
+    rot = (float(np.sqrt(np.mean(diag[:, 3:6]))) * factors.get("rotations", 1.0)
+           if diag.shape[1] == 6 else 1.0)
+    return pos, rot
+
+
+def _short(test: dict, settings: ChangeSettings, against: dict) -> dict:
+    """Return a change test as it is stored: the figures, the three best causes, the verdict."""
+    out = {k: v for k, v in test.items() if k not in ("causes", "joints")}
+    out["causes"] = test["causes"][:3]
+    out["verdict"] = verdict(test, practical_m=settings.practical_m,
+                             rig_practical_m=settings.rig_practical_m,
+                             rig_practical_rad=settings.rig_practical_rad)
+    return {**out, **against}
+
+
+def change_figures(history, robot_id: str, stored, q, noise, settings: ChangeSettings,
+                   now: float) -> dict:
+    """Return the change tests of a new assessment against its robot's baseline and its
+    previous assessment, and the drift test since the baseline (each None without history).
+    A stored model of another layout (order, compliance) is skipped with the reason."""
+    out: dict = {"vs_baseline": None, "vs_previous": None, "drift": None, "notes": []}
+    rows = history.rows(robot_id)
+    if not rows:
+        return out
+    fit = Fit(stored.model, stored.covariance)
+    cache: dict[int, Fit] = {}
+
+    def fit_of(row):
+        if row["id"] not in cache:
+            _, model = history.record(row["id"])
+            loaded = model_from_dict(model, f"{history.path}: assessment {row['id']}")
+            cache[row["id"]] = Fit(loaded.model, loaded.covariance)
+        return cache[row["id"]]
+
+    def usable(row) -> bool:
+        other = fit_of(row).model.layout
+        ok = (other.n_parameters == stored.model.layout.n_parameters
+              and np.all(q >= other.joint_lower - 1e-9) and np.all(q <= other.joint_upper + 1e-9))
+        if not ok:
+            out["notes"].append(f"assessment {row['id']}: another layout or joint range; "
+                                "not compared")
+        return ok
+
+    sigma = {"sigma_position": noise[0], "sigma_rotation": noise[1]}
+    base = next((r for r in rows if r["baseline"]), rows[0])
+    if usable(base):
+        out["vs_baseline"] = _short(change_test(fit_of(base), fit, q, alpha=settings.alpha,
+                                                attribute=False, **sigma), settings,
+                                    {"assessment_id": base["id"], "loop_id": base["loop_id"]})
+        later = [r for r in rows if (r["time"], r["id"]) > (base["time"], base["id"])]
+        series = [(r["time"] / 3600.0, fit_of(r)) for r in later[-settings.drift_window:]
+                  if usable(r)] + [(now / 3600.0, fit)]
+        drift = drift_test(fit_of(base), series, q, baseline_hours=base["time"] / 3600.0,
+                           alpha=settings.drift_alpha, window=settings.drift_window, **sigma)
+        drift["causes"] = drift.get("causes", [])[:3]
+        out["drift"] = drift
+    previous = rows[-1]
+    if previous["id"] != base["id"] and usable(previous):
+        out["vs_previous"] = _short(change_test(fit_of(previous), fit, q, alpha=settings.alpha,
+                                                attribute=False, **sigma), settings,
+                                    {"assessment_id": previous["id"],
+                                     "loop_id": previous["loop_id"]})
+    return out
+
+
 def assess_loop(monitor: HealthMonitor, loop_id: str, *, robot_id: str, history=None,
-                now: float | None = None) -> tuple[dict, object]:
-    """Return (record, stored model) of a loop's assessment; store it in `history` if given."""
+                now: float | None = None,
+                change: ChangeSettings | None = None) -> tuple[dict, object]:
+    """Return (record, stored model) of a loop's assessment; store it in `history` if given,
+    with its change tests against the history (record["change"], see change_figures)."""
     meas, info = monitor.measurements(loop_id)
     stored, result, summary = calibrate(monitor.robot, meas, monitor.order)
     report = assess(stored)
     joints = []
     for row in sorted(report["root_cause"], key=lambda r: r["joint"]):
         joints.append({**row, "leading_coefficients": leading_coefficients(stored, row["joint"] - 1)})
+    now = time.time() if now is None else now
     record = {
-        "time": time.time() if now is None else now, "stamp": float(meas.stamps[-1]),
+        "time": now, "stamp": float(meas.stamps[-1]),
         "robot_id": robot_id, "loop_id": loop_id, "robot": monitor.robot.name,
         "poses": len(meas), "measurement": info, "fit": summary,
         "accuracy": report["accuracy"], "root_cause": report["root_cause"],
@@ -48,11 +137,20 @@ def assess_loop(monitor: HealthMonitor, loop_id: str, *, robot_id: str, history=
     # Gauge-invariant: what the camera would see at the loop's commanded poses. Raw coefficients
     # depend on the gauge; these predictions do not, so they are what the trend compares.
     commanded = info.pop("commanded_joints")
+    q = meas.joints
     if commanded:
         keys = sorted(commanded, key=int)
         q = np.array([commanded[k] for k in keys], dtype=float)
         record["predictions_m"] = dict(zip(keys, stored.model.camera_from_target(q)[:, :3, 3]
                                            .round(9).tolist()))
+    if history is not None and meas.kind == "pose":
+        try:
+            record["change"] = change_figures(history, robot_id, stored, q,
+                                              _noise(meas, summary), change or ChangeSettings(),
+                                              now)
+        except (HistoryError, ValueError) as exc:    # the assessment itself still goes out
+            record["change"] = {"vs_baseline": None, "vs_previous": None, "drift": None,
+                                "notes": [f"change tests failed: {exc}"]}
     if not summary["status"].startswith("converged"):
         record["warning"] = f"the fit did not converge: {summary['message']}"
     model = model_to_dict(stored)
@@ -63,3 +161,29 @@ def assess_loop(monitor: HealthMonitor, loop_id: str, *, robot_id: str, history=
             record["history_error"] = str(exc)
     monitor.mark_assessed(loop_id)
     return record, stored
+
+
+def describe_change(change: dict | None) -> list[str]:
+    """Return the change tests of a record (record["change"]) as lines for people."""
+    if not change:
+        return ["change: not tested (no history)"]
+    lines = []
+    for key, label in (("vs_baseline", "against the baseline"),
+                       ("vs_previous", "against the previous assessment")):
+        test = change.get(key)
+        if test:
+            arm = test["arm"]
+            lines.append(f"change {label} (assessment {test['assessment_id']}): "
+                         f"{test['verdict']['level']}: {test['verdict']['message']} "
+                         f"[arm chi2 {arm['statistic']:.1f} / {arm['dof']} dof]")
+    drift = change.get("drift")
+    if drift:
+        if drift.get("status") == "tested":
+            lines.append(f"drift since the baseline ({drift['assessments']} assessments): "
+                         f"{'DRIFTING' if drift['drifting'] else 'none found'}, p = "
+                         f"{drift['p_value']:.2g}, rate {drift['rate_rms_m_per_hour'] * 1e6:.3f}"
+                         " um/h RMS")
+        else:
+            lines.append(f"drift: {drift['message']}")
+    lines += [f"note: {n}" for n in change.get("notes", [])]
+    return lines or ["change: this is the baseline"]

@@ -17,7 +17,6 @@ class HealthThresholds:
     warn_joint_mean_m: float = 0.15e-3
     error_joint_mean_m: float = 0.3e-3
     warn_chi2_per_dof: float = 3.0
-    warn_change_m: float = 0.05e-3          # mean error change against the baseline
     warn_hours_to_threshold: float = 500.0  # remaining useful life below this: WARN
     input_timeout_s: float = 5.0
 
@@ -87,21 +86,7 @@ def health_statuses(record: dict | None, trend: dict | None, counts: dict, input
                         f"{row['mean_m'] * 1e3:.3f} mm mean TCP error, mostly "
                         f"{row['dominant_component']}", values))
         if trend and trend.get("assessments", 0) > 0:
-            change = trend["change_vs_baseline"]
-            rul = trend.get("hours_to_threshold")
-            level = "WARN" if (change > limits.warn_change_m or (
-                rul is not None and rul < limits.warn_hours_to_threshold)) else "OK"
-            message = f"{change * 1e3:+.3f} mm vs baseline over {trend['assessments']} assessments"
-            if rul is not None:
-                message += f"; {rul:.0f} h to threshold"
-            out.append(("trend", level, message, {
-                "change_vs_baseline_m": change, "change_vs_previous_m": trend["change_vs_previous"],
-                "rate_m_per_hour": trend.get("rate_per_hour") if trend.get("rate_per_hour")
-                is not None else float("nan"),
-                "hours_to_threshold": rul if rul is not None else float("nan"),
-                "prediction_change_vs_baseline_rms_m": trend.get(
-                    "prediction_change_vs_baseline_rms_m", float("nan")),
-                "assessments": trend["assessments"]}))
+            out.append(("trend", *_trend_status(trend, limits)))
         else:
             out.append(("trend", "STALE", "no history", {}))
     if stale_inputs:
@@ -112,6 +97,64 @@ def health_statuses(record: dict | None, trend: dict | None, counts: dict, input
     else:
         out.append(("measurement", "OK", "receiving", meas_values))
     return out
+
+
+def _nan(value) -> float:
+    return float("nan") if value is None else float(value)
+
+
+def _trend_status(trend: dict, limits: HealthThresholds) -> tuple[str, str, dict]:
+    """Return (level, message, values) of the trend: the change test against the baseline (WARN
+    when significant and above the practical size, or the rig moved), the drift test since the
+    baseline (WARN when drifting) and the remaining useful life (WARN below the limit)."""
+    change = trend.get("change") or {}
+    base, previous, drift = (change.get("vs_baseline") or {}, change.get("vs_previous") or {},
+                             change.get("drift") or {})
+    life = trend.get("remaining_life") or {}
+    rul = trend.get("hours_to_threshold")
+    band = trend.get("hours_to_threshold_95") or [None, None]
+    parts, warn = [], False
+    if base:
+        parts.append(f"vs baseline: {base['verdict']['message']}")
+        warn |= base["verdict"]["level"] == "WARN"
+    elif trend["assessments"] == 1:
+        parts.append("this is the baseline")
+    else:
+        parts.append("no change test against the baseline")
+    if previous and previous["verdict"]["level"] == "WARN":
+        parts.append(f"vs previous: {previous['verdict']['message']}")
+    if drift.get("status") == "tested":
+        if drift["drifting"]:
+            top = (drift.get("causes") or [{}])[0]
+            parts.append(f"drifting since the baseline (p = {drift['p_value']:.2g}, "
+                         f"{drift['rate_rms_m_per_hour'] * 1e6:.2f} um/h"
+                         + (f", joint {top['joint']} {top['component']}" if top else "") + ")")
+            warn = True
+    elif drift:
+        parts.append(f"drift: {drift['message']}")
+    if life:
+        parts.append(f"remaining life to {life['threshold'] * 1e3:.2f} mm: {life['message']}")
+        warn |= rul is not None and rul < limits.warn_hours_to_threshold
+    arm, rig = base.get("arm", {}), base.get("rig", {})
+    cause = (base.get("verdict") or {}).get("cause") or {}
+    values = {
+        "change_p_value": _nan(arm.get("p_value")), "change_size_rms_m": _nan(arm.get("size_rms_m")),
+        "change_size_rms_low_m": _nan((arm.get("size_rms_95_m") or [None])[0]),
+        "change_size_rms_high_m": _nan((arm.get("size_rms_95_m") or [None, None])[1]),
+        "change_statistic": _nan(arm.get("statistic")), "change_dof": _nan(arm.get("dof")),
+        "change_cause_joint": _nan(cause.get("joint")),
+        "change_cause_component": cause.get("component", ""),
+        "rig_p_value": _nan(rig.get("p_value")),
+        "rig_moved": bool((base.get("verdict") or {}).get("rig_moved", False)),
+        "change_vs_previous_p_value": _nan((previous.get("arm") or {}).get("p_value")),
+        "drift_p_value": _nan(drift.get("p_value")),
+        "drift_rate_rms_m_per_hour": _nan(drift.get("rate_rms_m_per_hour")),
+        "mean_error_change_vs_baseline_m": trend["change_vs_baseline"],
+        "mean_error_change_vs_previous_m": trend["change_vs_previous"],
+        "rate_m_per_hour": _nan(trend.get("rate_per_hour")),
+        "hours_to_threshold": _nan(rul), "hours_to_threshold_low": _nan(band[0]),
+        "hours_to_threshold_high": _nan(band[1]), "assessments": trend["assessments"]}
+    return "WARN" if warn else "OK", "; ".join(parts), values
 
 
 def joint_figures(record: dict | None) -> tuple[list[str], list[float]]:

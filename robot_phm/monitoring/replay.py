@@ -10,7 +10,7 @@ from .. import topics
 from ..io.bag import BagError, BagReport, read_messages
 from ..io.messages import covariance_of, joint_order, pose_to_matrix, stamp_to_seconds
 from ..kinematics import RobotModel
-from .assess import assess_loop
+from .assess import assess_loop, describe_change
 from .monitor import HealthMonitor
 
 INPUT_TYPES = {topics.JOINT_STATES: "sensor_msgs/msg/JointState",
@@ -122,11 +122,13 @@ def format_record(record: dict) -> list[str]:
              f"+- {p.get('mean_sigma', 0) * 1e3:.3f} mm, std {p['std'] * 1e3:.3f} mm, max "
              f"{p['max'] * 1e3:.3f} mm; orientation mean {o['mean'] * 1e3:.3f} mrad, max "
              f"{o['max'] * 1e3:.3f} mrad",
-             f"root cause: {record['verdict']}"]
+             f"largest error: {record['verdict']}"]
     for row in sorted(record["joints"], key=lambda r: r["joint"]):
         lines.append(f"  joint {row['joint']}: {row['mean_m'] * 1e3:.3f} mm mean, "
                      f"{row['max_m'] * 1e3:.3f} mm max, share {100 * row['share']:.0f}%, "
                      f"mostly {row['dominant_component']}")
+    if "change" in record:
+        lines += describe_change(record["change"])
     if "warning" in record:
         lines.append(f"warning: {record['warning']}")
     return lines

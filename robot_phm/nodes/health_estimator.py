@@ -35,7 +35,7 @@ from .. import topics
 from ..io.messages import (covariance_of, diagnostic_status, joint_order, pose_to_matrix,
                            stamp_to_seconds)
 from ..kinematics import load_robot
-from ..monitoring.assess import assess_loop
+from ..monitoring.assess import ChangeSettings, assess_loop
 from ..monitoring.diagnostics import HealthThresholds, health_statuses, joint_figures
 from ..monitoring.journal import LoopJournal
 from ..monitoring.monitor import HealthMonitor
@@ -60,7 +60,6 @@ class HealthEstimatorNode(Node):
             warn_joint_mean_m=declare(self, "warn_joint_mean_m", 0.15e-3, "joint WARN (m)"),
             error_joint_mean_m=declare(self, "error_joint_mean_m", 0.3e-3, "joint ERROR (m)"),
             warn_chi2_per_dof=declare(self, "warn_chi2_per_dof", 3.0, "fit WARN"),
-            warn_change_m=declare(self, "warn_change_m", 0.05e-3, "trend WARN (m vs baseline)"),
             warn_hours_to_threshold=declare(self, "warn_hours_to_threshold", 500.0, "RUL WARN (h)"),
             input_timeout_s=declare(self, "input_timeout_s", 5.0, "inputs STALE after (s)"))
         self.robot = load_robot(robot)
@@ -70,6 +69,16 @@ class HealthEstimatorNode(Node):
             min_poses=declare(self, "min_poses", 20, "poses to assess"),
             sync_wait_s=declare(self, "sync_wait_s", 10.0, "a camera frame waits this long (s, "
                                 "wall) for the joint states of its stamp"))
+        self.change = ChangeSettings(
+            alpha=declare(self, "change_alpha", 0.01, "false alarms per change test"),
+            practical_m=declare(self, "change_practical_m", 10e-6, "an arm change below this "
+                                "RMS size (m) is not reported"),
+            rig_practical_m=declare(self, "rig_practical_m", 1e-4, "camera/target shift (m) "
+                                    "reported as moved"),
+            rig_practical_rad=declare(self, "rig_practical_rad", 1e-4, "camera/target turn (rad) "
+                                      "reported as moved"),
+            drift_alpha=declare(self, "drift_alpha", 0.01, "false alarms per drift test"),
+            drift_window=declare(self, "drift_window", 20, "assessments the drift test uses"))
         self.keep_loops = declare(self, "journal_keep_loops", 100, "assessed loops whose journal "
                                   "is kept (0: all)")
         self.keep_days = declare(self, "journal_keep_days", 0.0, "assessed journals older than "
@@ -198,7 +207,7 @@ class HealthEstimatorNode(Node):
     def _assess(self, loop_id: str) -> None:
         try:
             record, _ = assess_loop(self.monitor, loop_id, robot_id=self.robot_id,
-                                    history=self.history)
+                                    history=self.history, change=self.change)
         except Exception as exc:            # noqa: BLE001 - reported in diagnostics, node lives on
             self.last_error = f"assessment of {loop_id} failed: {exc}"
             self.get_logger().error(self.last_error)

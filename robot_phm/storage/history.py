@@ -1,7 +1,8 @@
 """Assessment history in SQLite: every assessment, a baseline per robot, trends.
 
 WAL journal mode and one transaction per write keep the file consistent when the writer is
-killed; the schema is versioned (table `meta`): a file of a newer schema is refused.
+killed; the schema is versioned (table `meta`): a file of a newer schema is refused, an older
+one is brought up to date when opened for writing (MIGRATIONS, in one transaction).
 """
 
 from __future__ import annotations
@@ -13,7 +14,9 @@ from pathlib import Path
 
 import numpy as np
 
-SCHEMA_VERSION = 1
+from ..assessment.drift import remaining_life
+
+SCHEMA_VERSION = 2
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
 CREATE TABLE IF NOT EXISTS assessments (
@@ -27,6 +30,11 @@ CREATE TABLE IF NOT EXISTS assessments (
     mean_error_m REAL, std_error_m REAL, max_error_m REAL,
     mean_orientation_rad REAL, max_orientation_rad REAL,
     root_cause_joint INTEGER,
+    change_p_value REAL,                -- change test against the baseline (arm, rig fitted out)
+    change_size_m REAL,                 -- its RMS target position change (noise corrected)
+    change_level TEXT,                  -- OK / WARN (significant and above the practical size)
+    change_cause TEXT,                  -- the verdict in words
+    drift_p_value REAL,                 -- trend test since the baseline
     summary TEXT NOT NULL,              -- JSON: the whole assessment record
     model TEXT NOT NULL                 -- JSON: model.json content
 );
@@ -36,6 +44,16 @@ CREATE TABLE IF NOT EXISTS baselines (
     assessment_id INTEGER NOT NULL REFERENCES assessments (id)
 );
 """
+# Each step takes a file from version k to k + 1.
+MIGRATIONS = {
+    1: ["ALTER TABLE assessments ADD COLUMN change_p_value REAL",
+        "ALTER TABLE assessments ADD COLUMN change_size_m REAL",
+        "ALTER TABLE assessments ADD COLUMN change_level TEXT",
+        "ALTER TABLE assessments ADD COLUMN change_cause TEXT",
+        "ALTER TABLE assessments ADD COLUMN drift_p_value REAL"],
+}
+CHANGE_COLUMNS = ("change_p_value", "change_size_m", "change_level", "change_cause",
+                  "drift_p_value")
 METRICS = ("mean_error_m", "std_error_m", "max_error_m", "mean_orientation_rad",
            "max_orientation_rad", "chi2_per_dof")
 
@@ -99,8 +117,16 @@ class History:
             for statement in _SCHEMA.split(";"):
                 if statement.strip():
                     self.db.execute(statement)
-            self.db.execute("INSERT OR IGNORE INTO meta VALUES ('schema_version', ?)",
-                            (str(SCHEMA_VERSION),))
+            row = self.db.execute("SELECT value FROM meta WHERE key='schema_version'").fetchone()
+            if row is None:
+                self.db.execute("INSERT INTO meta VALUES ('schema_version', ?)",
+                                (str(SCHEMA_VERSION),))
+            else:
+                for version in range(int(row[0]), SCHEMA_VERSION):
+                    for statement in MIGRATIONS[version]:
+                        self.db.execute(statement)
+                    self.db.execute("UPDATE meta SET value=? WHERE key='schema_version'",
+                                    (str(version + 1),))
             self.db.commit()
         except BaseException:
             self.db.rollback()
@@ -126,18 +152,22 @@ class History:
 
     def _add(self, record: dict, model: dict) -> int:
         acc = record["accuracy"]
+        change = (record.get("change") or {})
+        base, drift = change.get("vs_baseline") or {}, change.get("drift") or {}
         with self.db:
             cur = self.db.execute(
                 "INSERT INTO assessments (time, stamp, robot_id, loop_id, poses, chi2_per_dof, "
                 "mean_error_m, std_error_m, max_error_m, mean_orientation_rad, "
-                "max_orientation_rad, root_cause_joint, summary, model) "
-                "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                "max_orientation_rad, root_cause_joint, " + ", ".join(CHANGE_COLUMNS)
+                + ", summary, model) VALUES (" + ", ".join(["?"] * 19) + ")",
                 (record.get("time", time.time()), record.get("stamp"), record["robot_id"],
                  record["loop_id"], record["poses"], record["fit"]["chi2_per_dof"],
                  acc["position_3d"]["mean"], acc["position_3d"]["std"],
                  acc["position_3d"]["max"], acc["orientation"]["mean"],
                  acc["orientation"]["max"], record["root_cause"][0]["joint"],
-                 json.dumps(record), json.dumps(model)))
+                 base.get("arm", {}).get("p_value"), base.get("arm", {}).get("size_rms_m"),
+                 base.get("verdict", {}).get("level"), base.get("verdict", {}).get("message"),
+                 drift.get("p_value"), json.dumps(record), json.dumps(model)))
             new_id = int(cur.lastrowid)
             # The first assessment of a robot is its baseline until one is chosen.
             self.db.execute("INSERT OR IGNORE INTO baselines VALUES (?, ?)",
@@ -154,8 +184,11 @@ class History:
         return row[0]
 
     def rows(self, robot_id: str | None = None) -> list[dict]:
+        # a reader of an older file (not migrated: opened read-only) sees no change columns
+        present = {r[1] for r in self.db.execute("PRAGMA table_info(assessments)")}
+        extra = "".join(f", {c}" if c in present else f", NULL AS {c}" for c in CHANGE_COLUMNS)
         sql = ("SELECT id, time, stamp, robot_id, loop_id, poses, " + ", ".join(METRICS)
-               + ", root_cause_joint FROM assessments")
+               + ", root_cause_joint" + extra + " FROM assessments")
         args: tuple = ()
         if robot_id is not None:
             sql += " WHERE robot_id=?"
@@ -191,12 +224,11 @@ class History:
 
     def trend(self, robot_id: str, metric: str = "mean_error_m",
               threshold: float | None = None) -> dict:
-        """Return the metric's drift: Theil-Sen rate per hour, change vs baseline and previous,
-        the estimated hours until `threshold` (remaining useful life), and the RMS change of the
-        gauge-invariant predictions (camera-frame target positions at the loop's commanded
-        poses) against the baseline."""
-        from scipy.stats import theilslopes
-
+        """Return the robot's trend: the metric (mean error by default) latest, at the baseline
+        and the previous assessment; its remaining useful life to `threshold` with a 95 % band
+        (assessment.drift.remaining_life, Theil-Sen); and the latest assessment's change tests
+        (record "change": against the baseline and the previous one, drift since the baseline).
+        """
         rows = [r for r in self.rows(robot_id) if r[metric] is not None]
         if not rows:
             return {"assessments": 0}
@@ -204,23 +236,16 @@ class History:
         hours = np.array([r["time"] for r in rows], dtype=float) / 3600.0
         base = next((r for r in rows if r["baseline"]), rows[0])
         out = {"assessments": len(rows), "metric": metric, "latest": float(values[-1]),
-               "baseline": float(base[metric]), "change_vs_baseline": float(values[-1] - base[metric]),
+               "baseline": float(base[metric]), "baseline_id": base["id"],
+               "change_vs_baseline": float(values[-1] - base[metric]),
                "change_vs_previous": float(values[-1] - values[-2]) if len(rows) > 1 else 0.0,
                "rate_per_hour": None, "hours_to_threshold": None, "threshold": threshold}
-        latest_pred = self.record(rows[-1]["id"])[0].get("predictions_m")
-        base_pred = self.record(base["id"])[0].get("predictions_m")
-        common = sorted(set(latest_pred or {}) & set(base_pred or {}), key=int)
-        if common:
-            gap = np.array([latest_pred[k] for k in common]) - np.array([base_pred[k] for k in common])
-            out["prediction_change_vs_baseline_rms_m"] = float(np.sqrt((gap ** 2).sum(1).mean()))
-            out["prediction_poses_compared"] = len(common)
-        if len(rows) >= 3 and np.ptp(hours) > 0:
-            slope, intercept, low, high = theilslopes(values, hours)
-            out["rate_per_hour"] = float(slope)
-            out["rate_per_hour_95"] = [float(low), float(high)]
-            if threshold is not None:
-                if values[-1] >= threshold:
-                    out["hours_to_threshold"] = 0.0
-                elif slope > 0:
-                    out["hours_to_threshold"] = float((threshold - values[-1]) / slope)
+        if threshold is not None:
+            life = remaining_life(hours, values, threshold)
+            out["remaining_life"] = life
+            out["rate_per_hour"] = life.get("rate_per_hour")
+            out["rate_per_hour_95"] = life.get("rate_per_hour_95")
+            out["hours_to_threshold"] = life["hours"]
+            out["hours_to_threshold_95"] = life["hours_95"]
+        out["change"] = self.record(rows[-1]["id"])[0].get("change")
         return out

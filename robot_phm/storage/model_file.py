@@ -83,6 +83,12 @@ def load_model(path) -> StoredModel:
         raise ValueError(f"{path}: no such model file") from None
     except json.JSONDecodeError as exc:
         raise ValueError(f"{path}: not JSON ({exc})") from None
+    return model_from_dict(data, str(path))
+
+
+def model_from_dict(data, where: str = "model") -> StoredModel:
+    """Return the StoredModel of model.json content; errors name `where` (a file, a row)."""
+    path = where
     if not isinstance(data, dict) or data.get("format") != FORMAT:
         raise ValueError(f"{path}: not a robot_phm model file (format {FORMAT!r} expected)")
     if data.get("version") != VERSION:

@@ -1,0 +1,379 @@
+"""Has the arm changed since its baseline? A calibrated change test between two assessments.
+
+The coefficients themselves depend on the gauge (METHOD.md, identifiability); what a model
+predicts does not. So the test compares what two models predict the camera sees, camera_from_target
+(6-D), at one set of joints q (the loop's commanded poses), with the covariance of both fits:
+
+    f_i = log(T_b(q_i)^-1 T_a(q_i))  (N, 6),   Cov f = J_a C_a J_a' + J_b C_b J_b'
+
+Degrees of freedom. Whitened by the measurement noise, each fit's prediction covariance at the
+poses it was fitted on is a projection (eigenvalues 1 on the directions its data determine, 0
+elsewhere), so the sum of two has a cluster near 2 and a null space; directions a weak prior
+holds sit in between, and there the posterior covariance overstates the spread of the estimate.
+Kept are the directions with at least half the cluster's median (each fit's data outweigh its
+prior), which is a threshold tied to the noise, not to the largest eigenvalue.
+
+The rig. A moved camera multiplies every prediction by a transform on the left, a moved target
+mount by one on the right: 12 directions. They are fitted out first (Gauss-Newton on the two
+twists, whitened), which splits the statistic into independent parts: the rig's (12 dof) and
+the arm's (the rest). Joint 1's zero offset and the base height look exactly like a moved camera,
+and the last joint's constants like a moved target mount: no loop can tell them apart, so they
+are counted as the rig.
+
+The cause. Per joint a block of directions: its angle-dependent terms (T1..TK, all six
+components), its link constants (T0 of dx, dy, ex, ey) and the constants of the previous link that
+turn about or slide along its axis (E_{k-1}'s ez and dz T0: joint k's zero offset and axial
+offset). The likelihood ratio of "only this joint changed" against "nothing changed" ranks them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import stats
+
+from ..model import ERROR_COMPONENTS, JointErrorModel, loop_residual
+
+DEFAULT_ALPHA = 0.01
+KEEP_FRACTION = 0.5          # of the median non-null eigenvalue of the whitened covariance
+
+
+@dataclass(frozen=True)
+class Fit:
+    """What the change test needs of one assessment: the model and its covariance (P, P)."""
+
+    model: JointErrorModel
+    covariance: np.ndarray
+
+
+@dataclass(frozen=True)
+class Hypothesis:
+    """A named set of parameter directions: a joint's block, or a part of it."""
+
+    joint: int            # 1-based; 0 for the rig
+    name: str
+    indices: tuple[int, ...]
+
+
+def joint_hypotheses(layout) -> list[Hypothesis]:
+    """Return one block per joint (see the module docstring)."""
+    out = []
+    n = layout.n_joints
+    for k in range(n):
+        idx = [layout.coefficient_index(k, m, t) for m in range(6) for t in range(1, layout.n_terms)]
+        if k < n - 1:                   # the last link's constants are the target mount's
+            idx += [layout.coefficient_index(k, c, 0) for c in ("dx", "dy", "ex", "ey")]
+        if k > 0:                       # joint 1's zero offset and axial offset: the camera's
+            idx += [layout.coefficient_index(k - 1, c, 0) for c in ("dz", "ez")]
+        if layout.n_compliances:
+            idx.append(layout.compliance_slice.start + k)
+        out.append(Hypothesis(k + 1, f"joint {k + 1}", tuple(sorted(idx))))
+    return out
+
+
+def component_hypotheses(layout, joint: int) -> list[Hypothesis]:
+    """Return the single causes of one joint (1-based), one coefficient each, with readable
+    names: each angle-dependent term, each link constant, and the zero and axial offsets (the
+    previous link's ez and dz constants). One direction each: a test of one dof has the most
+    power for the change wear usually is, one component of one joint."""
+    k = joint - 1
+    out = []
+    for m, comp in enumerate(ERROR_COMPONENTS):
+        for t in range(1, layout.n_terms):
+            out.append(Hypothesis(joint, f"{comp} T{t} (varying with joint {joint}'s angle)",
+                                  (layout.coefficient_index(k, m, t),)))
+    if k < layout.n_joints - 1:
+        for comp in ("dx", "dy", "ex", "ey"):
+            out.append(Hypothesis(joint, f"constant {comp} of link {joint}",
+                                  (layout.coefficient_index(k, comp, 0),)))
+    if k > 0:
+        out.append(Hypothesis(joint, f"zero offset (E{k} ez T0: a turn about joint {joint}'s axis)",
+                              (layout.coefficient_index(k - 1, "ez", 0),)))
+        out.append(Hypothesis(joint, f"axial offset (E{k} dz T0: a shift along joint {joint}'s "
+                                     "axis)", (layout.coefficient_index(k - 1, "dz", 0),)))
+    if layout.n_compliances:
+        out.append(Hypothesis(joint, "compliance", (layout.compliance_slice.start + k,)))
+    return out
+
+
+def _rig_indices(layout) -> np.ndarray:
+    return np.r_[np.arange(layout.camera_from_base_slice.start, layout.camera_from_base_slice.stop),
+                 np.arange(layout.flange_from_target_slice.start,
+                           layout.flange_from_target_slice.stop)]
+
+
+def _projector_residual(g: np.ndarray, y: np.ndarray, tol: float = 1e-9) -> tuple[float, int]:
+    """Return (|y - P_g y|^2, rank g) for columns g (r, k)."""
+    if g.shape[1] == 0:
+        return float(y @ y), 0
+    u, s, _ = np.linalg.svd(g, full_matrices=False)
+    keep = s > s.max() * tol if s.size else np.zeros(0, bool)
+    u = u[:, keep]
+    rest = y - u @ (u.T @ y)
+    return float(rest @ rest), int(keep.sum())
+
+
+def _noise_scale(n: int, sigma_position: float, sigma_rotation: float) -> np.ndarray:
+    return np.tile([1 / sigma_position] * 3 + [1 / sigma_rotation] * 3, n)
+
+
+@dataclass(frozen=True)
+class _Whitening:
+    """y = w f with w = Lambda^-1/2 U' S: y ~ N(0, I_r) for f ~ N(0, cov)."""
+
+    w: np.ndarray          # (r, 6N)
+    u: np.ndarray          # (6N, r) kept eigenvectors of S cov S
+    lam: np.ndarray        # (r,)
+    s: np.ndarray          # (6N,) noise scale
+
+    @classmethod
+    def of(cls, cov: np.ndarray, s: np.ndarray) -> "_Whitening":
+        vals, vecs = np.linalg.eigh(s[:, None] * cov * s[None, :])
+        nonnull = vals > vals.max() * 1e-6
+        if not nonnull.any():
+            raise ValueError("change test: the fits give no covariance (nothing identified)")
+        keep = vals >= KEEP_FRACTION * np.median(vals[nonnull])
+        u, lam = vecs[:, keep], vals[keep]
+        return cls((u / np.sqrt(lam)).T * s[None, :], u, lam, s)
+
+
+def _check(before: Fit, after: Fit, q) -> np.ndarray:
+    q = np.asarray(q, dtype=float)
+    if q.ndim != 2 or q.shape[1] != before.model.robot.n_joints or len(q) < 2:
+        raise ValueError(f"change test needs joints (N >= 2, {before.model.robot.n_joints}), "
+                         f"got {q.shape}")
+    if after.model.layout.n_parameters != before.model.layout.n_parameters:
+        raise ValueError("change test needs two models of the same layout (order, compliance)")
+    return q
+
+
+def _align_rig(model: JointErrorModel, q, poses: np.ndarray, w: np.ndarray):
+    """Move model's camera and target until its predictions at q come closest to `poses` in
+    the whitened metric (Gauss-Newton); return (aligned model, gap f (N, 6), Jacobian (6N, P))."""
+    rig = _rig_indices(model.layout)
+    res = loop_residual(model, q, poses)
+    f, jac = res.f, res.d_parameters.reshape(res.f.size, -1)
+    for _ in range(4):
+        step = np.linalg.lstsq(w @ jac[:, rig], -(w @ f.reshape(-1)), rcond=None)[0]
+        delta = np.zeros(model.layout.n_parameters)
+        delta[rig] = step
+        model = model.retract(delta)
+        res = loop_residual(model, q, poses)
+        f, jac = res.f, res.d_parameters.reshape(f.size, -1)
+        if np.abs(step).max() < 1e-12:
+            break
+    return model, f, jac
+
+
+def _arm_decision(layout, wj: np.ndarray, g_rig: np.ndarray, y: np.ndarray, alpha: float) -> dict:
+    """Return the arm's tests on a whitened gap y (rig fitted out): the omnibus chi2, the best
+    single-cause test (see _focused), and one level-alpha decision from both, each at alpha / 2
+    (the focused tests have few dof and so find a one-component change with more power)."""
+    arm_stat, rig_rank = _projector_residual(g_rig, y)
+    dof_arm = len(y) - rig_rank
+    omnibus = float(stats.chi2.sf(arm_stat, dof_arm)) if dof_arm > 0 else 1.0
+    focused = _focused(layout, wj, g_rig, y, arm_stat, dof_arm)
+    p = min(1.0, 2 * min(omnibus, focused["p_value"]))
+    return {"statistic": arm_stat, "dof": dof_arm, "p_value": p, "changed": bool(p < alpha),
+            "omnibus_p_value": omnibus, "focused_p_value": focused["p_value"],
+            "causes": focused["causes"], "rig_rank": rig_rank}
+
+
+def change_test(before: Fit, after: Fit, q, *, sigma_position: float = 2e-5,
+                sigma_rotation: float = 2.5e-4, alpha: float = DEFAULT_ALPHA,
+                attribute: bool = True) -> dict:
+    """Test whether `after` differs from `before` at joints q (N, 6); see the module docstring.
+
+    sigma_position (m), sigma_rotation (rad): the per-pose noise of the measurements, used to
+    weigh positions against rotations when finding the determined directions (the statistic
+    itself uses the fits' covariances). Returns a JSON-able dict: for the arm (rig fitted out)
+    and for the rig: statistic, dof, p_value, changed; the arm's change size (RMS target position
+    change at q, corrected for the noise) with its 95 % interval; the rig's camera and target
+    moves; the single causes ranked (`causes`), and with attribute the joints' blocks too.
+    """
+    q = _check(before, after, q)
+    layout = before.model.layout
+    n = len(q)
+    rig = _rig_indices(layout)
+    t_after = after.model.camera_from_target(q)
+    res_a = loop_residual(before.model, q, t_after)
+    res_b = loop_residual(after.model, q, before.model.camera_from_target(q))
+    ja = res_a.d_parameters.reshape(6 * n, -1)
+    jb = res_b.d_parameters.reshape(6 * n, -1)
+    white = _Whitening.of(ja @ before.covariance @ ja.T + jb @ after.covariance @ jb.T,
+                          _noise_scale(n, sigma_position, sigma_rotation))
+    w = white.w
+    y0 = w @ res_a.f.reshape(-1)
+    model, f, jac = _align_rig(before.model, q, t_after, w)
+    y = w @ f.reshape(-1)
+    g_rig = w @ jac[:, rig]
+    arm = _arm_decision(layout, w @ jac, g_rig, y, alpha)
+    causes, rig_rank = arm.pop("causes"), arm.pop("rig_rank")
+    rig_stat = max(float(y0 @ y0) - arm["statistic"], 0.0)
+    rig_p = float(stats.chi2.sf(rig_stat, rig_rank)) if rig_rank > 0 else 1.0
+    out = {
+        "poses": n, "alpha": alpha, "dof_total": len(y),
+        "arm": {**arm, **_size(f, g_rig, white)},
+        "rig": {"statistic": rig_stat, "dof": rig_rank, "p_value": rig_p,
+                "changed": bool(rig_p < alpha), **_rig_move(before.model, model)},
+        "causes": causes,
+    }
+    if attribute:
+        out["joints"] = _joint_blocks(layout, w @ jac, g_rig, y, arm["statistic"], rig_rank,
+                                      arm["dof"])
+    return out
+
+
+def _rig_move(before: JointErrorModel, aligned: JointErrorModel) -> dict:
+    """Return how far the fitted-out camera and target moved (m, rad)."""
+    from ..kinematics.se3 import invert, se3_log
+
+    cam = se3_log(invert(before.camera_from_base) @ aligned.camera_from_base)
+    tgt = se3_log(invert(before.flange_from_target) @ aligned.flange_from_target)
+    # The fit moved `before` onto `after`: after's camera is before's times this twist.
+    return {"camera_shift_m": float(np.linalg.norm(cam[:3])),
+            "camera_turn_rad": float(np.linalg.norm(cam[3:])),
+            "target_shift_m": float(np.linalg.norm(tgt[:3])),
+            "target_turn_rad": float(np.linalg.norm(tgt[3:]))}
+
+
+def _size(f: np.ndarray, g_rig: np.ndarray, white: _Whitening) -> dict:
+    """Return the RMS target position change (m) at the poses with the rig fitted out, corrected
+    for the noise (an unbiased estimate of the mean square), and its 95 % interval.
+
+    The noise of f after fitting out the rig is M z, z ~ N(0, I_r), M = S^-1 U Lambda^1/2 (I - P);
+    E|f_p|^2 = |delta_p|^2 + tr(M_p M_p'), Var = 4 delta_p' M_p M_p' delta_p + 2 tr((M_p M_p')^2).
+    """
+    n = len(f)
+    q_rig = _orthonormal(g_rig)
+    basis = (white.u * np.sqrt(white.lam)) / white.s[:, None]     # (6N, r): whitened -> physical
+    m = basis - (basis @ q_rig) @ q_rig.T
+    pos = np.zeros((n, 6), bool)
+    pos[:, :3] = True
+    pos = pos.reshape(-1)
+    m_p = m[pos]
+    fp = f[:, :3].reshape(-1)
+    noise_cov = m_p @ m_p.T
+    noise = float(np.trace(noise_cov))
+    mean_square = (float(fp @ fp) - noise) / n
+    var = (4 * float(fp @ noise_cov @ fp) + 2 * float(np.sum(noise_cov * noise_cov))) / n ** 2
+    half = 1.96 * np.sqrt(max(var, 0.0))
+    raw = float(np.sqrt(np.mean(np.sum(f[:, :3] ** 2, axis=1))))
+    return {"size_rms_m": float(np.sqrt(max(mean_square, 0.0))),
+            "size_rms_95_m": [float(np.sqrt(max(mean_square - half, 0.0))),
+                              float(np.sqrt(max(mean_square + half, 0.0)))],
+            "raw_rms_m": raw, "noise_rms_m": float(np.sqrt(noise / n))}
+
+
+def _joint_blocks(layout, wj: np.ndarray, g_rig: np.ndarray, y: np.ndarray, arm_stat: float,
+            rig_rank: int, dof_arm: int) -> list[dict]:
+    """Rank the joints by the likelihood ratio of "only this joint changed" (rig fitted out)."""
+    rows = []
+    for hyp in joint_hypotheses(layout):
+        res, rank = _projector_residual(np.hstack([g_rig, wj[:, list(hyp.indices)]]), y)
+        dof = rank - rig_rank
+        if dof <= 0:
+            continue
+        explained = max(arm_stat - res, 0.0)
+        rows.append({"joint": hyp.joint, "statistic": explained, "dof": dof,
+                     "p_value": float(stats.chi2.sf(explained, dof)),
+                     "share": explained / arm_stat if arm_stat > 0 else 0.0,
+                     "rest_p_value": float(stats.chi2.sf(res, dof_arm - dof))
+                     if dof_arm > dof else 1.0})
+    return sorted(rows, key=lambda r: (r["p_value"], -r["statistic"]))
+
+
+NULL_DRAWS = 4000          # draws of the null distribution of the best single-cause test
+
+
+def _orthonormal(g: np.ndarray, tol: float = 1e-9) -> np.ndarray:
+    if g.shape[1] == 0:
+        return g
+    u, sv, _ = np.linalg.svd(g, full_matrices=False)
+    return u[:, sv > sv.max() * tol]
+
+
+def _focused(layout, wj: np.ndarray, g_rig: np.ndarray, y: np.ndarray, arm_stat: float,
+             dof_arm: int) -> dict:
+    """Return the single-cause tests: per component hypothesis (see component_hypotheses) the
+    likelihood ratio against "nothing changed", rig fitted out, ranked; and the family-wise
+    p-value of the best one, from its null distribution (y ~ N(0, I), NULL_DRAWS draws with a
+    fixed seed): the hypotheses overlap, so this is sharper than a Bonferroni bound."""
+    q_rig = _orthonormal(g_rig)
+    hyps, bases = [], []
+    for joint in range(1, layout.n_joints + 1):
+        for hyp in component_hypotheses(layout, joint):
+            g = wj[:, list(hyp.indices)]
+            g = g - q_rig @ (q_rig.T @ g)
+            basis = _orthonormal(g, 1e-6)
+            # a direction the loop barely sees (its whitened norm tiny) is not a hypothesis
+            if basis.shape[1] and np.linalg.norm(g) > 1e-6 * np.linalg.norm(wj):
+                hyps.append(hyp)
+                bases.append(basis)
+    if not hyps or dof_arm <= 0:
+        return {"p_value": 1.0, "causes": []}
+    dof = np.array([b.shape[1] for b in bases])
+    stat = np.array([float(np.sum((b.T @ y) ** 2)) for b in bases])
+    p = stats.chi2.sf(stat, dof)
+    z = np.random.default_rng(0).standard_normal((NULL_DRAWS, len(y)))
+    z -= (z @ q_rig) @ q_rig.T
+    null = np.column_stack([np.sum((z @ b) ** 2, axis=1) for b in bases])    # (draws, H)
+    if np.all(dof == dof[0]):       # the smallest p is the largest statistic
+        exceed = np.sum(null.max(axis=1) >= stat.max())
+    else:
+        exceed = np.sum(stats.chi2.sf(null, dof).min(axis=1) <= p.min())
+    family_p = float((1 + exceed) / (NULL_DRAWS + 1))
+    order = np.lexsort((-stat, p))
+    causes = [{"joint": hyps[i].joint, "component": hyps[i].name, "statistic": float(stat[i]),
+               "dof": int(dof[i]), "p_value": float(p[i]),
+               # what is left of the arm's change once this cause is taken out
+               "rest_p_value": float(stats.chi2.sf(max(arm_stat - stat[i], 0.0), dof_arm - dof[i]))}
+              for i in order[:10]]
+    return {"p_value": family_p, "causes": causes}
+
+
+def verdict(test: dict, *, practical_m: float = 0.0, rig_practical_m: float = 1e-4,
+            rig_practical_rad: float = 1e-4) -> dict:
+    """Return the reading of a change test: level (OK/WARN), what changed, and why.
+
+    The arm changed when its test is significant and the change is larger than practical_m (RMS
+    target position, m); the rig moved when its test is significant and the camera or target
+    moved by more than rig_practical_m or rig_practical_rad.
+    """
+    arm, rig = test["arm"], test["rig"]
+    arm_changed = arm["changed"] and arm["size_rms_m"] > practical_m
+    rig_moved = rig["changed"] and (
+        max(rig["camera_shift_m"], rig["target_shift_m"]) > rig_practical_m
+        or max(rig["camera_turn_rad"], rig["target_turn_rad"]) > rig_practical_rad)
+    parts, cause = [], None
+    if arm_changed:
+        top = (test.get("causes") or [None])[0]
+        size = (f"{arm['size_rms_m'] * 1e6:.1f} um RMS (95 % {arm['size_rms_95_m'][0] * 1e6:.1f}"
+                f"-{arm['size_rms_95_m'][1] * 1e6:.1f}), p = {arm['p_value']:.2g}")
+        if top is None:
+            parts.append(f"the arm changed: {size}")
+        else:
+            alone = top["rest_p_value"] >= test["alpha"]
+            # causes of other joints that explain the change as well (within a likelihood
+            # ratio of e^0.5, e.g. zero offsets of parallel axes) are named with it
+            tied = sorted({c["joint"] for c in test["causes"][1:]
+                           if c["joint"] != top["joint"] and c["dof"] == top["dof"]
+                           and c["statistic"] >= top["statistic"] - 1.0})
+            cause = {"joint": top["joint"], "component": top["component"], "alone": alone,
+                     "or_joints": tied}
+            who = " or ".join(f"joint {j}" for j in [top["joint"], *tied])
+            parts.append(f"{who} changed ({top['component']}"
+                         f"{'' if alone else '; more than this one cause'}): {size}")
+    elif arm["changed"]:
+        parts.append(f"a significant arm change below the practical threshold "
+                     f"({arm['size_rms_m'] * 1e6:.1f} um RMS)")
+    if rig_moved:
+        parts.append(f"the camera or the target moved (camera {rig['camera_shift_m'] * 1e3:.2f}"
+                     f" mm / {rig['camera_turn_rad'] * 1e3:.2f} mrad, target "
+                     f"{rig['target_shift_m'] * 1e3:.2f} mm / {rig['target_turn_rad'] * 1e3:.2f}"
+                     " mrad): not a joint; check the rig and set a new baseline")
+    return {"level": "WARN" if arm_changed or rig_moved else "OK",
+            "arm_changed": arm_changed, "rig_moved": rig_moved, "cause": cause,
+            "message": "; ".join(parts) if parts else
+            f"no change (arm p = {arm['p_value']:.2g}, rig p = {rig['p_value']:.2g})"}
