@@ -23,6 +23,13 @@ def _non_negative(text: str) -> float:
     return value
 
 
+def _at_least_one(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{text!r} must be a whole number >= 1")
+    return value
+
+
 def _cmd_demo(args) -> int:
     if args.offline:
         from . import demo
@@ -35,7 +42,7 @@ def _cmd_demo(args) -> int:
 
     graph_demo.run(out_dir=args.out, n_poses=args.poses, time_scale=args.time_scale,
                    record_topics=sorted(INPUTS) if args.record_inputs_only else None,
-                   loop_file=args.loop)
+                   loop_file=args.loop, loops=args.loops)
     return 0
 
 
@@ -385,6 +392,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--loop", help="loop file (default config/ur3_loop.yaml)")
     p.add_argument("--poses", type=int, help="run only the first N poses of the loop")
     p.add_argument("--time-scale", type=float, default=2.0, help="simulated s per wall s")
+    p.add_argument("--loops", type=_at_least_one, default=1,
+                   help="run N loops back to back; with N > 1 the first is the baseline and the "
+                        "arm wears 20 um of mean TCP error per loop (change and drift tests)")
     p.add_argument("--record-inputs-only", action="store_true",
                    help="record only the estimator's inputs (how bags/sample_run.mcap was made)")
     p.set_defaults(func=_cmd_demo)

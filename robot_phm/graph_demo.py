@@ -12,6 +12,7 @@ import os
 import time
 from pathlib import Path
 
+import numpy as np
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
@@ -21,6 +22,7 @@ from .assessment.health import flange_model, root_cause
 from .io.config_file import config_path
 from .kinematics import forward
 from .launch import Graph, NodeSpec, load_launch
+from .monitoring.assess import describe_change
 from .monitoring.replay import format_record
 from .planning import load_cell, load_loop, save_loop
 from .report import write_report
@@ -161,6 +163,30 @@ class SimGraph:
         return list(heard.values())
 
 
+def _one_loop(console, sim: SimGraph, loop, k: int, loops: int, started: float,
+              timeout: float) -> None:
+    """Start loop k (0-based) and wait for its assessment."""
+    sim.start_loop()
+    with Progress(TextColumn("{task.description}"), BarColumn(), TextColumn(
+            "{task.completed}/{task.total} poses"), TimeElapsedColumn(),
+            console=console, transient=False) as progress:
+        task = progress.add_task(f"running loop {k + 1} of {loops}", total=len(loop.poses))
+        first = len(sim.windows)
+        while len(sim.ended()) <= k:
+            sim.spin_until(lambda: False, 0.5)
+            progress.update(task, completed=len(sim.windows) - first)
+            if time.monotonic() - started > timeout:
+                raise RuntimeError("the loop did not finish in time")
+        progress.update(task, completed=len(sim.windows) - first, description="assessing")
+        aborted = next((e for e in sim.ended()[k:] if e["event"] == "aborted"), None)
+        if aborted:
+            raise RuntimeError(f"the loop was aborted: {aborted['reason']}")
+        if not sim.spin_until(lambda: len(sim.records) > k, 300):
+            raise RuntimeError("no assessment within 300 s; see the estimator's log")
+        if "error" in sim.records[-1]:
+            raise RuntimeError(sim.records[-1]["error"])
+
+
 def sim_specs(*, data: Path, loop_file, time_scale: float, start_time: float, home,
               min_poses: int, overrides: dict | None = None):
     """Return the node specs and environment of config/sim_cell_graph.yaml for a run."""
@@ -176,10 +202,39 @@ def sim_specs(*, data: Path, loop_file, time_scale: float, start_time: float, ho
     return specs, env
 
 
+def demo_truth(loop, path: Path, change_per_loop_m: float) -> Path:
+    """Write the sim truth with its wear sped up so that each loop of `loop` wears joint 2 by
+    change_per_loop_m of mean TCP error (over the loop's evaluation volume); return the file.
+
+    The cell's wear (config/sim_truth.yaml, wear_per_1000h) is slow on purpose; a demo of a few
+    loops shows the change and drift tests reacting only if the arm ages faster.
+    """
+    import yaml
+
+    from .workflow import layout_from_data
+
+    cell = load_cell(config_path("ur3_cell.yaml"))
+    sim = load_sim_truth(config_path("sim_truth.yaml"), cell)
+    q = evaluation_joints(sim.model(cell.robot).in_layout(layout_from_data(loop.joints, 2)))
+    aged = sim.model(cell.robot, 1000.0 / sim.hours_per_sim_second)     # 1000 h later
+    p, _ = pose_deviation(sim.model(cell.robot).base_from_flange(q), aged.base_from_flange(q))
+    per_1000h = float(np.linalg.norm(p, axis=1).mean())
+    loop_seconds = sum(pose.move_time + pose.dwell for pose in loop.poses)
+    doc = yaml.safe_load(config_path("sim_truth.yaml").read_text(encoding="utf-8"))
+    doc["operating_hours"]["per_sim_second"] = float(
+        1000.0 * change_per_loop_m / per_1000h / loop_seconds)
+    path.write_text("# written by robot-phm demo --loops: config/sim_truth.yaml, faster wear\n"
+                    + yaml.safe_dump(doc, sort_keys=False), encoding="utf-8")
+    return path
+
+
 def run(console: Console | None = None, *, out_dir="out", n_poses: int | None = None,
         time_scale: float = 2.0, timeout: float = 900.0,
-        record_topics: list[str] | None = None, loop_file=None) -> dict:
-    """Run the graph on the simulated cell for one loop; print and return the summary.
+        record_topics: list[str] | None = None, loop_file=None, loops: int = 1,
+        wear_per_loop_m: float = 20e-6) -> dict:
+    """Run the graph on the simulated cell for `loops` loops back to back; print and return the
+    summary. With more than one loop the arm wears by wear_per_loop_m of mean TCP error per loop
+    (demo_truth), and each loop's change and drift tests are printed as they come.
 
     record_topics: record only these topics (default: every topic of the graph).
     """
@@ -195,12 +250,17 @@ def run(console: Console | None = None, *, out_dir="out", n_poses: int | None = 
     loop_file = save_loop(loop, data / "loop.yaml")
     history = History(data / "history.sqlite")
     previous = history.rows("ur3-sim")
-    # Each demo run continues the cell's simulated life, so repeated runs show wear.
-    start_time = (previous[-1]["stamp"] + 2.0e5) if previous else 0.0
+    # Each demo run continues the cell's simulated life, so repeated runs show wear; a run of
+    # several loops starts the arm at its initial age and takes its first loop as the baseline.
+    start_time = (previous[-1]["stamp"] + 2.0e5) if previous and loops == 1 else 0.0
     history.close()
+    overrides = {}
+    if loops > 1:
+        overrides["joint_state_bridge"] = {"truth_file": str(demo_truth(
+            loop, data / "sim_truth.yaml", wear_per_loop_m))}
     specs, env = sim_specs(data=data, loop_file=loop_file, time_scale=time_scale,
                            start_time=start_time, home=loop.poses[0].joints,
-                           min_poses=min(20, len(loop.poses)))
+                           min_poses=min(20, len(loop.poses)), overrides=overrides)
     bag = out / "demo_run.mcap"
     if bag.exists():
         bag.unlink()
@@ -212,24 +272,21 @@ def run(console: Console | None = None, *, out_dir="out", n_poses: int | None = 
                   f"{out / 'demo_nodes.log'}; recording {bag}")
     with open(out / "demo_nodes.log", "w") as log, SimGraph(specs, env, log) as sim:
         sim.wait_ready(listeners=3)
-        sim.start_loop()
-        with Progress(TextColumn("{task.description}"), BarColumn(), TextColumn(
-                "{task.completed}/{task.total} poses"), TimeElapsedColumn(),
-                console=console, transient=False) as progress:
-            task = progress.add_task("running the loop", total=len(loop.poses))
-            while not sim.ended():
-                sim.spin_until(lambda: False, 0.5)
-                progress.update(task, completed=len(sim.windows))
-                if time.monotonic() - started > timeout:
-                    raise RuntimeError("the loop did not finish in time")
-            progress.update(task, completed=len(sim.windows), description="assessing")
-            aborted = next((e for e in sim.ended() if e["event"] == "aborted"), None)
-            if aborted:
-                raise RuntimeError(f"the loop was aborted: {aborted['reason']}")
-            if not sim.spin_until(lambda: sim.records, 300):
-                raise RuntimeError("no assessment within 300 s; see the estimator's log")
-            if "error" in sim.records[-1]:
-                raise RuntimeError(sim.records[-1]["error"])
+        for k in range(loops):
+            _one_loop(console, sim, loop, k, loops, time.monotonic(), timeout)
+            if loops > 1:
+                record = sim.records[-1]
+                if k == 0 and "assessment_id" in record:
+                    baseline = History(data / "history.sqlite", create=False)
+                    baseline.set_baseline(record["assessment_id"])
+                    baseline.close()
+                    console.print(f"baseline: assessment {record['assessment_id']} (this run's "
+                                  "first loop); the arm now wears by "
+                                  f"{wear_per_loop_m * 1e6:.0f} um of mean TCP error per loop")
+                console.print(f"[bold]loop {k + 1} of {loops}[/bold] ({record['loop_id']}): mean "
+                              f"TCP error {record['accuracy']['position_3d']['mean'] * 1e3:.3f} mm")
+                for line in describe_change(record.get("change")):
+                    console.print(f"  {line}", markup=False)
     record = sim.records[-1]
     history = History(data / "history.sqlite")
     summary, model_doc = history.record(record["assessment_id"])
@@ -247,8 +304,9 @@ def run(console: Console | None = None, *, out_dir="out", n_poses: int | None = 
                   f"identified vs {truth['mean_m'] * 1e3:.3f} mm true; max {p['max'] * 1e3:.3f} vs "
                   f"{truth['max_m'] * 1e3:.3f} mm; root cause joint "
                   f"{record['root_cause'][0]['joint']} (truth: joint {truth['root_cause_joint']})")
-    console.print(f"trend over {trend['assessments']} demo run(s): "
-                  f"{trend['change_vs_baseline'] * 1e3:+.3f} mm vs baseline")
+    console.print(f"trend over {trend['assessments']} assessment(s) in {data / 'history.sqlite'}: "
+                  f"mean error {trend['change_vs_baseline'] * 1e3:+.3f} mm vs baseline; remaining "
+                  f"life to 0.5 mm: {trend['remaining_life']['message']}")
     published = len(sim.camera_in(record["loop_id"]))
     heard = [c[0] for c in sim.camera]
     if len(set(heard)) != len(heard):

@@ -1,7 +1,8 @@
 import numpy as np
 import pytest
 
-from robot_phm.assessment.health import (accuracy_over_volume, compare_models, compensate,
+from robot_phm.assessment.change import Fit, change_test
+from robot_phm.assessment.health import (accuracy_over_volume, compensate,
                                          iso9283_pose, joint_error_functions, root_cause)
 from robot_phm.estimation import estimate
 from robot_phm.kinematics import forward, load_robot
@@ -68,11 +69,11 @@ def test_baseline_comparison_sees_wear_and_not_noise():
     base, _ = _fit(_worn_truth(0.0), seed=1)
     again, _ = _fit(_worn_truth(0.0), seed=2)        # same arm, new noise
     worse, _ = _fit(_worn_truth(3e-4), seed=3)       # joint 2 wore
-    grid = spread_joints(ROBOT, 60, seed=6, half_range=2.5)
-    same = compare_models(base.model, base.covariance, again.model, again.covariance, grid)
-    changed = compare_models(base.model, base.covariance, worse.model, worse.covariance, grid)
-    assert not same["changed"] and same["p_value"] > 0.01
-    assert changed["changed"] and changed["mean_change_m"] > 2e-5
+    fits = [Fit(r.model, r.covariance) for r in (base, again, worse)]
+    same = change_test(fits[0], fits[1], Q, sigma_position=2e-5, sigma_rotation=5e-5)
+    changed = change_test(fits[0], fits[2], Q, sigma_position=2e-5, sigma_rotation=5e-5)
+    assert not same["arm"]["changed"] and same["arm"]["p_value"] > 0.01
+    assert changed["arm"]["changed"] and changed["arm"]["size_rms_m"] > 2e-5
 
 
 def test_iso9283_pose_accuracy_and_repeatability(worn):

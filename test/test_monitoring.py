@@ -349,20 +349,70 @@ def test_bad_bags_get_clear_errors(tmp_path):
         replay_bag(truncated, load_robot("ur3"), robot_id="x")
 
 
-def test_trend_compares_gauge_invariant_predictions(world, tmp_path):
+def test_each_assessment_is_tested_for_change_against_the_baseline(world, tmp_path):
     robot, truth, loop = world
     history = History(tmp_path / "h.sqlite")
-    worn = truth.with_coefficients(truth.joint_error_coefficients * 1.5)
+    # joint 2: ez growing with its angle over the loop's range (on the truth's +-360 deg range a
+    # T1 term is mostly a constant over the loop: joint 3's zero offset)
+    from robot_phm.workflow import layout_from_data
+
+    truth = truth.in_layout(layout_from_data(loop.joints, 2))
+    c = truth.joint_error_coefficients.copy()
+    c[1, 5, 1] += 2e-4
+    worn = truth.with_coefficients(c)
+    records = []
     for i, model in enumerate((truth, truth, worn)):
         mon = HealthMonitor(robot, min_poses=20)
         feed_loop(mon, model, loop, loop_id=f"L{i}", seed=i)
-        assess_loop(mon, f"L{i}", robot_id="r1", history=history, now=1e9 + 3600 * i)
-        trend = history.trend("r1")
-        if i == 1:
-            same = trend["prediction_change_vs_baseline_rms_m"]
-    assert trend["prediction_poses_compared"] == len(loop.poses)
-    # Re-measuring the same robot moves the predictions by noise only; more wear moves them more.
-    assert same < 30e-6 < trend["prediction_change_vs_baseline_rms_m"]
+        records.append(assess_loop(mon, f"L{i}", robot_id="r1", history=history,
+                                   now=1e9 + 3600 * i)[0])
+    assert records[0]["change"]["vs_baseline"] is None          # the first is the baseline
+    same, changed = records[1]["change"], records[2]["change"]
+    assert same["vs_baseline"]["verdict"]["level"] == "OK"
+    assert same["vs_previous"] is None                          # its previous is the baseline
+    assert changed["vs_baseline"]["verdict"]["level"] == "WARN"
+    assert changed["vs_baseline"]["verdict"]["cause"]["joint"] == 2
+    assert changed["vs_previous"]["arm"]["changed"]
+    assert changed["drift"]["status"] == "tested"
+    rows = history.rows("r1")
+    assert rows[1]["change_level"] == "OK" and rows[2]["change_level"] == "WARN"
+    assert rows[2]["change_p_value"] < 0.01 < rows[1]["change_p_value"]
+    assert "joint 2" in rows[2]["change_cause"]
+    trend = history.trend("r1", threshold=0.5e-3)
+    assert trend["change"]["vs_baseline"]["assessment_id"] == rows[0]["id"]
+    from robot_phm.monitoring.diagnostics import HealthThresholds, health_statuses
+    statuses = {name: (level, message, values) for name, level, message, values in
+                health_statuses(records[2], trend, {}, {}, HealthThresholds())}
+    level, message, values = statuses["trend"]
+    assert level == "WARN" and "joint 2" in message
+    assert values["change_cause_joint"] == 2 and values["change_p_value"] < 0.01
+
+
+def test_an_older_history_is_migrated_and_still_readable(tmp_path):
+    import sqlite3
+
+    path = tmp_path / "v1.sqlite"
+    db = sqlite3.connect(path)
+    db.executescript("""
+CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+CREATE TABLE assessments (id INTEGER PRIMARY KEY AUTOINCREMENT, time REAL NOT NULL, stamp REAL,
+    robot_id TEXT NOT NULL, loop_id TEXT NOT NULL, poses INTEGER NOT NULL, chi2_per_dof REAL,
+    mean_error_m REAL, std_error_m REAL, max_error_m REAL, mean_orientation_rad REAL,
+    max_orientation_rad REAL, root_cause_joint INTEGER, summary TEXT NOT NULL, model TEXT NOT NULL);
+CREATE TABLE baselines (robot_id TEXT PRIMARY KEY, assessment_id INTEGER NOT NULL);
+INSERT INTO meta VALUES ('schema_version', '1');
+INSERT INTO assessments (time, robot_id, loop_id, poses, mean_error_m, summary, model)
+    VALUES (1e9, 'r1', 'L0', 30, 1e-4, '{}', '{}');
+""")
+    db.commit()
+    db.close()
+    old = History(path, create=False, writable=False)          # a reader does not migrate
+    assert old.rows("r1")[0]["change_p_value"] is None
+    old.close()
+    history = History(path)
+    assert history.db.execute("SELECT value FROM meta").fetchone()[0] == "2"
+    assert history.rows("r1")[0]["mean_error_m"] == 1e-4
+    assert history.rows("r1")[0]["change_level"] is None
 
 
 def test_a_bag_cut_short_is_salvaged_and_assessed(tmp_path):

@@ -11,7 +11,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import stats
 
 from ..kinematics import forward, jacobian
 from ..kinematics.se3 import invert, pose_gap, so3_log
@@ -148,31 +147,6 @@ def compensate(model: JointErrorModel, commanded, q_start, *, iterations: int = 
     attained = flange.base_from_flange(q)
     gaps = pose_gap(commanded, attained)
     return q, np.abs(gaps).max(axis=1)
-
-
-def compare_models(model_a: JointErrorModel, cov_a, model_b: JointErrorModel, cov_b, q, *,
-                   alpha: float = 0.01) -> dict:
-    """Test whether two assessments differ on a fixed joint grid q (N, 6), gauge-invariantly.
-
-    d = attained_a - attained_b (flange positions, base frame) with covariance
-    J_a C_a J_a' + J_b C_b J_b'; T = d' Cov^+ d is chi2 with rank(Cov) dof when nothing changed.
-    """
-    pa, ja = position_error_jacobian(model_a, q)
-    pb, jb = position_error_jacobian(model_b, q)
-    n_c = model_a.layout.n_coefficients
-    d = (pa - pb).reshape(-1)
-    ja, jb = ja.reshape(len(d), -1), jb.reshape(len(d), -1)
-    cov = ja @ cov_a[:n_c, :n_c] @ ja.T + jb @ cov_b[:n_c, :n_c] @ jb.T
-    vals, vecs = np.linalg.eigh(cov)
-    keep = vals > vals.max() * 1e-9
-    proj = vecs[:, keep].T @ d
-    statistic = float(np.sum(proj ** 2 / vals[keep]))
-    dof = int(keep.sum())
-    p_value = float(stats.chi2.sf(statistic, dof))
-    diff = np.linalg.norm(pa - pb, axis=1)
-    return {"statistic": statistic, "dof": dof, "p_value": p_value, "alpha": alpha,
-            "changed": bool(p_value < alpha), "mean_change_m": float(diff.mean()),
-            "max_change_m": float(diff.max())}
 
 
 def iso9283_pose(model: JointErrorModel, joints, measured, *, decimals: int = 4) -> dict:

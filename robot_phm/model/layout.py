@@ -15,9 +15,12 @@ from dataclasses import dataclass
 import numpy as np
 
 ERROR_COMPONENTS = ("dx", "dy", "dz", "ex", "ey", "ez")
+# E_j sits after A_j, in DH frame j, whose z axis is joint j+1's axis: its dz and ez move along
+# and about the NEXT joint's axis (their constants are joint j+1's axial and zero offset).
 ERROR_COMPONENT_MEANING = {
-    "dx": "radial error x (m)", "dy": "radial error y (m)", "dz": "axial error (m)",
-    "ex": "tilt about x (rad)", "ey": "tilt about y (rad)", "ez": "angular positioning (rad)",
+    "dx": "shift along frame j's x (m)", "dy": "shift along frame j's y (m)",
+    "dz": "shift along joint j+1's axis (m)", "ex": "tilt about frame j's x (rad)",
+    "ey": "tilt about frame j's y (rad)", "ez": "turn about joint j+1's axis (rad)",
 }
 TRANSFORM_COMPONENTS = ("x", "y", "z", "rx", "ry", "rz")
 TRANSFORM_NAMES = ("camera_from_base", "flange_from_target")

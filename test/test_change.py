@@ -1,0 +1,160 @@
+"""The change test, its cause and the drift test: calibration, rig invariance, naming."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from robot_phm.assessment.change import Fit, change_test, verdict
+from robot_phm.assessment.drift import drift_test, remaining_life
+from robot_phm.bench_detection import (CAMERA_SIGMA_POSITION, CAMERA_SIGMA_ROTATION, _fit,
+                                       make_setup, sized, CASES)
+from robot_phm.kinematics.se3 import make_transform, so3_exp
+from robot_phm.model import ERROR_COMPONENTS, ParameterLayout
+
+SIGMA = {"sigma_position": CAMERA_SIGMA_POSITION, "sigma_rotation": CAMERA_SIGMA_ROTATION}
+
+
+@pytest.fixture(scope="module")
+def fitted():
+    """One fit of the 64-pose loop on the sim truth (the bench's setup)."""
+    setup = make_setup()
+    return setup, _fit((setup.truth, setup.q, 1.0, 1))
+
+
+def _moved(fit: Fit, delta: np.ndarray) -> Fit:
+    return Fit(fit.model.retract(delta), fit.covariance)
+
+
+def _coefficient(model, joint, comp, term, value) -> Fit:
+    c = model.joint_error_coefficients.copy()
+    c[joint - 1, ERROR_COMPONENTS.index(comp), term] += value
+    return model.with_coefficients(c)
+
+
+def test_p_values_are_uniform_when_the_fits_differ_by_their_noise(fitted):
+    """Two fits of one arm differ by N(0, C_a + C_b): the arm's and the rig's p-values must be
+    uniform. A wrong dof (e.g. counting near-null directions) or a wrong rig split fails this."""
+    setup, fit = fitted
+    root = np.linalg.cholesky(2 * fit.covariance + 1e-30 * np.eye(len(fit.covariance)))
+    rng = np.random.default_rng(7)
+    arm, rig, omnibus = [], [], []
+    for _ in range(60):
+        t = change_test(fit, _moved(fit, root @ rng.standard_normal(len(root))), setup.q,
+                        attribute=False, **SIGMA)
+        arm.append(t["arm"]["p_value"])
+        omnibus.append(t["arm"]["omnibus_p_value"])
+        rig.append(t["rig"]["p_value"])
+    assert t["arm"]["dof"] + t["rig"]["dof"] == t["dof_total"]
+    assert t["rig"]["dof"] == 12
+    assert stats.kstest(omnibus, "uniform").pvalue > 0.01
+    assert stats.kstest(rig, "uniform").pvalue > 0.01
+    assert np.mean(np.array(arm) < 0.05) <= 0.12
+
+
+def test_a_moved_camera_or_target_is_the_rig_not_a_joint(fitted):
+    setup, fit = fitted
+    bump = make_transform(so3_exp(np.array([1e-3, -5e-4, 2e-4])), np.array([1e-3, 0.0, -5e-4]))
+    model = replace(fit.model, camera_from_base=bump @ fit.model.camera_from_base,
+                    flange_from_target=fit.model.flange_from_target @ make_transform(
+                        so3_exp(np.array([0.0, 1e-3, 0.0])), np.array([2e-4, 0.0, 0.0])))
+    t = change_test(fit, Fit(model, fit.covariance), setup.q, **SIGMA)
+    assert t["arm"]["statistic"] < 1.0          # nothing left for the arm (exact: no noise)
+    assert not t["arm"]["changed"] and t["rig"]["p_value"] < 1e-10
+    assert t["rig"]["camera_shift_m"] > 5e-4 and t["rig"]["target_turn_rad"] > 5e-4
+    v = verdict(t)
+    assert v["rig_moved"] and not v["arm_changed"] and v["level"] == "WARN"
+    assert "camera or the target moved" in v["message"]
+
+
+@pytest.mark.parametrize("comp, term, joint, name", [
+    ("ez", 1, 2, "ez T1"),
+    ("dx", 1, 2, "dx T1"),
+    ("ez", 0, 3, "zero offset"),      # E2's constant ez turns about joint 3's axis
+])
+def test_the_cause_names_the_joint_and_component_that_changed(fitted, comp, term, joint, name):
+    setup, fit = fitted
+    layout = fit.model.layout
+    # sized to a clear change in a layout-independent way: 40 um of mean TCP on the setup
+    case = next(c for c in CASES if c.component == comp and c.term == term)
+    scale = sized(setup, case, 40e-6).joint_error_coefficients - setup.truth.joint_error_coefficients
+    amount = scale[1, ERROR_COMPONENTS.index(comp), term]
+    changed = _coefficient(fit.model, 2, comp, term, amount * (layout.joint_half[1] /
+                                                                setup.truth.layout.joint_half[1]
+                                                                if term else 1.0))
+    t = change_test(fit, Fit(changed, fit.covariance), setup.q, **SIGMA)
+    v = verdict(t)
+    assert t["arm"]["changed"] and v["arm_changed"] and not v["rig_moved"]
+    assert v["cause"]["joint"] == joint and v["cause"]["component"].startswith(name)
+    assert f"joint {joint}" in v["message"]
+
+
+def test_a_real_refit_of_the_same_arm_is_not_a_change_and_wear_is(fitted):
+    """Independent loops through the estimator (not the linear model): no false alarm in 6
+    pairs, a 40 um joint 2 ez T1 change found and named each time."""
+    setup, fit = fitted
+    worn = sized(setup, CASES[0], 40e-6)
+    same = [_fit((setup.truth, setup.q, 1.0, 100 + i)) for i in range(6)]
+    later = [_fit((worn, setup.q, 1.0, 200 + i)) for i in range(3)]
+    base = [_fit((setup.truth, setup.q, 1.0, 300 + i)) for i in range(6)]
+    null = [change_test(a, b, setup.q, attribute=False, **SIGMA) for a, b in zip(base, same)]
+    ratio = np.mean([t["arm"]["statistic"] / t["arm"]["dof"] for t in null])
+    assert sum(t["arm"]["changed"] or t["rig"]["changed"] for t in null) <= 1
+    assert 0.8 < ratio < 1.25
+    for a, b in zip(base, later):
+        t = change_test(a, b, setup.q, **SIGMA)
+        v = verdict(t)
+        assert v["arm_changed"] and v["cause"]["joint"] == 2
+        assert 20e-6 < t["arm"]["size_rms_95_m"][1] and t["arm"]["size_rms_95_m"][0] < 80e-6
+
+
+def test_drift_finds_steady_wear_and_not_noise(fitted):
+    setup, fit = fitted
+    root = np.linalg.cholesky(fit.covariance + 1e-30 * np.eye(len(fit.covariance)))
+    rng = np.random.default_rng(3)
+    case = CASES[0]
+    step = (sized(setup, case, 3e-6).joint_error_coefficients
+            - setup.truth.joint_error_coefficients)[1, 5, 1] * (
+        fit.model.layout.joint_half[1] / setup.truth.layout.joint_half[1])
+
+    def series(rate):
+        out = []
+        for k in range(1, 9):
+            worn = _coefficient(fit.model, 2, "ez", 1, rate * step * k)
+            out.append((float(k), _moved(Fit(worn, fit.covariance),
+                                         root @ rng.standard_normal(len(root)))))
+        return out
+
+    base = _moved(fit, root @ rng.standard_normal(len(root)))
+    quiet = drift_test(base, series(0.0), setup.q, baseline_hours=0.0, **SIGMA)
+    assert quiet["status"] == "tested" and not quiet["drifting"]
+    wear = drift_test(base, series(1.0), setup.q, baseline_hours=0.0, **SIGMA)
+    assert wear["drifting"] and wear["causes"][0]["joint"] == 2
+    assert wear["rate_rms_95_m_per_hour"][0] > 0
+    few = drift_test(base, series(1.0)[:1], setup.q, baseline_hours=0.0, **SIGMA)
+    assert few["status"] == "not enough data" and not few["drifting"]
+
+
+def test_remaining_life_has_a_band_or_says_why_not():
+    hours = np.arange(6.0)
+    life = remaining_life(hours, 1e-4 + 1e-6 * hours + np.array([0, 2, -1, 1, -2, 0]) * 1e-7,
+                          2e-4)
+    assert life["status"] == "estimated"
+    low, high = life["hours_95"]
+    assert low < life["hours"] < high
+    assert remaining_life(hours[:2], [1e-4, 1.1e-4], 2e-4)["status"] == "not enough data"
+    flat = remaining_life(hours, 1e-4 + np.array([0, 2, -1, 1, -2, 0]) * 1e-7, 2e-4)
+    assert flat["status"] == "no significant wear" and flat["hours"] is None
+
+
+def test_a_model_keeps_its_errors_on_another_layout(ur3, rng):
+    old = ParameterLayout.from_range(2, -np.pi * np.ones(6), np.pi * np.ones(6))
+    new = ParameterLayout.from_range(3, -1.0 * np.ones(6), 2.0 * np.ones(6))
+    from robot_phm.model import JointErrorModel
+
+    model = JointErrorModel(ur3, old, rng.normal(scale=1e-4, size=old.coefficient_shape))
+    q = rng.uniform(-1.0, 2.0, (20, 6))
+    moved = model.in_layout(new)
+    assert moved.layout is new
+    np.testing.assert_allclose(moved.joint_errors(q), model.joint_errors(q), atol=1e-15)
