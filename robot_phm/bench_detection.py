@@ -21,7 +21,7 @@ from rich.table import Table
 from scipy import stats
 
 from .assessment.accuracy import pose_deviation
-from .assessment.change import DEFAULT_ALPHA, Fit, change_test, verdict
+from .assessment.change import DEFAULT_ALPHA, Fit, change_test, noise_dof_of, verdict
 from .assessment.drift import drift_test
 from .kinematics import load_robot
 from .kinematics.se3 import make_transform, so3_exp
@@ -107,8 +107,8 @@ def _fit(args) -> Fit:
     data = make_measurements(truth, q, sigma_joint=ENCODER_SIGMA * noise,
                              sigma_position=CAMERA_SIGMA_POSITION * noise,
                              sigma_rotation=CAMERA_SIGMA_ROTATION * noise, seed=seed)
-    stored, _, _ = calibrate(truth.robot, data.measurements, truth.layout.order)
-    return Fit(stored.model, stored.covariance)
+    stored, _, summary = calibrate(truth.robot, data.measurements, truth.layout.order)
+    return Fit(stored.model, stored.covariance, noise_dof_of(summary))
 
 
 class Runner:
@@ -210,7 +210,10 @@ def _null_table(console, tests: list[dict], alpha: float, label: str) -> dict:
     rig = np.array([t["rig"]["p_value"] for t in tests])
     stat = np.array([t["arm"]["statistic"] for t in tests])
     dof = tests[0]["arm"]["dof"]
+    focused = np.array([t["arm"]["focused_p_value"] for t in tests])
     fig = {"pairs": len(tests), "arm_false_alarms": float(np.mean(arm < alpha)),
+           "omnibus_false_alarms": float(np.mean(omni < alpha / 2)),
+           "focused_false_alarms": float(np.mean(focused < alpha / 2)),
            "rig_false_alarms": float(np.mean(rig < alpha)),
            "omnibus_uniform_ks_p": float(stats.kstest(omni, "uniform").pvalue),
            "rig_uniform_ks_p": float(stats.kstest(rig, "uniform").pvalue),
@@ -218,7 +221,10 @@ def _null_table(console, tests: list[dict], alpha: float, label: str) -> dict:
     table = Table(title=f"No change ({label}): {len(tests)} pairs of independent loops")
     for col in ("test", "false alarms", "p-values uniform (KS p)", "statistic mean / dof"):
         table.add_column(col, justify="right")
-    table.add_row("arm (omnibus + single causes)", f"{fig['arm_false_alarms']:.1%}",
+    table.add_row("arm: omnibus at alpha/2", f"{fig['omnibus_false_alarms']:.1%}", "", "")
+    table.add_row("arm: best single cause at alpha/2", f"{fig['focused_false_alarms']:.1%}",
+                  f"{stats.kstest(focused, 'uniform').pvalue:.2f}", "")
+    table.add_row("arm (either: the decision)", f"{fig['arm_false_alarms']:.1%}",
                   f"omnibus {fig['omnibus_uniform_ks_p']:.2f}", f"{stat.mean():.1f} / {dof}")
     table.add_row("rig (camera, target)", f"{fig['rig_false_alarms']:.1%}",
                   f"{fig['rig_uniform_ks_p']:.2f}",

@@ -96,10 +96,37 @@ def test_bad_inputs_are_counted_and_the_rest_is_kept(world):
         "camera pose with non-finite values": 1,
         "camera pose with a covariance that is not positive definite": 1,
         "camera pose out of order or duplicate": 1,
-        "camera pose whose joint states did not arrive within 2 s": 1,
+        "camera pose whose joint states did not arrive (joint states silent for 2 s)": 1,
         "static window of an unknown loop": 1, "loop status not understood": 1,
         "loop status with a stamp that is not a number": 1}
     assert len(mon.loops["L"].frames) == 1 and not mon.waiting
+
+
+def test_frames_wait_for_joint_states_that_queue_behind(world):
+    """A slow machine: the joint stream falls behind (15 s by the end) but keeps coming. Every
+    frame waits for its joints (sync_wait_s 2 s is about silence, not lag); when the joint
+    stream stops, the frames still waiting are dropped sync_wait_s later, with the reason."""
+    robot, truth, loop = world
+    clock = FakeClock()
+    mon = HealthMonitor(robot, min_poses=1, clock=clock, sync_wait_s=2.0)
+    mon.on_loop_status({"event": "started", "loop_id": "L", "stamp": 0.0})
+    q = loop.poses[0].joints
+    pose = truth.camera_from_target(q[None])[0]
+    for k in range(3000):                         # 30 s of wall time in 10 ms steps
+        clock.now = 0.01 * k
+        if k % 20 == 0:
+            mon.on_camera(clock.now + 0.001, pose, COV)
+        mon.on_joints(0.5 * clock.now, q)         # joint states delivered at half speed
+        mon.poll()
+    assert not mon.counts and len(mon.loops["L"].frames) == 75   # stamps 0 .. 15 s paired
+    clock.now = 31.0                              # the joint stream stops now
+    mon.poll()
+    assert len(mon.waiting) == 75 and not mon.counts
+    clock.now = 32.1
+    mon.poll()
+    assert not mon.waiting
+    assert mon.counts == {"camera pose whose joint states did not arrive (joint states silent "
+                          "for 2 s)": 75}
 
 
 def _monitor_at_one_pose(world):

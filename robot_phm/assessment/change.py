@@ -41,10 +41,41 @@ KEEP_FRACTION = 0.5          # of the median non-null eigenvalue of the whitened
 
 @dataclass(frozen=True)
 class Fit:
-    """What the change test needs of one assessment: the model and its covariance (P, P)."""
+    """What the change test needs of one assessment: the model and its covariance (P, P).
+
+    noise_dof: the redundancy behind the noise levels the fit estimated from its own data
+    (variance components; None when the sigmas were taken as given). An estimated scale makes
+    the statistics F- rather than chi2-distributed; see noise_dof_of.
+    """
 
     model: JointErrorModel
     covariance: np.ndarray
+    noise_dof: float | None = None
+
+
+def noise_dof_of(summary: dict) -> float | None:
+    """Return the smallest redundancy among the groups whose variance factor a fit estimated
+    (its summary's "variance_factors"), or None if it estimated none."""
+    dofs = [v["redundancy"] for v in (summary.get("variance_factors") or {}).values()
+            if v.get("estimated") and v.get("redundancy")]
+    return float(min(dofs)) if dofs else None
+
+
+def _scale_dof(*fits: Fit) -> float | None:
+    """Return the dof of the noise scale two fits' covariances carry (None: known exactly).
+    Conservative: twice the smaller redundancy."""
+    finite = [f.noise_dof for f in fits if f.noise_dof]
+    return 2.0 * min(finite) if finite else None
+
+
+def _sf(statistic: float, dof: int, scale_dof: float | None) -> float:
+    """Return P(X >= statistic) for X chi2(dof), or dof x F(dof, scale_dof) with a scale
+    estimated on scale_dof degrees of freedom."""
+    if dof <= 0:
+        return 1.0
+    if scale_dof is None:
+        return float(stats.chi2.sf(statistic, dof))
+    return float(stats.f.sf(statistic / dof, dof, scale_dof))
 
 
 @dataclass(frozen=True)
@@ -166,14 +197,15 @@ def _align_rig(model: JointErrorModel, q, poses: np.ndarray, w: np.ndarray):
     return model, f, jac
 
 
-def _arm_decision(layout, wj: np.ndarray, g_rig: np.ndarray, y: np.ndarray, alpha: float) -> dict:
+def _arm_decision(layout, wj: np.ndarray, g_rig: np.ndarray, y: np.ndarray, alpha: float,
+                  scale_dof: float | None = None) -> dict:
     """Return the arm's tests on a whitened gap y (rig fitted out): the omnibus chi2, the best
     single-cause test (see _focused), and one level-alpha decision from both, each at alpha / 2
     (the focused tests have few dof and so find a one-component change with more power)."""
     arm_stat, rig_rank = _projector_residual(g_rig, y)
     dof_arm = len(y) - rig_rank
-    omnibus = float(stats.chi2.sf(arm_stat, dof_arm)) if dof_arm > 0 else 1.0
-    focused = _focused(layout, wj, g_rig, y, arm_stat, dof_arm)
+    omnibus = _sf(arm_stat, dof_arm, scale_dof)
+    focused = _focused(layout, wj, g_rig, y, arm_stat, dof_arm, scale_dof)
     p = min(1.0, 2 * min(omnibus, focused["p_value"]))
     return {"statistic": arm_stat, "dof": dof_arm, "p_value": p, "changed": bool(p < alpha),
             "omnibus_p_value": omnibus, "focused_p_value": focused["p_value"],
@@ -208,12 +240,13 @@ def change_test(before: Fit, after: Fit, q, *, sigma_position: float = 2e-5,
     model, f, jac = _align_rig(before.model, q, t_after, w)
     y = w @ f.reshape(-1)
     g_rig = w @ jac[:, rig]
-    arm = _arm_decision(layout, w @ jac, g_rig, y, alpha)
+    scale_dof = _scale_dof(before, after)
+    arm = _arm_decision(layout, w @ jac, g_rig, y, alpha, scale_dof)
     causes, rig_rank = arm.pop("causes"), arm.pop("rig_rank")
     rig_stat = max(float(y0 @ y0) - arm["statistic"], 0.0)
-    rig_p = float(stats.chi2.sf(rig_stat, rig_rank)) if rig_rank > 0 else 1.0
+    rig_p = _sf(rig_stat, rig_rank, scale_dof)
     out = {
-        "poses": n, "alpha": alpha, "dof_total": len(y),
+        "poses": n, "alpha": alpha, "dof_total": len(y), "noise_scale_dof": scale_dof,
         "arm": {**arm, **_size(f, g_rig, white)},
         "rig": {"statistic": rig_stat, "dof": rig_rank, "p_value": rig_p,
                 "changed": bool(rig_p < alpha), **_rig_move(before.model, model)},
@@ -295,7 +328,7 @@ def _orthonormal(g: np.ndarray, tol: float = 1e-9) -> np.ndarray:
 
 
 def _focused(layout, wj: np.ndarray, g_rig: np.ndarray, y: np.ndarray, arm_stat: float,
-             dof_arm: int) -> dict:
+             dof_arm: int, scale_dof: float | None = None) -> dict:
     """Return the single-cause tests: per component hypothesis (see component_hypotheses) the
     likelihood ratio against "nothing changed", rig fitted out, ranked; and the family-wise
     p-value of the best one, from its null distribution (y ~ N(0, I), NULL_DRAWS draws with a
@@ -315,20 +348,23 @@ def _focused(layout, wj: np.ndarray, g_rig: np.ndarray, y: np.ndarray, arm_stat:
         return {"p_value": 1.0, "causes": []}
     dof = np.array([b.shape[1] for b in bases])
     stat = np.array([float(np.sum((b.T @ y) ** 2)) for b in bases])
-    p = stats.chi2.sf(stat, dof)
-    z = np.random.default_rng(0).standard_normal((NULL_DRAWS, len(y)))
+    p = np.array([_sf(t, k, scale_dof) for t, k in zip(stat, dof)])
+    rng = np.random.default_rng(0)
+    z = rng.standard_normal((NULL_DRAWS, len(y)))
     z -= (z @ q_rig) @ q_rig.T
+    if scale_dof is not None:       # each draw with its own estimated noise scale
+        z /= np.sqrt(rng.chisquare(scale_dof, NULL_DRAWS) / scale_dof)[:, None]
     null = np.column_stack([np.sum((z @ b) ** 2, axis=1) for b in bases])    # (draws, H)
     if np.all(dof == dof[0]):       # the smallest p is the largest statistic
         exceed = np.sum(null.max(axis=1) >= stat.max())
     else:
-        exceed = np.sum(stats.chi2.sf(null, dof).min(axis=1) <= p.min())
+        exceed = np.sum(stats.chi2.sf(null, dof).min(axis=1) <= stats.chi2.sf(stat, dof).min())
     family_p = float((1 + exceed) / (NULL_DRAWS + 1))
     order = np.lexsort((-stat, p))
     causes = [{"joint": hyps[i].joint, "component": hyps[i].name, "statistic": float(stat[i]),
                "dof": int(dof[i]), "p_value": float(p[i]),
                # what is left of the arm's change once this cause is taken out
-               "rest_p_value": float(stats.chi2.sf(max(arm_stat - stat[i], 0.0), dof_arm - dof[i]))}
+               "rest_p_value": _sf(max(arm_stat - stat[i], 0.0), dof_arm - dof[i], scale_dof)}
               for i in order[:10]]
     return {"p_value": family_p, "causes": causes}
 

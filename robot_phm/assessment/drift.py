@@ -16,7 +16,7 @@ import numpy as np
 
 from ..model import loop_residual
 from .change import (DEFAULT_ALPHA, Fit, _align_rig, _arm_decision, _noise_scale, _orthonormal,
-                     _rig_indices, _size, _Whitening)
+                     _rig_indices, _scale_dof, _size, _Whitening)
 
 DEFAULT_WINDOW = 20         # assessments after the baseline the trend looks at
 
@@ -60,7 +60,7 @@ def drift_test(baseline: Fit, series: list[tuple[float, Fit]], q, *, baseline_ho
     slope_f = np.einsum("t,tnm->nm", tt, gaps) / s_tt      # (N, 6) per hour
     y = white.w @ (slope_f.reshape(-1) * np.sqrt(s_tt))
     y -= q_rig @ (q_rig.T @ y)
-    arm = _arm_decision(layout, wj, g_rig, y, alpha)
+    arm = _arm_decision(layout, wj, g_rig, y, alpha, _scale_dof(baseline, used[-1][1]))
     arm.pop("rig_rank")
     size = _size(slope_f * np.sqrt(s_tt), g_rig, white)
     scale = 1.0 / np.sqrt(s_tt)

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..assessment.change import DEFAULT_ALPHA, Fit, change_test, verdict
+from ..assessment.change import DEFAULT_ALPHA, Fit, change_test, noise_dof_of, verdict
 from ..assessment.drift import DEFAULT_WINDOW, drift_test
 from ..assessment.health import iso9283_pose
 from ..storage.history import HistoryError
@@ -72,14 +72,14 @@ def change_figures(history, robot_id: str, stored, q, noise, settings: ChangeSet
     rows = history.rows(robot_id)
     if not rows:
         return out
-    fit = Fit(stored.model, stored.covariance)
+    fit = Fit(stored.model, stored.covariance, noise_dof_of(stored.fit))
     cache: dict[int, Fit] = {}
 
     def fit_of(row):
         if row["id"] not in cache:
             _, model = history.record(row["id"])
             loaded = model_from_dict(model, f"{history.path}: assessment {row['id']}")
-            cache[row["id"]] = Fit(loaded.model, loaded.covariance)
+            cache[row["id"]] = Fit(loaded.model, loaded.covariance, noise_dof_of(loaded.fit))
         return cache[row["id"]]
 
     def usable(row) -> bool:

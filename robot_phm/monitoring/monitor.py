@@ -2,11 +2,12 @@
 assessment out when a loop completes. Shared by the estimator node and `robot-phm replay`.
 
 Camera frames and joint states arrive on separate streams with no order between them: a frame
-may arrive before the joint states of its stamp (a 500 Hz stream queues behind under load). A
-frame therefore waits until the joint stream has passed its stamp, for at most `sync_wait_s` of
-arrival time, and a completed loop is handed out for assessment only once every frame up to its
-end has been paired (or dropped with its reason) and the camera has passed its end, or
-`sync_wait_s` after its completion arrived.
+may arrive before the joint states of its stamp (a 250-500 Hz stream queues behind under load,
+by several seconds on a slow machine). A frame therefore waits until the joint stream has passed
+its stamp: for as long as joint states keep arriving (up to MAX_WAIT_FACTOR x `sync_wait_s`), and
+for `sync_wait_s` once they stop; a completed loop is handed out for assessment only once every
+frame up to its end has been paired (or dropped with its reason) and the camera has passed its
+end, or `sync_wait_s` after its completion arrived.
 """
 
 from __future__ import annotations
@@ -48,6 +49,9 @@ class WaitingFrame:
     received: float
 
 
+MAX_WAIT_FACTOR = 12     # a frame waits at most this many sync_wait_s while joints still arrive
+
+
 class HealthMonitor:
     """Collect a loop's data, restore it from the journal, and assess it."""
 
@@ -76,6 +80,7 @@ class HealthMonitor:
         self.notes: Counter = Counter()        # what happens in normal operation, for the record
         self.last_camera_time: float | None = None
         self.last_joint_time: float | None = None
+        self.joint_arrival: float | None = None     # when the latest joint state arrived (clock)
         if journal is not None:
             self._restore()
 
@@ -86,6 +91,7 @@ class HealthMonitor:
             self.counts[refused] += 1
             return
         self.last_joint_time = stamp
+        self.joint_arrival = self.clock()
         if self.waiting and stamp >= self.waiting[0].stamp:
             self._release()
 
@@ -108,12 +114,18 @@ class HealthMonitor:
         self._release()
 
     def poll(self, now: float | None = None) -> None:
-        """Drop frames that waited longer than sync_wait_s for their joints (call it often)."""
+        """Drop frames whose joint states will not come (call it often): the joint stream has
+        been silent for sync_wait_s, or a frame waited MAX_WAIT_FACTOR x sync_wait_s although
+        joint states kept arriving (they never reached its stamp)."""
         now = self.clock() if now is None else now
-        while self.waiting and now - self.waiting[0].received > self.sync_wait:
+        silent = self.joint_arrival is None or now - self.joint_arrival > self.sync_wait
+        limit = self.sync_wait if silent else MAX_WAIT_FACTOR * self.sync_wait
+        while self.waiting and now - self.waiting[0].received > limit:
             self.waiting.popleft()
-            self.counts[f"camera pose whose joint states did not arrive within "
-                        f"{self.sync_wait:g} s"] += 1
+            self.counts[f"camera pose whose joint states did not arrive (joint states silent for "
+                        f"{self.sync_wait:g} s)" if silent else
+                        f"camera pose whose joint states did not reach its stamp within "
+                        f"{limit:g} s"] += 1
 
     def end_of_input(self, reason: str = "the input ended before the joint states reached its "
                      "stamp") -> None:
