@@ -102,7 +102,8 @@ def _cmd_history(args) -> int:
                       "-" if r["root_cause_joint"] is None else f"joint {r['root_cause_joint']}",
                       _change_cell(r), number(r["drift_p_value"], digits=3),
                       "baseline" if r["baseline"] else "")
-    console = Console()
+    # Wide enough for the change column when printed to a file or pipe (no terminal width).
+    console = Console(width=max(Console().width, 150))
     console.print(table)
     for robot_id in sorted({r["robot_id"] for r in rows}):
         t = history.trend(robot_id, threshold=args.threshold)

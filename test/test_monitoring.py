@@ -511,3 +511,23 @@ def test_optimistic_sigmas_corrected_by_the_fit_do_not_warn_about_accuracy(world
         v["estimated"] = False                         # a fit told to trust them: warn
     assert {n: lvl for n, lvl, _, _ in health_statuses(
         record, None, {}, inputs, limits)}["positional accuracy"] == "WARN"
+
+
+def test_a_gap_in_the_joint_stream_is_bridged_only_at_rest():
+    """Under load DDS delivered a 125 Hz stream with gaps of up to 0.66 s (e2e run, 112 gaps):
+    a camera frame in a static window must still pair; one during a motion must not."""
+    from robot_phm.monitoring.windows import JointBuffer
+
+    rng = np.random.default_rng(1)
+    buf = JointBuffer()
+    q = np.array([0.1, -1.2, 1.0, -0.5, 0.3, 0.2])
+    for t in (0.0, 0.008, 0.3, 0.308):                         # 0.29 s gap, arm at rest
+        buf.add(t, q + rng.normal(scale=2e-5, size=6))
+    got, why = buf.lookup(0.15)
+    assert why == "" and np.abs(got - q).max() < 1e-4
+    buf.add(0.7, q + 0.01)                                    # a gap across a motion
+    got, why = buf.lookup(0.5)
+    assert got is None and "while the arm moved" in why
+    buf.add(2.0, q + 0.01)                                    # at rest, but too long
+    got, why = buf.lookup(1.5)
+    assert got is None and "too long" in why

@@ -12,10 +12,18 @@ from ..kinematics.se3 import make_transform, so3_exp, so3_log
 
 
 class JointBuffer:
-    """Recent joint samples (stamp s, q (6,) rad) for interpolation; bad samples are refused."""
+    """Recent joint samples (stamp s, q (6,) rad) for interpolation; bad samples are refused.
 
-    def __init__(self, seconds: float = 30.0, max_gap: float = 0.05):
+    A gap longer than max_gap between two samples is bridged only when the arm was at rest
+    across it (every joint within rest_tolerance rad, a few times the encoder noise, up to
+    max_rest_gap s): a joint stream that lost samples under load still pairs the camera frames
+    of a static window, never those of a motion.
+    """
+
+    def __init__(self, seconds: float = 30.0, max_gap: float = 0.05,
+                 rest_tolerance: float = 1e-4, max_rest_gap: float = 1.0):
         self.seconds, self.max_gap = seconds, max_gap
+        self.rest_tolerance, self.max_rest_gap = rest_tolerance, max_rest_gap
         self.stamps: deque = deque()
         self.values: deque = deque()
 
@@ -52,7 +60,11 @@ class JointBuffer:
             return None, "its stamp is older than the buffered joint states"
         t0, t1 = stamps[i - 1], stamps[i]
         if t1 - t0 > self.max_gap:
-            return None, f"joint states have a gap of more than {self.max_gap:g} s at its stamp"
+            moved = float(np.max(np.abs(self.values[i] - self.values[i - 1])))
+            if t1 - t0 > self.max_rest_gap or moved > self.rest_tolerance:
+                why = "while the arm moved" if moved > self.rest_tolerance else "(too long)"
+                return None, (f"joint states have a gap of more than {self.max_gap:g} s at its "
+                              f"stamp {why}")
         f = (stamp - t0) / (t1 - t0)
         return (1 - f) * self.values[i - 1] + f * self.values[i], ""
 
