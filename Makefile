@@ -16,7 +16,7 @@ $(STAMP): requirements.txt pyproject.toml setup.py setup.cfg package.xml
 	@touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/robot-phm demo
+	$(BIN)/robot-phm demo --loops 3
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q test

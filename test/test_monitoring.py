@@ -528,6 +528,6 @@ def test_a_gap_in_the_joint_stream_is_bridged_only_at_rest():
     buf.add(0.7, q + 0.01)                                    # a gap across a motion
     got, why = buf.lookup(0.5)
     assert got is None and "while the arm moved" in why
-    buf.add(2.0, q + 0.01)                                    # at rest, but too long
-    got, why = buf.lookup(1.5)
+    buf.add(6.0, q + 0.01)                                    # at rest, but too long
+    got, why = buf.lookup(3.0)
     assert got is None and "too long" in why

@@ -21,7 +21,7 @@ class JointBuffer:
     """
 
     def __init__(self, seconds: float = 30.0, max_gap: float = 0.05,
-                 rest_tolerance: float = 1e-4, max_rest_gap: float = 1.0):
+                 rest_tolerance: float = 1e-4, max_rest_gap: float = 5.0):
         self.seconds, self.max_gap = seconds, max_gap
         self.rest_tolerance, self.max_rest_gap = rest_tolerance, max_rest_gap
         self.stamps: deque = deque()
