@@ -395,7 +395,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--time-scale", type=float, default=2.0, help="simulated s per wall s")
     p.add_argument("--loops", type=_at_least_one, default=1,
                    help="run N loops back to back; with N > 1 the first is the baseline and the "
-                        "arm wears 20 um of mean TCP error per loop (change and drift tests)")
+                        "arm wears fast (nominally 20 um of mean TCP error per loop) to show the "
+                        "change and drift tests")
     p.add_argument("--record-inputs-only", action="store_true",
                    help="record only the estimator's inputs (how bags/sample_run.mcap was made)")
     p.set_defaults(func=_cmd_demo)

@@ -32,10 +32,12 @@ from .storage.model_file import load_model
 from .workflow import evaluation_joints
 
 
-def truth_figures(stored, sim_time: float) -> dict:
-    """Return the true TCP deviation over the assessment's evaluation joints and its worst joint."""
+def truth_figures(stored, sim_time: float, truth_file=None) -> dict:
+    """Return the true TCP deviation over the assessment's evaluation joints and its worst joint
+    (truth_file: the sim truth the bridge ran, default config/sim_truth.yaml)."""
     cell = load_cell(config_path("ur3_cell.yaml"))
-    truth = load_sim_truth(config_path("sim_truth.yaml"), cell).model(cell.robot, sim_time)
+    truth = load_sim_truth(truth_file or config_path("sim_truth.yaml"), cell).model(cell.robot,
+                                                                                    sim_time)
     q = evaluation_joints(stored.model)
     true_flange = flange_model(truth)
     pos, ori = pose_deviation(forward(cell.robot, q), true_flange.base_from_flange(q))
@@ -254,10 +256,10 @@ def run(console: Console | None = None, *, out_dir="out", n_poses: int | None = 
     # several loops starts the arm at its initial age and takes its first loop as the baseline.
     start_time = (previous[-1]["stamp"] + 2.0e5) if previous and loops == 1 else 0.0
     history.close()
-    overrides = {}
+    overrides, truth_file = {}, None
     if loops > 1:
-        overrides["joint_state_bridge"] = {"truth_file": str(demo_truth(
-            loop, data / "sim_truth.yaml", wear_per_loop_m))}
+        truth_file = demo_truth(loop, data / "sim_truth.yaml", wear_per_loop_m)
+        overrides["joint_state_bridge"] = {"truth_file": str(truth_file)}
     specs, env = sim_specs(data=data, loop_file=loop_file, time_scale=time_scale,
                            start_time=start_time, home=loop.poses[0].joints,
                            min_poses=min(20, len(loop.poses)), overrides=overrides)
@@ -293,7 +295,7 @@ def run(console: Console | None = None, *, out_dir="out", n_poses: int | None = 
     model_path = data / "model.json"
     model_path.write_text(json.dumps(model_doc))
     stored = load_model(model_path)
-    truth = truth_figures(stored, record["stamp"])
+    truth = truth_figures(stored, record["stamp"], truth_file)
     trend = history.trend("ur3-sim", threshold=0.5e-3)
     page = write_report(out / "report", record, stored, history.rows("ur3-sim"), trend, truth)
     history.close()
