@@ -42,7 +42,7 @@ def test_p_values_are_uniform_when_the_fits_differ_by_their_noise(fitted):
     arm, rig, omnibus = [], [], []
     for _ in range(60):
         t = change_test(fit, _moved(fit, root @ rng.standard_normal(len(root))), setup.q,
-                        attribute=False, **SIGMA)
+                        **SIGMA)
         arm.append(t["arm"]["p_value"])
         omnibus.append(t["arm"]["omnibus_p_value"])
         rig.append(t["rig"]["p_value"])
@@ -98,7 +98,7 @@ def test_a_real_refit_of_the_same_arm_is_not_a_change_and_wear_is(fitted):
     same = [_fit((setup.truth, setup.q, 1.0, 100 + i)) for i in range(6)]
     later = [_fit((worn, setup.q, 1.0, 200 + i)) for i in range(3)]
     base = [_fit((setup.truth, setup.q, 1.0, 300 + i)) for i in range(6)]
-    null = [change_test(a, b, setup.q, attribute=False, **SIGMA) for a, b in zip(base, same)]
+    null = [change_test(a, b, setup.q, **SIGMA) for a, b in zip(base, same)]
     ratio = np.mean([t["arm"]["statistic"] / t["arm"]["dof"] for t in null])
     assert sum(t["arm"]["changed"] or t["rig"]["changed"] for t in null) <= 1
     assert 0.8 < ratio < 1.25

@@ -20,10 +20,10 @@ the arm's (the rest). Joint 1's zero offset and the base height look exactly lik
 and the last joint's constants like a moved target mount: no loop can tell them apart, so they
 are counted as the rig.
 
-The cause. Per joint a block of directions: its angle-dependent terms (T1..TK, all six
-components), its link constants (T0 of dx, dy, ex, ey) and the constants of the previous link that
+The cause. One coefficient per single cause of joint k: its angle-dependent terms (T1..TK of each
+component), its link constants (T0 of dx, dy, ex, ey) and the constants of the previous link that
 turn about or slide along its axis (E_{k-1}'s ez and dz T0: joint k's zero offset and axial
-offset). The likelihood ratio of "only this joint changed" against "nothing changed" ranks them.
+offset). The likelihood ratio of "only this changed" against "nothing changed" ranks them.
 """
 
 from __future__ import annotations
@@ -33,6 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import stats
 
+from ..kinematics.se3 import invert, se3_log
 from ..model import ERROR_COMPONENTS, JointErrorModel, loop_residual
 
 DEFAULT_ALPHA = 0.01
@@ -87,22 +88,6 @@ class Hypothesis:
     indices: tuple[int, ...]
 
 
-def joint_hypotheses(layout) -> list[Hypothesis]:
-    """Return one block per joint (see the module docstring)."""
-    out = []
-    n = layout.n_joints
-    for k in range(n):
-        idx = [layout.coefficient_index(k, m, t) for m in range(6) for t in range(1, layout.n_terms)]
-        if k < n - 1:                   # the last link's constants are the target mount's
-            idx += [layout.coefficient_index(k, c, 0) for c in ("dx", "dy", "ex", "ey")]
-        if k > 0:                       # joint 1's zero offset and axial offset: the camera's
-            idx += [layout.coefficient_index(k - 1, c, 0) for c in ("dz", "ez")]
-        if layout.n_compliances:
-            idx.append(layout.compliance_slice.start + k)
-        out.append(Hypothesis(k + 1, f"joint {k + 1}", tuple(sorted(idx))))
-    return out
-
-
 def component_hypotheses(layout, joint: int) -> list[Hypothesis]:
     """Return the single causes of one joint (1-based), one coefficient each, with readable
     names: each angle-dependent term, each link constant, and the zero and axial offsets (the
@@ -134,15 +119,11 @@ def _rig_indices(layout) -> np.ndarray:
                            layout.flange_from_target_slice.stop)]
 
 
-def _projector_residual(g: np.ndarray, y: np.ndarray, tol: float = 1e-9) -> tuple[float, int]:
+def _projector_residual(g: np.ndarray, y: np.ndarray) -> tuple[float, int]:
     """Return (|y - P_g y|^2, rank g) for columns g (r, k)."""
-    if g.shape[1] == 0:
-        return float(y @ y), 0
-    u, s, _ = np.linalg.svd(g, full_matrices=False)
-    keep = s > s.max() * tol if s.size else np.zeros(0, bool)
-    u = u[:, keep]
+    u = _orthonormal(g)
     rest = y - u @ (u.T @ y)
-    return float(rest @ rest), int(keep.sum())
+    return float(rest @ rest), u.shape[1]
 
 
 def _noise_scale(n: int, sigma_position: float, sigma_rotation: float) -> np.ndarray:
@@ -213,8 +194,7 @@ def _arm_decision(layout, wj: np.ndarray, g_rig: np.ndarray, y: np.ndarray, alph
 
 
 def change_test(before: Fit, after: Fit, q, *, sigma_position: float = 2e-5,
-                sigma_rotation: float = 2.5e-4, alpha: float = DEFAULT_ALPHA,
-                attribute: bool = True) -> dict:
+                sigma_rotation: float = 2.5e-4, alpha: float = DEFAULT_ALPHA) -> dict:
     """Test whether `after` differs from `before` at joints q (N, 6); see the module docstring.
 
     sigma_position (m), sigma_rotation (rad): the per-pose noise of the measurements, used to
@@ -222,7 +202,7 @@ def change_test(before: Fit, after: Fit, q, *, sigma_position: float = 2e-5,
     itself uses the fits' covariances). Returns a JSON-able dict: for the arm (rig fitted out)
     and for the rig: statistic, dof, p_value, changed; the arm's change size (RMS target position
     change at q, corrected for the noise) with its 95 % interval; the rig's camera and target
-    moves; the single causes ranked (`causes`), and with attribute the joints' blocks too.
+    moves; and the single causes ranked (`causes`).
     """
     q = _check(before, after, q)
     layout = before.model.layout
@@ -252,16 +232,11 @@ def change_test(before: Fit, after: Fit, q, *, sigma_position: float = 2e-5,
                 "changed": bool(rig_p < alpha), **_rig_move(before.model, model)},
         "causes": causes,
     }
-    if attribute:
-        out["joints"] = _joint_blocks(layout, w @ jac, g_rig, y, arm["statistic"], rig_rank,
-                                      arm["dof"])
     return out
 
 
 def _rig_move(before: JointErrorModel, aligned: JointErrorModel) -> dict:
     """Return how far the fitted-out camera and target moved (m, rad)."""
-    from ..kinematics.se3 import invert, se3_log
-
     cam = se3_log(invert(before.camera_from_base) @ aligned.camera_from_base)
     tgt = se3_log(invert(before.flange_from_target) @ aligned.flange_from_target)
     # The fit moved `before` onto `after`: after's camera is before's times this twist.
@@ -297,24 +272,6 @@ def _size(f: np.ndarray, g_rig: np.ndarray, white: _Whitening) -> dict:
             "size_rms_95_m": [float(np.sqrt(max(mean_square - half, 0.0))),
                               float(np.sqrt(max(mean_square + half, 0.0)))],
             "raw_rms_m": raw, "noise_rms_m": float(np.sqrt(noise / n))}
-
-
-def _joint_blocks(layout, wj: np.ndarray, g_rig: np.ndarray, y: np.ndarray, arm_stat: float,
-            rig_rank: int, dof_arm: int) -> list[dict]:
-    """Rank the joints by the likelihood ratio of "only this joint changed" (rig fitted out)."""
-    rows = []
-    for hyp in joint_hypotheses(layout):
-        res, rank = _projector_residual(np.hstack([g_rig, wj[:, list(hyp.indices)]]), y)
-        dof = rank - rig_rank
-        if dof <= 0:
-            continue
-        explained = max(arm_stat - res, 0.0)
-        rows.append({"joint": hyp.joint, "statistic": explained, "dof": dof,
-                     "p_value": float(stats.chi2.sf(explained, dof)),
-                     "share": explained / arm_stat if arm_stat > 0 else 0.0,
-                     "rest_p_value": float(stats.chi2.sf(res, dof_arm - dof))
-                     if dof_arm > dof else 1.0})
-    return sorted(rows, key=lambda r: (r["p_value"], -r["statistic"]))
 
 
 NULL_DRAWS = 4000          # draws of the null distribution of the best single-cause test

@@ -82,20 +82,25 @@ def change_figures(history, robot_id: str, stored, q, noise, settings: ChangeSet
             cache[row["id"]] = Fit(loaded.model, loaded.covariance, noise_dof_of(loaded.fit))
         return cache[row["id"]]
 
+    checked: dict[int, bool] = {}
+
     def usable(row) -> bool:
+        if row["id"] in checked:
+            return checked[row["id"]]
         other = fit_of(row).model.layout
         ok = (other.n_parameters == stored.model.layout.n_parameters
               and np.all(q >= other.joint_lower - 1e-9) and np.all(q <= other.joint_upper + 1e-9))
         if not ok:
             out["notes"].append(f"assessment {row['id']}: another layout or joint range; "
                                 "not compared")
+        checked[row["id"]] = ok
         return ok
 
     sigma = {"sigma_position": noise[0], "sigma_rotation": noise[1]}
     base = next((r for r in rows if r["baseline"]), rows[0])
     if usable(base):
         out["vs_baseline"] = _short(change_test(fit_of(base), fit, q, alpha=settings.alpha,
-                                                attribute=False, **sigma), settings,
+                                                **sigma), settings,
                                     {"assessment_id": base["id"], "loop_id": base["loop_id"]})
         later = [r for r in rows if (r["time"], r["id"]) > (base["time"], base["id"])]
         series = [(r["time"] / 3600.0, fit_of(r)) for r in later[-settings.drift_window:]
@@ -107,7 +112,7 @@ def change_figures(history, robot_id: str, stored, q, noise, settings: ChangeSet
     previous = rows[-1]
     if previous["id"] != base["id"] and usable(previous):
         out["vs_previous"] = _short(change_test(fit_of(previous), fit, q, alpha=settings.alpha,
-                                                attribute=False, **sigma), settings,
+                                                **sigma), settings,
                                     {"assessment_id": previous["id"],
                                      "loop_id": previous["loop_id"]})
     return out
