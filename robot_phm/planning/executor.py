@@ -29,8 +29,10 @@ class ExecutionLimits:
     resend_after: float = 1.0             # at rest, not there, this long after a command: resend
     min_frames: int = 0                   # camera frames a window waits for (0: dwell only) ...
     max_dwell_factor: float = 3.0         # ... for at most this x the pose's dwell
-    finish_wait: float = 2.0              # after the last window, wait this long at most for
-                                          # camera frames of its span still on their way
+    finish_wait: float = 10.0             # after the last window, wait this long at most for
+                                          # camera frames of its span still on their way (as
+                                          # long as the estimator's sync_wait_s: under load
+                                          # the camera lagged more than 2 s)
 
 
 @dataclass
