@@ -1,5 +1,5 @@
-"""Silence C libraries that print on the process's stdout and stderr (PyBullet, on import and
-on connect), so that the command's own output stays readable."""
+"""Process plumbing: silence C libraries that print on stdout and stderr (PyBullet, on import
+and on connect), and end a launched node when its launcher goes."""
 
 from __future__ import annotations
 
@@ -7,6 +7,8 @@ import contextlib
 import ctypes
 import os
 import sys
+import threading
+import time
 
 _LIBC = ctypes.CDLL(None)
 
@@ -39,13 +41,18 @@ def quiet_output():
 # launcher goes, however the launcher goes (even SIGKILL, which no handler sees).
 PARENT_ENV = "ROBOT_PHM_PARENT_PID"
 _PR_SET_PDEATHSIG = 1
+# After the launcher is gone a node has this long (s) to shut down on its SIGTERM; then it exits.
+ORPHAN_GRACE = 5.0
 
 
-def die_with_parent(signum: int = 15) -> None:
+def die_with_parent(signum: int = 15, *, grace: float = ORPHAN_GRACE) -> None:
     """End this process with `signum` (default SIGTERM) when the launcher that started it exits.
 
     Acts only when the environment names the parent (PARENT_ENV); if the parent is already gone
-    (it died before this line ran), exit at once.
+    (it died before this line ran), exit at once. The signal lets the node shut down cleanly,
+    but a node busy in a callback, or one whose signal handler only requests a shutdown that
+    never comes, would outlive the launcher; a watchdog thread therefore ends the process
+    `grace` s after the parent has gone, whatever the node is doing.
     """
     expected = os.environ.get(PARENT_ENV)
     if not expected or not sys.platform.startswith("linux"):
@@ -54,3 +61,11 @@ def die_with_parent(signum: int = 15) -> None:
         return
     if str(os.getppid()) != expected:
         os._exit(128 + signum)
+
+    def watch():
+        while str(os.getppid()) == expected:
+            time.sleep(0.25)
+        time.sleep(grace)
+        os._exit(128 + signum)
+
+    threading.Thread(target=watch, name="die-with-parent", daemon=True).start()

@@ -147,6 +147,51 @@ def _processes_mentioning(text: str) -> list[int]:
     return found
 
 
+_ORPHAN = """
+import signal, subprocess, sys, time, os
+from robot_phm.process import PARENT_ENV
+child = subprocess.Popen([sys.executable, "-c", (
+    "import signal, time\\n"
+    "from robot_phm.process import die_with_parent\\n"
+    "die_with_parent()\\n"
+    "signal.signal(signal.SIGTERM, signal.SIG_IGN)\\n"   # a node that does not stop on SIGTERM
+    "print('ready', flush=True)\\n"
+    "time.sleep(120)\\n")], env={**os.environ, PARENT_ENV: str(os.getpid())},
+    stdout=subprocess.PIPE, text=True)
+assert child.stdout.readline().strip() == "ready"
+print(child.pid, flush=True)
+time.sleep(120)
+"""
+
+
+def _running(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/status").read_text().split("State:")[1].split()[0]
+    except (OSError, IndexError):
+        return False
+    return state != "Z"
+
+
+def test_a_node_that_ignores_sigterm_still_ends_after_its_launcher(tmp_path):
+    parent = subprocess.Popen([sys.executable, "-c", _ORPHAN], stdout=subprocess.PIPE, text=True,
+                              start_new_session=True)
+    child = None
+    try:
+        child = int(_lines_until(parent, "", 60.0)[-1])
+        assert _running(child)
+        parent.send_signal(signal.SIGKILL)
+        parent.wait(timeout=10)
+        deadline = time.monotonic() + 15.0
+        while _running(child) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not _running(child), "the orphaned node ignored SIGTERM and is still running"
+    finally:
+        if child is not None and _running(child):
+            os.kill(child, signal.SIGKILL)
+        if parent.poll() is None:
+            parent.kill()
+
+
 def test_nodes_never_outlive_a_killed_launcher(tmp_path):
     config = _launch_file(tmp_path, (
         "  - {name: joint_state_bridge, executable: joint_state_bridge}\n"
