@@ -14,7 +14,9 @@ stereo_camera:
     max_rigid_rms_m: 0.002
     max_skew_s: 0.002
     warn_detection_rate: 0.5
-    warn_scale_error: 0.0005
+    corner_refinement: model  # model (X-junction fit, unbiased) | subpix (cv2.cornerSubPix)
+    rig_check_z: 5.0          # WARN "rig calibration inconsistent" beyond this many sd
+    rig_check_frames: 10
     input_timeout_s: 2.0
     # v4l2: left_device / right_device (index or path), or stereo_device for side by side
     # topics: left_topic, right_topic, sync_tolerance_s

@@ -342,6 +342,11 @@ def test_diagnostics_levels_and_figures(world):
     warned = {n: lvl for n, lvl, _, _ in health_statuses(
         record, None, {"camera pose: NaN": 1}, inputs, limits)}["measurement"]
     assert warned == "WARN"
+    # The camera's failed rig self-check is relayed: the poses it sends are biased.
+    relayed = {n: (lvl, msg) for n, lvl, msg, _ in health_statuses(
+        record, None, {}, {**inputs, "camera_warning": "rig calibration inconsistent: x"},
+        limits)}["measurement"]
+    assert relayed == ("WARN", "camera: rig calibration inconsistent: x")
     assert sum(k.startswith("joint2.") for k in statuses["joint 2"][1]) == 3   # leading terms
     stale = {n: lvl for n, lvl, _, _ in health_statuses(None, None, {"camera pose: NaN": 2},
                                                          {"joint_age_s": 0.1}, limits)}

@@ -12,10 +12,13 @@ from robot_phm.cli import main
 from robot_phm.io.config_file import ConfigError, config_path
 from robot_phm.kinematics.se3 import so3_log
 from robot_phm.sensing.calibration import calibrate_rig
+from robot_phm.sensing.charuco import CornerDetector
+from robot_phm.sensing.monitor import MeasurementMonitor, MonitorThresholds
 from robot_phm.sensing.render import RenderSettings, StereoRenderer, random_target_poses
 from robot_phm.sensing.rig import load_rig
 from robot_phm.sensing.stereo import StereoMeasurement, StereoPoseEstimator
 from robot_phm.sensing.target import load_target
+from robot_phm.sensing.xcorner import pixel_edge
 
 
 @pytest.fixture(scope="module")
@@ -98,6 +101,99 @@ def test_pose_errors_agree_with_the_covariance(rig, target, renderer, estimator)
     assert np.sqrt((errors[:, :3] ** 2).sum(axis=1).mean()) < 40e-6
     assert 0.5 < np.mean(nees) / 6 < 2.0
     assert abs(m.self_check["scale_error"]) < 2e-3
+
+
+def test_pixel_edge_is_the_pixel_average_of_a_blurred_step():
+    from scipy.special import erf
+
+    # Brute force: the mean of erf over a 400 x 400 grid of points in the pixel square.
+    u = (np.arange(400) + 0.5) / 400 - 0.5
+    gx, gy = np.meshgrid(u, u)
+    for d, angle, sigma in [(0.3, 0.0, 0.1), (-0.2, 0.4, 0.05), (0.05, 0.785, 0.6),
+                            (1.2, 1.3, 0.3)]:
+        c, s = np.cos(angle), np.sin(angle)
+        brute = erf((d + c * gx + s * gy) / (np.sqrt(2) * sigma)).mean()
+        value, slope, spread = pixel_edge(np.array([d]), np.array([abs(c)]),
+                                          np.array([max(abs(s), 1e-6)]), np.array([sigma]))
+        assert value[0] == pytest.approx(brute, abs=2e-4)
+        h = 1e-6
+        assert slope[0] == pytest.approx((pixel_edge(np.array([d + h]), np.array([abs(c)]),
+                                                     np.array([max(abs(s), 1e-6)]),
+                                                     np.array([sigma]))[0][0] - value[0]) / h,
+                                         rel=1e-3, abs=1e-5)
+        assert np.isfinite(spread[0])
+
+
+@pytest.fixture(scope="module")
+def sharp_and_soft(rig, target):
+    """Noise-free left images of three poses through sharp (blur 0) and soft (1 px) optics."""
+    poses = random_target_poses(rig, target, 3, seed=21)
+    out = {}
+    for blur in (0.0, 1.0):
+        r = StereoRenderer(rig, target, RenderSettings.optics(blur, read_noise=0.0,
+                                                              shot_noise=0.0, gain_range=(1, 1)))
+        out[blur] = [(pose, r.render_view(0, pose, np.random.default_rng(0))) for pose in poses]
+    return out
+
+
+def _corner_errors(detector, images, rig, target) -> np.ndarray:
+    errors = []
+    for pose, image in images:
+        corners = detector.detect(image)
+        assert len(corners) >= 30          # OpenCV misses a marker now and then at 1 px blur
+        truth = rig.left.project(target.chessboard_corners()[corners.ids] @ pose[:3, :3].T
+                                 + pose[:3, 3])
+        errors.append(np.linalg.norm(corners.pixels - truth, axis=1))
+    return np.concatenate(errors)
+
+
+def test_model_corners_are_unbiased_on_sharp_and_soft_optics(rig, target, sharp_and_soft):
+    model, subpix = CornerDetector(target), CornerDetector(target, "subpix")
+    for blur, images in sharp_and_soft.items():
+        # Noise-free images: what is left is the method's bias.
+        assert _corner_errors(model, images, rig, target).mean() < 0.01, blur
+        corners = model.detect(images[0][1])
+        assert corners.model_fitted == len(corners)
+        # The fitted blur is the optics' (with the texture's own 0.15 px ramp).
+        assert np.median(corners.sigma_px) == pytest.approx(np.hypot(blur, 0.15), abs=0.05)
+    # cornerSubPix locks onto the pixel grid on sharp optics: the reason for the model.
+    assert _corner_errors(subpix, sharp_and_soft[0.0], rig, target).mean() > 0.03
+    with pytest.raises(ValueError, match="unknown corner refinement 'fast'"):
+        CornerDetector(target, "fast")
+
+
+def test_rig_self_check_is_judged_against_its_own_noise(rig, target):
+    poses = random_target_poses(rig, target, 3, seed=22)
+    r = StereoRenderer(rig, target, RenderSettings.optics(0.3))
+    pairs = [r.render(pose, seed=10 * i + k) for i, pose in enumerate(poses) for k in range(2)]
+    wrong_k1 = replace(rig, left=replace(rig.left, dist_coeffs=rig.left.dist_coeffs + [0.02, 0, 0,
+                                                                                       0, 0]),
+                       right=replace(rig.right, dist_coeffs=rig.right.dist_coeffs + [0.02, 0, 0,
+                                                                                         0, 0]))
+    wrong_baseline = replace(rig, right_from_left=rig.right_from_left.copy())
+    t = wrong_baseline.right_from_left[:3, 3]
+    t *= 1 + 0.5e-3 / np.linalg.norm(t)
+    limits = MonitorThresholds()
+    verdicts = {}
+    for name, candidate in (("true", rig), ("k1", wrong_k1), ("baseline", wrong_baseline)):
+        estimator = StereoPoseEstimator(candidate, target)
+        monitor = MeasurementMonitor()
+        z = []
+        for k, (left, right) in enumerate(pairs):
+            m = estimator.measure(left, right)
+            assert m.accepted, m.reason
+            z.append(m.self_check["scale_z"])
+            monitor.record(m, float(k))
+        level, message, values = monitor.status(float(len(pairs)), limits)
+        verdicts[name] = (np.abs(z), level, message, values)
+    z, level, message, values = verdicts["true"]
+    assert z.max() < 4 and level == "OK" and values["rig_check"] == "consistent"
+    for name in ("k1", "baseline"):
+        z, level, message, values = verdicts[name]
+        assert z.min() > 4, name
+        assert level == "WARN" and values["rig_check"] == "inconsistent", name
+        assert message.startswith("rig calibration inconsistent") and "ppm" in message
+        assert values["rig_check_message"] == message
 
 
 def test_rpy_is_rep103_fixed_axis(rig, target, renderer, estimator):

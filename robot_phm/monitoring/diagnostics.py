@@ -34,8 +34,9 @@ def health_statuses(record: dict | None, trend: dict | None, counts: dict, input
 
     counts: bad inputs by reason (they make the measurement WARN); notes: normal events by
     kind (shown, never a warning). inputs: {"joint_age_s", "camera_age_s", "active_loop",
-    "frames", "windows"} for the measurement status. Without an assessment every health status
-    is STALE.
+    "frames", "windows", "camera_warning"} for the measurement status; camera_warning is the
+    camera's rig self-check when it failed (relayed: the poses are then biased). Without an
+    assessment every health status is STALE.
     """
     out = []
     stale_inputs = [name for name, age in (("joint states", inputs.get("joint_age_s")),
@@ -92,10 +93,12 @@ def health_statuses(record: dict | None, trend: dict | None, counts: dict, input
     if stale_inputs:
         out.append(("measurement", "STALE", f"no {' and no '.join(stale_inputs)} within "
                     f"{limits.input_timeout_s:g} s", meas_values))
-    elif counts:
-        out.append(("measurement", "WARN", f"{sum(counts.values())} bad inputs ignored", meas_values))
     else:
-        out.append(("measurement", "OK", "receiving", meas_values))
+        problems = [f"{sum(counts.values())} bad inputs ignored"] if counts else []
+        if inputs.get("camera_warning"):
+            problems.append(f"camera: {inputs['camera_warning']}")
+        out.append(("measurement", "WARN" if problems else "OK",
+                    "; ".join(problems) or "receiving", meas_values))
     return out
 
 

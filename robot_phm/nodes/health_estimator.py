@@ -105,6 +105,7 @@ class HealthEstimatorNode(Node):
         self.camera_status = declare(self, "camera_status_name", "stereo_camera: measurement",
                                      "diagnostics status of the camera node to relay")
         self.rig_check: dict = {}
+        self.camera_warning: str | None = None
         self.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._on_diagnostics, 10)
         self.diagnostics = DiagnosticsPublisher(self, self._statuses)
         rows = self.history.rows(self.robot_id)
@@ -173,8 +174,10 @@ class HealthEstimatorNode(Node):
             if status.name == self.camera_status:
                 values = {kv.key: kv.value for kv in status.values}
                 self.rig_check = {f"rig {k}": values[k] for k in (
-                    "self_check_scale_error", "self_check_distance_rms_m", "detection_rate",
-                    "reprojection_rms_px") if k in values}
+                    "rig_check", "rig_check_z", "rig_check_scale_error", "rig_check_frames",
+                    "self_check_distance_rms_m", "detection_rate", "reprojection_rms_px")
+                    if k in values}
+                self.camera_warning = values.get("rig_check_message") or None
 
     def _count(self, reason: str) -> None:
         with self.lock:
@@ -237,7 +240,8 @@ class HealthEstimatorNode(Node):
                       "camera_age_s": None if self.camera_seen is None else now - self.camera_seen,
                       "active_loop": active, "frames": len(data.frames) if data else 0,
                       "windows": len(data.windows) if data else 0,
-                      "waiting": len(self.monitor.waiting)}
+                      "waiting": len(self.monitor.waiting),
+                      "camera_warning": self.camera_warning}
         for name, level, message, values in health_statuses(self.record, self.trend, counts,
                                                             inputs, self.limits, notes):
             if name == "positional accuracy" and self.last_error:

@@ -53,10 +53,16 @@ class StereoCameraNode(Node):
             max_skew=declare(self, "max_skew_s", 0.002, "reject views further apart (s)"))
         self.limits = MonitorThresholds(
             min_detection_rate=declare(self, "warn_detection_rate", 0.5, "WARN below"),
-            max_scale_error=declare(self, "warn_scale_error", 5e-4, "self-check WARN above"),
+            rig_check_z=declare(self, "rig_check_z", 5.0, "rig self-check: WARN when the board "
+                                "scale the views agree on is more than this many sd off"),
+            rig_check_frames=declare(self, "rig_check_frames", 10,
+                                     "rig self-check: latest accepted frames combined"),
             input_timeout=declare(self, "input_timeout_s", 2.0, "STALE after (s)"))
+        refinement = declare(self, "corner_refinement", "model", "model (X-junction fit, "
+                             "unbiased on sharp optics) or subpix (cv2.cornerSubPix alone)")
         self.rig, self.target = load_rig(rig_file), load_target(target_file)
-        self.estimator = StereoPoseEstimator(self.rig, self.target, acceptance)
+        self.estimator = StereoPoseEstimator(self.rig, self.target, acceptance,
+                                             refinement=refinement)
         self.monitor = MeasurementMonitor()
         self.pose_pub = self.create_publisher(PoseWithCovarianceStamped, topics.TARGET_POSE,
                                               CAMERA_POSES)

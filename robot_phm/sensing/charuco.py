@@ -1,4 +1,9 @@
-"""ChArUco corner detection (OpenCV >= 4.7 object API, also 5.x) with tight sub-pixel refinement."""
+"""ChArUco corner detection (OpenCV >= 4.7 object API, also 5.x) and sub-pixel refinement.
+
+OpenCV finds the markers and interpolates the chessboard corners; cv2.cornerSubPix brings them
+within about 0.1 px; the X-junction model fit (xcorner.py) then removes cornerSubPix's
+pixel-locking bias, which on sharp optics is 0.04-0.09 px per corner.
+"""
 
 from __future__ import annotations
 
@@ -8,9 +13,13 @@ import cv2
 import numpy as np
 
 from .target import CharucoTarget
+from .xcorner import refine_corners
 
 # Refinement stops when a corner moves less than 1e-4 px (default criteria stop at ~1e-2 px).
 SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 100, 1e-4)
+REFINEMENTS = ("model", "subpix")
+# The model fit uses pixels at least this far (px, on each board axis) inside the markers' gap.
+GAP_MARGIN_PX = 2.0
 
 
 def make_board(target: CharucoTarget):
@@ -25,23 +34,41 @@ def make_board(target: CharucoTarget):
 
 @dataclass(frozen=True)
 class Corners:
-    """Chessboard corners found in one image: ids (n,) int and pixels (n, 2) float64."""
+    """Chessboard corners found in one image: ids (n,) int and pixels (n, 2) float64.
+
+    sigma_px: the optical blur fitted at each corner (nan where the model fit was not used);
+    model_fitted: how many corners the model fit refined (the others keep cornerSubPix's).
+    """
 
     ids: np.ndarray
     pixels: np.ndarray
+    sigma_px: np.ndarray | None = None
+    model_fitted: int = 0
 
     def __len__(self) -> int:
         return len(self.ids)
 
 
 class CornerDetector:
-    """Find a ChArUco board's inner corners in 8-bit grey images, refined to ~0.01-0.05 px."""
+    """Find a ChArUco board's inner corners in 8-bit grey images.
 
-    def __init__(self, target: CharucoTarget):
+    refinement "model" (default): cornerSubPix, then the X-junction model fit, unbiased to
+    ~0.01 px on sharp and soft images; "subpix": cornerSubPix alone (0.02-0.09 px bias).
+    """
+
+    def __init__(self, target: CharucoTarget, refinement: str = "model"):
+        if refinement not in REFINEMENTS:
+            raise ValueError(f"unknown corner refinement {refinement!r}; choose one of "
+                             f"{', '.join(REFINEMENTS)}")
         self.target = target
+        self.refinement = refinement
         self.board = make_board(target)
         detector_params = cv2.aruco.DetectorParameters()
         detector_params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
+        # Two adaptive-threshold scales, 7 and 17 px, suit markers of 15-60 px (the plate at
+        # 0.5-1.5 m); OpenCV's default adds 3 and 23 px and doubles the detection time.
+        detector_params.adaptiveThreshWinSizeMin = 7
+        detector_params.adaptiveThreshWinSizeMax = 17
         self.detector = cv2.aruco.CharucoDetector(self.board, cv2.aruco.CharucoParameters(),
                                                   detector_params)
         self.object_points = target.chessboard_corners()
@@ -55,29 +82,42 @@ class CornerDetector:
             return Corners(np.zeros(0, dtype=int), np.zeros((0, 2)))
         corners = corners.astype(np.float32).reshape(-1, 1, 2)
         ids = ids.reshape(-1).astype(int)
-        # The window must stay inside the corner's own two squares: the markers start
-        # (square - marker) / 2 from the corner, so take a bit less than that gap in pixels.
-        win = self._window(corners.reshape(-1, 2), ids)
-        cv2.cornerSubPix(image, corners, (win, win), (-1, -1), SUBPIX_CRITERIA)
         order = np.argsort(ids)
-        return Corners(ids[order], corners.reshape(-1, 2)[order].astype(np.float64))
+        ids, corners = ids[order], np.ascontiguousarray(corners[order])
+        axes = self._local_axes(corners.reshape(-1, 2), ids)
+        # The window must stay inside the corner's own two squares: the markers start
+        # gap = (square - marker) / 2 from the corner, so take a bit less than that in pixels.
+        gap = 0.5 * (self.target.square_length - self.target.marker_length)
+        if axes is None:
+            win = 2
+        else:
+            px_per_m = np.linalg.norm(axes, axis=1).min()      # the foreshortened axis
+            win = int(np.clip(np.floor(0.8 * gap * px_per_m), 2, 10))
+        cv2.cornerSubPix(image, corners, (win, win), (-1, -1), SUBPIX_CRITERIA)
+        pixels = corners.reshape(-1, 2).astype(np.float64)
+        sigma = np.full(len(ids), np.nan)
+        if self.refinement == "subpix" or axes is None:
+            return Corners(ids, pixels, sigma)
+        scale = np.linalg.norm(axes, axis=1).min(axis=1)          # px per m, each corner
+        half_gap = gap - GAP_MARGIN_PX / scale
+        fit = refine_corners(image, pixels, axes, half_gap)
+        pixels[fit.ok] = fit.pixels[fit.ok]
+        sigma[fit.ok] = fit.sigma_px[fit.ok]
+        return Corners(ids, pixels, sigma, int(fit.ok.sum()))
 
-    def _window(self, pixels: np.ndarray, ids: np.ndarray) -> int:
-        """Return the half-size of the refinement window from the board's smallest image scale.
+    def _local_axes(self, pixels: np.ndarray, ids: np.ndarray) -> np.ndarray | None:
+        """Return each corner's image directions of the board's x and y (n, 2, 2) px per m.
 
-        A homography from board to image gives the scale along each board axis; a tilted board
-        is foreshortened along one of them, and that one bounds the window.
+        From the board-to-image homography of the detected corners (lens distortion bends it
+        only slightly over the plate); None when too few corners for one.
         """
         if len(ids) < 4:
-            return 2
+            return None
         obj = self.object_points[ids][:, :2]
         hom, _ = cv2.findHomography(obj, pixels)
         if hom is None:
-            return 2
-        centre = obj.mean(axis=0)
-        step = 1e-3
-        pts = np.array([centre, centre + [step, 0], centre + [0, step]], dtype=np.float64)
-        img = cv2.perspectiveTransform(pts.reshape(-1, 1, 2), hom).reshape(-1, 2)
-        px_per_m = min(np.linalg.norm(img[1] - img[0]), np.linalg.norm(img[2] - img[0])) / step
-        gap_px = 0.5 * (self.target.square_length - self.target.marker_length) * px_per_m
-        return int(np.clip(np.floor(0.8 * gap_px), 2, 10))
+            return None
+        step = 1e-4
+        pts = np.concatenate([obj, obj + [step, 0.0], obj + [0.0, step]])
+        img = cv2.perspectiveTransform(pts.reshape(-1, 1, 2), hom).reshape(3, -1, 2)
+        return np.stack([(img[1] - img[0]) / step, (img[2] - img[0]) / step], axis=-1)

@@ -15,7 +15,8 @@ class MonitorThresholds:
     """When the measurement status goes WARN or ERROR (declared as node parameters)."""
 
     min_detection_rate: float = 0.5       # accepted / frames over the window: WARN below
-    max_scale_error: float = 5e-4         # |triangulated / layout - 1|: WARN above (rig drift)
+    rig_check_z: float = 5.0              # |board scale error| / its sd over the frames: WARN above
+    rig_check_frames: int = 10            # the latest accepted frames the rig check combines
     max_reprojection_px: float = 0.3      # mean RMS over the window: WARN above
     input_timeout: float = 2.0            # s without frames: STALE
 
@@ -44,7 +45,25 @@ class MeasurementMonitor:
             self.rejected[result.rejection] += 1
         self._recent.append((now, result.accepted, result.reprojection_rms_px, result.skew,
                              result.self_check.get("scale_error"),
-                             result.self_check.get("distance_error_rms_m")))
+                             result.self_check.get("distance_error_rms_m"),
+                             result.self_check.get("scale_sd") if result.accepted else None))
+
+    def rig_check(self, frames: int) -> dict:
+        """Return the board scale the views agree on over the latest accepted frames, and its z.
+
+        Inverse-variance mean of the frames' scale errors and its sd; z = mean / sd is N(0, 1)
+        while the rig calibration (and the board's printed size) are right. A wrong baseline or
+        distortion, or a board at the wrong scale, drives it many sd out.
+        """
+        rows = [(r[4], r[6]) for r in self._recent if r[6] is not None and r[6] > 0][-frames:]
+        if not rows:
+            return {"rig_check_frames": 0}
+        error, sd = np.array(rows).T
+        weight = 1.0 / sd ** 2
+        mean = float((weight * error).sum() / weight.sum())
+        mean_sd = float(1.0 / np.sqrt(weight.sum()))
+        return {"rig_check_frames": len(rows), "rig_check_scale_error": mean,
+                "rig_check_scale_sd": mean_sd, "rig_check_z": mean / mean_sd}
 
     def bad_input(self, reason: str) -> None:
         self.bad_inputs[reason] += 1
@@ -80,9 +99,20 @@ class MeasurementMonitor:
         problems = []
         if detection < limits.min_detection_rate:
             problems.append(f"target found in {100 * detection:.0f}% of frames")
-        scale = values["self_check_scale_error"]
-        if np.isfinite(scale) and abs(scale) > limits.max_scale_error:
-            problems.append(f"rig self-check: board scale off by {scale * 1e6:.0f} ppm")
+        check = self.rig_check(limits.rig_check_frames)
+        values.update(check)
+        values["rig_check"], values["rig_check_message"] = "not enough frames", ""
+        if check["rig_check_frames"] >= min(3, limits.rig_check_frames):
+            values["rig_check"] = "consistent"
+            if abs(check["rig_check_z"]) > limits.rig_check_z:
+                values["rig_check"] = "inconsistent"
+                values["rig_check_message"] = (
+                    f"rig calibration inconsistent: the two views see the board "
+                    f"{check['rig_check_scale_error'] * 1e6:+.0f} +- "
+                    f"{check['rig_check_scale_sd'] * 1e6:.0f} ppm off its size "
+                    f"({abs(check['rig_check_z']):.0f} sd, {check['rig_check_frames']} frames): "
+                    f"recalibrate the rig or check the board")
+                problems.append(values["rig_check_message"])
         if np.isfinite(values["reprojection_rms_px"]) and (
                 values["reprojection_rms_px"] > limits.max_reprojection_px):
             problems.append(f"reprojection {values['reprojection_rms_px']:.2f} px")

@@ -5,8 +5,10 @@ at image coordinate (c_s + 0.5) / s - 0.5 (pixel centres at integers, as OpenCV'
 A sub-pixel is traced back through the lens: its ideal (undistorted) position comes from a
 per-camera map computed once with cv2.undistortPoints and interpolated bilinearly (distortion is
 smooth), then the plate's homography gives the texture coordinate. Only the plate's bounding box
-is traced; the rest of the frame is background. Then blur, exposure gain, shot and read noise and
-an optional occluding band; everything random comes from the seed.
+is traced; the rest of the frame is background. The optics (a Gaussian blur and a defocus disc)
+act on the sub-pixels, before the pixel's area average, so that blur below a pixel is real. Then
+exposure gain, shot and read noise and an optional occluding band; everything random comes from
+the seed.
 """
 
 from __future__ import annotations
@@ -33,11 +35,27 @@ class RenderSettings:
     black: float = 30.0
     white: float = 220.0
     background: float = 60.0
-    blur_sigma_px: float = 0.6
+    blur_sigma_px: float = 0.6          # optics: Gaussian sd, px
+    defocus_px: float = 0.0             # optics: radius of the defocus disc, px
     read_noise: float = 1.5             # grey levels
     shot_noise: float = 0.02            # variance per grey level
     gain_range: tuple[float, float] = (0.85, 1.15)
     occlusion_probability: float = 0.0  # chance of a dark band across part of the plate
+
+    @classmethod
+    def optics(cls, blur_sigma_px: float, defocus_px: float = 0.0, **noise) -> RenderSettings:
+        """Return settings that render the given optics faithfully down to sharp (blur 0).
+
+        8 x 8 sub-pixels and a texture whose own edge ramp is 0.15 px at 1 m: the defaults'
+        texture ramp (0.45 px) would blur every image by that much whatever the lens.
+        """
+        return cls(supersample=8, texture_px_per_square=360, texture_blur_texels=1.5,
+                   blur_sigma_px=blur_sigma_px, defocus_px=defocus_px, **noise)
+
+    @property
+    def reach_px(self) -> float:
+        """Return how far (px) the optics spread a point."""
+        return 4.0 * self.blur_sigma_px + self.defocus_px
 
 
 def _ideal_map(camera: CameraModel) -> np.ndarray:
@@ -105,7 +123,7 @@ class StereoRenderer:
         normal_towards_camera = camera_from_target[:3, 2] @ camera_from_target[:3, 3] > 0
         if np.all(corners[:, 2] > 0.01) and normal_towards_camera:
             pix = camera.project(corners)
-            pad = int(np.ceil(4 * s.blur_sigma_px)) + 2
+            pad = int(np.ceil(s.reach_px)) + 2
             x0, y0 = np.floor(pix.min(axis=0)).astype(int) - pad
             x1, y1 = np.ceil(pix.max(axis=0)).astype(int) + pad
             x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, w), min(y1, h)
@@ -117,9 +135,7 @@ class StereoRenderer:
                                                                 x0, y0, x1, y1))
                 roi = self._last_trace[which][1] * gain
                 if s.occlusion_probability > 0 and rng.uniform() < s.occlusion_probability:
-                    self._occlude(roi, pix - [x0, y0], rng)
-                if s.blur_sigma_px > 0:
-                    roi = cv2.GaussianBlur(roi, (0, 0), s.blur_sigma_px)
+                    self._occlude(roi, pix - [x0, y0], rng)      # drawn antialiased, unblurred
                 sigma = np.sqrt(s.read_noise ** 2 + s.shot_noise * np.maximum(roi, 0.0))
                 out[y0:y1, x0:x1] = roi + sigma * rng.standard_normal(roi.shape, dtype=np.float32)
         np.clip(out, 0.0, 255.0, out=out)
@@ -144,7 +160,21 @@ class StereoRenderer:
             ideal.shape)
         fine = cv2.remap(self.texture, map_uv, None, cv2.INTER_LINEAR,
                          borderMode=cv2.BORDER_CONSTANT, borderValue=self.settings.background)
-        return cv2.resize(fine, (x1 - x0, y1 - y0), interpolation=cv2.INTER_AREA)
+        return cv2.resize(self._optics(fine), (x1 - x0, y1 - y0), interpolation=cv2.INTER_AREA)
+
+    def _optics(self, fine: np.ndarray) -> np.ndarray:
+        """Blur the sub-pixel image by the lens: Gaussian, then the defocus disc."""
+        s = self.settings
+        if s.blur_sigma_px > 0:
+            fine = cv2.GaussianBlur(fine, (0, 0), s.blur_sigma_px * s.supersample,
+                                    borderType=cv2.BORDER_REPLICATE)
+        if s.defocus_px > 0:
+            radius = s.defocus_px * s.supersample
+            r = int(np.ceil(radius))
+            yy, xx = np.mgrid[-r:r + 1, -r:r + 1]
+            disc = (xx ** 2 + yy ** 2 <= radius ** 2).astype(np.float32)
+            fine = cv2.filter2D(fine, -1, disc / disc.sum(), borderType=cv2.BORDER_REPLICATE)
+        return fine
 
     def _occlude(self, image: np.ndarray, plate_pix: np.ndarray, rng) -> None:
         """Draw a dark band (a cable, a hand) across a random part of the plate."""

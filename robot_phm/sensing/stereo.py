@@ -104,11 +104,12 @@ class StereoPoseEstimator:
     """Turn a stereo pair (or the corners found in it) into a StereoMeasurement."""
 
     def __init__(self, rig: StereoRig, target: CharucoTarget,
-                 acceptance: Acceptance | None = None, *, iterations: int = 6):
+                 acceptance: Acceptance | None = None, *, iterations: int = 6,
+                 refinement: str = "model"):
         self.rig = rig
         self.target = target
         self.acceptance = acceptance or Acceptance()
-        self.detector = CornerDetector(target)
+        self.detector = CornerDetector(target, refinement)
         self.layout = target.chessboard_corners()
         self.iterations = iterations
         rot = rig.right_from_left
@@ -151,7 +152,7 @@ class StereoPoseEstimator:
                                      stamp, corners_used=len(common), skew=skew,
                                      self_check=self_check)
         rot, trans, _ = kabsch(model, points)
-        pose, residual, jac = self._refine(make_transform(rot, trans), model, pl, pr)
+        pose, residual, jac, scale_column = self._refine(make_transform(rot, trans), model, pl, pr)
         n_obs = residual.size
         ssr = float(residual @ residual)
         rms = float(np.sqrt(ssr / (n_obs / 2)))
@@ -162,6 +163,7 @@ class StereoPoseEstimator:
                                      self_check=self_check)
         sigma = max(np.sqrt(ssr / max(n_obs - 6, 1)), 1e-3)
         cov = sigma ** 2 * np.linalg.inv(jac.T @ jac)
+        self_check.update(_scale_check(jac, scale_column, residual, sigma))
         return StereoMeasurement(True, None, stamp, pose, cov, len(common), rms, float(sigma),
                                  skew, self_check)
 
@@ -188,6 +190,9 @@ class StereoPoseEstimator:
             d_point = np.concatenate([np.broadcast_to(np.eye(3), (len(model), 3, 3)), -hat(rp)],
                                      axis=2)
             jac = np.concatenate([jl @ d_point, jr @ rl[:3, :3] @ d_point]).reshape(-1, 6)
+            # d pixels / d board scale: the points s R P + t move along R P.
+            scale_column = np.concatenate([(jl @ rp[:, :, None])[..., 0],
+                                           (jr @ rl[:3, :3] @ rp[:, :, None])[..., 0]]).reshape(-1)
             residual = np.concatenate([proj_l - pl, proj_r - pr]).reshape(-1)
             step = np.linalg.lstsq(jac, -residual, rcond=None)[0]
             pose = make_transform(so3_exp(step[3:]) @ pose[:3, :3], pose[:3, 3] + step[:3])
@@ -197,7 +202,7 @@ class StereoPoseEstimator:
         p_right = p_left @ rl[:3, :3].T + rl[:3, 3]
         residual = np.concatenate([_project(self.rig.left, p_left)[0] - pl,
                                    _project(self.rig.right, p_right)[0] - pr]).reshape(-1)
-        return pose, residual, jac
+        return pose, residual, jac, scale_column
 
     @staticmethod
     def _distance_error(model: np.ndarray, points: np.ndarray) -> float:
@@ -206,3 +211,22 @@ class StereoPoseEstimator:
         d_model = np.linalg.norm(model[i] - model[j], axis=1)
         d_meas = np.linalg.norm(points[i] - points[j], axis=1)
         return float(np.sqrt(np.mean((d_meas - d_model) ** 2)))
+
+
+def _scale_check(jac: np.ndarray, scale_column: np.ndarray, residual: np.ndarray,
+                 sigma: float) -> dict:
+    """Return the board's scale as both views see it, against its own uncertainty.
+
+    One Gauss-Newton step from the fitted pose with the board's scale freed: the scale that the
+    two images agree on. A right rig calibration gives scale_error within its sd (z ~ N(0, 1));
+    a wrong baseline or distortion makes the views disagree on depth and shows as scale, many sd
+    out. (A board printed at the wrong size shows the same way.)
+    """
+    full = np.column_stack([jac, scale_column])
+    try:
+        inverse = np.linalg.inv(full.T @ full)
+    except np.linalg.LinAlgError:
+        return {}
+    scale_error = float(-(inverse @ full.T @ residual)[6])
+    sd = float(sigma * np.sqrt(inverse[6, 6]))
+    return {"scale_error": scale_error, "scale_sd": sd, "scale_z": scale_error / sd}
