@@ -160,6 +160,10 @@ def _cmd_bench(args) -> int:
                 options["loops"] = args.loops
             getattr(bench_graph, args.what)(robot_name=args.robot, **{
                 k: v for k, v in options.items() if v is not None})
+        elif args.what == "stereo":
+            from . import bench_stereo
+
+            bench_stereo.stereo(**({} if args.poses is None else {"n_poses": args.poses}))
         elif args.what == "detection":
             from . import bench_detection
 
@@ -499,7 +503,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("what", choices=["kinematics", "estimator", "stereo", "graph", "soak",
                                     "detection"])
     p.add_argument("--robot", default="ur3")
-    p.add_argument("--poses", type=int, help="graph, soak: poses of the short loop (default 30)")
+    p.add_argument("--poses", type=int, help="graph, soak: poses of the short loop (default 30); "
+                                             "stereo: rendered poses (default 200)")
     p.add_argument("--time-scale", type=float,
                    help="graph, soak: simulation speed (default 1 and 4)")
     p.add_argument("--loops", type=int, help="soak: consecutive loops (default 20)")

@@ -162,6 +162,22 @@ def test_model_corners_are_unbiased_on_sharp_and_soft_optics(rig, target, sharp_
         CornerDetector(target, "fast")
 
 
+def test_degenerate_corner_geometry_falls_back_instead_of_failing(rig, target, sharp_and_soft):
+    from robot_phm.sensing.xcorner import refine_corners
+
+    detector = CornerDetector(target)
+    # Corners along one line (a board cut by the image edge): no homography to trust.
+    ids = np.arange(6)
+    line = np.column_stack([100.0 + 30 * ids, np.full(6, 200.0)])
+    assert detector._local_axes(line, ids) is None
+    pose, image = sharp_and_soft[0.0][0]
+    corners = CornerDetector(target, "subpix").detect(image)
+    axes = detector._local_axes(corners.pixels, corners.ids)
+    axes[0] = [[36.0, 72.0], [18.0, 36.0]]                 # singular at one corner
+    fit = refine_corners(image, corners.pixels, axes, 1.5e-3)
+    assert not fit.ok[0] and fit.ok[1:].all()
+
+
 def test_rig_self_check_is_judged_against_its_own_noise(rig, target):
     poses = random_target_poses(rig, target, 3, seed=22)
     r = StereoRenderer(rig, target, RenderSettings.optics(0.3))

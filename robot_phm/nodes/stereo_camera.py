@@ -11,6 +11,7 @@ from __future__ import annotations
 
 
 import cv2
+import numpy as np
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
@@ -155,8 +156,14 @@ class StereoCameraNode(Node):
                 self.monitor.bad_input(f"{('left', 'right')[side]} image size "
                                        f"{image.shape[1]}x{image.shape[0]} is not the rig's")
                 return
-        result = self.estimator.measure(left, right, stamp_left=stamp_left,
-                                        stamp_right=stamp_right, exposure=exposure)
+        try:
+            result = self.estimator.measure(left, right, stamp_left=stamp_left,
+                                            stamp_right=stamp_right, exposure=exposure)
+        except (ValueError, ArithmeticError, cv2.error) as exc:     # LinAlgError is a ValueError
+            # A frame the maths cannot handle is a bad frame, never the end of the camera.
+            self.monitor.bad_input(f"measurement failed: {type(exc).__name__}: {exc}")
+            self.get_logger().warning(f"frame {self.frame_count}: measurement failed: {exc}")
+            return
         self.monitor.record(result, now_seconds(self))
         if result.accepted:
             self.pose_pub.publish(pose_with_covariance(result.camera_from_target,

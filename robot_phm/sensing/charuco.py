@@ -120,4 +120,11 @@ class CornerDetector:
         step = 1e-4
         pts = np.concatenate([obj, obj + [step, 0.0], obj + [0.0, step]])
         img = cv2.perspectiveTransform(pts.reshape(-1, 1, 2), hom).reshape(3, -1, 2)
-        return np.stack([(img[1] - img[0]) / step, (img[2] - img[0]) / step], axis=-1)
+        axes = np.stack([(img[1] - img[0]) / step, (img[2] - img[0]) / step], axis=-1)
+        # Corners in a line (a board cut by the image edge) give a degenerate homography.
+        lengths = np.linalg.norm(axes, axis=1)
+        area = np.abs(np.linalg.det(axes))
+        if not np.all(np.isfinite(axes)) or np.any(area < 0.2 * lengths.prod(axis=1)) or (
+                np.any(lengths < 1.0)):
+            return None
+        return axes

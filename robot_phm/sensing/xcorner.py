@@ -122,7 +122,7 @@ def refine_corners(image: np.ndarray, pixels: np.ndarray, axes: np.ndarray, half
     the markers' gap, less the blur's reach).
     """
     with np.errstate(all="ignore"):         # a corner whose fit runs away is flagged, not fatal
-        return _refine(np.asarray(image, dtype=np.float64),
+        return _refine(np.asarray(image),
                        np.asarray(pixels, dtype=np.float64).reshape(-1, 2), axes, half_gap,
                        sigma0, iterations)
 
@@ -141,15 +141,18 @@ def _refine(img, pixels, axes, half_gap, sigma0, iterations) -> CornerFit:
     px = base[:, :1] + gx.ravel()[None]
     py = base[:, 1:] + gy.ravel()[None]
     offset = np.stack([px - pixels[:, :1], py - pixels[:, 1:]], axis=-1)
-    board = np.einsum("nij,nmj->nmi", np.linalg.inv(axes), offset)
-    inside = (np.abs(board) <= half_gap[:, None, None]).all(axis=-1)
+    # Board metres of each pixel; a corner whose axes are degenerate is fitted on no pixel.
+    regular = np.abs(np.linalg.det(axes)) > 1e-6 * np.abs(axes).max(axis=(1, 2)) ** 2
+    inverse = np.linalg.inv(np.where(regular[:, None, None], axes, np.eye(2)))
+    board = offset @ inverse.transpose(0, 2, 1)
+    inside = (np.abs(board) <= half_gap[:, None, None]).all(axis=-1) & regular[:, None]
     inside &= (px >= 0) & (px < w) & (py >= 0) & (py < h)
     # Gather each corner's pixels to the front, padded to the largest count (padding masked).
     take = np.argsort(~inside, axis=1, kind="stable")[:, :max(int(inside.sum(1).max()), 1)]
     px, py = np.take_along_axis(px, take, 1), np.take_along_axis(py, take, 1)
     mask = np.take_along_axis(inside, take, 1)
     weight = mask.astype(np.float64)
-    values = img[np.clip(py, 0, h - 1), np.clip(px, 0, w - 1)]
+    values = img[np.clip(py, 0, h - 1), np.clip(px, 0, w - 1)].astype(np.float64)
     used = mask.sum(axis=1)
 
     # Start: the edge lines run along the board axes, so their normals are the axes turned by 90
@@ -177,7 +180,7 @@ def _refine(img, pixels, axes, half_gap, sigma0, iterations) -> CornerFit:
         jwt = jw.transpose(0, 2, 1)
         normal = jwt @ jw
         gradient = (jwt @ (weight * (values - value))[..., None])[..., 0]
-        diag = np.maximum(np.einsum("nii->ni", normal), 1e-12)
+        diag = np.maximum(np.diagonal(normal, axis1=1, axis2=2), 1e-12)
         normal = normal + damping[:, None, None] * diag[:, None, :] * np.eye(7)
         step = np.linalg.solve(normal, gradient[..., None])[..., 0]
         np.clip(step, -_MAX_STEP, _MAX_STEP, out=step)
