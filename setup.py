@@ -28,6 +28,9 @@ setup(
             "loop_executor = robot_phm.nodes.loop_executor:main",
             "health_estimator = robot_phm.nodes.health_estimator:main",
             "bag_recorder = robot_phm.nodes.recorder:main",
+            "opcua_server = robot_phm.nodes.dashboards:opcua_main",
+            "metrics_exporter = robot_phm.nodes.dashboards:metrics_main",
+            "foxglove_bridge = robot_phm.nodes.dashboards:foxglove_main",
         ],
     },
 )

@@ -27,7 +27,7 @@ from .process import PARENT_ENV
 
 LAUNCH_FORMAT = "robot_phm.launch"
 EXECUTABLES = ("joint_state_bridge", "stereo_camera", "loop_executor", "health_estimator",
-               "bag_recorder")
+               "bag_recorder", "opcua_server", "metrics_exporter", "foxglove_bridge")
 
 
 @dataclass

@@ -15,7 +15,11 @@ from pathlib import Path
 
 MODULES = {"joint_state_bridge": "joint_state_bridge", "stereo_camera": "stereo_camera",
            "loop_executor": "loop_executor", "health_estimator": "health_estimator",
-           "bag_recorder": "recorder"}
+           "bag_recorder": "recorder",
+           # Nodes that share a module: (module, the classes whose declarations are theirs).
+           "opcua_server": ("dashboards", ("_DashboardNode", "OpcUaServerNode")),
+           "metrics_exporter": ("dashboards", ("_DashboardNode", "MetricsExporterNode")),
+           "foxglove_bridge": ("dashboards", ("_DashboardNode", "FoxgloveBridgeNode"))}
 BUILT_IN = {"use_sim_time": bool}       # declared by rclpy itself
 UNKNOWN = object()                       # default not a literal: any type is let through
 
@@ -38,9 +42,15 @@ def _literal_type(node: ast.expr):
 @lru_cache(maxsize=None)
 def declared_parameters(executable: str) -> dict:
     """Return {name: type} of the parameters the node declares (type UNKNOWN if not literal)."""
-    source = Path(__file__).parent / "nodes" / f"{MODULES[executable]}.py"
+    module, classes = MODULES[executable], None
+    if isinstance(module, tuple):
+        module, classes = module
+    source = Path(__file__).parent / "nodes" / f"{module}.py"
+    tree = ast.parse(source.read_text(), str(source))
+    scopes = [tree] if classes is None else [
+        n for n in tree.body if isinstance(n, ast.ClassDef) and n.name in classes]
     found = dict(BUILT_IN)
-    for call in ast.walk(ast.parse(source.read_text(), str(source))):
+    for call in (c for scope in scopes for c in ast.walk(scope)):
         if (isinstance(call, ast.Call) and isinstance(call.func, ast.Name)
                 and call.func.id in ("declare", "declare_choice") and len(call.args) >= 3
                 and isinstance(call.args[1], ast.Constant) and isinstance(call.args[1].value, str)):

@@ -45,6 +45,8 @@ def health_statuses(record: dict | None, trend: dict | None, counts: dict, input
     meas_values = {"active_loop": inputs.get("active_loop") or "", "frames": inputs.get("frames", 0),
                    "windows": inputs.get("windows", 0),
                    "frames_waiting_for_joints": inputs.get("waiting", 0),
+                   "joint_age_s": _nan(inputs.get("joint_age_s")),
+                   "camera_age_s": _nan(inputs.get("camera_age_s")),
                    **{f"bad input {k}": v for k, v in sorted(counts.items())},
                    **{f"note {k}": v for k, v in sorted((notes or {}).items())}}
     if record is None:
@@ -73,7 +75,9 @@ def health_statuses(record: dict | None, trend: dict | None, counts: dict, input
                      "mean_error_m": p["mean"], "std_error_m": p["std"], "max_error_m": p["max"],
                      "mean_error_sigma_m": p.get("mean_sigma", float("nan")),
                      "mean_orientation_error_rad": o["mean"],
+                     "std_orientation_error_rad": o["std"],
                      "max_orientation_error_rad": o["max"], "chi2_per_dof": chi2,
+                     "assessment_time": int(record["time"]),     # epoch s, not 1.7e+09
                      "poses": record["poses"], "loop_id": record["loop_id"],
                      "root_cause_joint": record["root_cause"][0]["joint"]}))
         for row in record["joints"]:

@@ -1,0 +1,199 @@
+"""Plant-dashboard nodes: the estimator's health figures on OPC UA, Prometheus and Foxglove.
+
+Each node listens to /diagnostics (and the Foxglove bridge also to /phm/joint_health and
+/phm/assessment), gathers the estimator's statuses per robot (hardware_id = robot id) in a
+HealthBoard and serves them; the servers themselves live in robot_phm.servers, ROS-free. Each
+node publishes a status of its own: where it listens, how many robots it serves, and the
+messages it could not use.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections import Counter
+
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.node import Node
+from std_msgs.msg import Float64MultiArray, String
+
+from .. import topics
+from ..io.messages import diagnostic_status
+from ..servers.health_view import HealthBoard
+from .common import DiagnosticsPublisher, declare, run
+
+
+class _DashboardNode(Node):
+    """Subscribe /diagnostics into a HealthBoard; publish this node's own status."""
+
+    def __init__(self, name: str, **kwargs):
+        super().__init__(name, **kwargs)
+        self.hardware_id = declare(self, "hardware_id", "plant-dashboards",
+                                   "diagnostics hardware_id")
+        self.board = HealthBoard(declare(self, "estimator_name", "health_estimator",
+                                         "node name of the estimators whose statuses to serve"))
+        self.period = declare(self, "publish_period_s", 1.0, "how often the figures are served")
+        self.bad = Counter()
+        self.served = 0
+        self.last_error = ""
+        self.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._on_diagnostics, 50)
+        self.create_timer(self.period, self._serve_guarded)
+        self.diagnostics = DiagnosticsPublisher(self, self._statuses)
+
+    def _on_diagnostics(self, msg: DiagnosticArray) -> None:
+        for status in msg.status:
+            if status.name.startswith(self.get_name() + ":"):
+                continue                                   # our own status
+            try:
+                self.board.update(status.name, status.level[0] if isinstance(
+                    status.level, bytes) else int(status.level), status.message,
+                    status.hardware_id, {kv.key: kv.value for kv in status.values})
+            except (ValueError, TypeError, KeyError) as exc:
+                self.bad[f"diagnostics: {exc}"] += 1
+
+    def _serve_guarded(self) -> None:
+        try:
+            self.serve(self.board.snapshot())
+            self.served += 1
+        except Exception as exc:        # a dashboard server problem must not end the node
+            self.last_error = f"{type(exc).__name__}: {exc}"
+            self.bad["serving failed"] += 1
+            self.get_logger().warning(f"serving the figures failed: {self.last_error}")
+
+    def serve(self, robots) -> None:
+        raise NotImplementedError
+
+    def endpoint(self) -> str:
+        raise NotImplementedError
+
+    def _statuses(self):
+        robots = sorted(self.board.snapshot())
+        values = {"endpoint": self.endpoint(), "robots": ", ".join(robots),
+                  "updates_served": self.served,
+                  **{f"bad input {k}": v for k, v in sorted(self.bad.items())}}
+        level = "WARN" if self.bad else "OK"
+        message = f"serving {len(robots)} robot(s) at {self.endpoint()}"
+        if self.bad:
+            message += f"; {sum(self.bad.values())} problems" + (
+                f", last: {self.last_error}" if self.last_error else "")
+        yield diagnostic_status(f"{self.get_name()}: server", level, message, self.hardware_id,
+                                values)
+
+
+class OpcUaServerNode(_DashboardNode):
+    """OPC UA server (asyncua) of the health figures, Sign & Encrypt, users from a file."""
+
+    def __init__(self, **kwargs):
+        super().__init__("opcua_server", **kwargs)
+        from ..servers.opcua import OpcUaSettings, OpcUaThread
+
+        self.settings = OpcUaSettings(
+            endpoint=declare(self, "endpoint", "opc.tcp://127.0.0.1:4840/robot_phm/",
+                             "opc.tcp URL to listen on (loopback by default)"),
+            certificate=declare(self, "certificate", "out/opcua/server_cert.der",
+                                "server certificate (DER), created on first start"),
+            private_key=declare(self, "private_key", "out/opcua/server_key.pem",
+                                "server private key (PEM), created on first start"),
+            users_file=declare(self, "users_file", "", "robot_phm.opcua_users YAML: user "
+                               "names and PBKDF2 hashes (robot-phm opcua-user)"),
+            allow_anonymous=declare(self, "allow_anonymous", False,
+                                    "also accept anonymous sessions (still encrypted)"))
+        self.server = OpcUaThread(self.settings)
+        self.get_logger().info(f"ready: OPC UA at {self.settings.endpoint} (Basic256Sha256 "
+                               f"Sign & Encrypt, anonymous "
+                               f"{'on' if self.settings.allow_anonymous else 'off'})")
+
+    def serve(self, robots) -> None:
+        self.server.publish(robots)
+
+    def endpoint(self) -> str:
+        return self.settings.endpoint
+
+    def destroy_node(self):
+        self.server.stop()
+        return super().destroy_node()
+
+
+class MetricsExporterNode(_DashboardNode):
+    """Prometheus exporter of the health figures (HTTP, text format)."""
+
+    def __init__(self, **kwargs):
+        super().__init__("metrics_exporter", **kwargs)
+        from ..servers.prometheus import HealthMetrics, serve
+
+        self.address = declare(self, "address", "127.0.0.1", "address the HTTP endpoint binds")
+        port = declare(self, "port", 9464, "HTTP port (0: any free one)")
+        self.metrics = HealthMetrics()
+        self.http, self.thread = serve(self.metrics, port, self.address)
+        self.port = self.http.server_port
+        self.get_logger().info(f"ready: Prometheus metrics at {self.endpoint()}")
+
+    def serve(self, robots) -> None:
+        self.metrics.update(robots)
+
+    def endpoint(self) -> str:
+        return f"http://{self.address}:{self.port}/metrics"
+
+    def destroy_node(self):
+        self.http.shutdown()
+        return super().destroy_node()
+
+
+class FoxgloveBridgeNode(_DashboardNode):
+    """The health topics live over foxglove-sdk's WebSocket server."""
+
+    def __init__(self, **kwargs):
+        super().__init__("foxglove_bridge", **kwargs)
+        from ..servers.foxglove_live import FoxgloveLive
+
+        self.host = declare(self, "address", "127.0.0.1", "address the WebSocket server binds")
+        self.live = FoxgloveLive(self.host, declare(self, "port", 8765,
+                                                    "WebSocket port (0: any free one)"))
+        self.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._relay_diagnostics, 50)
+        self.create_subscription(Float64MultiArray, topics.JOINT_HEALTH, self._relay_figures, 10)
+        self.create_subscription(String, topics.ASSESSMENT, self._relay_assessment, 10)
+        self.get_logger().info(f"ready: Foxglove WebSocket at {self.endpoint()}")
+
+    def _relay_diagnostics(self, msg: DiagnosticArray) -> None:
+        self.live.log(topics.DIAGNOSTICS, {
+            "header": {"stamp": {"sec": msg.header.stamp.sec,
+                                 "nanosec": msg.header.stamp.nanosec}},
+            "status": [{"level": s.level[0] if isinstance(s.level, bytes) else int(s.level),
+                        "name": s.name, "message": s.message, "hardware_id": s.hardware_id,
+                        "values": [{"key": kv.key, "value": kv.value} for kv in s.values]}
+                       for s in msg.status]}, time.time_ns())
+
+    def _relay_figures(self, msg: Float64MultiArray) -> None:
+        labels = msg.layout.dim[0].label.split(";") if msg.layout.dim else []
+        self.live.log(topics.JOINT_HEALTH, {"labels": labels, "data": list(msg.data)},
+                      time.time_ns())
+
+    def _relay_assessment(self, msg: String) -> None:
+        try:
+            record = json.loads(msg.data)
+        except ValueError as exc:
+            self.bad[f"assessment: not JSON ({exc.__class__.__name__})"] += 1
+            return
+        self.live.log(topics.ASSESSMENT, record, time.time_ns())
+
+    def serve(self, robots) -> None:
+        pass                                  # relayed as messages arrive
+
+    def endpoint(self) -> str:
+        return f"ws://{self.host}:{self.live.port}"
+
+    def destroy_node(self):
+        self.live.stop()
+        return super().destroy_node()
+
+
+def opcua_main(args=None) -> None:
+    run(OpcUaServerNode, args)
+
+
+def metrics_main(args=None) -> None:
+    run(MetricsExporterNode, args)
+
+
+def foxglove_main(args=None) -> None:
+    run(FoxgloveBridgeNode, args)

@@ -1,0 +1,284 @@
+"""The health figures on OPC UA (asyncua), secured by default and read-only for clients.
+
+Address space: Objects / RobotPHM / <robot id> / {Health, Accuracy, Joints / Joint1..6, Change,
+RemainingLife, Inputs}; numbers are Double (nan when not known yet) with EngineeringUnits
+(UNECE codes: m, rad, h, s), levels Int32 (0 OK, 1 WARN, 2 ERROR, 3 STALE) beside their names.
+A dashboard subscribes to data changes; values change when the estimator's diagnostics do.
+
+Security: only Basic256Sha256 with Sign & Encrypt; the server's certificate and key are created
+on first start (self-signed, one year) at the configured paths; user names with PBKDF2 password
+hashes come from a users file (`robot-phm opcua-user` writes one); anonymous access only when
+the configuration turns it on. Every variable is read-only for clients.
+
+The server runs its asyncio loop in a thread of its own (OpcUaThread), so that a ROS node (or
+anything else) hands it snapshots of the HealthBoard without knowing about asyncio.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import hashlib
+import hmac
+import logging
+import math
+import os
+import secrets
+import socket
+import threading
+from dataclasses import dataclass
+from pathlib import Path
+
+from ..io.config_file import ConfigError, load_yaml
+from .health_view import ACCURACY, CHANGE, INPUTS, JOINT, JOINTS, LEVELS, LIFE, RobotHealth
+
+USERS_FORMAT = "robot_phm.opcua_users"
+NAMESPACE = "urn:robot_phm:health"                 # the figures' namespace (look its index up)
+APPLICATION_URI = "urn:robot_phm:health:server"
+HASH_ITERATIONS = 100_000
+# UNECE Recommendation 20 codes, as OPC UA Part 8 asks for EUInformation.
+_UNITS = {"m": (5067858, "m", "metre"), "rad": (4405297, "rad", "radian"),
+          "h": (4740434, "h", "hour"), "s": (5457219, "s", "second")}
+_UNITS_URI = "http://www.opcfoundation.org/UA/units/un/cefact"
+
+
+def hash_password(password: str, *, iterations: int = HASH_ITERATIONS) -> str:
+    """Return 'pbkdf2_sha256$iterations$salt$hash' (hex) for a users file."""
+    if not password:
+        raise ValueError("an empty password is not a password")
+    salt = secrets.token_bytes(16)
+    digest = hashlib.pbkdf2_hmac("sha256", password.encode(), salt, iterations)
+    return f"pbkdf2_sha256${iterations}${salt.hex()}${digest.hex()}"
+
+
+def verify_password(stored: str, password: str) -> bool:
+    try:
+        scheme, iterations, salt, digest = stored.split("$")
+        if scheme != "pbkdf2_sha256":
+            return False
+        trial = hashlib.pbkdf2_hmac("sha256", password.encode(), bytes.fromhex(salt),
+                                    int(iterations))
+    except (ValueError, TypeError):
+        return False
+    return hmac.compare_digest(trial.hex(), digest)
+
+
+def load_users(path) -> dict[str, str]:
+    """Return {user name: password hash} from a robot_phm.opcua_users YAML file."""
+    doc = load_yaml(path, USERS_FORMAT)
+    users = doc.data.get("users") or {}
+    if not isinstance(users, dict):
+        raise ConfigError(f"{path}: users: expected a mapping of name to password hash")
+    for name, stored in users.items():
+        if not isinstance(stored, str) or not stored.startswith("pbkdf2_sha256$"):
+            raise ConfigError(f"{path}: users.{name}: expected a pbkdf2_sha256$... hash "
+                              f"(write it with `robot-phm opcua-user`), never a plain password")
+    return {str(k): v for k, v in users.items()}
+
+
+def add_user(path, name: str, password: str) -> None:
+    """Add or replace a user in a users file (created if missing), mode 0600."""
+    import yaml
+
+    path = Path(path)
+    users = load_users(path) if path.exists() else {}
+    users[name] = hash_password(password)
+    text = yaml.safe_dump({"format": USERS_FORMAT, "version": 1, "users": users},
+                          sort_keys=True)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "w") as handle:
+        handle.write(text)
+
+
+@dataclass(frozen=True)
+class OpcUaSettings:
+    endpoint: str = "opc.tcp://127.0.0.1:4840/robot_phm/"
+    certificate: str = "out/opcua/server_cert.der"
+    private_key: str = "out/opcua/server_key.pem"
+    users_file: str = ""                  # empty: no user can log in (only anonymous, if on)
+    allow_anonymous: bool = False
+
+
+def _user_manager(users: dict[str, str], allow_anonymous: bool):
+    from asyncua.crypto.permission_rules import User, UserRole
+
+    class Users:
+        def get_user(self, iserver, username=None, password=None, certificate=None):
+            # asyncua opens a channel with security policy None for discovery and then also
+            # lets a session be created and activated on it (the password in clear). Such a
+            # channel has no client certificate: no session on it, whoever asks.
+            if not certificate:                  # None, or b"" on a None channel
+                return None
+            if username is None and password is None:
+                return User(role=UserRole.User) if allow_anonymous else None
+            stored = users.get(username or "")
+            if stored is None or not verify_password(stored, password or ""):
+                return None
+            return User(role=UserRole.User, name=username)
+
+    return Users()
+
+
+class HealthServer:
+    """The asyncua server and the address space it grows as robots appear."""
+
+    def __init__(self, settings: OpcUaSettings):
+        self.settings = settings
+        self.server = None
+        self.index = None
+        self.nodes: dict[str, dict] = {}        # robot id -> {path: node}
+        self.values: dict[str, dict] = {}       # robot id -> {path: last written value}
+
+    async def start(self) -> None:
+        from asyncua import Server, ua
+        from asyncua.crypto.cert_gen import setup_self_signed_certificate
+        from cryptography.x509.oid import ExtendedKeyUsageOID
+
+        s = self.settings
+        users = load_users(s.users_file) if s.users_file else {}
+        if not users and not s.allow_anonymous:
+            logging.getLogger(__name__).warning(
+                "OPC UA: no users file and anonymous access off: no client can log in")
+        server = Server(user_manager=_user_manager(users, s.allow_anonymous))
+        await server.init()
+        server.set_endpoint(s.endpoint)
+        server.set_server_name("robot_phm health")
+        await server.set_application_uri(APPLICATION_URI)
+        server.set_security_policy([ua.SecurityPolicyType.Basic256Sha256_SignAndEncrypt])
+        tokens = [ua.UserNameIdentityToken] + ([ua.AnonymousIdentityToken]
+                                               if s.allow_anonymous else [])
+        server.set_identity_tokens(tokens)
+        cert, key = Path(s.certificate), Path(s.private_key)
+        cert.parent.mkdir(parents=True, exist_ok=True)
+        key.parent.mkdir(parents=True, exist_ok=True)
+        await setup_self_signed_certificate(
+            key, cert, APPLICATION_URI, socket.gethostname(), [ExtendedKeyUsageOID.SERVER_AUTH],
+            {"countryName": "XX", "organizationName": "robot_phm",
+             "commonName": "robot_phm health"})
+        os.chmod(key, 0o600)
+        await server.load_certificate(str(cert))
+        await server.load_private_key(str(key))
+        self.index = await server.register_namespace(NAMESPACE)
+        self.root = await server.nodes.objects.add_folder(self.index, "RobotPHM")
+        await server.start()
+        self.server = server
+
+    async def stop(self) -> None:
+        if self.server is not None:
+            await self.server.stop()
+            self.server = None
+
+    async def _variable(self, parent, name: str, value, unit: str = ""):
+        from asyncua import ua
+
+        if isinstance(value, bool):
+            variant = ua.Variant(value, ua.VariantType.Boolean)
+        elif isinstance(value, int):
+            variant = ua.Variant(value, ua.VariantType.Int32)
+        elif isinstance(value, float):
+            variant = ua.Variant(value, ua.VariantType.Double)
+        else:
+            variant = ua.Variant(str(value), ua.VariantType.String)
+        node = await parent.add_variable(self.index, name, variant)
+        if unit in _UNITS:
+            code, short, long = _UNITS[unit]
+            await node.add_property(self.index, "EngineeringUnits", ua.EUInformation(
+                NamespaceUri=_UNITS_URI, UnitId=code, DisplayName=ua.LocalizedText(short),
+                Description=ua.LocalizedText(long)))
+        return node
+
+    async def _build(self, robot_id: str) -> dict:
+        """Create the robot's objects and variables; return {path: node}."""
+        robot = await self.root.add_object(self.index, robot_id)
+        nodes = {}
+        groups = [("Health", [("Level", 3, ""), ("LevelName", "STALE", ""), ("Message", "", "")]),
+                  ("Accuracy", [(_camel(k), math.nan, u) for k, _, u in ACCURACY]),
+                  ("Change", [(_camel(k), math.nan, u) for k, _, u in CHANGE]
+                   + [("CauseComponent", "", ""), ("RigMoved", False, ""), ("Level", 3, ""),
+                      ("Message", "", "")]),
+                  ("RemainingLife", [(_camel(k), math.nan, u) for k, _, u in LIFE]),
+                  ("Inputs", [(_camel(k), math.nan, u) for k, _, u in INPUTS]
+                   + [("BadInputs", 0, ""), ("Level", 3, ""), ("Message", "", "")])]
+        for group, variables in groups:
+            obj = await robot.add_object(self.index, group)
+            for name, value, unit in variables:
+                nodes[f"{group}.{name}"] = await self._variable(obj, name, value, unit)
+        joints = await robot.add_object(self.index, "Joints")
+        for j in JOINTS:
+            obj = await joints.add_object(self.index, f"Joint{j}")
+            for name, value, unit in ([(_camel(k), math.nan, u) for k, _, u in JOINT]
+                                      + [("DominantComponent", "", ""), ("Level", 3, "")]):
+                nodes[f"Joint{j}.{name}"] = await self._variable(obj, name, value, unit)
+        return nodes
+
+    async def publish(self, robots: dict[str, RobotHealth]) -> None:
+        """Write every robot's figures; only changed values are written (and notified)."""
+        for robot_id, health in robots.items():
+            if robot_id not in self.nodes:
+                self.nodes[robot_id] = await self._build(robot_id)
+                self.values[robot_id] = {}
+            nodes, last = self.nodes[robot_id], self.values[robot_id]
+            for path, value in flatten(health).items():
+                if path in nodes and not _same(last.get(path), value):
+                    await nodes[path].write_value(_variant_of(value))
+                    last[path] = value
+
+
+def _variant_of(value):
+    from asyncua import ua
+
+    if isinstance(value, bool):
+        return ua.Variant(value, ua.VariantType.Boolean)
+    if isinstance(value, int):
+        return ua.Variant(value, ua.VariantType.Int32)
+    if isinstance(value, float):
+        return ua.Variant(value, ua.VariantType.Double)
+    return ua.Variant(str(value), ua.VariantType.String)
+
+
+def _same(a, b) -> bool:
+    if isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b):
+        return True
+    return a == b and type(a) is type(b)
+
+
+def _camel(name: str) -> str:
+    return "".join(part.capitalize() for part in name.split("_"))
+
+
+def flatten(health: RobotHealth) -> dict:
+    """Return {'Group.Variable': value} of a robot's figures, the address space's paths."""
+    out = {"Health.Level": health.level, "Health.LevelName": LEVELS.get(health.level, "STALE"),
+           "Health.Message": health.message}
+    for group, figures in (("Accuracy", health.accuracy), ("Change", health.change),
+                           ("RemainingLife", health.life), ("Inputs", health.inputs)):
+        for key, value in figures.items():
+            out[f"{group}.{_camel(key)}"] = value
+    for j, row in health.joints.items():
+        for key, value in row.items():
+            out[f"Joint{j}.{_camel(key)}"] = value
+    return out
+
+
+class OpcUaThread:
+    """Run a HealthServer on its own asyncio loop in a daemon thread."""
+
+    def __init__(self, settings: OpcUaSettings):
+        self.server = HealthServer(settings)
+        self.loop = asyncio.new_event_loop()
+        self.thread = threading.Thread(target=self.loop.run_forever, name="opcua", daemon=True)
+        self.thread.start()
+        self._call(self.server.start(), 60.0)
+
+    def _call(self, coroutine, timeout: float):
+        return asyncio.run_coroutine_threadsafe(coroutine, self.loop).result(timeout)
+
+    def publish(self, robots: dict[str, RobotHealth], timeout: float = 10.0) -> None:
+        self._call(self.server.publish(robots), timeout)
+
+    def stop(self) -> None:
+        try:
+            self._call(self.server.stop(), 10.0)
+        finally:
+            self.loop.call_soon_threadsafe(self.loop.stop)
+            self.thread.join(timeout=10.0)

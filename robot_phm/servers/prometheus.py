@@ -1,0 +1,79 @@
+"""The health figures as Prometheus gauges (prometheus-client), for Grafana.
+
+Metric names follow Prometheus' conventions: base units in the name (meters, radians, seconds),
+labels robot_id (and joint, stat). The HTTP endpoint binds to a configurable address, loopback
+by default. A robot whose figures are not known yet exports nan, which Prometheus stores as
+such (Grafana shows a gap).
+"""
+
+from __future__ import annotations
+
+import math
+
+from prometheus_client import CollectorRegistry, Gauge, start_http_server
+
+from .health_view import RobotHealth
+
+_STATS = ("mean", "std", "max")
+
+
+class HealthMetrics:
+    """Gauges of every robot's figures in a registry of their own."""
+
+    def __init__(self, registry: CollectorRegistry | None = None):
+        self.registry = registry or CollectorRegistry()
+        g = self._gauge
+        self.level = g("health_level", "overall health: 0 OK, 1 WARN, 2 ERROR, 3 STALE")
+        self.position = g("position_error_meters", "TCP position error over the working volume",
+                          ["stat"])
+        self.orientation = g("orientation_error_radians",
+                             "TCP orientation error over the working volume", ["stat"])
+        self.chi2 = g("fit_chi2_per_dof", "chi2 per degree of freedom of the last fit")
+        self.assessed = g("last_assessment_timestamp_seconds",
+                          "epoch time of the last assessment")
+        self.joint_error = g("joint_tcp_error_meters", "TCP error a joint causes", ["joint", "stat"])
+        self.joint_level = g("joint_health_level", "joint health: 0 OK, 1 WARN, 2 ERROR, 3 STALE",
+                             ["joint"])
+        self.change_p = g("change_p_value", "p-value of the change test against the baseline")
+        self.change_size = g("change_size_meters", "RMS size of the change against the baseline")
+        self.change_level = g("change_level", "trend status: 0 OK, 1 WARN, 2 ERROR, 3 STALE")
+        self.life = g("remaining_life_seconds", "time until the mean error reaches its limit",
+                      ["bound"])
+        self.input_age = g("input_age_seconds", "time since the last input", ["input"])
+        self.frames = g("frames", "camera frames of the active loop kept by the estimator")
+        self.dropped = g("bad_inputs", "inputs the estimator dropped (bad or unpaired), "
+                                       "since it started")
+
+    def _gauge(self, name: str, documentation: str, labels=()):
+        return Gauge(f"robot_phm_{name}", documentation, ["robot_id", *labels],
+                     registry=self.registry)
+
+    def update(self, robots: dict[str, RobotHealth]) -> None:
+        for rid, h in robots.items():
+            self.level.labels(rid).set(h.level)
+            for stat in _STATS:
+                self.position.labels(rid, stat).set(h.accuracy[f"{stat}_position_error"])
+                self.orientation.labels(rid, stat).set(h.accuracy[f"{stat}_orientation_error"])
+            self.chi2.labels(rid).set(h.accuracy["chi2_per_dof"])
+            self.assessed.labels(rid).set(h.accuracy["last_assessment_time"])
+            for joint, row in h.joints.items():
+                self.joint_error.labels(rid, str(joint), "mean").set(row["mean_tcp_error"])
+                self.joint_error.labels(rid, str(joint), "max").set(row["max_tcp_error"])
+                self.joint_level.labels(rid, str(joint)).set(row["level"])
+            self.change_p.labels(rid).set(h.change["p_value"])
+            self.change_size.labels(rid).set(h.change["size_rms"])
+            self.change_level.labels(rid).set(h.change["level"])
+            for bound, key in (("estimate", "hours_to_threshold"),
+                               ("low", "hours_to_threshold_low"),
+                               ("high", "hours_to_threshold_high")):
+                hours = h.life[key]
+                self.life.labels(rid, bound).set(hours * 3600.0 if math.isfinite(hours) else hours)
+            self.input_age.labels(rid, "joints").set(h.inputs["joint_age"])
+            self.input_age.labels(rid, "camera").set(h.inputs["camera_age"])
+            self.frames.labels(rid).set(h.inputs["frames"])
+            self.dropped.labels(rid).set(h.inputs["bad_inputs"])
+
+
+def serve(metrics: HealthMetrics, port: int, address: str = "127.0.0.1"):
+    """Start the HTTP endpoint in a thread; return (server, thread); port 0 picks a free one."""
+    return start_http_server(port, addr=address, registry=metrics.registry)

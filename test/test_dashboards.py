@@ -1,0 +1,394 @@
+"""Plant dashboards: the health figures on OPC UA, Prometheus and Foxglove, with real clients."""
+
+import asyncio
+import json
+import math
+import re
+import socket
+import threading
+import time
+import urllib.request
+from pathlib import Path
+
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.parameter import Parameter
+from std_msgs.msg import String
+
+from robot_phm import topics
+from robot_phm.io.messages import diagnostic_status
+from robot_phm.monitoring.diagnostics import HealthThresholds, health_statuses
+from robot_phm.servers.health_view import ACCURACY, HealthBoard
+from robot_phm.servers.opcua import NAMESPACE, add_user, hash_password, load_users
+
+BAGS = Path(__file__).resolve().parents[1] / "bags"
+ROBOT = "ur3-sim"
+
+
+def _record(mean_scale: float = 1.0) -> dict:
+    record = json.loads((BAGS / "sample_run.assessment.json").read_text())
+    record["time"] = 1_765_000_000.0
+    record["accuracy"]["position_3d"]["mean"] *= mean_scale
+    return record
+
+
+def _statuses(record: dict, counts=None) -> list[tuple]:
+    inputs = {"joint_age_s": 0.2, "camera_age_s": 0.3, "active_loop": "L7", "frames": 12,
+              "windows": 3}
+    return [(f"health_estimator: {name}", level, message, values) for name, level, message, values
+            in health_statuses(record, None, counts or {}, inputs, HealthThresholds())]
+
+
+def _array(statuses) -> DiagnosticArray:
+    msg = DiagnosticArray()
+    msg.status = [diagnostic_status(name, level, message, ROBOT, values)
+                  for name, level, message, values in statuses]
+    return msg
+
+
+def _as_board(statuses) -> HealthBoard:
+    board = HealthBoard()
+    for status in _array(statuses).status:
+        board.update(status.name, status.level[0], status.message, status.hardware_id,
+                     {kv.key: kv.value for kv in status.values})
+    return board
+
+
+def test_the_board_holds_what_the_estimator_publishes():
+    record = _record()
+    statuses = _statuses(record, {"camera pose: NaN": 2})
+    board = _as_board(statuses)
+    robot = board.snapshot()[ROBOT]
+    accuracy = {name: values for name, _, _, values in statuses}["health_estimator: "
+                                                                   "positional accuracy"]
+    for key, source, _ in ACCURACY:
+        assert robot.accuracy[key] == pytest.approx(float(accuracy[source]), rel=1e-5), key
+    assert robot.accuracy["mean_position_error"] == pytest.approx(
+        record["accuracy"]["position_3d"]["mean"], rel=1e-5)
+    assert robot.accuracy["last_assessment_time"] == 1_765_000_000
+    for row in record["joints"]:
+        joint = robot.joints[row["joint"]]
+        assert joint["mean_tcp_error"] == pytest.approx(row["mean_m"], rel=1e-5)
+        assert joint["dominant_component"] == row["dominant_component"]
+    assert robot.inputs["bad_inputs"] == 2 and robot.inputs["frames"] == 12
+    assert robot.inputs["joint_age"] == pytest.approx(0.2)
+    # The worst part decides: the trend is STALE without a history, measurement WARNs.
+    assert robot.level in (1, 2, 3) and robot.message
+    # Other nodes' statuses are not ours; a broken one does not break the board.
+    assert board.update("stereo_camera: measurement", 0, "ok", "rig", {}) is None
+    board.update("health_estimator: joint x", 0, "?", ROBOT, {"mean_tcp_error_m": "abc"})
+    board.update("health_estimator: positional accuracy", 0, "?", ROBOT,
+                 {"mean_error_m": "not a number"})
+    assert math.isnan(board.snapshot()[ROBOT].accuracy["mean_position_error"])
+
+
+def test_users_file_holds_hashes_never_passwords(tmp_path):
+    path = tmp_path / "users.yaml"
+    add_user(path, "plant", "s3cret-pass")
+    text = path.read_text()
+    assert "s3cret-pass" not in text and "pbkdf2_sha256$" in text
+    assert path.stat().st_mode & 0o077 == 0
+    path.write_text(text.replace(load_users(path)["plant"], "plain-text"))
+    with pytest.raises(ValueError, match="users.plant: expected a pbkdf2_sha256"):
+        load_users(path)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def opcua(ros, tmp_path):
+    """An OPC UA server node fed with the sample assessment's statuses; client credentials."""
+    from asyncua.crypto.cert_gen import setup_self_signed_certificate
+    from cryptography.x509.oid import ExtendedKeyUsageOID
+
+    from robot_phm.nodes.dashboards import OpcUaServerNode
+
+    users = tmp_path / "users.yaml"
+    # A cheap hash for the 100-client test; the stored iteration count is what verifies it.
+    users.write_text("format: robot_phm.opcua_users\nversion: 1\nusers:\n  plant: "
+                     + hash_password("s3cret-pass", iterations=2000) + "\n")
+    endpoint = f"opc.tcp://127.0.0.1:{_free_port()}/robot_phm/"
+    node = ros.add(OpcUaServerNode(context=ros.context, parameter_overrides=[
+        Parameter("endpoint", value=endpoint), Parameter("users_file", value=str(users)),
+        Parameter("certificate", value=str(tmp_path / "pki" / "server.der")),
+        Parameter("private_key", value=str(tmp_path / "pki" / "server.pem")),
+        Parameter("publish_period_s", value=0.2)]))
+    probe = ros.node("opcua_probe")
+    pub = probe.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, 10)
+    assert ros.spin_until(lambda: pub.get_subscription_count() > 0)
+    statuses = _statuses(_record())
+    pub.publish(_array(statuses))
+    served = node.served
+    assert ros.spin_until(lambda: ROBOT in node.board.snapshot() and node.served > served + 1)
+    asyncio.run(setup_self_signed_certificate(
+        tmp_path / "client.pem", tmp_path / "client.der", "urn:robot_phm:test:client",
+        socket.gethostname(), [ExtendedKeyUsageOID.CLIENT_AUTH], {"commonName": "test"}))
+    security = f"Basic256Sha256,SignAndEncrypt,{tmp_path / 'client.der'},{tmp_path / 'client.pem'}"
+    return {"node": node, "endpoint": endpoint, "security": security, "pub": pub,
+            "statuses": statuses, "ros": ros}
+
+
+async def _session(opcua, user="plant", password="s3cret-pass", secure=True):
+    from asyncua import Client
+
+    client = Client(opcua["endpoint"], timeout=10)
+    client.application_uri = "urn:robot_phm:test:client"
+    if user is not None:
+        client.set_user(user)
+        client.set_password(password)
+    if secure:
+        await client.set_security_string(opcua["security"])
+    return client
+
+
+async def _node(client, *path):
+    ns = await client.get_namespace_index(NAMESPACE)
+    return await client.nodes.objects.get_child([f"{ns}:{p}" for p in ("RobotPHM", ROBOT, *path)])
+
+
+def test_opcua_serves_the_published_figures_with_units(opcua):
+    accuracy = {n: v for n, _, _, v in opcua["statuses"]}["health_estimator: positional accuracy"]
+
+    async def read():
+        async with await _session(opcua) as client:
+            out = {}
+            for key, source, unit in ACCURACY:
+                name = "".join(p.capitalize() for p in key.split("_"))
+                node = await _node(client, "Accuracy", name)
+                out[key] = (await node.read_value(), float(accuracy[source]), unit)
+                if unit:
+                    ns = await client.get_namespace_index(NAMESPACE)
+                    eu = await (await node.get_child(f"{ns}:EngineeringUnits")).read_value()
+                    assert eu.DisplayName.Text == unit, key
+            out["joint2"] = await (await _node(client, "Joints", "Joint2",
+                                               "DominantComponent")).read_value()
+            out["level"] = await (await _node(client, "Health", "Level")).read_value()
+            # Read-only: a client cannot write the figures.
+            from asyncua import ua
+
+            with pytest.raises(ua.UaStatusCodeError):
+                node = await _node(client, "Accuracy", "MeanPositionError")
+                await node.write_value(ua.Variant(0.0, ua.VariantType.Double))
+            return out
+
+    out = asyncio.run(read())
+    for key, _, _ in ACCURACY:
+        served, published, _ = out[key]
+        assert served == pytest.approx(published, rel=1e-5), key
+    assert out["joint2"] == _record()["joints"][1]["dominant_component"]
+    assert out["level"] in (1, 2, 3)
+
+
+def test_opcua_subscription_sees_the_next_assessment(opcua):
+    changes, ready, done = [], threading.Event(), threading.Event()
+
+    async def watch():
+        async with await _session(opcua) as client:
+            class Handler:
+                def datachange_notification(self, node, value, data):
+                    changes.append(value)
+
+            node = await _node(client, "Accuracy", "MeanPositionError")
+            subscription = await client.create_subscription(100, Handler())
+            await subscription.subscribe_data_change(node)
+            ready.set()
+            for _ in range(300):
+                if len(changes) >= 2:
+                    break
+                await asyncio.sleep(0.05)
+            done.set()
+
+    thread = threading.Thread(target=lambda: asyncio.run(watch()), daemon=True)
+    thread.start()
+    assert ready.wait(30)
+    later = _record(mean_scale=1.5)
+    opcua["pub"].publish(_array(_statuses(later)))
+    assert opcua["ros"].spin_until(done.is_set, 20.0)
+    thread.join(10)
+    assert changes[-1] == pytest.approx(later["accuracy"]["position_3d"]["mean"], rel=1e-5)
+
+
+@pytest.mark.parametrize("user, password, secure, refusal", [
+    ("mallory", "s3cret-pass", True, "BadUserAccessDenied"),
+    ("plant", "wrong", True, "BadUserAccessDenied"),
+    (None, None, True, "BadIdentityTokenRejected"),            # anonymous is off
+    ("plant", "s3cret-pass", False, "No matching endpoints"),  # unsigned, unencrypted
+])
+def test_opcua_refuses_unknown_users_wrong_passwords_and_plain_connections(
+        opcua, user, password, secure, refusal):
+    async def attempt():
+        async with await _session(opcua, user, password, secure) as client:
+            await _node(client, "Health", "Level")
+
+    with pytest.raises(Exception, match=refusal):
+        asyncio.run(attempt())
+
+
+def test_opcua_refuses_a_session_on_an_unencrypted_channel(opcua):
+    """Bypass the client's own endpoint check: a channel with security None, then a session."""
+    import os
+
+    from asyncua import Client, ua
+
+    async def attempt():
+        client = Client(opcua["endpoint"], timeout=10)
+        await client.connect_socket()
+        try:
+            await client.send_hello()
+            await client.open_secure_channel()              # allowed: discovery needs it
+            params = ua.CreateSessionParameters(
+                ClientNonce=os.urandom(32), EndpointUrl=opcua["endpoint"], SessionName="x",
+                RequestedSessionTimeout=60000, MaxResponseMessageSize=0,
+                ClientDescription=ua.ApplicationDescription(
+                    ApplicationUri="urn:x", ApplicationName=ua.LocalizedText("x"),
+                    ApplicationType=ua.ApplicationType.Client))
+            await client.uaclient.create_session(params)
+            token = ua.UserNameIdentityToken(UserName="plant", Password=b"s3cret-pass",
+                                             PolicyId="username")
+            await client.uaclient.activate_session(ua.ActivateSessionParameters(
+                UserIdentityToken=token, LocaleIds=["en"]))
+        finally:
+            client.disconnect_socket()
+
+    with pytest.raises(Exception, match="BadUserAccessDenied"):
+        asyncio.run(attempt())
+
+
+def test_opcua_survives_dropped_and_many_clients(opcua):
+    host, port = opcua["endpoint"].split("//")[1].split("/")[0].split(":")
+    # A client that goes mid-request: half a HELLO message, then the socket closes.
+    for _ in range(5):
+        with socket.create_connection((host, int(port)), timeout=5) as raw:
+            raw.sendall(b"HELF\x38\x00\x00\x00\x00\x00")
+    # A client that closes while its read is in flight.
+    async def abandon():
+        client = await _session(opcua)
+        await client.connect()
+        node = await _node(client, "Health", "Level")
+        task = asyncio.ensure_future(node.read_value())
+        client.uaclient.protocol.transport.abort()
+        await asyncio.gather(task, return_exceptions=True)
+
+    asyncio.run(abandon())
+
+    async def one():
+        async with await _session(opcua) as client:
+            return await (await _node(client, "Health", "Level")).read_value()
+
+    async def many(n, batch):
+        levels = []
+        for start in range(0, n, batch):
+            levels += await asyncio.gather(*(one() for _ in range(start, min(n, start + batch))))
+        return levels
+
+    started = time.monotonic()
+    levels = asyncio.run(many(100, 20))
+    assert len(levels) == 100 and len(set(levels)) == 1
+    assert time.monotonic() - started < 240
+    # Still serving, and it says so.
+    assert asyncio.run(one()) == levels[0]
+    assert opcua["node"].bad == {}
+
+
+def test_prometheus_exporter_serves_the_figures(ros):
+    from prometheus_client.parser import text_string_to_metric_families
+
+    from robot_phm.nodes.dashboards import MetricsExporterNode
+
+    node = ros.add(MetricsExporterNode(context=ros.context, parameter_overrides=[
+        Parameter("port", value=0), Parameter("publish_period_s", value=0.2)]))
+    probe = ros.node("metrics_probe")
+    pub = probe.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, 10)
+    assert ros.spin_until(lambda: pub.get_subscription_count() > 0)
+    record = _record()
+    pub.publish(_array(_statuses(record, {"camera pose: NaN": 3})))
+    served = node.served
+    assert ros.spin_until(lambda: ROBOT in node.board.snapshot() and node.served > served + 1)
+    assert node.endpoint().startswith("http://127.0.0.1:")
+    text = urllib.request.urlopen(node.endpoint(), timeout=10).read().decode()
+    samples = {(s.name, tuple(sorted(s.labels.items()))): s.value
+               for family in text_string_to_metric_families(text) for s in family.samples}
+
+    def value(name, **labels):
+        return samples[(name, tuple(sorted({"robot_id": ROBOT, **labels}.items())))]
+
+    assert value("robot_phm_position_error_meters", stat="mean") == pytest.approx(
+        record["accuracy"]["position_3d"]["mean"], rel=1e-5)
+    assert value("robot_phm_joint_tcp_error_meters", joint="2", stat="mean") == pytest.approx(
+        record["joints"][1]["mean_m"], rel=1e-5)
+    assert value("robot_phm_last_assessment_timestamp_seconds") == 1_765_000_000
+    assert value("robot_phm_bad_inputs") == 3 and value("robot_phm_frames") == 12
+    assert value("robot_phm_health_level") in (1, 2, 3)
+    # Bound to loopback only.
+    port = node.port
+    other = [a for a in socket.gethostbyname_ex(socket.gethostname())[2]
+             if not a.startswith("127.")]
+    for address in other[:1]:
+        with pytest.raises(OSError):
+            socket.create_connection((address, port), timeout=2).close()
+
+
+def test_foxglove_bridge_serves_the_health_topics_live(ros):
+    import websockets.sync.client
+
+    from robot_phm.nodes.dashboards import FoxgloveBridgeNode
+
+    node = ros.add(FoxgloveBridgeNode(context=ros.context, parameter_overrides=[
+        Parameter("port", value=0)]))
+    probe = ros.node("foxglove_probe")
+    pub = probe.create_publisher(String, topics.ASSESSMENT, 10)
+    assert ros.spin_until(lambda: pub.get_subscription_count() > 0)
+    with websockets.sync.client.connect(node.endpoint(), open_timeout=10,
+                                        subprotocols=["foxglove.sdk.v1"]) as ws:
+        channels, deadline = {}, time.monotonic() + 20
+        while len(channels) < 3 and time.monotonic() < deadline:
+            msg = json.loads(ws.recv(timeout=10))
+            if msg.get("op") == "advertise":
+                channels.update({c["topic"]: c for c in msg["channels"]})
+        assert {topics.DIAGNOSTICS, topics.JOINT_HEALTH, topics.ASSESSMENT} <= set(channels)
+        assert channels[topics.ASSESSMENT]["encoding"] == "json"
+        ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+            {"id": 1, "channelId": channels[topics.ASSESSMENT]["id"]}]}))
+        record = _record()
+        record["accuracy"]["orientation"]["max"] = float("nan")     # JSON has no nan: null
+        got = []
+
+        def receive():
+            while not got:
+                frame = ws.recv(timeout=20)
+                if isinstance(frame, bytes) and frame[0] == 1:          # message data
+                    got.append(json.loads(frame[1 + 4 + 8:]))
+
+        reader = threading.Thread(target=receive, daemon=True)
+        reader.start()
+        for _ in range(50):
+            pub.publish(String(data=json.dumps(record)))
+            if ros.spin_until(lambda: bool(got), 0.5):
+                break
+        reader.join(5)
+    assert got and got[0]["loop_id"] == record["loop_id"]
+    assert got[0]["accuracy"]["orientation"]["max"] is None
+
+
+def test_the_foxglove_layout_opens_the_sample_bag():
+    from mcap.reader import make_reader
+
+    layout = json.loads((Path(__file__).resolve().parents[1] / "config"
+                         / "foxglove_layout.json").read_text())
+    with open(BAGS / "sample_run.mcap", "rb") as handle:
+        recorded = {c.topic for c in make_reader(handle).get_summary().channels.values()}
+    live = {topics.DIAGNOSTICS, topics.JOINT_HEALTH, topics.ASSESSMENT}
+    panels = {}
+    for panel, config in layout["configById"].items():
+        text = json.dumps(config)
+        panels[panel] = {t for t in recorded | live if f'"{t}' in text or f'"{t}.' in text}
+        assert panels[panel], f"{panel} shows no topic the graph publishes"
+    # Some panels have the sample bag's data, the others the live health topics.
+    assert sum(bool(p & recorded) for p in panels.values()) >= 3
+    assert set().union(*panels.values()) >= live
+    # Every panel sits in the mosaic.
+    assert set(panels) == set(re.findall(r'"([A-Za-z]+![a-z]+)"', json.dumps(layout["layout"])))
