@@ -17,3 +17,15 @@ nodes:
   - name: health_estimator
     executable: health_estimator
     parameters: {use_sim_time: true, data_dir: out, robot_id: ur3-sim}
+  # Plant dashboards (loopback): OPC UA for SCADA/HMI, Prometheus for Grafana, Foxglove live.
+  # OPC UA users: `robot-phm opcua-user out/opcua/users.yaml NAME` (asks for the password).
+  - name: opcua_server
+    executable: opcua_server
+    parameters: {endpoint: "opc.tcp://127.0.0.1:4840/robot_phm/", users_file: out/opcua/users.yaml,
+                 certificate: out/opcua/server_cert.der, private_key: out/opcua/server_key.pem}
+  - name: metrics_exporter
+    executable: metrics_exporter
+    parameters: {address: 127.0.0.1, port: 9464}
+  - name: foxglove_bridge
+    executable: foxglove_bridge
+    parameters: {address: 127.0.0.1, port: 8765}

@@ -241,6 +241,22 @@ def _cmd_plan(args) -> int:
     return 0
 
 
+def _cmd_opcua_user(args) -> int:
+    import getpass
+
+    from .servers.opcua import add_user
+
+    if args.password_stdin:
+        password = sys.stdin.readline().rstrip("\n")
+    else:
+        password = getpass.getpass(f"password for {args.name}: ")
+        if password != getpass.getpass("again: "):
+            raise ValueError("the two passwords differ")
+    add_user(args.users_file, args.name, password)
+    print(f"{args.users_file}: user {args.name} added (PBKDF2-SHA256 hash, file mode 0600)")
+    return 0
+
+
 def _cmd_measure(args) -> int:
     import json
 
@@ -480,6 +496,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_plan)
 
     from .io.config_file import config_path
+
+    p = sub.add_parser("opcua-user", help="add a user to the OPC UA server's users file")
+    p.add_argument("users_file", help="robot_phm.opcua_users YAML (created if missing)")
+    p.add_argument("name")
+    p.add_argument("--password-stdin", action="store_true",
+                   help="read the password from stdin (scripts) instead of asking twice")
+    p.set_defaults(func=_cmd_opcua_user)
 
     p = sub.add_parser("measure", help="target pose from one stereo pair, as JSON")
     p.add_argument("left")

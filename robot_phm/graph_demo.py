@@ -60,6 +60,7 @@ class SimGraph:
         self.windows, self.events, self.records, self.camera = [], [], [], []
         self.executor_values: dict = {}
         self.estimator_inputs = ""          # the estimator's measurement status, as it says it
+        self.endpoints: dict = {}           # dashboard node -> where it listens
 
     def __enter__(self):
         import rclpy
@@ -96,6 +97,10 @@ class SimGraph:
                     self.executor_values.update({v.key: v.value for v in status.values})
                 elif status.name == "health_estimator: measurement":
                     self.estimator_inputs = status.message
+                elif status.name.endswith(": server"):
+                    values = {v.key: v.value for v in status.values}
+                    if "endpoint" in values:
+                        self.endpoints[status.name.split(":")[0]] = values["endpoint"]
         node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diagnostics, 10)
         self.client = node.create_client(Trigger, "/loop_executor/run")
         self._trigger = Trigger
@@ -189,6 +194,36 @@ def _one_loop(console, sim: SimGraph, loop, k: int, loops: int, started: float,
             raise RuntimeError(sim.records[-1]["error"])
 
 
+DASHBOARDS = ("opcua_server", "metrics_exporter", "foxglove_bridge")
+
+
+def dashboard_overrides(folder: Path) -> dict:
+    """Return the dashboards' parameters for a demo: free loopback ports, a demo user.
+
+    The OPC UA user "demo" gets a random password, kept in folder/password (mode 0600) and
+    never on a command line; certificate and key go to the same folder.
+    """
+    import secrets
+    import socket
+
+    from .servers.opcua import add_user
+
+    folder.mkdir(parents=True, exist_ok=True)
+    password = secrets.token_urlsafe(12)
+    fd = os.open(folder / "password", os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "w") as handle:
+        handle.write(password + "\n")
+    add_user(folder / "users.yaml", "demo", password)
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    return {"opcua_server": {"endpoint": f"opc.tcp://127.0.0.1:{port}/robot_phm/",
+                             "users_file": str(folder / "users.yaml"),
+                             "certificate": str(folder / "server_cert.der"),
+                             "private_key": str(folder / "server_key.pem")},
+            "metrics_exporter": {"port": 0}, "foxglove_bridge": {"port": 0}}
+
+
 def sim_specs(*, data: Path, loop_file, time_scale: float, start_time: float, home,
               min_poses: int, overrides: dict | None = None):
     """Return the node specs and environment of config/sim_cell_graph.yaml for a run."""
@@ -202,6 +237,37 @@ def sim_specs(*, data: Path, loop_file, time_scale: float, start_time: float, ho
     for spec in specs:
         spec.parameters.update(params.get(spec.name, {}))
     return specs, env
+
+
+def _served_mean(sim, record: dict, wait: float = 15.0) -> float | None:
+    """Return the mean error the Prometheus exporter serves once it shows `record` (or None)."""
+    import urllib.request
+
+    from prometheus_client.parser import text_string_to_metric_families
+
+    url = sim.endpoints.get("metrics_exporter")
+    if not url:
+        return None
+    want = record["accuracy"]["position_3d"]["mean"]
+    found = [None]
+
+    def scrape() -> bool:
+        try:
+            text = urllib.request.urlopen(url, timeout=2).read().decode()
+        except OSError:
+            return False
+        for family in text_string_to_metric_families(text):
+            for sample in family.samples:
+                if (sample.name == "robot_phm_position_error_meters"
+                        and sample.labels.get("stat") == "mean"
+                        and sample.labels.get("robot_id") == record["robot_id"]):
+                    found[0] = sample.value
+        return found[0] is not None and abs(found[0] - want) <= 1e-5 * abs(want)
+
+    deadline = time.monotonic() + wait
+    while time.monotonic() < deadline and not scrape():
+        sim.spin_until(lambda: False, 0.5)
+    return found[0]
 
 
 def demo_truth(loop, path: Path, change_per_loop_m: float) -> Path:
@@ -260,6 +326,7 @@ def run(console: Console | None = None, *, out_dir="out", n_poses: int | None = 
     if loops > 1:
         truth_file = demo_truth(loop, data / "sim_truth.yaml", wear_per_loop_m)
         overrides["joint_state_bridge"] = {"truth_file": str(truth_file)}
+    overrides.update(dashboard_overrides(data / "opcua"))
     specs, env = sim_specs(data=data, loop_file=loop_file, time_scale=time_scale,
                            start_time=start_time, home=loop.poses[0].joints,
                            min_poses=min(20, len(loop.poses)), overrides=overrides)
@@ -272,8 +339,15 @@ def run(console: Console | None = None, *, out_dir="out", n_poses: int | None = 
     console.rule("[bold]robot_phm demo: the simulated UR3 cell, end to end")
     console.print(f"{len(loop.poses)} poses, simulation at {time_scale:g}x real time; node logs in "
                   f"{out / 'demo_nodes.log'}; recording {bag}")
+    dashboards = [s.name for s in specs if s.executable in DASHBOARDS]
     with open(out / "demo_nodes.log", "w") as log, SimGraph(specs, env, log) as sim:
         sim.wait_ready(listeners=3)
+        sim.spin_until(lambda: len(sim.endpoints) >= len(dashboards), 30)
+        for name in dashboards:
+            console.print(f"{name}: {sim.endpoints.get(name, 'not up yet (see the log)')}")
+        if "opcua_server" in dashboards:
+            console.print(f"  OPC UA login: user demo, password in {data / 'opcua' / 'password'}"
+                          " (Basic256Sha256 Sign & Encrypt)")
         for k in range(loops):
             _one_loop(console, sim, loop, k, loops, time.monotonic(), timeout)
             if loops > 1:
@@ -289,6 +363,10 @@ def run(console: Console | None = None, *, out_dir="out", n_poses: int | None = 
                               f"TCP error {record['accuracy']['position_3d']['mean'] * 1e3:.3f} mm")
                 for line in describe_change(record.get("change")):
                     console.print(f"  {line}", markup=False)
+        served = _served_mean(sim, sim.records[-1])
+        if served is not None:
+            console.print(f"Prometheus serves the assessment: robot_phm_position_error_meters"
+                          f"{{stat=\"mean\"}} = {served * 1e3:.3f} mm")
     record = sim.records[-1]
     history = History(data / "history.sqlite")
     summary, model_doc = history.record(record["assessment_id"])
@@ -318,4 +396,5 @@ def run(console: Console | None = None, *, out_dir="out", n_poses: int | None = 
     console.print(f"report: {page}; bag: {bag}; took {time.monotonic() - started:.0f} s")
     return {"record": record, "truth": truth, "trend": trend, "bag": str(bag),
             "report": str(page), "seconds": time.monotonic() - started,
-            "camera_frames_published": published, "events": sim.events}
+            "camera_frames_published": published, "events": sim.events,
+            "endpoints": dict(sim.endpoints), "served_mean_m": served}

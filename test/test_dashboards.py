@@ -93,6 +93,33 @@ def test_users_file_holds_hashes_never_passwords(tmp_path):
         load_users(path)
 
 
+def test_opcua_user_command_stores_a_hash(tmp_path):
+    import subprocess
+    import sys
+
+    users = tmp_path / "etc" / "users.yaml"
+    cli = str(Path(sys.executable).parent / "robot-phm")
+    result = subprocess.run([cli, "opcua-user", str(users), "hmi", "--password-stdin"],
+                            input="correct horse\n", capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0, result.stderr
+    from robot_phm.servers.opcua import verify_password
+
+    stored = load_users(users)["hmi"]
+    assert verify_password(stored, "correct horse") and not verify_password(stored, "wrong")
+    assert "correct horse" not in users.read_text()
+
+
+def test_launch_files_start_the_dashboards():
+    from robot_phm.io.config_file import config_path
+    from robot_phm.launch import load_launch
+
+    for name in ("sim_cell_graph.yaml", "real_cell_graph.yaml"):
+        specs, _ = load_launch(config_path(name))
+        assert {"opcua_server", "metrics_exporter"} <= {s.executable for s in specs}, name
+        for spec in specs:
+            assert "password" not in json.dumps(spec.parameters).lower(), name
+
+
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))

@@ -2,6 +2,7 @@
 
 import json
 
+import pytest
 from mcap.reader import make_reader
 
 from robot_phm.io.config_file import config_path
@@ -27,6 +28,10 @@ def test_simulated_cell_end_to_end(tmp_path):
     for index, counted, journaled in measurement["window_frames"]:
         assert journaled == counted, (index, counted, journaled)
     assert record["fit"]["status"] == "converged"
+    # The dashboards came up with the graph, and Grafana's source serves this assessment.
+    assert set(result["endpoints"]) == {"opcua_server", "metrics_exporter", "foxglove_bridge"}
+    assert result["served_mean_m"] == pytest.approx(record["accuracy"]["position_3d"]["mean"],
+                                                    rel=1e-5)
     assert record["root_cause"][0]["joint"] == result["truth"]["root_cause_joint"] == 2
     mean = record["accuracy"]["position_3d"]["mean"]
     assert 0.5 * result["truth"]["mean_m"] < mean < 2.0 * result["truth"]["mean_m"]
