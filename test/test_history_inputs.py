@@ -176,3 +176,14 @@ def test_replay_with_another_robot_model_is_refused(tmp_path):
 
     with pytest.raises(BagError, match="was run on a ur3; replaying it with the ur5 model"):
         replay_bag(BAGS / "sample_run.mcap", load_robot("ur5"))
+
+
+def test_a_database_url_never_becomes_a_path(tmp_path):
+    url = "postgresql://plant@127.0.0.1:5432/phm"
+    result = subprocess.run([ROBOT_PHM, "replay", str(BAGS / "sample_run.mcap"), "--history",
+                             url], capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert result.returncode == 2, result.stderr
+    assert f"{url}: a database URL" in result.stderr and "Traceback" not in result.stderr
+    assert list(tmp_path.iterdir()) == []                 # no folder named "postgresql:"
+    with pytest.raises(HistoryError, match="a database URL"):
+        History("sqlite:///x.sqlite")

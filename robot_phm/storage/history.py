@@ -8,6 +8,7 @@ one is brought up to date when opened for writing (MIGRATIONS, in one transactio
 from __future__ import annotations
 
 import json
+import re
 import sqlite3
 import time
 from pathlib import Path
@@ -58,6 +59,9 @@ METRICS = ("mean_error_m", "std_error_m", "max_error_m", "mean_orientation_rad",
            "max_orientation_rad", "chi2_per_dof")
 
 
+_URL = re.compile(r"^[A-Za-z][A-Za-z0-9+.-]*://")
+
+
 class HistoryError(ValueError):
     """The history file is not usable (another program's file, a newer schema, ...)."""
 
@@ -72,6 +76,11 @@ class History:
     """
 
     def __init__(self, path, *, create: bool = True, writable: bool = True):
+        if _URL.match(str(path)):
+            # A URL taken as a path would become a folder named "postgresql:" holding a SQLite
+            # file: the history would seem kept and be lost to the fleet.
+            raise HistoryError(f"{path}: a database URL; this version keeps histories in SQLite "
+                               "files only: give a file path")
         self.path = Path(path)
         if not self.path.exists():
             if not create:
