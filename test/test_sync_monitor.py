@@ -31,8 +31,17 @@ def test_monitor_levels():
     assert values["rejected too few corners seen in both views"] == 7
     assert values["frame_rate_hz"] == 10.0
     assert monitor.status(2.5, limits)[0] == "STALE"
-    drift = StereoMeasurement(True, reprojection_rms_px=0.05, self_check={"scale_error": 2e-3})
+    # The rig check judges the board scale against its own sd, over the latest frames.
+    fine = StereoMeasurement(True, reprojection_rms_px=0.05,
+                             self_check={"scale_error": 1.5e-4, "scale_sd": 1e-4})
     for i in range(10):
-        monitor.record(drift, now=3.0 + 0.1 * i)
-    level, message, _ = monitor.status(4.0, limits)
-    assert level == "WARN" and "board scale off by 2000 ppm" in message
+        monitor.record(fine, now=3.0 + 0.1 * i)
+    level, _, values = monitor.status(4.0, limits)
+    assert level == "OK" and values["rig_check"] == "consistent"      # 1.5 sd per frame, 4.7 sd
+    drift = StereoMeasurement(True, reprojection_rms_px=0.05,
+                              self_check={"scale_error": 2e-3, "scale_sd": 1e-4})
+    for i in range(10):
+        monitor.record(drift, now=4.0 + 0.1 * i)
+    level, message, values = monitor.status(5.0, limits)
+    assert level == "WARN" and values["rig_check"] == "inconsistent"
+    assert "rig calibration inconsistent" in message and "+2000 +- 32 ppm" in message
