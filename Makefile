@@ -18,8 +18,10 @@ $(STAMP): requirements.txt pyproject.toml setup.py setup.cfg package.xml
 demo: $(STAMP)
 	$(BIN)/robot-phm demo --loops 3
 
+# Two workers: the live tests (ROS nodes, node processes) on one, one after the other, the
+# pure ones on the other (test/conftest.py groups them).
 test: $(STAMP)
-	$(BIN)/python -m pytest -q test
+	$(BIN)/python -m pytest -q -n 2 --dist loadgroup test
 
 bench: $(STAMP)
 	$(BIN)/robot-phm bench kinematics

@@ -19,7 +19,13 @@ def rng():
 # ROS 2 tests stay on loopback and in a domain of their own (ROS2_NOTES.md), set before any
 # rclpy.init in this process and inherited by the node processes that tests start.
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-os.environ.setdefault("ROS_DOMAIN_ID", str(10 + os.getpid() % 90))
+# Under pytest-xdist the workers run at once: each gets a domain of its own (workers inherit the
+# controller's environment, so a domain set there would be shared).
+_WORKER = os.environ.get("PYTEST_XDIST_WORKER", "")
+if _WORKER.startswith("gw"):
+    os.environ["ROS_DOMAIN_ID"] = str(10 + (os.getppid() % 40) * 2 + int(_WORKER[2:]) % 2)
+else:
+    os.environ.setdefault("ROS_DOMAIN_ID", str(10 + os.getpid() % 90))
 # Tests kill node processes with SIGKILL; Fast DDS's shared-memory transport can keep the dead
 # process's segments locked, so the tests talk over UDP on loopback only.
 os.environ.setdefault("FASTDDS_BUILTIN_TRANSPORTS", "UDPv4")
@@ -35,3 +41,18 @@ def ros():
         yield harness
     finally:
         harness.close()
+
+
+# Under `pytest -n 2 --dist loadgroup` (make test) the tests that run ROS nodes or node
+# processes share one worker and so run one after the other, each with the other core busy
+# with the pure computations: the condition every live test must pass in anyway, without two
+# graphs competing for the same two cores.
+LIVE_FILES = {"test_graph_e2e.py", "test_cell_graph.py", "test_dashboards.py",
+              "test_launch_estimator.py", "test_estimator_restart.py", "test_camera_node.py",
+              "test_bridge_backends.py"}
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if item.path.name in LIVE_FILES or "ros" in getattr(item, "fixturenames", ()):
+            item.add_marker(pytest.mark.xdist_group("live"))

@@ -150,8 +150,11 @@ def test_periodic_runs_and_resume_from_a_chosen_pose(ros, short_loop):
     executor.period = 0.0
     executor.set_parameters([Parameter("resume_from", value=3)])
     assert ros.spin_until(lambda: executor.runner.state == "done", 20.0)
+    # A third periodic run may have started before the period was set to 0 (a busy machine):
+    # count from what has completed by now, not from 2.
     before = len(probe.windows)
+    completed = sum(e["event"] == "complete" for e in probe.events)
     result = probe.call(ros, "/loop_executor/resume")
     assert result.success, result.message
-    assert ros.spin_until(lambda: done(3), 30.0)
+    assert ros.spin_until(lambda: done(completed + 1), 30.0)
     assert [w["pose_index"] for w in probe.windows[before:]] == [3, 4]

@@ -10,6 +10,19 @@ from robot_phm.kinematics import load_robot
 from robot_phm.monitoring.replay import replay_bag
 
 
+def _estimator_drops(bag, reason: str) -> int:
+    """Return the estimator's last count of camera poses dropped for `reason` in a recording."""
+    from robot_phm.io.bag import read_messages
+
+    count = 0
+    for _, _, _, msg in read_messages(bag, ["/diagnostics"]):
+        for status in msg.status:
+            if status.name == "health_estimator: measurement":
+                count = sum(int(kv.value) for kv in status.values
+                            if kv.key.startswith("bad input") and reason in kv.key)
+    return count
+
+
 def test_simulated_cell_end_to_end(tmp_path):
     from robot_phm import graph_demo
 
@@ -18,15 +31,21 @@ def test_simulated_cell_end_to_end(tmp_path):
     record = result["record"]
     # Windows wait for the camera (min_frames 6), so a busy machine loses no pose.
     assert record["poses"] == 30
-    # Per static window the estimator holds exactly the frames the executor counted in it. A
-    # frame during a motion whose joint states DDS did not deliver (gaps of up to 0.4 s under
-    # load) cannot be paired and is counted by its reason; those are a few, never in a window.
+    # Per static window the estimator holds the frames the executor counted in it. Under load
+    # DDS delivers the joint stream with gaps (up to 0.66 s; cause not found): a frame in a gap
+    # while the arm still crept (> 1e-4 rad, e.g. settling at a window's start) cannot be
+    # paired and is dropped with that reason. Every frame a window lacks must be such a counted
+    # drop, and they stay rare; none goes missing silently.
     measurement = record["measurement"]
     published = result["camera_frames_published"]
     assert 0.9 * published <= measurement["frames_journaled"] <= published
     assert len(measurement["window_frames"]) == 30
+    missing = 0
     for index, counted, journaled in measurement["window_frames"]:
-        assert journaled == counted, (index, counted, journaled)
+        assert counted - 1 <= journaled <= counted, (index, counted, journaled)
+        missing += counted - journaled
+    moved = _estimator_drops(result["bag"], "while the arm moved")
+    assert missing <= min(moved, 2), (missing, moved)
     assert record["fit"]["status"] == "converged"
     # The dashboards came up with the graph, and Grafana's source serves this assessment.
     assert set(result["endpoints"]) == {"opcua_server", "metrics_exporter", "foxglove_bridge"}

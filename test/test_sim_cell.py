@@ -152,6 +152,28 @@ def test_executor_dwells_longer_until_the_camera_delivers_frames(cell):
     assert ex.state == "done"
 
 
+def test_a_lagging_camera_is_waited_for_as_long_as_its_frames_come(cell):
+    loop = load_loop(config_path("ur3_loop.yaml"))
+    loop.poses = loop.poses[:2]
+    ex = LoopExecutor(loop, cell.robot, Motion(cell.robot.max_speed * 0.5),
+                      ExecutionLimits(min_frames=6, max_dwell_factor=3.0))
+    ex.on_joints(0.0, loop.poses[0].joints, np.zeros(6), 0.0)
+    driver = Driver(ex)
+    driver.q = loop.poses[0].joints
+    dwell = loop.poses[0].dwell
+
+    def camera(d, i):
+        """A camera on a busy machine: one frame every 1.5 s, all the time."""
+        if i % 30 == 0:
+            ex.on_frame(d.t - 0.1)
+
+    actions = driver.run(ex.start(0.0, "L1"), fault=camera)
+    windows = [a.info for a in actions if a.kind == "window"]
+    assert [w["frames"] for w in windows] == [6, 6]          # no window closed short
+    assert all(w["end"] - w["start"] > 3.0 * dwell for w in windows)    # past the silent cap
+    assert ex.state == "done"
+
+
 def test_executor_aborts_on_protective_stop_and_refuses_bad_loops(executor, cell):
     driver = Driver(executor)
     driver.q = executor.loop.poses[0].joints

@@ -50,7 +50,12 @@ class LoopExecutorNode(Node):
             min_frames=declare(self, "min_frames", 5, "camera poses a static window waits for "
                                "after its dwell (0: dwell only)"),
             max_dwell_factor=declare(self, "max_dwell_factor", 3.0, "a window waiting for "
-                                     "camera poses closes after this x the dwell anyway"))
+                                     "camera poses closes after this x the dwell when the "
+                                     "camera has gone silent"),
+            lagging_dwell_factor=declare(self, "lagging_dwell_factor", 20.0, "... and after "
+                                         "this x the dwell while camera poses keep coming"),
+            camera_patience=declare(self, "camera_patience_s", 2.0, "the camera counts as "
+                                    "delivering when a pose arrived this recently (s, wall)"))
         self.period = declare(self, "period_s", 0.0, "run the loop every period (0: on ~/run only)")
         self.min_listeners = declare(self, "min_listeners", 1, "a periodic run starts only when "
                                      "this many subscribers hear the static windows")
@@ -165,7 +170,7 @@ class LoopExecutorNode(Node):
 
     def _on_frame(self, msg: PoseWithCovarianceStamped) -> None:
         self.frames_heard += 1
-        self.runner.on_frame(stamp_to_seconds(msg.header.stamp))
+        self.runner.on_frame(stamp_to_seconds(msg.header.stamp), time.monotonic())
 
     def _statuses(self):
         ex = self.runner

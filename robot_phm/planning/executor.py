@@ -28,7 +28,10 @@ class ExecutionLimits:
     timeout_margin: float = 5.0           # ... plus this
     resend_after: float = 1.0             # at rest, not there, this long after a command: resend
     min_frames: int = 0                   # camera frames a window waits for (0: dwell only) ...
-    max_dwell_factor: float = 3.0         # ... for at most this x the pose's dwell
+    max_dwell_factor: float = 3.0         # ... for at most this x the pose's dwell when the
+                                          # camera is silent (dead, or the target hidden), ...
+    lagging_dwell_factor: float = 20.0    # ... and this x while it keeps delivering frames
+    camera_patience: float = 2.0          # (s, steady) a frame heard this recently: alive
     finish_wait: float = 10.0             # after the last window, wait this long at most for
                                           # camera frames of its span still on their way (as
                                           # long as the estimator's sync_wait_s: under load
@@ -80,6 +83,7 @@ class LoopExecutor:
         self._spans: list[tuple[int, float, float]] = []
         self._last_frame = -np.inf
         self._recent: deque = deque(maxlen=64)     # stamps of the frames heard lately
+        self._heard_at: float | None = None         # steady time the last frame was heard
         self._complete: Action | None = None
 
     @property
@@ -124,8 +128,10 @@ class LoopExecutor:
     def on_robot_state(self, state: dict) -> None:
         self.robot_state = state
 
-    def on_frame(self, stamp: float) -> None:
-        """Take the stamp (s, the node's clock) of an accepted camera measurement."""
+    def on_frame(self, stamp: float, received: float | None = None) -> None:
+        """Take the stamp (s, the node's clock) of an accepted camera measurement; `received`
+        is steady time (s) when it was heard (default: the stamp)."""
+        self._heard_at = stamp if received is None else received
         self._last_frame = max(self._last_frame, stamp)
         self._recent.append(stamp)
         if self.state == "dwelling" and stamp >= self._since:
@@ -195,9 +201,11 @@ class LoopExecutor:
             pose = self.loop.poses[self.index]
             elapsed = now - self._since
             frames = sum(1 for t in self._frames if t <= now)
-            # A camera that falls behind (or a person passing through its view) gets more time.
-            if elapsed >= pose.dwell and (frames >= lim.min_frames
-                                          or elapsed >= lim.max_dwell_factor * pose.dwell):
+            # A camera that falls behind (a busy machine) gets time as long as its frames keep
+            # coming; a silent one (dead, or a person in its view) up to max_dwell_factor.
+            alive = self._heard_at is not None and steady - self._heard_at <= lim.camera_patience
+            cap = lim.lagging_dwell_factor if alive else lim.max_dwell_factor
+            if elapsed >= pose.dwell and (frames >= lim.min_frames or elapsed >= cap * pose.dwell):
                 window = Action("window", info={
                     "loop_id": self.loop_id, "pose_index": self.index, "pose_name": pose.name,
                     "start": self._since, "end": now, "joints": [float(v) for v in pose.joints],
