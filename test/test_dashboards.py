@@ -77,6 +77,7 @@ def test_the_board_holds_what_the_estimator_publishes():
     # Other nodes' statuses are not ours; a broken one does not break the board.
     assert board.update("stereo_camera: measurement", 0, "ok", "rig", {}) is None
     board.update("health_estimator: joint x", 0, "?", ROBOT, {"mean_tcp_error_m": "abc"})
+    board.update("health_estimator: joint ", 0, "?", ROBOT, {})
     board.update("health_estimator: positional accuracy", 0, "?", ROBOT,
                  {"mean_error_m": "not a number"})
     assert math.isnan(board.snapshot()[ROBOT].accuracy["mean_position_error"])

@@ -48,8 +48,8 @@ class _DashboardNode(Node):
                 self.board.update(status.name, status.level[0] if isinstance(
                     status.level, bytes) else int(status.level), status.message,
                     status.hardware_id, {kv.key: kv.value for kv in status.values})
-            except (ValueError, TypeError, KeyError) as exc:
-                self.bad[f"diagnostics: {exc}"] += 1
+            except (ValueError, TypeError, KeyError, IndexError) as exc:
+                self.bad[f"diagnostics: {type(exc).__name__}"] += 1
 
     def _serve_guarded(self) -> None:
         try:

@@ -44,7 +44,7 @@ class CornerFit:
 
 
 def pixel_edge(d: np.ndarray, a: np.ndarray, b: np.ndarray, sigma: np.ndarray):
-    """Return (E, dE/dd, dE/dlog sigma): the pixel-averaged, blurred sign of the distance d to a line.
+    """Return (E, dE/dd, dE/dlog sigma): the pixel-averaged, blurred sign of a line distance d.
 
     a, b: |cos|, |sin| of the line normal's angle (the pixel square projected on the normal is
     U(-a/2, a/2) + U(-b/2, b/2)). E = E[erf((d + X) / (sqrt(2) sigma))], between -1 and 1. With

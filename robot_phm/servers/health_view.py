@@ -17,8 +17,8 @@ LEVELS = {0: "OK", 1: "WARN", 2: "ERROR", 3: "STALE"}
 JOINTS = range(1, 7)
 
 # (field, diagnostic value key, unit) of the accuracy figures.
-ACCURACY = [("mean_position_error", "mean_error_m", "m"), ("std_position_error", "std_error_m", "m"),
-            ("max_position_error", "max_error_m", "m"),
+ACCURACY = [("mean_position_error", "mean_error_m", "m"),
+            ("std_position_error", "std_error_m", "m"), ("max_position_error", "max_error_m", "m"),
             ("mean_orientation_error", "mean_orientation_error_rad", "rad"),
             ("std_orientation_error", "std_orientation_error_rad", "rad"),
             ("max_orientation_error", "max_orientation_error_rad", "rad"),
@@ -93,7 +93,8 @@ class HealthBoard:
                 for key, source, _ in ACCURACY:
                     robot.accuracy[key] = _number(values.get(source))
             elif part.startswith("joint "):
-                joint = int(part.split()[1]) if part.split()[1].isdigit() else None
+                number = part[len("joint "):].strip()
+                joint = int(number) if number.isdigit() else None
                 if joint in robot.joints:
                     row = robot.joints[joint]
                     for key, source, _ in JOINT:
@@ -120,6 +121,8 @@ class HealthBoard:
             worst_part, (worst, text) = max(robot.statuses.items(),
                                             key=lambda kv: rank.get(kv[1][0], 2))
             robot.level = worst
+            if worst == 0:
+                text = robot.statuses.get("positional accuracy", (0, text))[1]
             robot.message = text if worst == 0 else f"{worst_part}: {text}"
         return hardware_id
 

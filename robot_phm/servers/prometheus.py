@@ -31,7 +31,8 @@ class HealthMetrics:
         self.chi2 = g("fit_chi2_per_dof", "chi2 per degree of freedom of the last fit")
         self.assessed = g("last_assessment_timestamp_seconds",
                           "epoch time of the last assessment")
-        self.joint_error = g("joint_tcp_error_meters", "TCP error a joint causes", ["joint", "stat"])
+        self.joint_error = g("joint_tcp_error_meters", "TCP error a joint causes",
+                             ["joint", "stat"])
         self.joint_level = g("joint_health_level", "joint health: 0 OK, 1 WARN, 2 ERROR, 3 STALE",
                              ["joint"])
         self.change_p = g("change_p_value", "p-value of the change test against the baseline")
