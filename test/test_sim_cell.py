@@ -131,14 +131,21 @@ def test_executor_windows_and_completion(executor):
     assert actions[-1].info["event"] == "complete" and executor.state == "done"
 
 
-def test_executor_dwells_longer_until_the_camera_delivers_frames(cell):
+def _waiting_for_frames(cell, poses: int):
+    """An executor on the first poses of the default loop, waiting for 6 frames per window."""
     loop = load_loop(config_path("ur3_loop.yaml"))
-    loop.poses = loop.poses[:3]
+    loop.poses = loop.poses[:poses]
     ex = LoopExecutor(loop, cell.robot, Motion(cell.robot.max_speed * 0.5),
                       ExecutionLimits(min_frames=6, max_dwell_factor=3.0))
     ex.on_joints(0.0, loop.poses[0].joints, np.zeros(6), 0.0)
     driver = Driver(ex)
     driver.q = loop.poses[0].joints
+    return ex, driver, loop
+
+
+def test_executor_dwells_longer_until_the_camera_delivers_frames(cell):
+    ex, driver, _ = _waiting_for_frames(cell, 3)
+
     def camera(d, i):
         """A slow camera: one frame a second at poses 0 and 1, none at all at pose 2."""
         if ex.index < 2 and i % 20 == 0:
@@ -153,13 +160,7 @@ def test_executor_dwells_longer_until_the_camera_delivers_frames(cell):
 
 
 def test_a_lagging_camera_is_waited_for_as_long_as_its_frames_come(cell):
-    loop = load_loop(config_path("ur3_loop.yaml"))
-    loop.poses = loop.poses[:2]
-    ex = LoopExecutor(loop, cell.robot, Motion(cell.robot.max_speed * 0.5),
-                      ExecutionLimits(min_frames=6, max_dwell_factor=3.0))
-    ex.on_joints(0.0, loop.poses[0].joints, np.zeros(6), 0.0)
-    driver = Driver(ex)
-    driver.q = loop.poses[0].joints
+    ex, driver, loop = _waiting_for_frames(cell, 2)
     dwell = loop.poses[0].dwell
 
     def camera(d, i):
