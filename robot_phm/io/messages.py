@@ -105,6 +105,11 @@ def image_to_grey(msg: Image) -> np.ndarray:
     return rows.copy()
 
 
+def level_of(status: DiagnosticStatus) -> int:
+    """Return a DiagnosticStatus's level as an int (rclpy gives the byte field as bytes)."""
+    return status.level[0] if isinstance(status.level, bytes) else int(status.level)
+
+
 def diagnostic_status(name: str, level: str, message: str, hardware_id: str,
                       values: dict) -> DiagnosticStatus:
     """Return a DiagnosticStatus as diagnostic_updater would: numbers as plain text, unit in key."""

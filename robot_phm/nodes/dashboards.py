@@ -18,7 +18,7 @@ from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray, String
 
 from .. import topics
-from ..io.messages import diagnostic_status
+from ..io.messages import diagnostic_status, level_of
 from ..servers.health_view import HealthBoard
 from .common import DiagnosticsPublisher, declare, run
 
@@ -45,9 +45,8 @@ class _DashboardNode(Node):
             if status.name.startswith(self.get_name() + ":"):
                 continue                                   # our own status
             try:
-                self.board.update(status.name, status.level[0] if isinstance(
-                    status.level, bytes) else int(status.level), status.message,
-                    status.hardware_id, {kv.key: kv.value for kv in status.values})
+                self.board.update(status.name, level_of(status), status.message,
+                                  status.hardware_id, {kv.key: kv.value for kv in status.values})
             except (ValueError, TypeError, KeyError, IndexError) as exc:
                 self.bad[f"diagnostics: {type(exc).__name__}"] += 1
 
@@ -149,16 +148,16 @@ class FoxgloveBridgeNode(_DashboardNode):
         self.host = declare(self, "address", "127.0.0.1", "address the WebSocket server binds")
         self.live = FoxgloveLive(self.host, declare(self, "port", 8765,
                                                     "WebSocket port (0: any free one)"))
-        self.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._relay_diagnostics, 50)
         self.create_subscription(Float64MultiArray, topics.JOINT_HEALTH, self._relay_figures, 10)
         self.create_subscription(String, topics.ASSESSMENT, self._relay_assessment, 10)
         self.get_logger().info(f"ready: Foxglove WebSocket at {self.endpoint()}")
 
-    def _relay_diagnostics(self, msg: DiagnosticArray) -> None:
+    def _on_diagnostics(self, msg: DiagnosticArray) -> None:
+        super()._on_diagnostics(msg)                       # the board, for this node's status
         self.live.log(topics.DIAGNOSTICS, {
             "header": {"stamp": {"sec": msg.header.stamp.sec,
                                  "nanosec": msg.header.stamp.nanosec}},
-            "status": [{"level": s.level[0] if isinstance(s.level, bytes) else int(s.level),
+            "status": [{"level": level_of(s),
                         "name": s.name, "message": s.message, "hardware_id": s.hardware_id,
                         "values": [{"key": kv.key, "value": kv.value} for kv in s.values]}
                        for s in msg.status]}, time.time_ns())

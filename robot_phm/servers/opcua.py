@@ -171,15 +171,7 @@ class HealthServer:
     async def _variable(self, parent, name: str, value, unit: str = ""):
         from asyncua import ua
 
-        if isinstance(value, bool):
-            variant = ua.Variant(value, ua.VariantType.Boolean)
-        elif isinstance(value, int):
-            variant = ua.Variant(value, ua.VariantType.Int32)
-        elif isinstance(value, float):
-            variant = ua.Variant(value, ua.VariantType.Double)
-        else:
-            variant = ua.Variant(str(value), ua.VariantType.String)
-        node = await parent.add_variable(self.index, name, variant)
+        node = await parent.add_variable(self.index, name, _variant_of(value))
         if unit in _UNITS:
             code, short, long = _UNITS[unit]
             await node.add_property(self.index, "EngineeringUnits", ua.EUInformation(
@@ -188,27 +180,21 @@ class HealthServer:
         return node
 
     async def _build(self, robot_id: str) -> dict:
-        """Create the robot's objects and variables; return {path: node}."""
+        """Create the robot's objects and variables (the paths of `flatten`, with their initial
+        values and types); return {path: node}."""
         robot = await self.root.add_object(self.index, robot_id)
-        nodes = {}
-        groups = [("Health", [("Level", 3, ""), ("LevelName", "STALE", ""), ("Message", "", "")]),
-                  ("Accuracy", [(_camel(k), math.nan, u) for k, _, u in ACCURACY]),
-                  ("Change", [(_camel(k), math.nan, u) for k, _, u in CHANGE]
-                   + [("CauseComponent", "", ""), ("RigMoved", False, ""), ("Level", 3, ""),
-                      ("Message", "", "")]),
-                  ("RemainingLife", [(_camel(k), math.nan, u) for k, _, u in LIFE]),
-                  ("Inputs", [(_camel(k), math.nan, u) for k, _, u in INPUTS]
-                   + [("BadInputs", 0, ""), ("Level", 3, ""), ("Message", "", "")])]
-        for group, variables in groups:
-            obj = await robot.add_object(self.index, group)
-            for name, value, unit in variables:
-                nodes[f"{group}.{name}"] = await self._variable(obj, name, value, unit)
-        joints = await robot.add_object(self.index, "Joints")
-        for j in JOINTS:
-            obj = await joints.add_object(self.index, f"Joint{j}")
-            for name, value, unit in ([(_camel(k), math.nan, u) for k, _, u in JOINT]
-                                      + [("DominantComponent", "", ""), ("Level", 3, "")]):
-                nodes[f"Joint{j}.{name}"] = await self._variable(obj, name, value, unit)
+        nodes, objects = {}, {}
+        for path, value in flatten(RobotHealth(robot_id)).items():
+            group, name = path.split(".")
+            if group not in objects:
+                parent = robot
+                if group.startswith("Joint"):                 # Joints / Joint1..6
+                    if "Joints" not in objects:
+                        objects["Joints"] = await robot.add_object(self.index, "Joints")
+                    parent = objects["Joints"]
+                objects[group] = await parent.add_object(self.index, group)
+            nodes[path] = await self._variable(objects[group], name, value,
+                                               _UNIT_OF.get(path, ""))
         return nodes
 
     async def publish(self, robots: dict[str, RobotHealth]) -> None:
@@ -236,14 +222,22 @@ def _variant_of(value):
     return ua.Variant(str(value), ua.VariantType.String)
 
 
+def _camel(name: str) -> str:
+    return "".join(part.capitalize() for part in name.split("_"))
+
+
+# The unit of each number in the address space, from the health view's tables.
+_UNIT_OF = {**{f"{group}.{_camel(key)}": unit
+               for group, table in (("Accuracy", ACCURACY), ("Change", CHANGE),
+                                    ("RemainingLife", LIFE), ("Inputs", INPUTS))
+               for key, _, unit in table},
+            **{f"Joint{j}.{_camel(key)}": unit for j in JOINTS for key, _, unit in JOINT}}
+
+
 def _same(a, b) -> bool:
     if isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b):
         return True
     return a == b and type(a) is type(b)
-
-
-def _camel(name: str) -> str:
-    return "".join(part.capitalize() for part in name.split("_"))
 
 
 def flatten(health: RobotHealth) -> dict:
