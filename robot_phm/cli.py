@@ -81,29 +81,62 @@ def _cmd_replay(args) -> int:
 
 def _cmd_history(args) -> int:
     from rich.console import Console
-    from rich.table import Table
 
-    from .monitoring.assess import describe_change
     from .storage.history import History
 
     history = History(args.db, create=False, writable=False)
+    # Wide enough for the change column when printed to a file or pipe (no terminal width).
+    console = Console(width=max(Console().width, 150))
+    robots = [args.robot_id] if args.robot_id else history.robots()
+    if args.fleet or len(robots) > 1:
+        _print_fleet(console, history, args)
+    else:
+        _print_arm(console, history, args)
+    return 0
+
+
+def _number(value, scale=1.0, digits=3):
+    return "-" if value is None else f"{value * scale:.{digits}f}"   # NULL: not recorded
+
+
+def _print_fleet(console, history, args) -> None:
+    """One line per robot: latest accuracy, change against its baseline, remaining life."""
+    from rich.table import Table
+
+    table = Table(title=f"fleet in {history.path}")
+    for col in ("robot", "assessments", "latest", "mean mm", "max mm", "chi2/dof",
+                "vs baseline mm", "change vs baseline", "drift p", "remaining life"):
+        table.add_column(col)
+    for line in history.fleet(threshold=args.threshold):
+        r, t = line["latest"], line["trend"]
+        life = t.get("remaining_life", {}).get("message", "-") if t["assessments"] else "-"
+        table.add_row(line["robot_id"], str(t["assessments"]), r["loop_id"],
+                      _number(r["mean_error_m"], 1e3), _number(r["max_error_m"], 1e3),
+                      _number(r["chi2_per_dof"], digits=2),
+                      f"{t['change_vs_baseline'] * 1e3:+.3f}" if t["assessments"] else "-",
+                      _change_cell(r), _number(r["drift_p_value"], digits=3), life)
+    console.print(table)
+    console.print(f"remaining life to a mean error of {args.threshold * 1e3:.2f} mm; "
+                  "`--robot-id ID` lists one arm's assessments")
+
+
+def _print_arm(console, history, args) -> None:
+    from rich.table import Table
+
+    from .monitoring.assess import describe_change
+
     rows = history.rows(args.robot_id)
-    table = Table(title=f"assessments in {args.db}")
+    table = Table(title=f"assessments in {history.path}")
     for col in ("id", "robot", "loop", "poses", "mean mm", "max mm", "chi2/dof", "root cause",
                 "change vs baseline", "drift p", ""):
         table.add_column(col)
-    def number(value, scale=1.0, digits=3):
-        return "-" if value is None else f"{value * scale:.{digits}f}"   # NULL: not recorded
-
     for r in rows:
         table.add_row(str(r["id"]), r["robot_id"], r["loop_id"], str(r["poses"]),
-                      number(r["mean_error_m"], 1e3), number(r["max_error_m"], 1e3),
-                      number(r["chi2_per_dof"], digits=2),
+                      _number(r["mean_error_m"], 1e3), _number(r["max_error_m"], 1e3),
+                      _number(r["chi2_per_dof"], digits=2),
                       "-" if r["root_cause_joint"] is None else f"joint {r['root_cause_joint']}",
-                      _change_cell(r), number(r["drift_p_value"], digits=3),
+                      _change_cell(r), _number(r["drift_p_value"], digits=3),
                       "baseline" if r["baseline"] else "")
-    # Wide enough for the change column when printed to a file or pipe (no terminal width).
-    console = Console(width=max(Console().width, 150))
     console.print(table)
     for robot_id in sorted({r["robot_id"] for r in rows}):
         t = history.trend(robot_id, threshold=args.threshold)
@@ -117,7 +150,6 @@ def _cmd_history(args) -> int:
                       f"to {args.threshold * 1e3:.2f} mm: {t['remaining_life']['message']}")
         for line in describe_change(t.get("change")):
             console.print(f"  {line}", markup=False)
-    return 0
 
 
 def _change_cell(row: dict) -> str:
@@ -133,6 +165,25 @@ def _cmd_baseline(args) -> int:
 
     robot_id = History(args.db, create=False).set_baseline(args.id)
     print(f"baseline of {robot_id}: assessment {args.id}")
+    return 0
+
+
+def _cmd_db(args) -> int:
+    from .storage.history import History
+
+    if args.action == "migrate":
+        history = History(args.db)          # creates the schema or brings it up to date
+        print(f"{history.path}: schema version {history.schema_version()}")
+        return 0
+    if not (args.writer or args.reader):
+        raise ValueError("db grant: give --writer ROLE --robot-id ID, or --reader ROLE")
+    history = History(args.db, create=False, writable=False)
+    if args.writer:
+        history.grant(args.writer, robot_ids=args.robot_id)
+        print(f"{args.writer} may add assessments of {', '.join(args.robot_id)}")
+    if args.reader:
+        history.grant(args.reader, reader=True)
+        print(f"{args.reader} may read every assessment")
     return 0
 
 
@@ -426,26 +477,42 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--record", metavar="DIR", help="record every topic to an MCAP bag in DIR")
     p.set_defaults(func=_cmd_launch)
 
+    where = ("a SQLite file, or a postgresql://user@host:port/db URL (password from PGPASSWORD, "
+             "PGPASSFILE / ~/.pgpass or a service file, never in the URL)")
     p = sub.add_parser("replay", help="feed a recorded MCAP bag through the estimator")
     p.add_argument("bag")
     p.add_argument("--json", action="store_true")
     p.add_argument("--robot", default="ur3")
     p.add_argument("--robot-id", help="the arm's id (default: the one recorded in the bag)")
-    p.add_argument("--history", help="also store the assessments in this SQLite history")
+    p.add_argument("--history", help="also store the assessments in this history: " + where)
     p.add_argument("--min-poses", type=int, default=20)
     p.set_defaults(func=_cmd_replay)
 
-    p = sub.add_parser("history", help="list the assessments and trends of a history")
-    p.add_argument("--db", default="out/demo/history.sqlite")
-    p.add_argument("--robot-id")
+    p = sub.add_parser("history", help="list the assessments and trends of a history, or the "
+                                       "fleet's (one line per robot)")
+    p.add_argument("--db", default="out/demo/history.sqlite", help=where)
+    p.add_argument("--robot-id", help="one arm's assessments (default: every robot; the fleet "
+                                      "table when there are several)")
+    p.add_argument("--fleet", action="store_true", help="the fleet table even for one robot")
     p.add_argument("--threshold", type=float, default=0.5e-3, help="mean error (m) for the RUL")
     p.set_defaults(func=_cmd_history)
 
     p = sub.add_parser("baseline", help="choose a robot's baseline assessment")
     p.add_argument("action", choices=["set"])
     p.add_argument("id", type=int)
-    p.add_argument("--db", default="out/demo/history.sqlite")
+    p.add_argument("--db", default="out/demo/history.sqlite", help=where)
     p.set_defaults(func=_cmd_baseline)
+
+    p = sub.add_parser("db", help="set up a history: create or migrate its schema; on "
+                                  "PostgreSQL, let roles write or read it")
+    p.add_argument("action", choices=["migrate", "grant"])
+    p.add_argument("--db", required=True, help=where)
+    p.add_argument("--writer", metavar="ROLE", help="grant: a login role that may add (and read) "
+                                                    "the assessments of --robot-id")
+    p.add_argument("--robot-id", action="append", default=[], help="grant: a robot the writer "
+                                                                   "writes (repeat for several)")
+    p.add_argument("--reader", metavar="ROLE", help="grant: a login role that may read all")
+    p.set_defaults(func=_cmd_db)
 
     p = sub.add_parser("urdf", help="print a robot model as URDF (tool0 = flange)")
     p.add_argument("--robot", default="ur3", help="ur3 (default), ur3e, ur5, ur10")

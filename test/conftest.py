@@ -56,3 +56,25 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if item.path.name in LIVE_FILES or "ros" in getattr(item, "fixturenames", ()):
             item.add_marker(pytest.mark.xdist_group("live"))
+
+
+@pytest.fixture(scope="session")
+def postgres():
+    """Yield a throw-away PostgreSQL server of this test process (skipped where none can run);
+    clients find their passwords through PGPASSFILE, as on a plant."""
+    from robot_phm.storage.local_postgres import LocalPostgres, ServerMissing
+
+    try:
+        server = LocalPostgres()
+    except ServerMissing as exc:
+        pytest.skip(str(exc))
+    before = os.environ.get("PGPASSFILE")
+    os.environ["PGPASSFILE"] = str(server.passfile)
+    try:
+        yield server
+    finally:
+        server.close()
+        if before is None:
+            os.environ.pop("PGPASSFILE", None)
+        else:
+            os.environ["PGPASSFILE"] = before

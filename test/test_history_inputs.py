@@ -2,6 +2,7 @@
 
 import hashlib
 import shutil
+import socket
 import sqlite3
 import subprocess
 import sys
@@ -179,11 +180,20 @@ def test_replay_with_another_robot_model_is_refused(tmp_path):
 
 
 def test_a_database_url_never_becomes_a_path(tmp_path):
-    url = "postgresql://plant@127.0.0.1:5432/phm"
+    """A URL is a database to reach (or a clear error), never a folder named "postgresql:"."""
+    with socket.socket() as probe:                      # a loopback port nobody listens on
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    url = f"postgresql://plant@127.0.0.1:{port}/phm"
     result = subprocess.run([ROBOT_PHM, "replay", str(BAGS / "sample_run.mcap"), "--history",
                              url], capture_output=True, text=True, timeout=120, cwd=tmp_path)
     assert result.returncode == 2, result.stderr
-    assert f"{url}: a database URL" in result.stderr and "Traceback" not in result.stderr
+    assert f"{url}: connection" in result.stderr and "refused" in result.stderr
+    assert "Traceback" not in result.stderr and "messages read" not in result.stdout
     assert list(tmp_path.iterdir()) == []                 # no folder named "postgresql:"
-    with pytest.raises(HistoryError, match="a database URL"):
+    with pytest.raises(HistoryError, match="a database URL of a kind this version does not"):
         History("sqlite:///x.sqlite")
+    with pytest.raises(HistoryError, match=r"postgresql://plant:\*\*\*@db/phm: a password in "
+                                           "the URL; give it in PGPASSWORD"):
+        History("postgresql://plant:secret@db/phm")
+    assert list(tmp_path.iterdir()) == []

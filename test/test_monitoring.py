@@ -295,7 +295,7 @@ while True:
 """
     written = _kill_when(script, 30)
     history = History(db)
-    assert history.db.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
+    assert history.store.db.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
     rows = history.rows("r1")
     assert len(rows) >= written + 1
     assert rows[0]["baseline"] and not rows[-1]["baseline"]
@@ -442,7 +442,7 @@ INSERT INTO assessments (time, robot_id, loop_id, poses, mean_error_m, summary, 
     assert old.rows("r1")[0]["change_p_value"] is None
     old.close()
     history = History(path)
-    assert history.db.execute("SELECT value FROM meta").fetchone()[0] == "2"
+    assert history.store.db.execute("SELECT value FROM meta").fetchone()[0] == "3"
     assert history.rows("r1")[0]["mean_error_m"] == 1e-4
     assert history.rows("r1")[0]["change_level"] is None
 

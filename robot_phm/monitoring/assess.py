@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+import uuid
 from dataclasses import dataclass
 
 import numpy as np
@@ -10,7 +11,7 @@ import numpy as np
 from ..assessment.change import DEFAULT_ALPHA, Fit, change_test, noise_dof_of, verdict
 from ..assessment.drift import DEFAULT_WINDOW, drift_test
 from ..assessment.health import iso9283_pose
-from ..storage.history import HistoryError
+from ..storage.history import HistoryError, HistoryQueued
 from ..storage.model_file import model_from_dict, model_to_dict
 from ..workflow import assess, calibrate
 from .monitor import HealthMonitor
@@ -132,6 +133,7 @@ def assess_loop(monitor: HealthMonitor, loop_id: str, *, robot_id: str, history=
     now = time.time() if now is None else now
     record = {
         "time": now, "stamp": float(meas.stamps[-1]),
+        "uid": uuid.uuid4().hex,        # the assessment's own id: stored once, however often sent
         "robot_id": robot_id, "loop_id": loop_id, "robot": monitor.robot.name,
         "poses": len(meas), "measurement": info, "fit": summary,
         "accuracy": report["accuracy"], "root_cause": report["root_cause"],
@@ -162,6 +164,8 @@ def assess_loop(monitor: HealthMonitor, loop_id: str, *, robot_id: str, history=
     if history is not None:
         try:
             record["assessment_id"] = history.add(record, model)
+        except HistoryQueued as exc:          # stored later, from the outbox
+            record["history_queued"] = str(exc)
         except HistoryError as exc:           # the assessment itself still goes out
             record["history_error"] = str(exc)
     monitor.mark_assessed(loop_id)

@@ -4,7 +4,9 @@ Subscribes /joint_states, /stereo/target_pose, /phm/static_window and /phm/loop_
 every camera frame with the joints at its stamp once the joint stream has passed it (waiting
 `sync_wait_s` at most) and keeps it in the loop journal; when a loop completes and its frames
 are in (or on ~/assess) runs the estimator and the assessment in a worker thread, stores the
-result in the SQLite history, and publishes /phm/assessment (JSON), /phm/joint_health
+result in the history (a SQLite file, or PostgreSQL for a fleet: parameter `history`; an
+assessment it cannot store now waits in data_dir/outbox and is sent when the database is back),
+and publishes /phm/assessment (JSON), /phm/joint_health
 (Float64MultiArray) and /diagnostics.
 
 Threading: one single-threaded executor for every callback (it serves each ready subscription
@@ -39,7 +41,8 @@ from ..monitoring.assess import ChangeSettings, assess_loop
 from ..monitoring.diagnostics import HealthThresholds, health_statuses, joint_figures
 from ..monitoring.journal import LoopJournal
 from ..monitoring.monitor import HealthMonitor
-from ..storage.history import History
+from ..storage.history import History, HistoryError, Outbox
+from ..storage.model_file import model_to_dict
 from .common import (CAMERA_POSES, JOINT_STREAM, LATCHED_LISTENER, DiagnosticsPublisher,
                      declare, run)
 
@@ -83,7 +86,15 @@ class HealthEstimatorNode(Node):
                                   "is kept (0: all)")
         self.keep_days = declare(self, "journal_keep_days", 0.0, "assessed journals older than "
                                  "this are deleted (days; 0: no age limit)")
-        self.history = History(data / "history.sqlite")
+        self.history_location = declare(
+            self, "history", str(data / "history.sqlite"),
+            "the history: a SQLite file or a postgresql://user@host:port/db URL (password from "
+            "PGPASSWORD / PGPASSFILE / a service file, never here)")
+        self.history_retry_s = declare(self, "history_retry_s", 10.0, "while the history cannot "
+                                       "be reached, try again this often (s)")
+        self.outbox = Outbox(data / "outbox")
+        self.history: History | None = None
+        self.history_error = ""
         self.lock = threading.Lock()
         self.queue: queue.Queue = queue.Queue()      # loops to assess, one after the other
         self.busy = False
@@ -108,13 +119,12 @@ class HealthEstimatorNode(Node):
         self.camera_warning: str | None = None
         self.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._on_diagnostics, 10)
         self.diagnostics = DiagnosticsPublisher(self, self._statuses)
-        rows = self.history.rows(self.robot_id)
-        if rows:
-            self.record = self.history.record(rows[-1]["id"])[0]
-            self.trend = self.history.trend(self.robot_id, threshold=self.threshold)
+        if self._open_history():
+            self._flush()
+            self._load_latest()
         for loop_id in self.monitor.restored_ready():     # completed before a restart
             self.queue.put(loop_id)
-        self.get_logger().info(f"ready: {self.robot_id}, history {self.history.path}, "
+        self.get_logger().info(f"ready: {self.robot_id}, history {self.history_location}, "
                                f"{len(self.monitor.loops)} loops in the journal")
 
     def _on_joints(self, msg: JointState) -> None:
@@ -196,9 +206,51 @@ class HealthEstimatorNode(Node):
         response.success, response.message = True, f"assessing {candidates[-1]}"
         return response
 
+    def _open_history(self) -> bool:
+        """Open the history if it is not open; return whether it is (the error is kept)."""
+        if self.history is None:
+            try:
+                self.history = History(self.history_location, outbox=self.outbox.folder)
+            except HistoryError as exc:
+                self._history_failed(exc)
+        return self.history is not None
+
+    def _history_failed(self, exc: Exception) -> None:
+        if str(exc) != self.history_error:
+            self.get_logger().error(f"history: {exc}")
+        self.history_error = str(exc)
+
+    def _load_latest(self) -> None:
+        """Take the latest assessment and trend of this robot from the history."""
+        try:
+            rows = self.history.rows(self.robot_id)
+            if rows:
+                record = self.history.record(rows[-1]["id"])[0]
+                trend = self.history.trend(self.robot_id, threshold=self.threshold)
+                self.record, self.trend = record, trend
+        except HistoryError as exc:
+            self._history_failed(exc)
+
+    def _flush(self) -> None:
+        """Send what waits in the outbox (after the database was away)."""
+        if not self.outbox.pending() or not self._open_history():
+            return
+        try:
+            stored = self.history.flush()
+        except HistoryError as exc:
+            self._history_failed(exc)
+            return
+        self.history_error = ""
+        self.get_logger().info(f"history: {stored} waiting assessment(s) stored")
+        self._load_latest()
+
     def _work(self) -> None:
         while True:
-            loop_id = self.queue.get()
+            try:
+                loop_id = self.queue.get(timeout=self.history_retry_s)
+            except queue.Empty:
+                self._flush()
+                continue
             if loop_id is None:
                 return
             self.busy = True
@@ -208,9 +260,14 @@ class HealthEstimatorNode(Node):
                 self.busy = False
 
     def _assess(self, loop_id: str) -> None:
+        self._open_history()
         try:
-            record, _ = assess_loop(self.monitor, loop_id, robot_id=self.robot_id,
-                                    history=self.history, change=self.change)
+            record, stored = assess_loop(self.monitor, loop_id, robot_id=self.robot_id,
+                                         history=self.history, change=self.change)
+            if self.history is None:          # kept on disk until the history can be opened
+                self.outbox.put(record, model_to_dict(stored))
+                record["history_queued"] = (f"{self.history_error}; the assessment waits in "
+                                            f"{self.outbox.folder}")
         except Exception as exc:            # noqa: BLE001 - reported in diagnostics, node lives on
             self.last_error = f"assessment of {loop_id} failed: {exc}"
             self.get_logger().error(self.last_error)
@@ -219,8 +276,12 @@ class HealthEstimatorNode(Node):
             return
         with self.lock:
             self.monitor.prune_journal(self.keep_loops, self.keep_days)
-        trend = self.history.trend(self.robot_id, threshold=self.threshold)
-        self.record, self.trend, self.last_error = record, trend, ""
+        self.record, self.last_error = record, ""
+        if "history_queued" in record or "history_error" in record:
+            self._history_failed(record.get("history_queued") or record["history_error"])
+        else:
+            self.history_error = ""
+            self._load_latest()
         self.assess_pub.publish(String(data=json.dumps(record)))
         labels, values = joint_figures(record)
         msg = Float64MultiArray()
@@ -248,6 +309,13 @@ class HealthEstimatorNode(Node):
                 message = f"{message}; last: {self.last_error}"
             if name == "measurement":
                 values = {**values, **self.rig_check}
+            if name == "trend":
+                waiting = len(self.outbox.pending())
+                values = {**values, "history_waiting": waiting}
+                if waiting or self.history_error:
+                    level = "WARN" if level == "OK" else level
+                    message = (f"{message}; history: {waiting} assessment(s) waiting"
+                               + (f" ({self.history_error})" if self.history_error else ""))
             yield diagnostic_status(f"{self.get_name()}: {name}", level, message,
                                     self.hardware_id, values)
 

@@ -1,200 +1,349 @@
-"""Assessment history in SQLite: every assessment, a baseline per robot, trends.
+"""Assessment history: every assessment, a baseline per robot, trends and the fleet's view.
 
-WAL journal mode and one transaction per write keep the file consistent when the writer is
-killed; the schema is versioned (table `meta`): a file of a newer schema is refused, an older
-one is brought up to date when opened for writing (MIGRATIONS, in one transaction).
+One implementation over two stores (storage/backends.py): a SQLite file (a path: one cell), or
+a PostgreSQL database (a postgresql:// URL: a fleet). The schema is versioned (table `meta`) and
+the same for both: a history of a newer schema is refused, an older one is brought up to date
+when opened for writing (MIGRATIONS, in one transaction). Every assessment is written in one
+transaction with a unique id of its own (`uid`), so a writer that retries after a lost reply
+never stores it twice; with an outbox folder, an assessment that cannot be stored now (the
+server restarts) waits there, on disk, and is sent with the next one.
 """
 
 from __future__ import annotations
 
 import json
-import re
+import os
 import sqlite3
-import time
+import uuid
 from pathlib import Path
 
 import numpy as np
 
 from ..assessment.drift import remaining_life
+from .backends import DIALECTS, READER_ROLE, WRITER_ROLE, StoreError, open_store, redacted
+from .files import write_text_atomic
 
-SCHEMA_VERSION = 2
-_SCHEMA = """
+SCHEMA_VERSION = 3
+# The schema of a new history is BASE (version BASE_VERSION) and then every migration after it;
+# an older history runs the migrations from its own version. {id}, {ref}, {real}: DIALECTS.
+BASE_VERSION = 2
+BASE = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
 CREATE TABLE IF NOT EXISTS assessments (
-    id INTEGER PRIMARY KEY AUTOINCREMENT,
-    time REAL NOT NULL,                 -- seconds since the epoch (wall clock of the assessment)
-    stamp REAL,                         -- the loop's own time (s, the graph's clock)
+    id {id},
+    time {real} NOT NULL,               -- seconds since the epoch (wall clock of the assessment)
+    stamp {real},                       -- the loop's own time (s, the graph's clock)
     robot_id TEXT NOT NULL,
     loop_id TEXT NOT NULL,
     poses INTEGER NOT NULL,
-    chi2_per_dof REAL,
-    mean_error_m REAL, std_error_m REAL, max_error_m REAL,
-    mean_orientation_rad REAL, max_orientation_rad REAL,
+    chi2_per_dof {real},
+    mean_error_m {real}, std_error_m {real}, max_error_m {real},
+    mean_orientation_rad {real}, max_orientation_rad {real},
     root_cause_joint INTEGER,
-    change_p_value REAL,                -- change test against the baseline (arm, rig fitted out)
-    change_size_m REAL,                 -- its RMS target position change (noise corrected)
+    change_p_value {real},              -- change test against the baseline (arm, rig fitted out)
+    change_size_m {real},               -- its RMS target position change (noise corrected)
     change_level TEXT,                  -- OK / WARN (significant and above the practical size)
     change_cause TEXT,                  -- the verdict in words
-    drift_p_value REAL,                 -- trend test since the baseline
+    drift_p_value {real},               -- trend test since the baseline
     summary TEXT NOT NULL,              -- JSON: the whole assessment record
     model TEXT NOT NULL                 -- JSON: model.json content
 );
 CREATE INDEX IF NOT EXISTS assessments_robot_time ON assessments (robot_id, time);
 CREATE TABLE IF NOT EXISTS baselines (
     robot_id TEXT PRIMARY KEY,
-    assessment_id INTEGER NOT NULL REFERENCES assessments (id)
+    assessment_id {ref} NOT NULL REFERENCES assessments (id)
 );
 """
-# Each step takes a file from version k to k + 1.
+# Each step takes a history from version k to k + 1.
 MIGRATIONS = {
-    1: ["ALTER TABLE assessments ADD COLUMN change_p_value REAL",
-        "ALTER TABLE assessments ADD COLUMN change_size_m REAL",
+    1: ["ALTER TABLE assessments ADD COLUMN change_p_value {real}",
+        "ALTER TABLE assessments ADD COLUMN change_size_m {real}",
         "ALTER TABLE assessments ADD COLUMN change_level TEXT",
         "ALTER TABLE assessments ADD COLUMN change_cause TEXT",
-        "ALTER TABLE assessments ADD COLUMN drift_p_value REAL"],
+        "ALTER TABLE assessments ADD COLUMN drift_p_value {real}"],
+    # the assessment's own id: a retried write finds it stored and adds nothing
+    2: ["ALTER TABLE assessments ADD COLUMN uid TEXT",
+        "CREATE UNIQUE INDEX IF NOT EXISTS assessments_uid ON assessments (uid)"],
 }
+# PostgreSQL only: who may do what (SQLite has the file's permissions). Writers read and add
+# rows of the robots `writers` lists for their login role; readers read everything.
+_MINE = "robot_id IN (SELECT w.robot_id FROM writers w WHERE w.role_name = current_user)"
+ACCESS = [
+    f"""DO $$ BEGIN
+        IF NOT EXISTS (SELECT FROM pg_roles WHERE rolname = '{WRITER_ROLE}') THEN
+            CREATE ROLE {WRITER_ROLE} NOLOGIN; END IF;
+        IF NOT EXISTS (SELECT FROM pg_roles WHERE rolname = '{READER_ROLE}') THEN
+            CREATE ROLE {READER_ROLE} NOLOGIN; END IF;
+    END $$""",
+    "CREATE TABLE IF NOT EXISTS writers (role_name TEXT NOT NULL, robot_id TEXT NOT NULL, "
+    "PRIMARY KEY (role_name, robot_id))",
+    "REVOKE ALL ON meta, assessments, baselines, writers FROM PUBLIC",
+    f"GRANT SELECT ON meta, assessments, baselines, writers TO {READER_ROLE}, {WRITER_ROLE}",
+    f"GRANT INSERT ON assessments TO {WRITER_ROLE}",
+    f"GRANT INSERT, UPDATE ON baselines TO {WRITER_ROLE}",
+    "ALTER TABLE assessments ENABLE ROW LEVEL SECURITY",
+    "ALTER TABLE baselines ENABLE ROW LEVEL SECURITY",
+] + [statement for table in ("assessments", "baselines") for statement in (
+    f"DROP POLICY IF EXISTS readers_read ON {table}",
+    f"CREATE POLICY readers_read ON {table} FOR SELECT TO {READER_ROLE} USING (true)",
+    f"DROP POLICY IF EXISTS writers_read ON {table}",
+    f"CREATE POLICY writers_read ON {table} FOR SELECT TO {WRITER_ROLE} USING ({_MINE})",
+    f"DROP POLICY IF EXISTS writers_add ON {table}",
+    f"CREATE POLICY writers_add ON {table} FOR INSERT TO {WRITER_ROLE} WITH CHECK ({_MINE})",
+)] + [
+    "DROP POLICY IF EXISTS writers_choose ON baselines",
+    f"CREATE POLICY writers_choose ON baselines FOR UPDATE TO {WRITER_ROLE} USING ({_MINE}) "
+    f"WITH CHECK ({_MINE})",
+]
 CHANGE_COLUMNS = ("change_p_value", "change_size_m", "change_level", "change_cause",
                   "drift_p_value")
 METRICS = ("mean_error_m", "std_error_m", "max_error_m", "mean_orientation_rad",
            "max_orientation_rad", "chi2_per_dof")
-
-
-_URL = re.compile(r"^[A-Za-z][A-Za-z0-9+.-]*://")
+_INSERT_COLUMNS = ("uid", "time", "stamp", "robot_id", "loop_id", "poses", "chi2_per_dof",
+                   "mean_error_m", "std_error_m", "max_error_m", "mean_orientation_rad",
+                   "max_orientation_rad", "root_cause_joint", *CHANGE_COLUMNS, "summary", "model")
+# Remaining life is fitted to at most this many latest assessments since the baseline.
+LIFE_WINDOW = 200
 
 
 class HistoryError(ValueError):
-    """The history file is not usable (another program's file, a newer schema, ...)."""
+    """The history is not usable (another program's file, a newer schema, refused, ...)."""
+
+
+class HistoryQueued(HistoryError):
+    """The assessment could not be stored now; it waits in the outbox and is sent later."""
+
+
+class Outbox:
+    """Assessments waiting to be stored: one JSON file each (written atomically), oldest first."""
+
+    def __init__(self, folder):
+        self.folder = Path(folder)
+
+    def put(self, record: dict, model: dict) -> Path:
+        name = f"{record.get('time', 0.0):017.6f}-{record['uid']}.json"
+        return write_text_atomic(self.folder / name,
+                                 json.dumps({"record": record, "model": model}))
+
+    def pending(self) -> list[Path]:
+        return sorted(self.folder.glob("*.json")) if self.folder.is_dir() else []
+
+    @staticmethod
+    def load(path: Path) -> tuple[dict, dict]:
+        """Return a waiting (record, model); one that cannot be read is kept aside, renamed
+        *.unreadable (a person can look at it), and HistoryError says so."""
+        try:
+            item = json.loads(path.read_text(encoding="utf-8"))
+            return item["record"], item["model"]
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            aside = path.with_suffix(".unreadable")
+            os.replace(path, aside)
+            raise HistoryError(f"{path}: a waiting assessment that cannot be read ({exc}); "
+                               f"kept as {aside.name}") from None
+
+
+def schema_statements(dialect: str, statements) -> list[str]:
+    words = DIALECTS[dialect]
+    out = []
+    for text in statements:
+        for statement in text.split(";") if "$$" not in text else [text]:
+            lines = [line.split("--")[0] for line in statement.splitlines()]
+            if "".join(lines).strip():
+                out.append("\n".join(lines).format(**words))
+    return out
 
 
 class History:
-    """An assessment history file.
+    """An assessment history: a SQLite file path or a postgresql:// URL.
 
-    create=False: the file must exist (a reader: `robot-phm history`); a mistyped path is "not
-    found", never an empty new history. A SQLite file of another program (tables but no
-    robot_phm schema) is refused and left untouched. writable=True checks up front that the
-    file can be written, so a long replay does not fail at its end.
+    create=False: it must exist (a reader: `robot-phm history`); a mistyped path is "not found",
+    never an empty new history. A SQLite file of another program (tables but no robot_phm schema)
+    is refused and left untouched. writable=True checks up front that it can be written, so a
+    long replay does not fail at its end. outbox: a folder where assessments that cannot be
+    stored now wait (add() raises HistoryQueued) until a later add() or flush() stores them.
     """
 
-    def __init__(self, path, *, create: bool = True, writable: bool = True):
-        if _URL.match(str(path)):
-            # A URL taken as a path would become a folder named "postgresql:" holding a SQLite
-            # file: the history would seem kept and be lost to the fleet.
-            raise HistoryError(f"{path}: a database URL; this version keeps histories in SQLite "
-                               "files only: give a file path")
-        self.path = Path(path)
-        if not self.path.exists():
-            if not create:
-                raise HistoryError(f"{self.path}: history not found")
-            self.path.parent.mkdir(parents=True, exist_ok=True)
+    def __init__(self, location, *, create: bool = True, writable: bool = True, outbox=None):
+        self.location = str(location)
+        self.outbox = None if outbox is None else Outbox(outbox)
         try:
-            self.db = sqlite3.connect(self.path, timeout=30.0, check_same_thread=False)
-            tables = {r[0] for r in self.db.execute(
-                "SELECT name FROM sqlite_master WHERE type='table'")}
+            self.store = open_store(location, create=create)
+        except StoreError as exc:
+            text, shown = str(exc), redacted(str(location))
+            where = "" if text.startswith(shown) else f"{shown}: "
+            raise HistoryError(f"{where}{text}") from None
+        self.path = self.store.path if self.store.dialect == "sqlite" else self.location
+        try:
+            tables = self.store.tables()
             if tables and not {"meta", "assessments"} <= tables:
-                raise HistoryError(f"{self.path}: a SQLite file of another program (tables "
+                raise HistoryError(f"{self.path}: a {self._kind()} of another program (tables "
                                    f"{', '.join(sorted(tables))}), not a robot_phm history; "
                                    "left untouched")
             if writable:
-                self._set_up()
+                self._set_up(tables)
             elif not tables:
-                raise HistoryError(f"{self.path}: an empty file, not a robot_phm history")
+                raise HistoryError(f"{self.path}: an empty {self._kind()}, not a robot_phm history")
             self._check_version()
-        except sqlite3.DatabaseError as exc:
-            if isinstance(exc, sqlite3.OperationalError) and "readonly" in str(exc):
+        except (sqlite3.DatabaseError, StoreError) as exc:
+            self.store.close()
+            if "readonly" in str(exc) or "permission denied" in str(exc):
                 raise HistoryError(f"{self.path}: cannot write to this history ({exc})") from None
             raise HistoryError(f"{self.path}: not a robot_phm history ({exc})") from None
-
-    def _set_up(self) -> None:
-        """Create the schema in one write transaction taken up front (BEGIN IMMEDIATE waits for
-        another process creating the same file, where a read-then-write would fail "locked")."""
-        # Switching to WAL does not wait for the busy handler while another process switches
-        # the same new file: retry it for as long as the busy timeout would have waited.
-        deadline = time.monotonic() + 30.0
-        while True:
-            try:
-                self.db.execute("PRAGMA journal_mode=WAL")
-                break
-            except sqlite3.OperationalError as exc:
-                if "locked" not in str(exc) or time.monotonic() > deadline:
-                    raise
-                time.sleep(0.01)
-        self.db.execute("PRAGMA synchronous=NORMAL")
-        self.db.execute("PRAGMA foreign_keys=ON")
-        self.db.commit()
-        self.db.execute("BEGIN IMMEDIATE")
-        try:
-            for statement in _SCHEMA.split(";"):
-                if statement.strip():
-                    self.db.execute(statement)
-            row = self.db.execute("SELECT value FROM meta WHERE key='schema_version'").fetchone()
-            if row is None:
-                self.db.execute("INSERT INTO meta VALUES ('schema_version', ?)",
-                                (str(SCHEMA_VERSION),))
-            else:
-                for version in range(int(row[0]), SCHEMA_VERSION):
-                    for statement in MIGRATIONS[version]:
-                        self.db.execute(statement)
-                    self.db.execute("UPDATE meta SET value=? WHERE key='schema_version'",
-                                    (str(version + 1),))
-            self.db.commit()
-        except BaseException:
-            self.db.rollback()
+        except HistoryError:
+            self.store.close()
             raise
 
+    def _kind(self) -> str:
+        return "SQLite file" if self.store.dialect == "sqlite" else "PostgreSQL database"
+
+    def _set_up(self, tables: set[str]) -> None:
+        """Create or migrate the schema in one transaction (taken up front: writers creating
+        the same new history wait for each other instead of failing)."""
+        dialect = self.store.dialect
+        if dialect == "postgresql" and "meta" in tables and self.schema_version() == SCHEMA_VERSION:
+            # Up to date: a writer needs no DDL rights, only its own INSERT.
+            _, rows = self.store.query("SELECT has_table_privilege('assessments', 'INSERT')")
+            if not rows[0][0]:
+                raise HistoryError(f"{self.path}: cannot write to this history (this role may "
+                                   "not add assessments; see `robot-phm db grant`)")
+            return
+        self.store.prepare()
+        with self.store.transaction(schema=True) as run:
+            for statement in schema_statements(dialect, [BASE]):
+                run(statement)
+            row = run("SELECT value FROM meta WHERE key='schema_version'").fetchone()
+            if row is None:
+                run("INSERT INTO meta VALUES ('schema_version', ?)", (str(BASE_VERSION),))
+            version = BASE_VERSION if row is None else int(row[0])
+            for step in range(version, SCHEMA_VERSION):
+                for statement in schema_statements(dialect, MIGRATIONS[step]):
+                    run(statement)
+                run("UPDATE meta SET value=? WHERE key='schema_version'", (str(step + 1),))
+            if dialect == "postgresql" and version <= SCHEMA_VERSION:
+                for statement in schema_statements(dialect, ACCESS):
+                    run(statement)
+
+    def schema_version(self) -> int | None:
+        _, rows = self.store.query("SELECT value FROM meta WHERE key='schema_version'")
+        return int(rows[0][0]) if rows else None
+
     def _check_version(self) -> None:
-        row = self.db.execute("SELECT value FROM meta WHERE key='schema_version'").fetchone()
-        if row is None:
+        version = self.schema_version()
+        if version is None:
             raise HistoryError(f"{self.path}: no schema version; not a robot_phm history")
-        if int(row[0]) > SCHEMA_VERSION:
-            raise HistoryError(f"{self.path}: schema version {row[0]} is newer than this "
+        if version > SCHEMA_VERSION:
+            raise HistoryError(f"{self.path}: schema version {version} is newer than this "
                                f"program's ({SCHEMA_VERSION})")
 
+    def _query(self, sql: str, args=()) -> list[dict]:
+        try:
+            names, rows = self.store.query(sql, args)
+        except (sqlite3.Error, StoreError) as exc:
+            raise HistoryError(f"{self.path}: {exc}") from None
+        return [dict(zip(names, row)) for row in rows]
+
     def close(self) -> None:
-        self.db.close()
+        self.store.close()
 
     def add(self, record: dict, model: dict) -> int:
-        """Store one assessment record (see monitoring.assess) in one transaction; return its id."""
+        """Store one assessment record (see monitoring.assess) in one transaction; return its id.
+
+        A record's "uid" (monitoring.assess gives each assessment one; a new one if absent)
+        makes the write idempotent: storing it again returns the same id. With an outbox, what
+        waits there is stored first (in order), and a record that cannot be stored now is put
+        there: HistoryQueued says so; nothing is lost.
+        """
+        record = {**record, "uid": record.get("uid") or uuid.uuid4().hex}
         try:
+            if self.outbox is not None:
+                self.flush()
             return self._add(record, model)
-        except sqlite3.Error as exc:
-            raise HistoryError(f"{self.path}: the assessment could not be stored ({exc})") from None
+        except HistoryError as exc:
+            if self.outbox is None:
+                raise
+            self.outbox.put(record, model)
+            raise HistoryQueued(f"{exc}; the assessment waits in {self.outbox.folder} "
+                                f"({len(self.pending())} waiting)") from None
+
+    def pending(self) -> list[Path]:
+        """Return the outbox's waiting assessments, oldest first."""
+        return [] if self.outbox is None else self.outbox.pending()
+
+    def flush(self) -> int:
+        """Store the outbox's assessments, oldest first; return how many were stored. Raises
+        HistoryError (the rest keeps waiting) when the history still cannot take them."""
+        stored = 0
+        for path in self.pending():
+            self._add(*Outbox.load(path))
+            path.unlink()
+            stored += 1
+        return stored
 
     def _add(self, record: dict, model: dict) -> int:
         acc = record["accuracy"]
         change = (record.get("change") or {})
         base, drift = change.get("vs_baseline") or {}, change.get("drift") or {}
-        with self.db:
-            cur = self.db.execute(
-                "INSERT INTO assessments (time, stamp, robot_id, loop_id, poses, chi2_per_dof, "
-                "mean_error_m, std_error_m, max_error_m, mean_orientation_rad, "
-                "max_orientation_rad, root_cause_joint, " + ", ".join(CHANGE_COLUMNS)
-                + ", summary, model) VALUES (" + ", ".join(["?"] * 19) + ")",
-                (record.get("time", time.time()), record.get("stamp"), record["robot_id"],
-                 record["loop_id"], record["poses"], record["fit"]["chi2_per_dof"],
-                 acc["position_3d"]["mean"], acc["position_3d"]["std"],
-                 acc["position_3d"]["max"], acc["orientation"]["mean"],
-                 acc["orientation"]["max"], record["root_cause"][0]["joint"],
-                 base.get("arm", {}).get("p_value"), base.get("arm", {}).get("size_rms_m"),
-                 base.get("verdict", {}).get("level"), base.get("verdict", {}).get("message"),
-                 drift.get("p_value"), json.dumps(record), json.dumps(model)))
-            new_id = int(cur.lastrowid)
-            # The first assessment of a robot is its baseline until one is chosen.
-            self.db.execute("INSERT OR IGNORE INTO baselines VALUES (?, ?)",
-                            (record["robot_id"], new_id))
+        values = (record["uid"], record["time"], record.get("stamp"), record["robot_id"],
+                  record["loop_id"], record["poses"], record["fit"]["chi2_per_dof"],
+                  acc["position_3d"]["mean"], acc["position_3d"]["std"],
+                  acc["position_3d"]["max"], acc["orientation"]["mean"],
+                  acc["orientation"]["max"], record["root_cause"][0]["joint"],
+                  base.get("arm", {}).get("p_value"), base.get("arm", {}).get("size_rms_m"),
+                  base.get("verdict", {}).get("level"), base.get("verdict", {}).get("message"),
+                  drift.get("p_value"), json.dumps(record), json.dumps(model))
+        try:
+            with self.store.transaction() as run:
+                run(f"INSERT INTO assessments ({', '.join(_INSERT_COLUMNS)}) VALUES "
+                    f"({', '.join(['?'] * len(_INSERT_COLUMNS))}) ON CONFLICT (uid) DO NOTHING",
+                    values)
+                new_id = int(run("SELECT id FROM assessments WHERE uid=?",
+                                 (record["uid"],)).fetchone()[0])
+                # The first assessment of a robot is its baseline until one is chosen.
+                run("INSERT INTO baselines VALUES (?, ?) ON CONFLICT (robot_id) DO NOTHING",
+                    (record["robot_id"], new_id))
+        except (sqlite3.Error, StoreError) as exc:
+            raise HistoryError(f"{self.path}: the assessment could not be stored ({exc})") from None
         return new_id
 
     def set_baseline(self, assessment_id: int) -> str:
-        row = self.db.execute("SELECT robot_id FROM assessments WHERE id=?",
-                              (assessment_id,)).fetchone()
-        if row is None:
+        rows = self._query("SELECT robot_id FROM assessments WHERE id=?", (assessment_id,))
+        if not rows:
             raise HistoryError(f"{self.path}: no assessment with id {assessment_id}")
-        with self.db:
-            self.db.execute("INSERT OR REPLACE INTO baselines VALUES (?, ?)", (row[0], assessment_id))
-        return row[0]
+        robot_id = rows[0]["robot_id"]
+        try:
+            with self.store.transaction() as run:
+                run("INSERT INTO baselines VALUES (?, ?) ON CONFLICT (robot_id) DO UPDATE "
+                    "SET assessment_id = excluded.assessment_id", (robot_id, assessment_id))
+        except (sqlite3.Error, StoreError) as exc:
+            raise HistoryError(f"{self.path}: the baseline could not be set ({exc})") from None
+        return robot_id
+
+    def grant(self, role: str, *, robot_ids=(), reader: bool = False) -> None:
+        """PostgreSQL: let a login role write (its robots' rows) or read (every row)."""
+        if self.store.dialect != "postgresql":
+            raise HistoryError(f"{self.path}: a SQLite history has no roles; its file's "
+                               "permissions say who may read and write it")
+        if not reader and not robot_ids:
+            raise HistoryError("a writer needs the robot ids it may write (--robot-id)")
+        try:
+            self.store.grant(READER_ROLE if reader else WRITER_ROLE, role)
+            with self.store.transaction() as run:
+                for robot_id in robot_ids:
+                    run("INSERT INTO writers VALUES (?, ?) ON CONFLICT DO NOTHING",
+                        (role, robot_id))
+        except StoreError as exc:
+            raise HistoryError(f"{self.path}: {role} could not be granted ({exc})") from None
+
+    def robots(self) -> list[str]:
+        return [r["robot_id"] for r in self._query(
+            "SELECT DISTINCT robot_id FROM assessments ORDER BY robot_id")]
 
     def rows(self, robot_id: str | None = None) -> list[dict]:
         # a reader of an older file (not migrated: opened read-only) sees no change columns
-        present = {r[1] for r in self.db.execute("PRAGMA table_info(assessments)")}
+        try:
+            present = self.store.columns("assessments")
+        except (sqlite3.Error, StoreError) as exc:
+            raise HistoryError(f"{self.path}: {exc}") from None
         extra = "".join(f", {c}" if c in present else f", NULL AS {c}" for c in CHANGE_COLUMNS)
         sql = ("SELECT id, time, stamp, robot_id, loop_id, poses, " + ", ".join(METRICS)
                + ", root_cause_joint" + extra + " FROM assessments")
@@ -202,55 +351,54 @@ class History:
         if robot_id is not None:
             sql += " WHERE robot_id=?"
             args = (robot_id,)
-        cur = self.db.execute(sql + " ORDER BY time, id", args)
-        names = [c[0] for c in cur.description]
-        baselines = dict(self.db.execute("SELECT robot_id, assessment_id FROM baselines"))
-        out = []
-        for row in cur.fetchall():
-            d = dict(zip(names, row))
+        out = self._query(sql + " ORDER BY time, id", args)
+        baselines = {r["robot_id"]: r["assessment_id"]
+                     for r in self._query("SELECT robot_id, assessment_id FROM baselines")}
+        for d in out:
             d["baseline"] = baselines.get(d["robot_id"]) == d["id"]
-            out.append(d)
         return out
 
     def record(self, assessment_id: int) -> tuple[dict, dict]:
-        row = self.db.execute("SELECT summary, model FROM assessments WHERE id=?",
-                              (assessment_id,)).fetchone()
-        if row is None:
+        rows = self._query("SELECT summary, model FROM assessments WHERE id=?", (assessment_id,))
+        if not rows:
             raise HistoryError(f"{self.path}: no assessment with id {assessment_id}")
         out = []
-        for column, text in zip(("summary", "model"), row):
+        for column in ("summary", "model"):
             try:
-                out.append(json.loads(text))
+                out.append(json.loads(rows[0][column]))
             except (TypeError, ValueError) as exc:
                 raise HistoryError(f"{self.path}: assessment {assessment_id}: column {column} is "
                                    f"not valid JSON ({exc})") from None
         return out[0], out[1]
 
     def baseline(self, robot_id: str) -> dict | None:
-        row = self.db.execute("SELECT assessment_id FROM baselines WHERE robot_id=?",
-                              (robot_id,)).fetchone()
-        return None if row is None else next(r for r in self.rows(robot_id) if r["id"] == row[0])
+        return next((r for r in self.rows(robot_id) if r["baseline"]), None)
 
     def trend(self, robot_id: str, metric: str = "mean_error_m",
-              threshold: float | None = None) -> dict:
+              threshold: float | None = None, rows: list[dict] | None = None) -> dict:
         """Return the robot's trend: the metric (mean error by default) latest, at the baseline
         and the previous assessment; its remaining useful life to `threshold` with a 95 % band
-        (assessment.drift.remaining_life, Theil-Sen); and the latest assessment's change tests
-        (record "change": against the baseline and the previous one, drift since the baseline).
+        (assessment.drift.remaining_life, Theil-Sen over the latest LIFE_WINDOW assessments since
+        the baseline); and the latest assessment's change tests (record "change": against the
+        baseline and the previous one, drift since the baseline). rows: the robot's rows, if
+        already read.
         """
-        rows = [r for r in self.rows(robot_id) if r[metric] is not None]
+        rows = [r for r in (self.rows(robot_id) if rows is None else rows)
+                if r[metric] is not None]
         if not rows:
             return {"assessments": 0}
-        values = np.array([r[metric] for r in rows], dtype=float)
-        hours = np.array([r["time"] for r in rows], dtype=float) / 3600.0
         base = next((r for r in rows if r["baseline"]), rows[0])
+        values = np.array([r[metric] for r in rows], dtype=float)
         out = {"assessments": len(rows), "metric": metric, "latest": float(values[-1]),
                "baseline": float(base[metric]), "baseline_id": base["id"],
                "change_vs_baseline": float(values[-1] - base[metric]),
                "change_vs_previous": float(values[-1] - values[-2]) if len(rows) > 1 else 0.0,
                "rate_per_hour": None, "hours_to_threshold": None, "threshold": threshold}
         if threshold is not None:
-            life = remaining_life(hours, values, threshold)
+            since = [r for r in rows if (r["time"], r["id"]) >= (base["time"], base["id"])]
+            since = since[-LIFE_WINDOW:]
+            life = remaining_life(np.array([r["time"] for r in since]) / 3600.0,
+                                  np.array([r[metric] for r in since]), threshold)
             out["remaining_life"] = life
             out["rate_per_hour"] = life.get("rate_per_hour")
             out["rate_per_hour_95"] = life.get("rate_per_hour_95")
@@ -258,3 +406,18 @@ class History:
             out["hours_to_threshold_95"] = life["hours_95"]
         out["change"] = self.record(rows[-1]["id"])[0].get("change")
         return out
+
+    def fleet(self, threshold: float | None = None) -> list[dict]:
+        """Return one line per robot: its latest row, baseline row and trend (see trend())."""
+        rows = self.rows()
+        by_robot: dict[str, list[dict]] = {}
+        for row in rows:
+            by_robot.setdefault(row["robot_id"], []).append(row)
+        out = []
+        for robot_id in sorted(by_robot):
+            mine = by_robot[robot_id]
+            out.append({"robot_id": robot_id, "latest": mine[-1],
+                        "baseline": next((r for r in mine if r["baseline"]), None),
+                        "trend": self.trend(robot_id, threshold=threshold, rows=mine)})
+        return out
+
