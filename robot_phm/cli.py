@@ -36,6 +36,12 @@ def _cmd_demo(args) -> int:
 
         demo.offline()
         return 0
+    if args.fleet:
+        from . import fleet_demo
+
+        fleet_demo.run(out_dir=args.out, n_poses=args.poses, time_scale=args.time_scale,
+                       loop_file=args.loop)
+        return 0
     from . import graph_demo
 
     from .monitoring.replay import INPUTS
@@ -89,7 +95,7 @@ def _cmd_history(args) -> int:
     console = Console(width=max(Console().width, 150))
     robots = [args.robot_id] if args.robot_id else history.robots()
     if args.fleet or len(robots) > 1:
-        _print_fleet(console, history, args)
+        print_fleet(console, history, args.threshold)
     else:
         _print_arm(console, history, args)
     return 0
@@ -99,15 +105,16 @@ def _number(value, scale=1.0, digits=3):
     return "-" if value is None else f"{value * scale:.{digits}f}"   # NULL: not recorded
 
 
-def _print_fleet(console, history, args) -> None:
-    """One line per robot: latest accuracy, change against its baseline, remaining life."""
+def print_fleet(console, history, threshold: float) -> None:
+    """Print one line per robot: latest accuracy, change against its baseline, remaining life
+    to a mean error of `threshold` (m)."""
     from rich.table import Table
 
     table = Table(title=f"fleet in {history.path}")
     for col in ("robot", "assessments", "latest", "mean mm", "max mm", "chi2/dof",
                 "vs baseline mm", "change vs baseline", "drift p", "remaining life"):
         table.add_column(col)
-    for line in history.fleet(threshold=args.threshold):
+    for line in history.fleet(threshold=threshold):
         r, t = line["latest"], line["trend"]
         life = t.get("remaining_life", {}).get("message", "-") if t["assessments"] else "-"
         table.add_row(line["robot_id"], str(t["assessments"]), r["loop_id"],
@@ -116,7 +123,7 @@ def _print_fleet(console, history, args) -> None:
                       f"{t['change_vs_baseline'] * 1e3:+.3f}" if t["assessments"] else "-",
                       _change_cell(r), _number(r["drift_p_value"], digits=3), life)
     console.print(table)
-    console.print(f"remaining life to a mean error of {args.threshold * 1e3:.2f} mm; "
+    console.print(f"remaining life to a mean error of {threshold * 1e3:.2f} mm; "
                   "`--robot-id ID` lists one arm's assessments")
 
 
@@ -468,6 +475,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="run N loops back to back; with N > 1 the first is the baseline and the "
                         "arm wears fast (nominally 20 um of mean TCP error per loop) to show the "
                         "change and drift tests")
+    p.add_argument("--fleet", action="store_true",
+                   help="two simulated cells in one graph (namespaces /cell_a, /cell_b) writing "
+                        "one PostgreSQL history on a throw-away local server; default loop "
+                        "config/ur3_loop_short.yaml")
     p.add_argument("--record-inputs-only", action="store_true",
                    help="record only the estimator's inputs (how bags/sample_run.mcap was made)")
     p.set_defaults(func=_cmd_demo)

@@ -47,63 +47,136 @@ def truth_figures(stored, sim_time: float, truth_file=None) -> dict:
             "root_cause_joint": root_cause(true_flange, q)[0]["joint"], "sim_time_s": sim_time}
 
 
-class SimGraph:
-    """The simulated cell's graph as processes, and a probe node that talks to it as the nodes
-    talk to each other: what the demo and `bench graph` run.
+class CellProbe:
+    """What one cell of the graph says, heard as its nodes hear each other: the static windows,
+    loop events and assessments, each camera pose's stamp with its arrival time (time.monotonic,
+    comparable across processes), the executor's and estimator's diagnostics.
 
-    The probe keeps the static windows, loop events and assessments it hears, and each camera
-    pose's stamp with its arrival time (time.monotonic, comparable across processes).
+    namespace: the cell's ("/cell_a"), or "" for a graph in the root namespace.
     """
 
-    def __init__(self, specs, env: dict, log):
-        self.specs, self.env, self.log_file = specs, env, log
-        self.windows, self.events, self.records, self.camera = [], [], [], []
-        self.executor_values: dict = {}
-        self.estimator_inputs = ""          # the estimator's measurement status, as it says it
-        self.endpoints: dict = {}           # dashboard node -> where it listens
-
-    def __enter__(self):
-        import rclpy
-        from diagnostic_msgs.msg import DiagnosticArray
+    def __init__(self, sim: "SimGraph", namespace: str = ""):
         from geometry_msgs.msg import PoseWithCovarianceStamped
-        from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
         from std_msgs.msg import String
         from std_srvs.srv import Trigger
 
         from .io.messages import stamp_to_seconds
         from .nodes.common import CAMERA_POSES
 
+        self.sim, self.namespace = sim, namespace.strip("/")
+        self.windows, self.events, self.records, self.camera = [], [], [], []
+        self.executor_values: dict = {}
+        self.estimator_inputs = ""          # the estimator's measurement status, as it says it
+        node = sim.node
+        node.create_subscription(String, self.topic(topics.STATIC_WINDOW),
+                                 lambda m: self.windows.append(json.loads(m.data)), 100)
+        node.create_subscription(String, self.topic(topics.LOOP_STATUS),
+                                 lambda m: self.events.append(json.loads(m.data)), 100)
+        node.create_subscription(String, self.topic(topics.ASSESSMENT),
+                                 lambda m: self.records.append(json.loads(m.data)), 10)
+        # An independent count of what the camera published, to check that the estimator kept all.
+        node.create_subscription(PoseWithCovarianceStamped, self.topic(topics.TARGET_POSE),
+                                 lambda m: self.camera.append((stamp_to_seconds(m.header.stamp),
+                                                               time.monotonic())), CAMERA_POSES)
+        self.client = node.create_client(Trigger, self.topic("/loop_executor/run"))
+        self._trigger = Trigger
+
+    def topic(self, name: str) -> str:
+        """Return a root-namespace name (topics.*) as this cell's."""
+        return f"/{self.namespace}{name}" if self.namespace else name
+
+    def on_status(self, status) -> None:
+        label = f"{self.namespace}/" if self.namespace else ""
+        if status.name == f"{label}loop_executor: loop":
+            self.executor_values.update({v.key: v.value for v in status.values})
+        elif status.name == f"{label}health_estimator: measurement":
+            self.estimator_inputs = status.message
+
+    def wait_ready(self, listeners: int = 3) -> None:
+        """Wait for the executor, and for `listeners` subscribers of its windows and events."""
+        spin_until = self.sim.spin_until
+        if not spin_until(self.client.service_is_ready, 60):
+            raise RuntimeError(f"{self.topic('/loop_executor')} did not come up within 60 s")
+        # The loop's first events must reach the estimator and the recording: wait until the
+        # executor's publishers have matched them (and this probe), as its diagnostics say.
+        wanted = {"window listeners": listeners, "status listeners": listeners}
+        if not spin_until(lambda: all(int(self.executor_values.get(k, 0)) >= n
+                                      for k, n in wanted.items()), 60):
+            raise RuntimeError(f"the estimator and the recorder did not connect to the loop "
+                               f"executor within 60 s ({self.executor_values or 'no diagnostics'})")
+        # ... and the estimator must be hearing joints and camera (a camera pose from before its
+        # first joint state could not be paired), the executor the camera (its windows count
+        # camera poses).
+        if not spin_until(lambda: self.estimator_inputs and not self.estimator_inputs
+                          .startswith("no ") and int(self.executor_values.get(
+                              "camera poses heard", 0)) > 0, 60):
+            raise RuntimeError(f"the estimator or the executor hears no joints or camera within "
+                               f"60 s ({self.estimator_inputs or 'no diagnostics'}; executor: "
+                               f"{self.executor_values.get('camera poses heard', 0)} camera poses)")
+
+    def start_loop(self) -> None:
+        for _ in range(120):
+            future = self.client.call_async(self._trigger.Request())
+            self.sim.spin_until(future.done, 10)
+            if future.result() and future.result().success:
+                return
+            time.sleep(0.5)
+        raise RuntimeError(f"the loop did not start: {future.result().message}")
+
+    def ended(self) -> list[dict]:
+        """Return the loop events heard so far that end a loop (complete or aborted)."""
+        return [e for e in self.events if e["event"] in ("complete", "aborted")]
+
+    def camera_in(self, loop_id: str) -> list[tuple[float, float]]:
+        """Return the camera poses (stamp, arrival) the probe heard inside the loop's events."""
+        span = [e["stamp"] for e in self.events if e["loop_id"] == loop_id]
+        heard = {}
+        for stamp, arrival in self.camera:
+            if min(span) <= stamp <= max(span):
+                heard.setdefault(stamp, (stamp, arrival))     # a pose heard twice counts once
+        return list(heard.values())
+
+
+class SimGraph:
+    """The simulated cells' graph as processes, and a probe node that listens to each cell
+    (CellProbe, one per namespace in `cells`): what the demos and `bench graph` run. With one
+    cell, the probe's attributes are the graph's (sim.records, sim.start_loop(), ...)."""
+
+    def __init__(self, specs, env: dict, log, cells=("",)):
+        self.specs, self.env, self.log_file, self.namespaces = specs, env, log, cells
+        self.endpoints: dict = {}           # dashboard node -> where it listens
+        self.status_names: set[str] = set()   # every diagnostics status heard
+        self.cells: list[CellProbe] = []
+
+    def __getattr__(self, name):
+        if name == "cells" or not self.__dict__.get("cells"):
+            raise AttributeError(name)
+        return getattr(self.cells[0], name)
+
+    def __enter__(self):
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+
         os.environ.update(self.env)    # the probe talks to the nodes like they talk to each other
         self.context = Context()
         rclpy.init(context=self.context)
-        node = self.node = rclpy.create_node("demo_probe", context=self.context)
+        self.node = rclpy.create_node("demo_probe", context=self.context)
         self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(node)
-        node.create_subscription(String, topics.STATIC_WINDOW,
-                                 lambda m: self.windows.append(json.loads(m.data)), 100)
-        node.create_subscription(String, topics.LOOP_STATUS,
-                                 lambda m: self.events.append(json.loads(m.data)), 100)
-        node.create_subscription(String, topics.ASSESSMENT,
-                                 lambda m: self.records.append(json.loads(m.data)), 10)
-        # An independent count of what the camera published, to check that the estimator kept all.
-        node.create_subscription(PoseWithCovarianceStamped, topics.TARGET_POSE, lambda m: (
-            self.camera.append((stamp_to_seconds(m.header.stamp), time.monotonic()))),
-            CAMERA_POSES)
+        self.executor.add_node(self.node)
+        self.cells = [CellProbe(self, namespace) for namespace in self.namespaces]
 
         def on_diagnostics(msg):
             for status in msg.status:
-                if status.name == "loop_executor: loop":
-                    self.executor_values.update({v.key: v.value for v in status.values})
-                elif status.name == "health_estimator: measurement":
-                    self.estimator_inputs = status.message
-                elif status.name.endswith(": server"):
+                self.status_names.add(status.name)
+                for cell in self.cells:
+                    cell.on_status(status)
+                if status.name.endswith(": server"):
                     values = {v.key: v.value for v in status.values}
                     if "endpoint" in values:
                         self.endpoints[status.name.split(":")[0]] = values["endpoint"]
-        node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diagnostics, 10)
-        self.client = node.create_client(Trigger, "/loop_executor/run")
-        self._trigger = Trigger
+        self.node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diagnostics, 10)
         self.graph = Graph(self.specs, self.env, out=self.log_file)
         self.graph.start()
         return self
@@ -125,49 +198,6 @@ class SimGraph:
                 raise RuntimeError(f"node {dead[0]} exited with status {dead[1]}; see "
                                    f"{self.log_file.name}")
         return predicate()
-
-    def wait_ready(self, listeners: int = 3) -> None:
-        """Wait for the executor, and for `listeners` subscribers of its windows and events."""
-        if not self.spin_until(self.client.service_is_ready, 60):
-            raise RuntimeError("the loop executor did not come up within 60 s")
-        # The loop's first events must reach the estimator and the recording: wait until the
-        # executor's publishers have matched them (and this probe), as its diagnostics say.
-        wanted = {"window listeners": listeners, "status listeners": listeners}
-        if not self.spin_until(lambda: all(int(self.executor_values.get(k, 0)) >= n
-                                           for k, n in wanted.items()), 60):
-            raise RuntimeError(f"the estimator and the recorder did not connect to the loop "
-                               f"executor within 60 s ({self.executor_values or 'no diagnostics'})")
-        # ... and the estimator must be hearing joints and camera (a camera pose from before its
-        # first joint state could not be paired), the executor the camera (its windows count
-        # camera poses).
-        if not self.spin_until(lambda: self.estimator_inputs and not self.estimator_inputs
-                               .startswith("no ") and int(self.executor_values.get(
-                                   "camera poses heard", 0)) > 0, 60):
-            raise RuntimeError(f"the estimator or the executor hears no joints or camera within "
-                               f"60 s ({self.estimator_inputs or 'no diagnostics'}; executor: "
-                               f"{self.executor_values.get('camera poses heard', 0)} camera poses)")
-
-    def start_loop(self) -> None:
-        for _ in range(120):
-            future = self.client.call_async(self._trigger.Request())
-            self.spin_until(future.done, 10)
-            if future.result() and future.result().success:
-                return
-            time.sleep(0.5)
-        raise RuntimeError(f"the loop did not start: {future.result().message}")
-
-    def ended(self) -> list[dict]:
-        """Return the loop events heard so far that end a loop (complete or aborted)."""
-        return [e for e in self.events if e["event"] in ("complete", "aborted")]
-
-    def camera_in(self, loop_id: str) -> list[tuple[float, float]]:
-        """Return the camera poses (stamp, arrival) the probe heard inside the loop's events."""
-        span = [e["stamp"] for e in self.events if e["loop_id"] == loop_id]
-        heard = {}
-        for stamp, arrival in self.camera:
-            if min(span) <= stamp <= max(span):
-                heard.setdefault(stamp, (stamp, arrival))     # a pose heard twice counts once
-        return list(heard.values())
 
 
 def _one_loop(console, sim: SimGraph, loop, k: int, loops: int, started: float,
@@ -239,17 +269,18 @@ def sim_specs(*, data: Path, loop_file, time_scale: float, start_time: float, ho
     return specs, env
 
 
-def _served_mean(sim, record: dict, wait: float = 15.0) -> float | None:
-    """Return the mean error the Prometheus exporter serves once it shows `record` (or None)."""
+def served_means(sim, records: list[dict], wait: float = 15.0) -> dict:
+    """Return, per record's robot id, the mean error the Prometheus exporter serves once it
+    shows that record's (None: not served, or no exporter)."""
     import urllib.request
 
     from prometheus_client.parser import text_string_to_metric_families
 
     url = sim.endpoints.get("metrics_exporter")
+    want = {r["robot_id"]: r["accuracy"]["position_3d"]["mean"] for r in records}
+    found = dict.fromkeys(want)
     if not url:
-        return None
-    want = record["accuracy"]["position_3d"]["mean"]
-    found = [None]
+        return found
 
     def scrape() -> bool:
         try:
@@ -258,16 +289,17 @@ def _served_mean(sim, record: dict, wait: float = 15.0) -> float | None:
             return False
         for family in text_string_to_metric_families(text):
             for sample in family.samples:
-                if (sample.name == "robot_phm_position_error_meters"
-                        and sample.labels.get("stat") == "mean"
-                        and sample.labels.get("robot_id") == record["robot_id"]):
-                    found[0] = sample.value
-        return found[0] is not None and abs(found[0] - want) <= 1e-5 * abs(want)
+                robot_id = sample.labels.get("robot_id")
+                if (sample.name == "robot_phm_position_error_meters" and robot_id in want
+                        and sample.labels.get("stat") == "mean"):
+                    found[robot_id] = sample.value
+        return all(v is not None and abs(v - want[k]) <= 1e-5 * abs(want[k])
+                   for k, v in found.items())
 
     deadline = time.monotonic() + wait
     while time.monotonic() < deadline and not scrape():
         sim.spin_until(lambda: False, 0.5)
-    return found[0]
+    return found
 
 
 def demo_truth(loop, path: Path, change_per_loop_m: float) -> Path:
@@ -363,7 +395,7 @@ def run(console: Console | None = None, *, out_dir="out", n_poses: int | None = 
                               f"TCP error {record['accuracy']['position_3d']['mean'] * 1e3:.3f} mm")
                 for line in describe_change(record.get("change")):
                     console.print(f"  {line}", markup=False)
-        served = _served_mean(sim, sim.records[-1])
+        served = served_means(sim, sim.records[-1:])[sim.records[-1]["robot_id"]]
         if served is not None:
             console.print(f"Prometheus serves the assessment: robot_phm_position_error_meters"
                           f"{{stat=\"mean\"}} = {served * 1e3:.3f} mm")

@@ -10,6 +10,7 @@ never outlives the launcher: it asks the kernel for SIGTERM when its parent dies
 from __future__ import annotations
 
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -30,11 +31,20 @@ EXECUTABLES = ("joint_state_bridge", "stereo_camera", "loop_executor", "health_e
                "bag_recorder", "opcua_server", "metrics_exporter", "foxglove_bridge")
 
 
+_NAMESPACE = re.compile(r"^(/[A-Za-z_][A-Za-z0-9_]*)+$")
+
+
 @dataclass
 class NodeSpec:
     name: str
     executable: str
     parameters: dict = field(default_factory=dict)
+    namespace: str = ""               # "/cell_a": the node's cell; "" the root namespace
+
+    @property
+    def label(self) -> str:
+        """The node as the launcher names it: cell_a/health_estimator, or health_estimator."""
+        return f"{self.namespace.lstrip('/')}/{self.name}" if self.namespace else self.name
 
 
 def load_launch(path) -> tuple[list[NodeSpec], dict]:
@@ -46,10 +56,17 @@ def load_launch(path) -> tuple[list[NodeSpec], dict]:
         params = item.data.get("parameters") or {}
         if not isinstance(params, dict):
             raise ConfigError(f"{item.where}.parameters: expected a mapping")
-        specs.append(NodeSpec(item.text("name", executable), executable, dict(params)))
-    names = [s.name for s in specs]
+        namespace = item.text("namespace", "")
+        if namespace:
+            namespace = "/" + namespace.strip("/")
+            if not _NAMESPACE.match(namespace):
+                raise ConfigError(f"{item.where}.namespace: {namespace!r} is not a ROS namespace "
+                                  "(letters, digits and _ between slashes, e.g. /cell_a)")
+        specs.append(NodeSpec(item.text("name", executable), executable, dict(params),
+                              namespace))
+    names = [s.label for s in specs]
     if len(set(names)) != len(names):
-        raise ConfigError(f"{path}: node names must be unique, got {names}")
+        raise ConfigError(f"{path}: node names must be unique within a namespace, got {names}")
     errors, warnings = check_parameters(specs)
     for warning in warnings:
         print(f"robot-phm launch: warning: {path}: {warning}", file=sys.stderr)
@@ -75,16 +92,20 @@ class Graph:
     def start(self) -> None:
         bin_dir = Path(sys.executable).parent
         for spec in self.specs:
-            params = Path(self.tmp.name) / f"{spec.name}.yaml"
+            params = Path(self.tmp.name) / f"{spec.label.replace('/', '.')}.yaml"
             # One node per process, so the wildcard section is that node's.
             params.write_text(yaml.safe_dump({"/**": {"ros__parameters": spec.parameters}}))
             args = [str(bin_dir / spec.executable), "--ros-args", "--params-file", str(params)]
             if spec.name != spec.executable:
                 args += ["-r", f"__node:={spec.name}"]
+            if spec.namespace:
+                # The cell's topics resolve under its namespace (topics.local); so does its
+                # simulated clock, which rclpy's time source otherwise takes from /clock.
+                args += ["-r", f"__ns:={spec.namespace}", "-r", f"/clock:={spec.namespace}/clock"]
             proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                     env=self.env, text=True, bufsize=1, start_new_session=True)
-            self.procs[spec.name] = proc
-            thread = threading.Thread(target=self._pump, args=(spec.name, proc), daemon=True)
+            self.procs[spec.label] = proc
+            thread = threading.Thread(target=self._pump, args=(spec.label, proc), daemon=True)
             thread.start()
             self.threads.append(thread)
 
@@ -106,7 +127,7 @@ class Graph:
         """Stop the nodes (SIGINT, SIGKILL after the grace period); recorders go last so that
         they keep what the others said until the end."""
         codes = {}
-        recorders = [n for n, s in zip(self.procs, self.specs) if s.executable == "bag_recorder"]
+        recorders = [s.label for s in self.specs if s.executable == "bag_recorder"]
         for group in ([n for n in self.procs if n not in recorders], recorders):
             for name in group:
                 if self.procs[name].poll() is None:

@@ -20,3 +20,14 @@ UR_DRIVER_JOINT_STATES = "/joint_states"            # what the official UR drive
 UR_DRIVER_COMMAND = "/scaled_joint_trajectory_controller/joint_trajectory"
 ASSESSMENT = "/phm/assessment"                      # std_msgs/String, JSON summary of each one
 JOINT_HEALTH = "/phm/joint_health"                  # std_msgs/Float64MultiArray, labelled
+
+# Shared by every cell of a graph: one /diagnostics for the plant (statuses carry the robot id as
+# hardware_id). Every other topic belongs to a cell.
+SHARED = frozenset({DIAGNOSTICS})
+
+
+def local(name: str) -> str:
+    """Return a cell's topic as a node names it: relative, so it resolves in the node's namespace
+    (/joint_states in the root namespace, /cell_a/joint_states in /cell_a). The constants above
+    are the root namespace's names, as bags record them."""
+    return name if name in SHARED else name.lstrip("/")

@@ -48,8 +48,8 @@ def ros():
 # with the pure computations: the condition every live test must pass in anyway, without two
 # graphs competing for the same two cores.
 LIVE_FILES = {"test_graph_e2e.py", "test_cell_graph.py", "test_dashboards.py",
-              "test_launch_estimator.py", "test_estimator_restart.py", "test_camera_node.py",
-              "test_bridge_backends.py"}
+              "test_fleet_graph.py", "test_launch_estimator.py", "test_estimator_restart.py",
+              "test_camera_node.py", "test_bridge_backends.py"}
 
 
 def pytest_collection_modifyitems(config, items):

@@ -53,6 +53,13 @@ def now_seconds(node: Node) -> float:
     return node.get_clock().now().nanoseconds * 1e-9
 
 
+def node_label(node: Node) -> str:
+    """Return the node's name as its diagnostics show it: with its namespace when it has one
+    ("cell_a/health_estimator"), so the statuses of several cells on /diagnostics stay apart."""
+    namespace = node.get_namespace().strip("/")
+    return f"{namespace}/{node.get_name()}" if namespace else node.get_name()
+
+
 class DiagnosticsPublisher:
     """Publish the node's statuses on /diagnostics at a fixed period (diagnostic_updater style)."""
 

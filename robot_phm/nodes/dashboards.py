@@ -18,9 +18,10 @@ from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray, String
 
 from .. import topics
+from ..topics import local
 from ..io.messages import diagnostic_status, level_of
 from ..servers.health_view import HealthBoard
-from .common import DiagnosticsPublisher, declare, run
+from .common import DiagnosticsPublisher, declare, node_label, run
 
 
 class _DashboardNode(Node):
@@ -42,7 +43,7 @@ class _DashboardNode(Node):
 
     def _on_diagnostics(self, msg: DiagnosticArray) -> None:
         for status in msg.status:
-            if status.name.startswith(self.get_name() + ":"):
+            if status.name.startswith(node_label(self) + ":"):
                 continue                                   # our own status
             try:
                 self.board.update(status.name, level_of(status), status.message,
@@ -75,7 +76,7 @@ class _DashboardNode(Node):
         if self.bad:
             message += f"; {sum(self.bad.values())} problems" + (
                 f", last: {self.last_error}" if self.last_error else "")
-        yield diagnostic_status(f"{self.get_name()}: server", level, message, self.hardware_id,
+        yield diagnostic_status(f"{node_label(self)}: server", level, message, self.hardware_id,
                                 values)
 
 
@@ -148,8 +149,9 @@ class FoxgloveBridgeNode(_DashboardNode):
         self.host = declare(self, "address", "127.0.0.1", "address the WebSocket server binds")
         self.live = FoxgloveLive(self.host, declare(self, "port", 8765,
                                                     "WebSocket port (0: any free one)"))
-        self.create_subscription(Float64MultiArray, topics.JOINT_HEALTH, self._relay_figures, 10)
-        self.create_subscription(String, topics.ASSESSMENT, self._relay_assessment, 10)
+        self.create_subscription(Float64MultiArray, local(topics.JOINT_HEALTH),
+                                 self._relay_figures, 10)
+        self.create_subscription(String, local(topics.ASSESSMENT), self._relay_assessment, 10)
         self.get_logger().info(f"ready: Foxglove WebSocket at {self.endpoint()}")
 
     def _on_diagnostics(self, msg: DiagnosticArray) -> None:

@@ -34,6 +34,7 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String
 from std_srvs.srv import Trigger
 
 from .. import topics
+from ..topics import local
 from ..io.messages import (covariance_of, diagnostic_status, joint_order, pose_to_matrix,
                            stamp_to_seconds)
 from ..kinematics import load_robot
@@ -44,7 +45,7 @@ from ..monitoring.monitor import HealthMonitor
 from ..storage.history import History, HistoryError, Outbox
 from ..storage.model_file import model_to_dict
 from .common import (CAMERA_POSES, JOINT_STREAM, LATCHED_LISTENER, DiagnosticsPublisher,
-                     declare, run)
+                     declare, node_label, run)
 
 
 class HealthEstimatorNode(Node):
@@ -102,18 +103,22 @@ class HealthEstimatorNode(Node):
         self.worker.start()
         self.record, self.trend, self.last_error = None, None, ""
         self.joint_seen, self.camera_seen = None, None
-        self.assess_pub = self.create_publisher(String, topics.ASSESSMENT, 10)
-        self.figures_pub = self.create_publisher(Float64MultiArray, topics.JOINT_HEALTH, 10)
-        self.create_subscription(JointState, topics.JOINT_STATES, self._on_joints, JOINT_STREAM)
-        self.create_subscription(PoseWithCovarianceStamped, topics.TARGET_POSE, self._on_camera,
-                                 CAMERA_POSES)
-        self.create_subscription(String, topics.STATIC_WINDOW, self._on_window, 100)
-        self.create_subscription(String, topics.LOOP_STATUS, self._on_loop, LATCHED_LISTENER)
+        self.assess_pub = self.create_publisher(String, local(topics.ASSESSMENT), 10)
+        self.figures_pub = self.create_publisher(Float64MultiArray, local(topics.JOINT_HEALTH), 10)
+        self.create_subscription(JointState, local(topics.JOINT_STATES), self._on_joints,
+                                 JOINT_STREAM)
+        self.create_subscription(PoseWithCovarianceStamped, local(topics.TARGET_POSE),
+                                 self._on_camera, CAMERA_POSES)
+        self.create_subscription(String, local(topics.STATIC_WINDOW), self._on_window, 100)
+        self.create_subscription(String, local(topics.LOOP_STATUS), self._on_loop,
+                                 LATCHED_LISTENER)
         self.create_service(Trigger, "~/assess", self._on_assess)
         self.create_timer(0.1, self._poll)
         # The camera's running self-check (board scale from the rig) is relayed into the
         # measurement status, so a drifting rig is seen beside the health figures.
-        self.camera_status = declare(self, "camera_status_name", "stereo_camera: measurement",
+        namespace = self.get_namespace().strip("/")
+        camera = f"{namespace}/stereo_camera" if namespace else "stereo_camera"   # this cell's
+        self.camera_status = declare(self, "camera_status_name", f"{camera}: measurement",
                                      "diagnostics status of the camera node to relay")
         self.rig_check: dict = {}
         self.camera_warning: str | None = None
@@ -316,7 +321,7 @@ class HealthEstimatorNode(Node):
                     level = "WARN" if level == "OK" else level
                     message = (f"{message}; history: {waiting} assessment(s) waiting"
                                + (f" ({self.history_error})" if self.history_error else ""))
-            yield diagnostic_status(f"{self.get_name()}: {name}", level, message,
+            yield diagnostic_status(f"{node_label(self)}: {name}", level, message,
                                     self.hardware_id, values)
 
     def destroy_node(self):

@@ -22,12 +22,13 @@ from std_msgs.msg import String
 from trajectory_msgs.msg import JointTrajectory
 
 from .. import topics
+from ..topics import local
 from ..io.config_file import config_path
 from ..io.messages import (diagnostic_status, joint_order, joint_state, joint_trajectory,
                            pose_stamped, seconds_to_stamp, stamp_to_seconds, trajectory_points)
 from ..kinematics import ROBOT_NAMES, load_robot
-from .common import (JOINT_STREAM, DiagnosticsPublisher, declare, declare_choice, now_seconds,
-                     run)
+from .common import (JOINT_STREAM, DiagnosticsPublisher, declare, declare_choice, node_label,
+                     now_seconds, run)
 
 BACKENDS = ("pybullet", "rtde", "ros")
 
@@ -42,9 +43,9 @@ class JointStateBridge(Node):
         self.hardware_id = declare(self, "hardware_id", f"{robot}-sim", "diagnostics hardware_id")
         self.robot = load_robot(robot)
         self.names = [self.prefix + n for n in self.robot.joint_names]
-        self.joint_pub = self.create_publisher(JointState, topics.JOINT_STATES, JOINT_STREAM)
-        self.state_pub = self.create_publisher(String, topics.ROBOT_STATE, 10)
-        self.create_subscription(JointTrajectory, topics.JOINT_COMMAND, self._on_command, 10)
+        self.joint_pub = self.create_publisher(JointState, local(topics.JOINT_STATES), JOINT_STREAM)
+        self.state_pub = self.create_publisher(String, local(topics.ROBOT_STATE), 10)
+        self.create_subscription(JointTrajectory, local(topics.JOINT_COMMAND), self._on_command, 10)
         self.published = deque(maxlen=500)        # sample stamps, for the rate
         self.last_stamp = -np.inf
         self.counts = {"commands": 0, "refused": 0, "stops": 0}
@@ -79,8 +80,8 @@ class JointStateBridge(Node):
                       start_time=declare(self, "start_time", 0.0, "simulated time at start (s); "
                                          "wear follows it"))
         self.backend = SimBackend(sim, scale, truth_every)
-        self.clock_pub = self.create_publisher(Clock, topics.CLOCK, 10)
-        self.truth_pub = self.create_publisher(PoseStamped, topics.SIM_TRUE_TARGET_POSE,
+        self.clock_pub = self.create_publisher(Clock, local(topics.CLOCK), 10)
+        self.truth_pub = self.create_publisher(PoseStamped, local(topics.SIM_TRUE_TARGET_POSE),
                                                qos_profile_sensor_data)
         self.create_timer(min(0.004, 1.0 / self.rate / scale), self._poll)
 
@@ -102,8 +103,8 @@ class JointStateBridge(Node):
     def _start_ros(self) -> None:
         self.driver_prefix = declare(self, "driver_prefix", "", "the driver's joint name prefix")
         self.driver_command = self.create_publisher(JointTrajectory, declare(
-            self, "driver_command_topic", topics.UR_DRIVER_COMMAND, "the driver's trajectory "
-            "topic"), 10)
+            self, "driver_command_topic", local(topics.UR_DRIVER_COMMAND),
+            "the driver's trajectory topic"), 10)
         self.driver_state = {"connected": False, "mode": "UNKNOWN", "protective_stop": False,
                              "emergency_stop": False, "moving": False}
         self.create_subscription(JointState, declare(
@@ -212,7 +213,7 @@ class JointStateBridge(Node):
             level, message = "WARN", f"joint states at {rate:.0f} Hz < {self.rate:.0f} Hz"
         else:
             level, message = "OK", f"{state['mode']}, {rate:.0f} Hz"
-        yield diagnostic_status(f"{self.get_name()}: robot", level, message, self.hardware_id,
+        yield diagnostic_status(f"{node_label(self)}: robot", level, message, self.hardware_id,
                                 values)
 
     def destroy_node(self):

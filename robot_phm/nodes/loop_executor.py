@@ -25,13 +25,15 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
 from .. import topics
+from ..topics import local
 from ..io.config_file import config_path
 from ..io.messages import (diagnostic_status, joint_order, joint_trajectory, stamp_to_seconds)
 from ..kinematics import load_robot
 from ..planning import load_loop
 from ..planning.executor import ExecutionLimits, LoopExecutor
 from ..planning.segments import Motion
-from .common import CAMERA_POSES, LATCHED, DiagnosticsPublisher, declare, now_seconds, run
+from .common import (CAMERA_POSES, LATCHED, DiagnosticsPublisher, declare, node_label,
+                     now_seconds, run)
 
 
 class LoopExecutorNode(Node):
@@ -69,14 +71,14 @@ class LoopExecutorNode(Node):
         self.runs = 0
         self.last_run_start = None
         self.bad_inputs: dict[str, int] = {}
-        self.command_pub = self.create_publisher(JointTrajectory, topics.JOINT_COMMAND, 10)
-        self.window_pub = self.create_publisher(String, topics.STATIC_WINDOW, 100)
-        self.status_pub = self.create_publisher(String, topics.LOOP_STATUS, LATCHED)
-        self.create_subscription(JointState, topics.JOINT_STATES, self._on_joints, 50)
-        self.create_subscription(String, topics.ROBOT_STATE, self._on_robot_state, 10)
+        self.command_pub = self.create_publisher(JointTrajectory, local(topics.JOINT_COMMAND), 10)
+        self.window_pub = self.create_publisher(String, local(topics.STATIC_WINDOW), 100)
+        self.status_pub = self.create_publisher(String, local(topics.LOOP_STATUS), LATCHED)
+        self.create_subscription(JointState, local(topics.JOINT_STATES), self._on_joints, 50)
+        self.create_subscription(String, local(topics.ROBOT_STATE), self._on_robot_state, 10)
         self.frames_heard = 0
-        self.create_subscription(PoseWithCovarianceStamped, topics.TARGET_POSE, self._on_frame,
-                                 CAMERA_POSES)
+        self.create_subscription(PoseWithCovarianceStamped, local(topics.TARGET_POSE),
+                                 self._on_frame, CAMERA_POSES)
         self.create_service(Trigger, "~/run", lambda req, res: self._start(res, 0))
         self.create_service(Trigger, "~/resume", self._on_resume)
         self.create_service(Trigger, "~/abort", self._on_abort)
@@ -187,7 +189,7 @@ class LoopExecutorNode(Node):
                   # Windows count camera poses: 0 means the camera is not heard (yet).
                   "camera poses heard": self.frames_heard,
                   **{f"bad input {k}": v for k, v in self.bad_inputs.items()}}
-        yield diagnostic_status(f"{self.get_name()}: loop", level, message, self.hardware_id,
+        yield diagnostic_status(f"{node_label(self)}: loop", level, message, self.hardware_id,
                                 values)
 
 

@@ -18,6 +18,7 @@ from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import Image
 
 from .. import topics
+from ..topics import local
 from ..io.config_file import config_path
 from ..io.messages import (diagnostic_status, image_to_grey, mono_image, pose_to_matrix,
                            pose_with_covariance, stamp_to_seconds)
@@ -26,8 +27,8 @@ from ..sensing.monitor import MeasurementMonitor, MonitorThresholds
 from ..sensing.rig import load_rig
 from ..sensing.stereo import Acceptance, StereoPoseEstimator
 from ..sensing.target import load_target
-from .common import (CAMERA_POSES, DiagnosticsPublisher, declare, declare_choice, now_seconds,
-                     run)
+from .common import (CAMERA_POSES, DiagnosticsPublisher, declare, declare_choice, node_label,
+                     now_seconds, run)
 
 BACKENDS = ("sim", "v4l2", "topics")
 
@@ -65,10 +66,11 @@ class StereoCameraNode(Node):
         self.estimator = StereoPoseEstimator(self.rig, self.target, acceptance,
                                              refinement=refinement)
         self.monitor = MeasurementMonitor()
-        self.pose_pub = self.create_publisher(PoseWithCovarianceStamped, topics.TARGET_POSE,
+        self.pose_pub = self.create_publisher(PoseWithCovarianceStamped, local(topics.TARGET_POSE),
                                               CAMERA_POSES)
-        self.image_pubs = (self.create_publisher(Image, topics.LEFT_IMAGE, qos_profile_sensor_data),
-                           self.create_publisher(Image, topics.RIGHT_IMAGE,
+        self.image_pubs = (self.create_publisher(Image, local(topics.LEFT_IMAGE),
+                                                 qos_profile_sensor_data),
+                           self.create_publisher(Image, local(topics.RIGHT_IMAGE),
                                                  qos_profile_sensor_data))
         self.frame_count = 0
         getattr(self, f"_start_{self.backend}")(rate)
@@ -82,7 +84,7 @@ class StereoCameraNode(Node):
 
         self.renderer = StereoRenderer(self.rig, self.target)
         self.truth, self.truth_rendered = None, None
-        self.create_subscription(PoseStamped, topics.SIM_TRUE_TARGET_POSE, self._on_truth,
+        self.create_subscription(PoseStamped, local(topics.SIM_TRUE_TARGET_POSE), self._on_truth,
                                  qos_profile_sensor_data)
         self.create_timer(1.0 / rate, self._sim_frame)
 
@@ -132,8 +134,9 @@ class StereoCameraNode(Node):
         tolerance = declare(self, "sync_tolerance_s", 0.001, "pair images closer than this "
                             "(0: exact stamps)")
         self.sync = PairSync(tolerance)
-        for side, topic in enumerate((declare(self, "left_topic", topics.LEFT_IMAGE, "left images"),
-                                      declare(self, "right_topic", topics.RIGHT_IMAGE,
+        for side, topic in enumerate((declare(self, "left_topic", local(topics.LEFT_IMAGE),
+                                              "left images"),
+                                      declare(self, "right_topic", local(topics.RIGHT_IMAGE),
                                               "right images"))):
             self.create_subscription(Image, topic, lambda msg, s=side: self._on_image(s, msg),
                                      qos_profile_sensor_data)
@@ -178,7 +181,7 @@ class StereoCameraNode(Node):
         values["backend"] = self.backend
         if self.backend == "topics":
             values["unpaired_images"] = self.sync.dropped
-        yield diagnostic_status(f"{self.get_name()}: measurement", level, message,
+        yield diagnostic_status(f"{node_label(self)}: measurement", level, message,
                                 self.hardware_id, values)
 
 

@@ -74,7 +74,7 @@ class HealthBoard:
     """Collect estimator statuses into RobotHealth per robot id; safe across threads."""
 
     def __init__(self, estimator_name: str = "health_estimator"):
-        self.prefix = f"{estimator_name}: "
+        self.estimator_name = estimator_name
         self.robots: dict[str, RobotHealth] = {}
         self.lock = threading.Lock()
         self.ignored = 0                       # statuses that were not the estimator's
@@ -82,10 +82,12 @@ class HealthBoard:
     def update(self, name: str, level: int, message: str, hardware_id: str,
                values: dict[str, str]) -> str | None:
         """Take one DiagnosticStatus; return the robot id it updated, or None if not ours."""
-        if not name.startswith(self.prefix) or not hardware_id:
+        # "health_estimator: trend", or "cell_a/health_estimator: trend" in a namespace: the
+        # robots of several cells are kept apart by their ids (hardware_id), not by the names.
+        node, _, part = name.partition(": ")
+        if node.rsplit("/", 1)[-1] != self.estimator_name or not part or not hardware_id:
             self.ignored += 1
             return None
-        part = name[len(self.prefix):]
         with self.lock:
             robot = self.robots.setdefault(hardware_id, RobotHealth(hardware_id))
             robot.statuses[part] = (int(level), message)
