@@ -88,6 +88,7 @@ def _cmd_replay(args) -> int:
 def _cmd_history(args) -> int:
     from rich.console import Console
 
+    from .history_view import print_arm, print_fleet
     from .storage.history import History
 
     history = History(args.db, create=False, writable=False)
@@ -97,74 +98,8 @@ def _cmd_history(args) -> int:
     if args.fleet or len(robots) > 1:
         print_fleet(console, history, args.threshold)
     else:
-        _print_arm(console, history, args)
+        print_arm(console, history, args.robot_id, args.threshold)
     return 0
-
-
-def _number(value, scale=1.0, digits=3):
-    return "-" if value is None else f"{value * scale:.{digits}f}"   # NULL: not recorded
-
-
-def print_fleet(console, history, threshold: float) -> None:
-    """Print one line per robot: latest accuracy, change against its baseline, remaining life
-    to a mean error of `threshold` (m)."""
-    from rich.table import Table
-
-    table = Table(title=f"fleet in {history.path}")
-    for col in ("robot", "assessments", "latest", "mean mm", "max mm", "chi2/dof",
-                "vs baseline mm", "change vs baseline", "drift p", "remaining life"):
-        table.add_column(col)
-    for line in history.fleet(threshold=threshold):
-        r, t = line["latest"], line["trend"]
-        life = t.get("remaining_life", {}).get("message", "-") if t["assessments"] else "-"
-        table.add_row(line["robot_id"], str(t["assessments"]), r["loop_id"],
-                      _number(r["mean_error_m"], 1e3), _number(r["max_error_m"], 1e3),
-                      _number(r["chi2_per_dof"], digits=2),
-                      f"{t['change_vs_baseline'] * 1e3:+.3f}" if t["assessments"] else "-",
-                      _change_cell(r), _number(r["drift_p_value"], digits=3), life)
-    console.print(table)
-    console.print(f"remaining life to a mean error of {threshold * 1e3:.2f} mm; "
-                  "`--robot-id ID` lists one arm's assessments")
-
-
-def _print_arm(console, history, args) -> None:
-    from rich.table import Table
-
-    from .monitoring.assess import describe_change
-
-    rows = history.rows(args.robot_id)
-    table = Table(title=f"assessments in {history.path}")
-    for col in ("id", "robot", "loop", "poses", "mean mm", "max mm", "chi2/dof", "root cause",
-                "change vs baseline", "drift p", ""):
-        table.add_column(col)
-    for r in rows:
-        table.add_row(str(r["id"]), r["robot_id"], r["loop_id"], str(r["poses"]),
-                      _number(r["mean_error_m"], 1e3), _number(r["max_error_m"], 1e3),
-                      _number(r["chi2_per_dof"], digits=2),
-                      "-" if r["root_cause_joint"] is None else f"joint {r['root_cause_joint']}",
-                      _change_cell(r), _number(r["drift_p_value"], digits=3),
-                      "baseline" if r["baseline"] else "")
-    console.print(table)
-    for robot_id in sorted({r["robot_id"] for r in rows}):
-        t = history.trend(robot_id, threshold=args.threshold)
-        if not t["assessments"]:
-            console.print(f"{robot_id}: no assessment with figures")
-            continue
-        rate = t.get("rate_per_hour")
-        console.print(f"{robot_id}: mean error {t['change_vs_baseline'] * 1e3:+.3f} mm vs "
-                      f"baseline, {t['change_vs_previous'] * 1e3:+.3f} mm vs previous; rate "
-                      f"{'-' if rate is None else f'{rate * 1e6:+.3f} um/h'}; remaining life "
-                      f"to {args.threshold * 1e3:.2f} mm: {t['remaining_life']['message']}")
-        for line in describe_change(t.get("change")):
-            console.print(f"  {line}", markup=False)
-
-
-def _change_cell(row: dict) -> str:
-    """Return the history table's change column: level, size and p-value, or '-'."""
-    if row["change_p_value"] is None:
-        return "-"
-    size = "-" if row["change_size_m"] is None else f"{row['change_size_m'] * 1e6:.1f} um"
-    return f"{row['change_level']} {size} p={row['change_p_value']:.2g}"
 
 
 def _cmd_baseline(args) -> int:
@@ -222,6 +157,10 @@ def _cmd_bench(args) -> int:
             from . import bench_stereo
 
             bench_stereo.stereo(**({} if args.poses is None else {"n_poses": args.poses}))
+        elif args.what == "history":
+            from . import bench_history
+
+            bench_history.history(**({} if args.total is None else {"total": args.total}))
         elif args.what == "detection":
             from . import bench_detection
 
@@ -602,13 +541,15 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("bench", help="print throughput and accuracy figures")
     p.add_argument("what", choices=["kinematics", "estimator", "stereo", "graph", "soak",
-                                    "detection"])
+                                    "detection", "history"])
     p.add_argument("--robot", default="ur3")
     p.add_argument("--poses", type=int, help="graph, soak: poses of the short loop (default 30); "
                                              "stereo: rendered poses (default 200)")
     p.add_argument("--time-scale", type=float,
                    help="graph, soak: simulation speed (default 1 and 4)")
     p.add_argument("--loops", type=int, help="soak: consecutive loops (default 20)")
+    p.add_argument("--total", type=_at_least_one,
+                   help="history: stored assessments the queries run over (default 10000)")
     p.add_argument("--repeats", type=_positive, default=1.0,
                    help="detection: factor on the Monte Carlo counts (default 1: 200 no-change "
                         "pairs, 100 per change; about 15 min)")

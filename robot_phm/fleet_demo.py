@@ -16,6 +16,7 @@ from pathlib import Path
 from rich.console import Console
 
 from .graph_demo import SimGraph, dashboard_overrides, served_means
+from .history_view import print_fleet
 from .io.config_file import config_path
 from .launch import load_launch
 from .planning import load_loop, save_loop
@@ -52,8 +53,6 @@ def run(console: Console | None = None, *, out_dir="out", n_poses: int | None = 
         time_scale: float = 2.0, loop_file=None, timeout: float = 900.0,
         threshold: float = 0.5e-3) -> dict:
     """Run one loop on each of the two cells at once; print the fleet's history; return it."""
-    from .cli import print_fleet
-
     # Wide enough for the fleet table when printed to a file or pipe (no terminal width).
     console = console or Console(width=max(Console().width, 150))
     started = time.monotonic()

@@ -89,6 +89,31 @@ def test_launch_file_errors_are_named(tmp_path):
     assert result.returncode == 2 and "executable: 'rm' is not one of" in result.stderr
 
 
+def test_launch_file_namespaces_and_passwords_are_checked(tmp_path):
+    from robot_phm.io.config_file import ConfigError
+    from robot_phm.launch import load_launch
+
+    two = _launch_file(tmp_path, "".join(
+        f"  - {{name: health_estimator, executable: health_estimator, namespace: {ns}}}\n"
+        for ns in ("/cell_a", "cell_b")))
+    assert [s.label for s in load_launch(two)[0]] == ["cell_a/health_estimator",
+                                                     "cell_b/health_estimator"]
+    for nodes, error in (
+            ("  - {name: a, executable: health_estimator, namespace: /cell-a}\n",
+             "'/cell-a' is not a ROS namespace"),
+            ("  - {name: a, executable: health_estimator, namespace: /c}\n" * 2,
+             "node names must be unique within a namespace"),
+            ("  - {name: a, executable: health_estimator, parameters: {history: "
+             "'postgresql://cell:hunter2@db/phm'}}\n",
+             "a.history: postgresql://cell:***@db/phm: a password in the URL")):
+        with pytest.raises(ConfigError) as caught:
+            load_launch(_launch_file(tmp_path, nodes))
+        assert error in str(caught.value)
+    result = subprocess.run([ROBOT_PHM, "launch", str(tmp_path / "graph.yaml")],
+                            capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2 and "hunter2" not in result.stderr + result.stdout
+
+
 def test_estimator_node_survives_bad_input_and_says_so(ros, tmp_path):
     node = ros.add(HealthEstimatorNode(context=ros.context, parameter_overrides=[
         Parameter("data_dir", value=str(tmp_path)), Parameter("input_timeout_s", value=1.0)]))

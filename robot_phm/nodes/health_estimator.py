@@ -42,7 +42,7 @@ from ..monitoring.assess import ChangeSettings, assess_loop
 from ..monitoring.diagnostics import HealthThresholds, health_statuses, joint_figures
 from ..monitoring.journal import LoopJournal
 from ..monitoring.monitor import HealthMonitor
-from ..storage.history import History, HistoryError, Outbox
+from ..storage.history import History, HistoryError, Outbox, check_location
 from ..storage.model_file import model_to_dict
 from .common import (CAMERA_POSES, JOINT_STREAM, LATCHED_LISTENER, DiagnosticsPublisher,
                      declare, node_label, run)
@@ -93,14 +93,13 @@ class HealthEstimatorNode(Node):
             "PGPASSWORD / PGPASSFILE / a service file, never here)")
         self.history_retry_s = declare(self, "history_retry_s", 10.0, "while the history cannot "
                                        "be reached, try again this often (s)")
+        check_location(self.history_location)      # a password in it: refuse to start
         self.outbox = Outbox(data / "outbox")
         self.history: History | None = None
         self.history_error = ""
         self.lock = threading.Lock()
         self.queue: queue.Queue = queue.Queue()      # loops to assess, one after the other
         self.busy = False
-        self.worker = threading.Thread(target=self._work, daemon=True)
-        self.worker.start()
         self.record, self.trend, self.last_error = None, None, ""
         self.joint_seen, self.camera_seen = None, None
         self.assess_pub = self.create_publisher(String, local(topics.ASSESSMENT), 10)
@@ -124,11 +123,10 @@ class HealthEstimatorNode(Node):
         self.camera_warning: str | None = None
         self.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self._on_diagnostics, 10)
         self.diagnostics = DiagnosticsPublisher(self, self._statuses)
-        if self._open_history():
-            self._flush()
-            self._load_latest()
         for loop_id in self.monitor.restored_ready():     # completed before a restart
             self.queue.put(loop_id)
+        self.worker = threading.Thread(target=self._work, daemon=True)
+        self.worker.start()
         self.get_logger().info(f"ready: {self.robot_id}, history {self.history_location}, "
                                f"{len(self.monitor.loops)} loops in the journal")
 
@@ -250,6 +248,11 @@ class HealthEstimatorNode(Node):
         self._load_latest()
 
     def _work(self) -> None:
+        """Assess loops one after the other; between them, send what waits in the outbox. The
+        history is used from this thread only."""
+        if self._open_history():
+            self._flush()
+            self._load_latest()
         while True:
             try:
                 loop_id = self.queue.get(timeout=self.history_retry_s)

@@ -112,18 +112,29 @@ class SqliteStore:
         self.db.close()
 
 
+def check_url(location) -> None:
+    """Raise StoreError for a history location that can never work: a URL of another kind, or a
+    PostgreSQL URL with a password in it."""
+    text = str(location)
+    if not is_url(text):
+        return
+    if text.split(":", 1)[0].lower() not in POSTGRES_SCHEMES:
+        raise StoreError(f"{text}: a database URL of a kind this version does not keep "
+                         "histories in; give postgresql://... or a SQLite file path")
+    parts = urlsplit(text)
+    if parts.password is not None or "password" in dict(parse_qsl(parts.query)):
+        raise StoreError(f"{redacted(text)}: a password in the URL; give it in PGPASSWORD, "
+                         "a password file (PGPASSFILE or ~/.pgpass) or a service file, never "
+                         "on a command line or in a launch file")
+
+
 class PostgresStore:
     """A history in a PostgreSQL database (psycopg 3), reconnecting after the server restarts."""
 
     dialect = "postgresql"
 
     def __init__(self, url: str, *, connect_timeout_s: float = 10.0):
-        parts = urlsplit(url)
-        query = dict(parse_qsl(parts.query))
-        if parts.password is not None or "password" in query:
-            raise StoreError(f"{redacted(url)}: a password in the URL; give it in PGPASSWORD, "
-                             "a password file (PGPASSFILE or ~/.pgpass) or a service file, "
-                             "never on a command line or in a launch file")
+        check_url(url)
         try:
             import psycopg
         except ImportError:                      # pragma: no cover - pinned in requirements
@@ -225,10 +236,6 @@ def open_store(location, *, create: bool):
     """Return the store of a history location: a postgresql:// URL or a SQLite file path."""
     text = str(location)
     if is_url(text):
-        scheme = text.split(":", 1)[0].lower()
-        if scheme not in POSTGRES_SCHEMES:
-            raise StoreError(f"{text}: a database URL of a kind this version does not keep "
-                             "histories in; give postgresql://... or a SQLite file path")
         return PostgresStore(text)
     path = Path(location)
     if not path.exists():

@@ -20,7 +20,8 @@ from pathlib import Path
 import numpy as np
 
 from ..assessment.drift import remaining_life
-from .backends import DIALECTS, READER_ROLE, WRITER_ROLE, StoreError, open_store, redacted
+from .backends import (DIALECTS, READER_ROLE, WRITER_ROLE, StoreError, check_url, open_store,
+                       redacted)
 from .files import write_text_atomic
 
 SCHEMA_VERSION = 3
@@ -151,6 +152,14 @@ def schema_statements(dialect: str, statements) -> list[str]:
             if "".join(lines).strip():
                 out.append("\n".join(lines).format(**words))
     return out
+
+
+def check_location(location) -> None:
+    """Raise HistoryError for a history location that can never work (see backends)."""
+    try:
+        check_url(location)
+    except StoreError as exc:
+        raise HistoryError(str(exc)) from None
 
 
 class History:
