@@ -25,7 +25,7 @@ import yaml
 from .io.config_file import ConfigError, load_yaml
 from .launch_check import check_parameters
 from .process import PARENT_ENV
-from .storage.backends import StoreError, check_url, is_url
+from .storage.backends import has_password, is_url, redacted
 
 LAUNCH_FORMAT = "robot_phm.launch"
 EXECUTABLES = ("joint_state_bridge", "stereo_camera", "loop_executor", "health_estimator",
@@ -71,11 +71,10 @@ def load_launch(path) -> tuple[list[NodeSpec], dict]:
     errors, warnings = check_parameters(specs)
     for spec in specs:
         for key, value in spec.parameters.items():
-            if isinstance(value, str) and is_url(value):
-                try:
-                    check_url(value)            # e.g. a history URL with a password in it
-                except StoreError as exc:
-                    errors.append(f"{spec.label}.{key}: {exc}")
+            if isinstance(value, str) and is_url(value) and has_password(value):
+                errors.append(f"{spec.label}.{key}: {redacted(value)}: a password in a URL; "
+                              "credentials never go in a launch file (for a history: "
+                              "PGPASSWORD, a password file or a service file)")
     for warning in warnings:
         print(f"robot-phm launch: warning: {path}: {warning}", file=sys.stderr)
     if errors:

@@ -81,6 +81,14 @@ def test_the_board_holds_what_the_estimator_publishes():
     board.update("health_estimator: positional accuracy", 0, "?", ROBOT,
                  {"mean_error_m": "not a number"})
     assert math.isnan(board.snapshot()[ROBOT].accuracy["mean_position_error"])
+    # Cells in namespaces: their estimators' statuses count, kept apart by robot id.
+    assert board.update("cell_b/health_estimator: positional accuracy", 0, "ok", "ur3-cell-b",
+                        {"mean_error_m": "1e-4"}) == "ur3-cell-b"
+    assert board.update("cell_b/stereo_camera: measurement", 0, "ok", "ur3-cell-b", {}) is None
+    assert board.update("cell_b/health_estimator_old: trend", 0, "ok", "ur3-cell-b", {}) is None
+    snapshot = board.snapshot()
+    assert snapshot["ur3-cell-b"].accuracy["mean_position_error"] == pytest.approx(1e-4)
+    assert math.isnan(snapshot[ROBOT].accuracy["mean_position_error"])
 
 
 def test_users_file_holds_hashes_never_passwords(tmp_path):

@@ -100,3 +100,17 @@ def test_two_cells_in_one_graph_write_one_history(postgres, tmp_path):
         served = result["served_mean_m"][record["robot_id"]]
         assert abs(served - record["accuracy"]["position_3d"]["mean"]) < 1e-9
     assert set(result["endpoints"]) == {"opcua_server", "metrics_exporter"}
+
+
+def test_an_estimator_refuses_a_password_in_its_history_url(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = str(Path(sys.executable).parent / "health_estimator")
+    result = subprocess.run([script, "--ros-args", "-p", f"data_dir:={tmp_path}", "-p",
+                             "history:=postgresql://cell_a:hunter2@127.0.0.1:5/phm"],
+                            capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2, result.stderr
+    assert "cell_a:***@127.0.0.1:5/phm: a password in the URL" in result.stderr
+    assert "hunter2" not in result.stderr + result.stdout and "Traceback" not in result.stderr

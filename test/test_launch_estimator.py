@@ -105,7 +105,7 @@ def test_launch_file_namespaces_and_passwords_are_checked(tmp_path):
              "node names must be unique within a namespace"),
             ("  - {name: a, executable: health_estimator, parameters: {history: "
              "'postgresql://cell:hunter2@db/phm'}}\n",
-             "a.history: postgresql://cell:***@db/phm: a password in the URL")):
+             "a.history: postgresql://cell:***@db/phm: a password in a URL")):
         with pytest.raises(ConfigError) as caught:
             load_launch(_launch_file(tmp_path, nodes))
         assert error in str(caught.value)

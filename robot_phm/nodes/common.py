@@ -82,7 +82,11 @@ def run(node_class, args=None) -> None:
     rclpy.init(args=sys.argv if args is None else args)
     node = None
     try:
-        node = node_class()
+        try:
+            node = node_class()
+        except ValueError as exc:      # a parameter that can never work: say so, exit 2
+            print(f"{node_class.__name__}: error: {exc}", file=sys.stderr)
+            raise SystemExit(2) from None
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

@@ -18,9 +18,9 @@ from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray, String
 
 from .. import topics
-from ..topics import local
 from ..io.messages import diagnostic_status, level_of
 from ..servers.health_view import HealthBoard
+from ..topics import local
 from .common import DiagnosticsPublisher, declare, node_label, run
 
 

@@ -18,7 +18,6 @@ from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import Image
 
 from .. import topics
-from ..topics import local
 from ..io.config_file import config_path
 from ..io.messages import (diagnostic_status, image_to_grey, mono_image, pose_to_matrix,
                            pose_with_covariance, stamp_to_seconds)
@@ -27,6 +26,7 @@ from ..sensing.monitor import MeasurementMonitor, MonitorThresholds
 from ..sensing.rig import load_rig
 from ..sensing.stereo import Acceptance, StereoPoseEstimator
 from ..sensing.target import load_target
+from ..topics import local
 from .common import (CAMERA_POSES, DiagnosticsPublisher, declare, declare_choice, node_label,
                      now_seconds, run)
 

@@ -121,11 +121,16 @@ def check_url(location) -> None:
     if text.split(":", 1)[0].lower() not in POSTGRES_SCHEMES:
         raise StoreError(f"{text}: a database URL of a kind this version does not keep "
                          "histories in; give postgresql://... or a SQLite file path")
-    parts = urlsplit(text)
-    if parts.password is not None or "password" in dict(parse_qsl(parts.query)):
+    if has_password(text):
         raise StoreError(f"{redacted(text)}: a password in the URL; give it in PGPASSWORD, "
                          "a password file (PGPASSFILE or ~/.pgpass) or a service file, never "
                          "on a command line or in a launch file")
+
+
+def has_password(url: str) -> bool:
+    """Return whether a URL carries a password (user:password@host, or ?password=...)."""
+    parts = urlsplit(url)
+    return parts.password is not None or "password" in dict(parse_qsl(parts.query))
 
 
 class PostgresStore:
