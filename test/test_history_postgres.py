@@ -122,6 +122,19 @@ def test_credentials_never_come_from_the_command_line(postgres, tmp_path):
     assert result.returncode == 0, result.stderr      # the password file is enough
 
 
+def test_a_service_file_names_the_database(postgres, tmp_path):
+    url = _database(postgres)
+    History(url).close()
+    services = tmp_path / "pg_service.conf"
+    services.write_text(f"[fleet]\nhost=127.0.0.1\nport={postgres.port}\n"
+                        f"dbname={url.rsplit('/', 1)[1]}\nuser=phm_admin\n")
+    env = {**postgres.env(), "PGSERVICEFILE": str(services)}
+    result = subprocess.run([ROBOT_PHM, "history", "--db", "postgresql://?service=fleet",
+                             "--fleet"], capture_output=True, text=True, timeout=60, env=env)
+    assert result.returncode == 0, result.stderr
+    assert "fleet in postgresql://?service=fleet" in result.stdout
+
+
 def test_a_newer_schema_on_postgres_is_refused(postgres):
     url = _database(postgres)
     History(url).close()

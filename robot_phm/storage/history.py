@@ -196,7 +196,10 @@ class History:
         except (sqlite3.DatabaseError, StoreError) as exc:
             self.store.close()
             if "readonly" in str(exc) or "permission denied" in str(exc):
-                raise HistoryError(f"{self.path}: cannot write to this history ({exc})") from None
+                hint = ("; the database's owner creates or updates its schema with `robot-phm db "
+                        "migrate`" if self.store.dialect == "postgresql" else "")
+                raise HistoryError(f"{self.path}: cannot write to this history ({exc}){hint}") \
+                    from None
             raise HistoryError(f"{self.path}: not a robot_phm history ({exc})") from None
         except HistoryError:
             self.store.close()
