@@ -69,17 +69,17 @@ def run(console: Console | None = None, *, out_dir="out", n_poses: int | None = 
         os.environ["PGPASSFILE"] = str(pg.passfile)        # the nodes inherit it
         try:
             owner = History(pg.database(DATABASE))
-            histories = {}
+            writers = {}                                   # namespace -> its login role
             for namespace, robot_id in CELLS.items():
-                role = pg.role(f"robot_phm_{namespace.strip('/')}")
-                owner.grant(role, robot_ids=[robot_id])
-                histories[namespace] = pg.url(DATABASE, role)
+                writers[namespace] = pg.role(f"robot_phm_{namespace.strip('/')}")
+                owner.grant(writers[namespace], robot_ids=[robot_id])
+            histories = {ns: pg.url(DATABASE, role) for ns, role in writers.items()}
             reader = pg.role("robot_phm_dashboard")
             owner.grant(reader, reader=True)
             owner.close()
             console.print(f"PostgreSQL {pg.url(DATABASE, '<role>')}: writers "
-                          f"{', '.join(u.split('@')[0].split('//')[1] for u in histories.values())}"
-                          f", reader {reader}; passwords in {pg.passfile}")
+                          f"{', '.join(writers.values())}, reader {reader}; passwords in "
+                          f"{pg.passfile}")
             dashboards = dashboard_overrides(out / "opcua")
             dashboards.pop("foxglove_bridge", None)
             specs, env = fleet_specs(out=out, loop_file=loop_file, home=loop.poses[0].joints,

@@ -66,10 +66,10 @@ class SqliteStore:
         self.lock = threading.Lock()
 
     def tables(self) -> set[str]:
-        return {r[0] for r in self.db.execute("SELECT name FROM sqlite_master WHERE type='table'")}
+        return {r[0] for r in self.query("SELECT name FROM sqlite_master WHERE type='table'")[1]}
 
     def columns(self, table: str) -> set[str]:
-        return {r[1] for r in self.db.execute(f"PRAGMA table_info({table})")}
+        return {r[1] for r in self.query(f"PRAGMA table_info({table})")[1]}
 
     def prepare(self) -> None:
         """Switch the file to WAL before the schema's transaction (outside any transaction)."""
