@@ -68,7 +68,8 @@ def _cmd_replay(args) -> int:
     # Opened (and checked writable) before the replay, not found unwritable at its end.
     history = History(args.history) if args.history else None
     records, counts = replay_bag(args.bag, load_robot(args.robot), robot_id=args.robot_id,
-                                 history=history, min_poses=args.min_poses)
+                                 history=history, min_poses=args.min_poses,
+                                 namespace=args.namespace)
     if args.json:
         print(json.dumps({"assessments": records, "inputs": counts}, indent=2))
     else:
@@ -436,6 +437,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--robot-id", help="the arm's id (default: the one recorded in the bag)")
     p.add_argument("--history", help="also store the assessments in this history: " + where)
     p.add_argument("--min-poses", type=int, default=20)
+    p.add_argument("--namespace", default="", help="the cell to replay from a recording of "
+                                                   "several (e.g. /cell_a)")
     p.set_defaults(func=_cmd_replay)
 
     p = sub.add_parser("history", help="list the assessments and trends of a history, or the "

@@ -284,3 +284,29 @@ def test_an_unreadable_waiting_assessment_is_kept_aside(tmp_path):
     assert history.flush() == 1                           # the new one went on
     assert [r["loop_id"] for r in history.rows()] == ["loop0"]
     assert json.loads((outbox / "0001-torn.unreadable").read_text() + '1}') == {"record": 1}
+
+
+def test_a_recording_of_two_cells_replays_per_cell_into_one_history(postgres, tmp_path,
+                                                                     capsys):
+    """The sample run recorded as two cells (/cell_a, /cell_b) is replayed cell by cell, with
+    each cell's robot id, into one PostgreSQL history."""
+    from robot_phm.io.bag import McapRecorder, read_messages, typestore
+
+    bags = Path(__file__).resolve().parents[1] / "bags"
+    bag = tmp_path / "two_cells.mcap"
+    recorder, store = McapRecorder(bag), typestore()
+    for topic, typename, log_time, msg in read_messages(bags / "sample_run.mcap"):
+        for cell in ("/cell_a", "/cell_b"):
+            name = topic if topic == "/diagnostics" else cell + topic
+            recorder.write(name, typename, store.serialize_cdr(msg, typename), log_time)
+    recorder.close()
+    url = _database(postgres)
+    for cell in ("cell_a", "cell_b"):
+        assert main(["replay", str(bag), "--namespace", f"/{cell}", "--robot-id",
+                     f"ur3-{cell}", "--history", url]) == 0
+    assert main(["replay", str(bag), "--namespace", "/cell_c"]) == 2
+    err = capsys.readouterr().err
+    assert "no messages on /cell_c/joint_states" in err and "no cell in this namespace" in err
+    rows = History(url, writable=False).rows()
+    assert sorted(r["robot_id"] for r in rows) == ["ur3-cell_a", "ur3-cell_b"]
+    assert rows[0]["mean_error_m"] == pytest.approx(rows[1]["mean_error_m"], rel=1e-9)

@@ -20,12 +20,17 @@ INPUTS = set(INPUT_TYPES)
 
 
 def replay_bag(path, robot: RobotModel, *, robot_id: str | None = None, history=None,
-               order: int = 2, min_poses: int = 20, prefix: str = "") -> tuple[list[dict], dict]:
+               order: int = 2, min_poses: int = 20, prefix: str = "",
+               namespace: str = "") -> tuple[list[dict], dict]:
     """Return (assessment records of the bag's completed loops, input counts).
 
     robot_id: the arm's id in the records (default: the one the bag's loop events name, else
     "ur3-sim" as in older recordings). A loop run on another robot model is refused.
+    namespace: the cell's, for a recording of several cells ("/cell_a": its topics are
+    /cell_a/joint_states, ...).
     """
+    namespace = "/" + namespace.strip("/") if namespace.strip("/") else ""
+    recorded_as = {namespace + topic: topic for topic in INPUTS}     # bag topic -> input
     # The monitor's clock is the recording's log time: frames wait for their joints as they did
     # when they were recorded, however fast the replay runs.
     now = [0.0]
@@ -43,9 +48,10 @@ def replay_bag(path, robot: RobotModel, *, robot_id: str | None = None, history=
             records.append(assess(loop_id))
 
     report = BagReport()
-    for topic, typename, log_time, msg in read_messages(path, INPUTS, report):
+    for bag_topic, typename, log_time, msg in read_messages(path, set(recorded_as), report):
+        topic = recorded_as[bag_topic]
         if typename != INPUT_TYPES[topic]:
-            raise BagError(f"{path}: topic {topic} carries {typename}, expected "
+            raise BagError(f"{path}: topic {bag_topic} carries {typename}, expected "
                            f"{INPUT_TYPES[topic]}; not a recording of the robot_phm graph")
         seen[topic] += 1
         now[0] = log_time * 1e-9
@@ -95,11 +101,12 @@ def replay_bag(path, robot: RobotModel, *, robot_id: str | None = None, history=
                 record["warning"] = (f"the recording ends inside loop {loop_id}: assessed from "
                                      f"its first {len(data.windows)} static windows")
                 records.append(record)
-    missing = [t for t in (topics.JOINT_STATES, topics.TARGET_POSE, topics.STATIC_WINDOW)
-               if seen[t] == 0]
+    missing = [namespace + t for t in (topics.JOINT_STATES, topics.TARGET_POSE,
+                                       topics.STATIC_WINDOW) if seen[t] == 0]
     if missing:
         raise BagError(f"{path}: no messages on {', '.join(missing)}; not a recording of the "
-                       "robot_phm graph")
+                       "robot_phm graph" + (" (or of no cell in this namespace)" if namespace
+                                            else ""))
     if not records:
         raise BagError(f"{path}: no loop completed in this recording "
                        f"({len(monitor.loops)} started)")
