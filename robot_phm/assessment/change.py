@@ -187,20 +187,7 @@ def _arm_decision(layout, wj: np.ndarray, g_rig: np.ndarray, y: np.ndarray, alph
     dof_arm = len(y) - rig_rank
     omnibus = _sf(arm_stat, dof_arm, scale_dof)
     focused = _focused(layout, wj, g_rig, y, arm_stat, dof_arm, scale_dof)
-    null = focused.pop("null", None)
-    if null is None:
-        p = min(1.0, 2 * min(omnibus, focused["p_value"]))
-    else:
-        # The decision's statistic is the smaller of the two p-values; its null distribution
-        # comes from the same draws as the focused test's (the two are correlated, so this is
-        # a level-alpha test with more power than the Bonferroni bound 2 x min).
-        omni_null = (stats.chi2.sf(null["arm"], dof_arm) if scale_dof is None
-                     else stats.f.sf(null["arm"] / dof_arm, dof_arm, scale_dof))
-        ranks = np.searchsorted(np.sort(null["local_p"]), null["local_p"], side="right")
-        family_null = (1 + ranks) / (len(ranks) + 1)
-        observed = min(omnibus, focused["p_value"])
-        p = float((1 + np.sum(np.minimum(omni_null, family_null) <= observed))
-                  / (len(ranks) + 1))
+    p = min(1.0, 2 * min(omnibus, focused["p_value"]))
     return {"statistic": arm_stat, "dof": dof_arm, "p_value": p, "changed": bool(p < alpha),
             "omnibus_p_value": omnibus, "focused_p_value": focused["p_value"],
             "causes": focused["causes"], "rig_rank": rig_rank}
@@ -325,9 +312,10 @@ def _focused(layout, wj: np.ndarray, g_rig: np.ndarray, y: np.ndarray, arm_stat:
     if scale_dof is not None:       # each draw with its own estimated noise scale
         z /= np.sqrt(rng.chisquare(scale_dof, NULL_DRAWS) / scale_dof)[:, None]
     null = np.column_stack([np.sum((z @ b) ** 2, axis=1) for b in bases])    # (draws, H)
-    # Each draw's smallest per-hypothesis p-value (chi2 scale: the ranking is what counts)
-    local_null = stats.chi2.sf(null, dof).min(axis=1)
-    exceed = np.sum(local_null <= stats.chi2.sf(stat, dof).min())
+    if np.all(dof == dof[0]):       # the smallest p is the largest statistic
+        exceed = np.sum(null.max(axis=1) >= stat.max())
+    else:
+        exceed = np.sum(stats.chi2.sf(null, dof).min(axis=1) <= stats.chi2.sf(stat, dof).min())
     family_p = float((1 + exceed) / (NULL_DRAWS + 1))
     order = np.lexsort((-stat, p))
     causes = [{"joint": hyps[i].joint, "component": hyps[i].name, "statistic": float(stat[i]),
@@ -335,8 +323,7 @@ def _focused(layout, wj: np.ndarray, g_rig: np.ndarray, y: np.ndarray, arm_stat:
                # what is left of the arm's change once this cause is taken out
                "rest_p_value": _sf(max(arm_stat - stat[i], 0.0), dof_arm - dof[i], scale_dof)}
               for i in order[:10]]
-    return {"p_value": family_p, "causes": causes,
-            "null": {"local_p": local_null, "arm": np.sum(z ** 2, axis=1)}}
+    return {"p_value": family_p, "causes": causes}
 
 
 def verdict(test: dict, *, practical_m: float = 0.0, rig_practical_m: float = 1e-4,
