@@ -22,7 +22,7 @@ from scipy import stats
 
 from .assessment.accuracy import pose_deviation
 from .assessment.change import DEFAULT_ALPHA, Fit, change_test, noise_dof_of, verdict
-from .assessment.drift import DRIFT_ALPHA, drift_test
+from .assessment.drift import drift_test
 from .kinematics import load_robot
 from .kinematics.se3 import make_transform, so3_exp
 from .model import ERROR_COMPONENTS, JointErrorModel
@@ -309,29 +309,30 @@ def _drift_table(console, setup: Setup, run: Runner, repeats: float, alpha: floa
         fits = run.fits_of(setup, truths)
         return fits[0], fits[1:]
 
-    def p_values(base, later):
-        """Return the drift test's p-value after each later loop (1.0 when not tested) and
-        whether the single comparison flags each."""
-        drift, single = [], []
+    def first_alarms(base, later):
+        drift_at = single_at = None
+        alarms_drift = alarms_single = 0
         for t in range(1, len(later) + 1):
             d = drift_test(base, [(float(h), f) for h, f in enumerate(later[:t], 1)], setup.q,
                            baseline_hours=0.0, sigma_position=CAMERA_SIGMA_POSITION,
                            sigma_rotation=CAMERA_SIGMA_ROTATION, alpha=alpha)
-            drift.append(d["p_value"] if d.get("status") == "tested" else 1.0)
-            single.append(bool(_test(setup, base, later[t - 1])["arm"]["changed"]))
-        return np.array(drift), np.array(single)
+            s = _test(setup, base, later[t - 1])["arm"]["changed"]
+            alarms_drift += bool(d["drifting"])
+            alarms_single += bool(s)
+            if d["drifting"] and drift_at is None:
+                drift_at = t
+            if s and single_at is None:
+                single_at = t
+        return drift_at, single_at, alarms_drift, alarms_single
 
-    worn = []
+    delays = []
     for _ in range(n_seq):
         truths = [setup.truth.with_coefficients(setup.truth.joint_error_coefficients + k * step)
                   for k in range(n_loops + 1)]
-        worn.append(p_values(*series(truths)))
-    quiet = [p_values(*series([setup.truth] * (quiet_loops + 1))) for _ in range(n_quiet)]
+        delays.append(first_alarms(*series(truths))[:2])
+    quiet = [first_alarms(*series([setup.truth] * (quiet_loops + 1)))[2:]
+             for _ in range(n_quiet)]
     loops = n_quiet * quiet_loops
-
-    def first(flags):
-        hits = np.flatnonzero(flags)
-        return int(hits[0]) + 1 if hits.size else None
 
     def summary(values):
         found = [v for v in values if v is not None]
@@ -339,23 +340,19 @@ def _drift_table(console, setup: Setup, run: Runner, repeats: float, alpha: floa
                 "median_loops": float(np.median(found)) if found else None,
                 "p90_loops": float(np.percentile(found, 90)) if found else None}
 
-    # The drift test at the change test's alpha and at the drift test's own (DRIFT_ALPHA), on
-    # the same fits: it runs after every loop, so its false alarms per loop are what counts.
-    detectors = {f"trend test (drift), alpha {a:g}": (lambda d, s, a=a: d < a)
-                 for a in sorted({alpha, DRIFT_ALPHA}, reverse=True)}
-    detectors["single comparison"] = lambda d, s: s
-    fig = {"sequences": n_seq, "quiet_loops": loops, "detectors": {}}
+    fig = {"drift": summary([d[0] for d in delays]), "single": summary([d[1] for d in delays]),
+           "false_alarms_per_100_loops": {"drift": 100 * sum(q[0] for q in quiet) / loops,
+                                           "single": 100 * sum(q[1] for q in quiet) / loops},
+           "sequences": n_seq, "quiet_loops": loops}
     table = Table(title=f"Wear of 2 um mean TCP per loop: {n_seq} runs of {n_loops} loops; "
                         f"{loops} loops without change")
     for col in ("detector", f"found within {n_loops}", "median loops", "90 % within",
                 "false alarms / 100 loops"):
         table.add_column(col, justify="right")
-    for label, flags in detectors.items():
-        found = summary([first(flags(d, s)) for d, s in worn])
-        alarms = 100 * sum(int(np.sum(flags(d, s))) for d, s in quiet) / loops
-        fig["detectors"][label] = {**found, "false_alarms_per_100_loops": alarms}
-        table.add_row(label, f"{found['found']:.0%}", "-" if found["median_loops"] is None else
-                      f"{found['median_loops']:.0f}", "-" if found["p90_loops"] is None else
-                      f"{found['p90_loops']:.0f}", f"{alarms:.1f}")
+    for key, label in (("drift", "trend test (drift)"), ("single", "single comparison")):
+        s = fig[key]
+        table.add_row(label, f"{s['found']:.0%}", "-" if s["median_loops"] is None else
+                      f"{s['median_loops']:.0f}", "-" if s["p90_loops"] is None else
+                      f"{s['p90_loops']:.0f}", f"{fig['false_alarms_per_100_loops'][key]:.1f}")
     console.print(table)
     return fig

@@ -87,9 +87,8 @@ def run(console: Console | None = None, *, out_dir="out", n_poses: int | None = 
                                      histories=histories, dashboards=dashboards)
             records = _run_cells(console, specs, env, out, loop, timeout, started)
             fleet = History(pg.url(DATABASE, reader), writable=False)
-            truths = _against_truth(console, fleet, records["records"], specs, out)
-            print_fleet(console, fleet, threshold)
-            lines = fleet.fleet(threshold=threshold)
+            truths = _against_truth(console, fleet, records["records"], specs)
+            lines = print_fleet(console, fleet, threshold)
             fleet.close()
         finally:
             if previous is None:
@@ -101,22 +100,19 @@ def run(console: Console | None = None, *, out_dir="out", n_poses: int | None = 
     return {**records, "fleet": lines, "truth": truths, "seconds": time.monotonic() - started}
 
 
-def _against_truth(console, history: History, records: dict, specs, out: Path) -> dict:
+def _against_truth(console, history: History, records: dict, specs) -> dict:
     """Print and return each cell's identified accuracy and root cause beside its simulation's
     truth (the model as stored in the fleet's history)."""
-    import json
-
     from .graph_demo import truth_figures
-    from .storage.model_file import load_model
+    from .storage.model_file import model_from_dict
 
     truth_files = {s.namespace: s.parameters["truth_file"] for s in specs
                    if s.executable == "joint_state_bridge"}
     out_truth = {}
     for namespace, record in records.items():
         _, model = history.record(record["assessment_id"])
-        path = out / namespace.strip("/") / "model.json"
-        path.write_text(json.dumps(model))
-        truth = truth_figures(load_model(path), record["stamp"], truth_files["/" + namespace])
+        stored = model_from_dict(model, f"{history.path}: assessment {record['assessment_id']}")
+        truth = truth_figures(stored, record["stamp"], truth_files["/" + namespace])
         out_truth[namespace] = truth
         mean = record["accuracy"]["position_3d"]["mean"]
         console.print(f"{namespace}: mean {mean * 1e3:.3f} mm identified vs "

@@ -11,14 +11,15 @@ def number(value, scale=1.0, digits=3):
     return "-" if value is None else f"{value * scale:.{digits}f}"   # NULL: not recorded
 
 
-def print_fleet(console, history, threshold: float) -> None:
+def print_fleet(console, history, threshold: float) -> list[dict]:
     """Print one line per robot: latest accuracy, change against its baseline, remaining life
-    to a mean error of `threshold` (m)."""
+    to a mean error of `threshold` (m); return the lines (History.fleet)."""
     table = Table(title=f"fleet in {history.path}")
     for col in ("robot", "assessments", "latest", "mean mm", "max mm", "chi2/dof",
                 "vs baseline mm", "change vs baseline", "drift p", "remaining life"):
         table.add_column(col)
-    for line in history.fleet(threshold=threshold):
+    lines = history.fleet(threshold=threshold)
+    for line in lines:
         r, t = line["latest"], line["trend"]
         life = t.get("remaining_life", {}).get("message", "-") if t["assessments"] else "-"
         table.add_row(line["robot_id"], str(t["assessments"]), r["loop_id"],
@@ -29,6 +30,7 @@ def print_fleet(console, history, threshold: float) -> None:
     console.print(table)
     console.print(f"remaining life to a mean error of {threshold * 1e3:.2f} mm; "
                   "`--robot-id ID` lists one arm's assessments")
+    return lines
 
 
 def print_arm(console, history, robot_id: str | None, threshold: float) -> None:

@@ -19,8 +19,6 @@ from .change import (DEFAULT_ALPHA, Fit, _align_rig, _arm_decision, _noise_scale
                      _rig_indices, _scale_dof, _size, _Whitening)
 
 DEFAULT_WINDOW = 20         # assessments after the baseline the trend looks at
-# The drift test runs after every assessment: its alpha is its false alarms per loop.
-DRIFT_ALPHA = 0.01
 
 
 def drift_test(baseline: Fit, series: list[tuple[float, Fit]], q, *, baseline_hours: float,

@@ -229,7 +229,7 @@ class HealthEstimatorNode(Node):
             rows = self.history.rows(self.robot_id)
             if rows:
                 record = self.history.record(rows[-1]["id"])[0]
-                trend = self.history.trend(self.robot_id, threshold=self.threshold)
+                trend = self.history.trend(self.robot_id, threshold=self.threshold, rows=rows)
                 self.record, self.trend = record, trend
         except HistoryError as exc:
             self._history_failed(exc)
@@ -289,7 +289,10 @@ class HealthEstimatorNode(Node):
             self._history_failed(record.get("history_queued") or record["history_error"])
         else:
             self.history_error = ""
-            self._load_latest()
+            try:
+                self.trend = self.history.trend(self.robot_id, threshold=self.threshold)
+            except HistoryError as exc:
+                self._history_failed(exc)
         self.assess_pub.publish(String(data=json.dumps(record)))
         labels, values = joint_figures(record)
         msg = Float64MultiArray()

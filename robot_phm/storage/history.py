@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 import os
 import sqlite3
+import time
 import uuid
 from pathlib import Path
 
@@ -122,7 +123,7 @@ class Outbox:
         self.folder = Path(folder)
 
     def put(self, record: dict, model: dict) -> Path:
-        name = f"{record.get('time', 0.0):017.6f}-{record['uid']}.json"
+        name = f"{record['time']:017.6f}-{record['uid']}.json"
         return write_text_atomic(self.folder / name,
                                  json.dumps({"record": record, "model": model}))
 
@@ -265,7 +266,8 @@ class History:
         waits there is stored first (in order), and a record that cannot be stored now is put
         there: HistoryQueued says so; nothing is lost.
         """
-        record = {**record, "uid": record.get("uid") or uuid.uuid4().hex}
+        record = {**record, "uid": record.get("uid") or uuid.uuid4().hex,
+                  "time": record.get("time", time.time())}
         try:
             if self.outbox is not None:
                 self.flush()
@@ -420,7 +422,7 @@ class History:
         return out
 
     def fleet(self, threshold: float | None = None) -> list[dict]:
-        """Return one line per robot: its latest row, baseline row and trend (see trend())."""
+        """Return one line per robot: its latest row and its trend (see trend())."""
         rows = self.rows()
         by_robot: dict[str, list[dict]] = {}
         for row in rows:
@@ -429,7 +431,6 @@ class History:
         for robot_id in sorted(by_robot):
             mine = by_robot[robot_id]
             out.append({"robot_id": robot_id, "latest": mine[-1],
-                        "baseline": next((r for r in mine if r["baseline"]), None),
                         "trend": self.trend(robot_id, threshold=threshold, rows=mine)})
         return out
 

@@ -13,7 +13,6 @@ import shutil
 import socket
 import subprocess
 import tempfile
-import time
 from pathlib import Path
 
 ADMIN = "phm_admin"
@@ -44,7 +43,7 @@ def free_port() -> int:
 
 
 class LocalPostgres:
-    """One throw-away cluster: start(), stop(), restart(); roles and databases made by the admin.
+    """One throw-away cluster: start(), stop(); roles and databases made by the admin.
 
     Use as a context manager, or call close(): the server is stopped and its folder deleted."""
 
@@ -125,10 +124,6 @@ class LocalPostgres:
     def stop(self, mode: str = "fast") -> None:
         self._run([self.bin["pg_ctl"], "-D", str(self.data), "-m", mode, "-w", "-t", "60", "stop"])
         self.running = False
-
-    def restart(self) -> None:
-        self.stop()
-        self.start()
 
     def sql(self, statement: str, database: str = "postgres", args=()) -> list[tuple]:
         import psycopg
