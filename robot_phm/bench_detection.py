@@ -261,7 +261,7 @@ def _oracle_power(setup: Setup, base: Fit, model: JointErrorModel, alpha: float)
 def _case_table(console, setup: Setup, run: Runner, base: list[Fit], alpha: float) -> dict:
     table = Table(title=f"Injected changes, 64-pose loop, 1x noise, {len(base)} pairs each")
     for col in ("change", "mean TCP", "arm flagged", "limit (oracle)", "rig flagged",
-                "named (exact / among tied)", "size RMS est. / true"):
+                "named (exact / among tied)", "named, of found", "size RMS est. / true"):
         table.add_column(col, justify="right")
     out = {}
     for case in CASES:
@@ -272,11 +272,14 @@ def _case_table(console, setup: Setup, run: Runner, base: list[Fit], alpha: floa
         fits = run.fits_of(setup, [truth] * len(base))
         tests = [_test(setup, a, b) for a, b in zip(base, fits)]
         named = np.array([_named(t, case) for t in tests])
+        found = np.array([t["arm"]["changed"] or (case.joint < 0 and verdict(t)["rig_moved"])
+                          for t in tests])
         true_size = _test(setup, Fit(setup.truth, base[0].covariance),
                           Fit(truth, base[0].covariance))["arm"]["raw_rms_m"]
         fig = {"mean_tcp_m": tcp, "arm_flagged": float(np.mean([t["arm"]["changed"] for t in tests])),
                "rig_flagged": float(np.mean([verdict(t)["rig_moved"] for t in tests])),
                "named": float(named[:, 0].mean()), "named_among_tied": float(named[:, 1].mean()),
+               "named_of_found": float(named[found, 0].mean()) if found.any() else None,
                "oracle_power": _oracle_power(setup, base[0], truth, alpha),
                "size_rms_estimated_m": float(np.mean([t["arm"]["size_rms_m"] for t in tests])),
                "size_rms_true_m": float(true_size)}
@@ -285,10 +288,12 @@ def _case_table(console, setup: Setup, run: Runner, base: list[Fit], alpha: floa
                       f"{fig['arm_flagged']:.0%}", f"{fig['oracle_power']:.0%}",
                       f"{fig['rig_flagged']:.0%}",
                       f"{fig['named']:.0%} / {fig['named_among_tied']:.0%}",
+                      "-" if fig["named_of_found"] is None else f"{fig['named_of_found']:.0%}",
                       f"{fig['size_rms_estimated_m'] * 1e6:.1f} / {true_size * 1e6:.1f} um")
     console.print(table)
     console.print("named: the verdict's joint and component (the rig for the camera bump, and "
-                  "then no joint); the limit is the power of a test told the direction.")
+                  "then no joint), of all pairs and of the pairs whose change was found; the "
+                  "limit is the power of a test told the direction.")
     return out
 
 
