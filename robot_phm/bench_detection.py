@@ -22,7 +22,7 @@ from scipy import stats
 
 from .assessment.accuracy import pose_deviation
 from .assessment.change import DEFAULT_ALPHA, Fit, change_test, noise_dof_of, verdict
-from .assessment.drift import drift_test
+from .assessment.drift import DEFAULT_DRIFT_ALPHA, drift_test
 from .kinematics import load_robot
 from .kinematics.se3 import make_transform, so3_exp
 from .model import ERROR_COMPONENTS, JointErrorModel
@@ -297,12 +297,14 @@ def _case_table(console, setup: Setup, run: Runner, base: list[Fit], alpha: floa
     return out
 
 
-def _drift_table(console, setup: Setup, run: Runner, repeats: float, alpha: float) -> dict:
+def _drift_table(console, setup: Setup, run: Runner, repeats: float, alpha: float,
+                 drift_alpha: float = DEFAULT_DRIFT_ALPHA) -> dict:
     """Linear wear of 2 um mean TCP per loop (the sim's joint 2 wear pattern), one loop an
-    hour: loops until the drift test and the single comparison flag it; and false alarms of
-    both over loops without change."""
+    hour: loops until the drift test (at drift_alpha) and the single comparison (at alpha) flag
+    it; and false alarms of both over loops without change (30 runs of 26 loops, each from its
+    own baseline: alarms within a run share that baseline, so a few runs say little)."""
     n_seq, n_loops = max(int(30 * repeats), 4), 12
-    n_quiet, quiet_loops = max(int(8 * repeats), 2), 26
+    n_quiet, quiet_loops = max(int(30 * repeats), 2), 26
     sim = load_sim_truth(os.path.join(CONFIG, "sim_truth.yaml"), load_cell(default_cell_path()))
     wear = replace(setup.truth, joint_error_coefficients=sim.wear_per_1000h).in_layout(
         setup.truth.layout).joint_error_coefficients
@@ -320,7 +322,7 @@ def _drift_table(console, setup: Setup, run: Runner, repeats: float, alpha: floa
         for t in range(1, len(later) + 1):
             d = drift_test(base, [(float(h), f) for h, f in enumerate(later[:t], 1)], setup.q,
                            baseline_hours=0.0, sigma_position=CAMERA_SIGMA_POSITION,
-                           sigma_rotation=CAMERA_SIGMA_ROTATION, alpha=alpha)
+                           sigma_rotation=CAMERA_SIGMA_ROTATION, alpha=drift_alpha)
             s = _test(setup, base, later[t - 1])["arm"]["changed"]
             alarms_drift += bool(d["drifting"])
             alarms_single += bool(s)
@@ -348,9 +350,10 @@ def _drift_table(console, setup: Setup, run: Runner, repeats: float, alpha: floa
     fig = {"drift": summary([d[0] for d in delays]), "single": summary([d[1] for d in delays]),
            "false_alarms_per_100_loops": {"drift": 100 * sum(q[0] for q in quiet) / loops,
                                            "single": 100 * sum(q[1] for q in quiet) / loops},
-           "sequences": n_seq, "quiet_loops": loops}
+           "sequences": n_seq, "quiet_loops": loops, "drift_alpha": drift_alpha}
     table = Table(title=f"Wear of 2 um mean TCP per loop: {n_seq} runs of {n_loops} loops; "
-                        f"{loops} loops without change")
+                        f"{loops} loops without change ({n_quiet} runs); drift test at alpha "
+                        f"{drift_alpha:g}, single comparison at {alpha:g}")
     for col in ("detector", f"found within {n_loops}", "median loops", "90 % within",
                 "false alarms / 100 loops"):
         table.add_column(col, justify="right")

@@ -15,15 +15,19 @@ from __future__ import annotations
 import numpy as np
 
 from ..model import loop_residual
-from .change import (DEFAULT_ALPHA, Fit, _align_rig, _arm_decision, _noise_scale, _orthonormal,
+from .change import (Fit, _align_rig, _arm_decision, _noise_scale, _orthonormal,
                      _rig_indices, _scale_dof, _size, _Whitening)
 
 DEFAULT_WINDOW = 20         # assessments after the baseline the trend looks at
+# The trend test runs after every loop, so its alpha is its false alarms per loop: 0.01 would sit
+# on a budget of one per 100 loops; half of it costs a steady wear about one loop of delay
+# (bench detection: 2 um of mean TCP error per loop found in a median of 6 loops, not 5).
+DEFAULT_DRIFT_ALPHA = 0.005
 
 
 def drift_test(baseline: Fit, series: list[tuple[float, Fit]], q, *, baseline_hours: float,
                sigma_position: float = 2e-5, sigma_rotation: float = 2.5e-4,
-               alpha: float = DEFAULT_ALPHA, window: int = DEFAULT_WINDOW) -> dict:
+               alpha: float = DEFAULT_DRIFT_ALPHA, window: int = DEFAULT_WINDOW) -> dict:
     """Test for a steady change since the baseline; series: (hours, fit) after it, oldest first.
 
     Uses the baseline and the last `window` of the series. Returns a JSON-able dict: the number

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..assessment.change import DEFAULT_ALPHA, Fit, change_test, noise_dof_of, verdict
-from ..assessment.drift import DEFAULT_WINDOW, drift_test
+from ..assessment.drift import DEFAULT_DRIFT_ALPHA, DEFAULT_WINDOW, drift_test
 from ..assessment.health import iso9283_pose
 from ..storage.history import HistoryError, HistoryQueued
 from ..storage.model_file import model_from_dict, model_to_dict
@@ -39,7 +39,7 @@ class ChangeSettings:
     practical_m: float = 10e-6               # an arm change below this RMS size is not reported
     rig_practical_m: float = 1e-4            # a camera / target move below these is not reported
     rig_practical_rad: float = 1e-4
-    drift_alpha: float = DEFAULT_ALPHA
+    drift_alpha: float = DEFAULT_DRIFT_ALPHA   # false alarms per loop of the trend test
     drift_window: int = DEFAULT_WINDOW
 
 

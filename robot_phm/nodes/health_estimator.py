@@ -81,7 +81,8 @@ class HealthEstimatorNode(Node):
                                     "reported as moved"),
             rig_practical_rad=declare(self, "rig_practical_rad", 1e-4, "camera/target turn (rad) "
                                       "reported as moved"),
-            drift_alpha=declare(self, "drift_alpha", 0.01, "false alarms per drift test"),
+            drift_alpha=declare(self, "drift_alpha", ChangeSettings.drift_alpha,
+                                "false alarms per drift test (it runs after every loop)"),
             drift_window=declare(self, "drift_window", 20, "assessments the drift test uses"))
         self.keep_loops = declare(self, "journal_keep_loops", 100, "assessed loops whose journal "
                                   "is kept (0: all)")
