@@ -136,6 +136,30 @@ def test_drift_finds_steady_wear_and_not_noise(fitted):
     assert few["status"] == "not enough data" and not few["drifting"]
 
 
+def test_drift_p_values_are_uniform_when_the_baseline_estimated_its_noise(fitted):
+    """The trend is whitened by the baseline's covariance alone, so its noise scale is an
+    estimate on the baseline's redundancy only (and every loop of a run shares it). Counting
+    twice that redundancy, as for the sum of two fits' covariances, made the omnibus test fire
+    about twice as often as its alpha here and the drift test 1.8 % of the bench's quiet loops
+    at alpha 0.005."""
+    setup, fit = fitted
+    dof = 5
+    root = np.linalg.cholesky(fit.covariance + 1e-30 * np.eye(len(fit.covariance)))
+    rng = np.random.default_rng(11)
+
+    def estimated():       # a fit of the same arm, its covariance scaled by its noise estimate
+        moved = _moved(fit, root @ rng.standard_normal(len(root)))
+        return Fit(moved.model, moved.covariance * rng.chisquare(dof) / dof, dof)
+
+    omnibus = np.array([drift_test(estimated(), [(1.0, estimated()), (2.0, estimated())],
+                                   setup.q, baseline_hours=0.0, **SIGMA)["omnibus_p_value"]
+                        for _ in range(200)])
+    # 200 draws: a calibrated test gives 10 % +- 2.1 % and 5 % +- 1.5 %; with twice the dof
+    # the alpha's would be 21 % and 14 %
+    assert 0.05 <= np.mean(omnibus < 0.1) <= 0.14
+    assert np.mean(omnibus < 0.05) <= 0.08
+
+
 def test_remaining_life_has_a_band_or_says_why_not():
     hours = np.arange(6.0)
     life = remaining_life(hours, 1e-4 + 1e-6 * hours + np.array([0, 2, -1, 1, -2, 0]) * 1e-7,

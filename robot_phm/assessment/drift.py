@@ -16,7 +16,7 @@ import numpy as np
 
 from ..model import loop_residual
 from .change import (Fit, _align_rig, _arm_decision, _noise_scale, _orthonormal,
-                     _rig_indices, _scale_dof, _size, _Whitening)
+                     _rig_indices, _size, _Whitening)
 
 DEFAULT_WINDOW = 20         # assessments after the baseline the trend looks at
 # The trend test runs after every loop, so its alpha is its false alarms per loop: 0.01 would sit
@@ -64,7 +64,9 @@ def drift_test(baseline: Fit, series: list[tuple[float, Fit]], q, *, baseline_ho
     slope_f = np.einsum("t,tnm->nm", tt, gaps) / s_tt      # (N, 6) per hour
     y = white.w @ (slope_f.reshape(-1) * np.sqrt(s_tt))
     y -= q_rig @ (q_rig.T @ y)
-    arm = _arm_decision(layout, wj, g_rig, y, alpha, _scale_dof(baseline, used[-1][1]))
+    # Whitened by the baseline's covariance alone: the noise scale is the baseline's estimate,
+    # on its redundancy (not twice it, as for the sum of two fits' covariances in change.py).
+    arm = _arm_decision(layout, wj, g_rig, y, alpha, baseline.noise_dof or None)
     arm.pop("rig_rank")
     size = _size(slope_f * np.sqrt(s_tt), g_rig, white)
     scale = 1.0 / np.sqrt(s_tt)
