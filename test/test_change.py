@@ -160,6 +160,18 @@ def test_drift_p_values_are_uniform_when_the_baseline_estimated_its_noise(fitted
     assert np.mean(omnibus < 0.05) <= 0.08
 
 
+def test_the_noise_scale_dof_of_two_fits(fitted):
+    """Two fits that estimated their noise carry a scale on about twice the smaller redundancy;
+    one that took its sigmas as given adds nothing: the other's redundancy alone."""
+    from robot_phm.assessment.change import _scale_dof
+
+    _, fit = fitted
+    given, estimated = Fit(fit.model, fit.covariance), Fit(fit.model, fit.covariance, 50.0)
+    assert _scale_dof(estimated, Fit(fit.model, fit.covariance, 80.0)) == 100.0
+    assert _scale_dof(given, estimated) == 50.0 and _scale_dof(estimated, given) == 50.0
+    assert _scale_dof(given, given) is None
+
+
 def test_remaining_life_has_a_band_or_says_why_not():
     hours = np.arange(6.0)
     life = remaining_life(hours, 1e-4 + 1e-6 * hours + np.array([0, 2, -1, 1, -2, 0]) * 1e-7,

@@ -62,11 +62,14 @@ def noise_dof_of(summary: dict) -> float | None:
     return float(min(dofs)) if dofs else None
 
 
-def _scale_dof(*fits: Fit) -> float | None:
-    """Return the dof of the noise scale two fits' covariances carry (None: known exactly).
-    Conservative: twice the smaller redundancy."""
-    finite = [f.noise_dof for f in fits if f.noise_dof]
-    return 2.0 * min(finite) if finite else None
+def _scale_dof(before: Fit, after: Fit) -> float | None:
+    """Return the dof of the noise scale the sum of two fits' covariances carries (None: known
+    exactly): twice the smaller redundancy when both estimated theirs (about right for fits of
+    one loop), the one redundancy when only one did (at least that)."""
+    finite = [f.noise_dof for f in (before, after) if f.noise_dof]
+    if not finite:
+        return None
+    return 2.0 * min(finite) if len(finite) == 2 else finite[0]
 
 
 def _sf(statistic: float, dof: int, scale_dof: float | None) -> float:
