@@ -20,8 +20,8 @@ from .change import (Fit, _align_rig, _arm_decision, _noise_scale, _orthonormal,
 
 DEFAULT_WINDOW = 20         # assessments after the baseline the trend looks at
 # The trend test runs after every loop, so its alpha is its false alarms per loop: 0.01 would sit
-# on a budget of one per 100 loops; half of it costs a steady wear about one loop of delay
-# (bench detection: 2 um of mean TCP error per loop found in a median of 6 loops, not 5).
+# on a budget of one per 100 loops; half of it costs a steady wear about half a loop of delay
+# (bench detection: 2 um of mean TCP error per loop found in a median of 6 loops, not 5.5).
 DEFAULT_DRIFT_ALPHA = 0.005
 
 
