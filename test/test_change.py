@@ -155,7 +155,7 @@ def test_drift_p_values_are_uniform_when_the_baseline_estimated_its_noise(fitted
                                    setup.q, baseline_hours=0.0, **SIGMA)["omnibus_p_value"]
                         for _ in range(200)])
     # 200 draws: a calibrated test gives 10 % +- 2.1 % and 5 % +- 1.5 %; with twice the dof
-    # the alpha's would be 21 % and 14 %
+    # the rates would be 21 % and 14 % (17 % and 11.5 % on these draws)
     assert 0.05 <= np.mean(omnibus < 0.1) <= 0.14
     assert np.mean(omnibus < 0.05) <= 0.08
 
