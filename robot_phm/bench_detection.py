@@ -49,12 +49,15 @@ class Case:
     term: int = 0
     expected_joint: int = 0
     expected_component: str = ""
+    tcp_m: float = 15e-6         # size: mean TCP (flange) position change
 
 
 CASES = (Case("joint 2 ez T1", 1, "ez", 1, 2, "ez T1"),
          Case("joint 2 dx T1", 1, "dx", 1, 2, "dx T1"),
          Case("joint 2 ez T0 (joint 3 zero offset)", 1, "ez", 0, 3, "zero offset"),
-         Case("camera bump 1 mm / 1 mrad"))
+         Case("camera bump 1 mm / 1 mrad"),
+         # a large arm change must not read as a rig move (last: the cases above keep their draws)
+         Case("joint 2 ez T1, large", 1, "ez", 1, 2, "ez T1", tcp_m=45e-6))
 
 
 @dataclass(frozen=True)
@@ -268,7 +271,7 @@ def _case_table(console, setup: Setup, run: Runner, base: list[Fit], alpha: floa
         if case.joint < 0:
             truth, tcp = changed(setup, case, 1e-3), 0.0
         else:
-            truth, tcp = sized(setup, case, 15e-6), 15e-6
+            truth, tcp = sized(setup, case, case.tcp_m), case.tcp_m
         fits = run.fits_of(setup, [truth] * len(base))
         tests = [_test(setup, a, b) for a, b in zip(base, fits)]
         named = np.array([_named(t, case) for t in tests])
