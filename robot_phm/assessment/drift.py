@@ -21,8 +21,8 @@ from .change import (Fit, _align_rig, _arm_decision, _noise_scale, _orthonormal,
 DEFAULT_WINDOW = 20         # assessments after the baseline the trend looks at
 # The trend test runs after every loop, so its alpha is its false alarms per loop: 0.01 would sit
 # on a budget of one per 100 loops; half of it costs a steady wear about half a loop of delay
-# (2 um of mean TCP error per loop, the bench's drift runs: found in a median of 6 loops at
-# 0.005 and 5.5 at 0.01, 90 % within 7 at both).
+# (2 um of mean TCP error per loop, one set of 30 of the bench's drift runs: found in a median
+# of 6 loops at 0.005 and 5.5 at 0.01, 90 % within 7 at both).
 DEFAULT_DRIFT_ALPHA = 0.005
 
 
