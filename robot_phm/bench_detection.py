@@ -275,12 +275,12 @@ def _case_table(console, setup: Setup, run: Runner, base: list[Fit], alpha: floa
         fits = run.fits_of(setup, [truth] * len(base))
         tests = [_test(setup, a, b) for a, b in zip(base, fits)]
         named = np.array([_named(t, case) for t in tests])
-        found = np.array([t["arm"]["changed"] or (case.joint < 0 and verdict(t)["rig_moved"])
-                          for t in tests])
+        rig_moved = np.array([verdict(t)["rig_moved"] for t in tests])
+        found = np.array([t["arm"]["changed"] for t in tests]) | (case.joint < 0) & rig_moved
         true_size = _test(setup, Fit(setup.truth, base[0].covariance),
                           Fit(truth, base[0].covariance))["arm"]["raw_rms_m"]
         fig = {"mean_tcp_m": tcp, "arm_flagged": float(np.mean([t["arm"]["changed"] for t in tests])),
-               "rig_flagged": float(np.mean([verdict(t)["rig_moved"] for t in tests])),
+               "rig_flagged": float(rig_moved.mean()),
                "named": float(named[:, 0].mean()), "named_among_tied": float(named[:, 1].mean()),
                "named_of_found": float(named[found, 0].mean()) if found.any() else None,
                "oracle_power": _oracle_power(setup, base[0], truth, alpha),
@@ -304,8 +304,8 @@ def _drift_table(console, setup: Setup, run: Runner, repeats: float, alpha: floa
                  drift_alpha: float = DEFAULT_DRIFT_ALPHA) -> dict:
     """Linear wear of 2 um mean TCP per loop (the sim's joint 2 wear pattern), one loop an
     hour: loops until the drift test (at drift_alpha) and the single comparison (at alpha) flag
-    it; and false alarms of both over loops without change (30 runs of 26 loops, each from its
-    own baseline: alarms within a run share that baseline, so a few runs say little)."""
+    it; and false alarms of both over loops without change (30 x repeats runs of 26 loops, each
+    from its own baseline: alarms within a run share that baseline, so a few runs say little)."""
     n_seq, n_loops = max(int(30 * repeats), 4), 12
     n_quiet, quiet_loops = max(int(30 * repeats), 2), 26
     sim = load_sim_truth(os.path.join(CONFIG, "sim_truth.yaml"), load_cell(default_cell_path()))
