@@ -68,6 +68,41 @@ def test_a_moved_camera_or_target_is_the_rig_not_a_joint(fitted):
     assert "camera or the target moved" in v["message"]
 
 
+def _sized_coefficient(setup, fit, comp, term, tcp_m) -> float:
+    """Return the amount of joint 2's coefficient (in fit's layout) that moves the TCP by tcp_m."""
+    case = next(c for c in CASES if c.component == comp and c.term == term)
+    scale = sized(setup, case, tcp_m).joint_error_coefficients - setup.truth.joint_error_coefficients
+    amount = scale[1, ERROR_COMPONENTS.index(comp), term]
+    return amount * (fit.model.layout.joint_half[1] / setup.truth.layout.joint_half[1]
+                     if term else 1.0)
+
+
+def test_a_large_arm_change_is_not_read_as_a_rig_move(fitted):
+    """A changed arm's gap has a part along the rig's directions; fitted out first, it read as
+    a moved camera (without noise: a rig statistic of 52 on 12 dof for 90 um of ez T1). The rig is then
+    tested on what no arm change explains: nothing here."""
+    setup, fit = fitted
+    for comp in ("ez", "dx"):
+        worn = _coefficient(fit.model, 2, comp, 1, _sized_coefficient(setup, fit, comp, 1, 90e-6))
+        t = change_test(fit, Fit(worn, fit.covariance), setup.q, **SIGMA)
+        assert t["arm"]["changed"]
+        assert t["rig"]["statistic"] < 1.0 and not t["rig"]["changed"], (comp, t["rig"])
+        assert t["rig"]["given_arm_change"]
+        assert t["rig"]["dof"] == 10          # two rig directions are the arm's as well
+        assert not verdict(t)["rig_moved"]
+
+
+def test_a_bumped_camera_on_a_changed_arm_is_both(fitted):
+    setup, fit = fitted
+    worn = _coefficient(fit.model, 2, "ez", 1, _sized_coefficient(setup, fit, "ez", 1, 45e-6))
+    bump = make_transform(so3_exp(np.array([1e-3, 0.0, 0.0])), np.array([0.0, 1e-3, 0.0]))
+    t = change_test(fit, Fit(replace(worn, camera_from_base=bump @ worn.camera_from_base),
+                             fit.covariance), setup.q, **SIGMA)
+    v = verdict(t)
+    assert v["arm_changed"] and v["cause"]["joint"] == 2 and v["rig_moved"]
+    assert 0.5e-3 < t["rig"]["camera_turn_rad"] < 2e-3
+
+
 @pytest.mark.parametrize("comp, term, joint, name", [
     ("ez", 1, 2, "ez T1"),
     ("dx", 1, 2, "dx T1"),
@@ -75,14 +110,9 @@ def test_a_moved_camera_or_target_is_the_rig_not_a_joint(fitted):
 ])
 def test_the_cause_names_the_joint_and_component_that_changed(fitted, comp, term, joint, name):
     setup, fit = fitted
-    layout = fit.model.layout
     # sized to a clear change in a layout-independent way: 40 um of mean TCP on the setup
-    case = next(c for c in CASES if c.component == comp and c.term == term)
-    scale = sized(setup, case, 40e-6).joint_error_coefficients - setup.truth.joint_error_coefficients
-    amount = scale[1, ERROR_COMPONENTS.index(comp), term]
-    changed = _coefficient(fit.model, 2, comp, term, amount * (layout.joint_half[1] /
-                                                                setup.truth.layout.joint_half[1]
-                                                                if term else 1.0))
+    changed = _coefficient(fit.model, 2, comp, term,
+                           _sized_coefficient(setup, fit, comp, term, 40e-6))
     t = change_test(fit, Fit(changed, fit.covariance), setup.q, **SIGMA)
     v = verdict(t)
     assert t["arm"]["changed"] and v["arm_changed"] and not v["rig_moved"]

@@ -16,9 +16,15 @@ prior), which is a threshold tied to the noise, not to the largest eigenvalue.
 The rig. A moved camera multiplies every prediction by a transform on the left, a moved target
 mount by one on the right: 12 directions. They are fitted out first (Gauss-Newton on the two
 twists, whitened), which splits the statistic into independent parts: the rig's (12 dof) and
-the arm's (the rest). Joint 1's zero offset and the base height look exactly like a moved camera,
-and the last joint's constants like a moved target mount: no loop can tell them apart, so they
-are counted as the rig.
+the arm's (the rest). Joint 1's zero offset and the base height look exactly like a moved
+camera, and the last joint's constants like a moved target mount: no loop can tell them apart,
+so they are counted as the rig. When the arm changed, that split overstates the rig: an arm
+change is not orthogonal to the rig's directions, and its part along them reads as a moved
+camera (a 45 um change of joint 2 did so in 13 % of the bench's pairs). Then the rig is tested
+on what no arm change explains: fitted with the arm's identifiable directions taken out of the
+metric. That test has fewer dof (10 on the UR3 loop) and sees only the part of a move the arm
+cannot mimic (about a sixth of a 1 mm / 1 mrad camera bump's statistic, still far beyond any
+threshold), but it is calibrated whatever the arm did.
 
 The cause. One coefficient per single cause of joint k: its angle-dependent terms (T1..TK of each
 component), its link constants (T0 of dx, dy, ex, ey) and the constants of the previous link that
@@ -163,14 +169,30 @@ def _check(before: Fit, after: Fit, q) -> np.ndarray:
     return q
 
 
-def _align_rig(model: JointErrorModel, q, poses: np.ndarray, w: np.ndarray):
+def _free_arm_indices(layout) -> np.ndarray:
+    """Return the arm's identifiable parameters: neither the rig's nor the gauge's."""
+    out = np.ones(layout.n_parameters, bool)
+    out[_rig_indices(layout)] = False
+    out[layout.gauge_indices()] = False
+    return np.flatnonzero(out)
+
+
+def _align_rig(model: JointErrorModel, q, poses: np.ndarray, w: np.ndarray,
+               away: np.ndarray | None = None):
     """Move model's camera and target until its predictions at q come closest to `poses` in
-    the whitened metric (Gauss-Newton); return (aligned model, gap f (N, 6), Jacobian (6N, P))."""
+    the whitened metric (Gauss-Newton), with the whitened directions `away` (orthonormal
+    columns) taken out of the metric when given; return (aligned model, gap f (N, 6),
+    Jacobian (6N, P))."""
     rig = _rig_indices(model.layout)
+
+    def white(x: np.ndarray) -> np.ndarray:
+        x = w @ x
+        return x if away is None else x - away @ (away.T @ x)
+
     res = loop_residual(model, q, poses)
     f, jac = res.f, res.d_parameters.reshape(res.f.size, -1)
     for _ in range(4):
-        step = np.linalg.lstsq(w @ jac[:, rig], -(w @ f.reshape(-1)), rcond=None)[0]
+        step = np.linalg.lstsq(white(jac[:, rig]), -white(f.reshape(-1)), rcond=None)[0]
         delta = np.zeros(model.layout.n_parameters)
         delta[rig] = step
         model = model.retract(delta)
@@ -226,13 +248,23 @@ def change_test(before: Fit, after: Fit, q, *, sigma_position: float = 2e-5,
     scale_dof = _scale_dof(before, after)
     arm = _arm_decision(layout, w @ jac, g_rig, y, alpha, scale_dof)
     causes, rig_rank = arm.pop("causes"), arm.pop("rig_rank")
-    rig_stat = max(float(y0 @ y0) - arm["statistic"], 0.0)
+    if arm["changed"]:
+        # What the rig explains of a changed arm's gap is partly the arm's own change (the
+        # directions are not orthogonal): test the rig on what no arm change explains.
+        away = _orthonormal(w @ ja[:, _free_arm_indices(layout)])
+        model, f_c, jac_c = _align_rig(before.model, q, t_after, w, away)
+        y0p = y0 - away @ (away.T @ y0)
+        rest, rank = _projector_residual(np.c_[away, w @ jac_c[:, rig]], w @ f_c.reshape(-1))
+        rig_stat, rig_rank = max(float(y0p @ y0p) - rest, 0.0), rank - away.shape[1]
+    else:
+        rig_stat = max(float(y0 @ y0) - arm["statistic"], 0.0)
     rig_p = _sf(rig_stat, rig_rank, scale_dof)
     out = {
         "poses": n, "alpha": alpha, "dof_total": len(y), "noise_scale_dof": scale_dof,
         "arm": {**arm, **_size(f, g_rig, white)},
         "rig": {"statistic": rig_stat, "dof": rig_rank, "p_value": rig_p,
-                "changed": bool(rig_p < alpha), **_rig_move(before.model, model)},
+                "changed": bool(rig_p < alpha), "given_arm_change": arm["changed"],
+                **_rig_move(before.model, model)},
         "causes": causes,
     }
     return out
