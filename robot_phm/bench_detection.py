@@ -21,11 +21,12 @@ from rich.table import Table
 from scipy import stats
 
 from .assessment.accuracy import pose_deviation
-from .assessment.change import DEFAULT_ALPHA, Fit, change_test, noise_dof_of, verdict
+from .assessment.change import DEFAULT_ALPHA, Fit, change_test, noise_dof_of, pooled, verdict
 from .assessment.drift import DEFAULT_DRIFT_ALPHA, drift_test
 from .kinematics import load_robot
 from .kinematics.se3 import make_transform, so3_exp
 from .model import ERROR_COMPONENTS, JointErrorModel
+from .monitoring.assess import DEFAULT_BASELINE_LOOPS
 from .planning.cell import default_cell_path, load_cell
 from .planning.loop_file import load_loop
 from .sim.synthetic import make_measurements
@@ -117,6 +118,13 @@ def _fit(args) -> Fit:
 class Runner:
     """Fits measurement sets on a process pool; seeds never repeat within one run."""
 
+    def baselines(self, setup: Setup, count: int, loops: int) -> tuple[list[Fit], list[Fit]]:
+        """Return `count` baselines pooled from `loops` loops each (as the estimator pools its
+        first loops) and each pool's first loop alone (the one-loop baseline it replaces)."""
+        singles = self.fits_of(setup, [setup.truth] * (count * loops))
+        groups = [singles[i * loops:(i + 1) * loops] for i in range(count)]
+        return [pooled(g) for g in groups], [g[0] for g in groups]
+
     def __init__(self, pool):
         self.pool, self.seed, self.fits = pool, 10_000, 0
 
@@ -157,8 +165,10 @@ def _crossing(sizes, powers, level: float = 0.95) -> float | None:
 
 
 def detection(console: Console | None = None, robot_name: str = "ur3", repeats: float = 1.0,
-              alpha: float = DEFAULT_ALPHA) -> dict:
-    """Run the Monte Carlo and print its tables; return the figures."""
+              alpha: float = DEFAULT_ALPHA, baseline_loops: int = DEFAULT_BASELINE_LOOPS) -> dict:
+    """Run the Monte Carlo and print its tables; return the figures. Each baseline is pooled
+    from `baseline_loops` loops, as the estimator's; the power is also shown against each
+    pool's first loop alone."""
     console = console or Console(width=max(Console().width, 110))
     if robot_name != "ur3":
         raise ValueError("bench detection runs on the UR3 cell of config/")
@@ -168,37 +178,60 @@ def detection(console: Console | None = None, robot_name: str = "ur3", repeats: 
     with Pool(2, initializer=_init_worker) as pool:
         run = Runner(pool)
         setup = make_setup()
-        base = run.fits_of(setup, [setup.truth] * n_null)
+        k = baseline_loops
+        base, single = run.baselines(setup, n_null, k)
         again = run.fits_of(setup, [setup.truth] * n_null)
         null = [_test(setup, a, b) for a, b in zip(base, again)]
-        out["null"] = _null_table(console, null, alpha, "64-pose loop, 1x noise")
-        out["cases"] = _case_table(console, setup, run, base[:n_case], alpha)
-        curves = Table(title="Power against change size (joint 2 ez T1), single comparison")
+        out["baseline_loops"] = k
+        out["null"] = _null_table(console, null, alpha, f"64-pose loop, 1x noise, baseline of "
+                                                        f"{k} loop(s)")
+        if k > 1:
+            out["null one-loop baseline"] = _null_table(
+                console, [_test(setup, a, b) for a, b in zip(single, again)], alpha,
+                "64-pose loop, 1x noise, baseline of its first loop alone")
+        out["cases"] = _case_table(console, setup, run, base[:n_case], single[:n_case], alpha)
+        curves = Table(title=f"Power against change size (joint 2 ez T1), single comparison "
+                             f"against a baseline of {k} loop(s)")
         for col in ("loop, noise", *(f"{s} um" for s in (5, 10, 15, 20, 30)), "95 % at",
                     "limit: 95 % at"):
             curves.add_column(col, justify="right")
         out["curves"] = {}
-        for loop, noise, label in (("ur3_loop.yaml", 1.0, "64 poses, 1x"),
-                                   ("ur3_loop.yaml", 2.0, "64 poses, 2x"),
-                                   ("ur3_loop_short.yaml", 1.0, "30 poses, 1x")):
-            s = setup if label == "64 poses, 1x" else make_setup(loop, noise)
-            n = n_case if label == "64 poses, 1x" else max(n_case // 2, 10)
-            b = base[:n] if label == "64 poses, 1x" else run.fits_of(s, [s.truth] * n)
-            if label != "64 poses, 1x":
+        rows = [("ur3_loop.yaml", 1.0, "64 poses, 1x")]
+        if k > 1:
+            rows.append(("ur3_loop.yaml", 1.0, "64 poses, 1x, one-loop baseline"))
+        rows += [("ur3_loop.yaml", 2.0, "64 poses, 2x"), ("ur3_loop_short.yaml", 1.0,
+                                                          "30 poses, 1x")]
+        sizes = [5, 10, 15, 20, 30]
+        size_fits: dict[int, list[Fit]] = {}
+        for loop, noise, label in rows:
+            first = label.startswith("64 poses, 1x")
+            s = setup if first else make_setup(loop, noise)
+            n = n_case if first else max(n_case // 2, 10)
+            if first:      # the same changed loops against both baselines: a paired comparison
+                b = (single if "one-loop" in label else base)[:n]
+                one = single[:n]
+            else:
+                b, one = run.baselines(s, n, k)
                 more = run.fits_of(s, [s.truth] * n)
                 out["null " + label] = _null_table(console, [_test(s, x, y) for x, y in
-                                                             zip(b, more)], alpha, label)
-            sizes = [5, 10, 15, 20, 30]
+                                                             zip(b, more)], alpha,
+                                                   f"{label}, baseline of {k} loop(s)")
             powers = []
             for size in sizes:
-                fits = run.fits_of(s, [sized(s, CASES[0], size * 1e-6)] * n)
+                if first and size in size_fits:
+                    fits = size_fits[size]
+                else:
+                    fits = run.fits_of(s, [sized(s, CASES[0], size * 1e-6)] * n)
+                    if first:
+                        size_fits[size] = fits
                 powers.append(float(np.mean([_test(s, x, y)["arm"]["changed"]
                                              for x, y in zip(b, fits)])))
             at = _crossing(sizes, powers)
             # the information limit: a test told the change's direction (no test does better)
             fine = np.arange(2.0, 40.5, 1.0)
-            limit = _crossing(list(fine), [_oracle_power(s, b[0], sized(s, CASES[0], u * 1e-6),
-                                                         alpha) for u in fine])
+            limit = _crossing(list(fine), [_oracle_power(s, b[0], one[0],
+                                                         sized(s, CASES[0], u * 1e-6), alpha)
+                                           for u in fine])
             out["curves"][label] = {"sizes_um": sizes, "power": powers, "95_at_um": at,
                                     "limit_95_at_um": limit}
             curves.add_row(label, *(f"{p:.0%}" for p in powers),
@@ -244,9 +277,11 @@ def _null_table(console, tests: list[dict], alpha: float, label: str) -> dict:
     return fig
 
 
-def _oracle_power(setup: Setup, base: Fit, model: JointErrorModel, alpha: float) -> float:
+def _oracle_power(setup: Setup, base: Fit, one: Fit, model: JointErrorModel,
+                  alpha: float) -> float:
     """Return the power a test told the change's direction would have (1 dof): the limit the
-    data set; the noncentrality is the change's whitened size against two fits' noise."""
+    data set; the noncentrality is the change's whitened size against the noise of the
+    baseline (base) and of one loop's fit (one)."""
     layout = base.model.layout
     delta = model.in_layout(layout)
     ref = setup.truth.in_layout(layout)
@@ -255,16 +290,18 @@ def _oracle_power(setup: Setup, base: Fit, model: JointErrorModel, alpha: float)
                                          - ref.joint_error_coefficients)
     moved = replace(moved, camera_from_base=delta.camera_from_base
                     @ np.linalg.inv(ref.camera_from_base) @ base.model.camera_from_base)
-    t = _test(setup, base, Fit(moved, base.covariance))
+    t = _test(setup, base, Fit(moved, one.covariance))
     lam = t["arm"]["statistic"]
     crit = stats.chi2.ppf(1 - alpha, 1)
     return float(stats.ncx2.sf(crit, 1, lam)) if lam > 0 else alpha
 
 
-def _case_table(console, setup: Setup, run: Runner, base: list[Fit], alpha: float) -> dict:
+def _case_table(console, setup: Setup, run: Runner, base: list[Fit], single: list[Fit],
+                alpha: float) -> dict:
     table = Table(title=f"Injected changes, 64-pose loop, 1x noise, {len(base)} pairs each")
     for col in ("change", "mean TCP", "arm flagged", "limit (oracle)", "rig flagged",
-                "named (exact / among tied)", "named, of found", "size RMS est. / true"):
+                "named (exact / among tied)", "named, of found", "size RMS est. / true",
+                "one-loop baseline: found / named"):
         table.add_column(col, justify="right")
     out = {}
     for case in CASES:
@@ -275,6 +312,10 @@ def _case_table(console, setup: Setup, run: Runner, base: list[Fit], alpha: floa
         fits = run.fits_of(setup, [truth] * len(base))
         tests = [_test(setup, a, b) for a, b in zip(base, fits)]
         named = np.array([_named(t, case) for t in tests])
+        tests_one = [_test(setup, a, b) for a, b in zip(single, fits)]
+        found_one = float(np.mean([t["arm"]["changed"] or case.joint < 0 and
+                                   verdict(t)["rig_moved"] for t in tests_one]))
+        named_one = float(np.mean([_named(t, case)[0] for t in tests_one]))
         rig_moved = np.array([verdict(t)["rig_moved"] for t in tests])
         found = np.array([t["arm"]["changed"] for t in tests]) | (case.joint < 0) & rig_moved
         true_size = _test(setup, Fit(setup.truth, base[0].covariance),
@@ -283,7 +324,8 @@ def _case_table(console, setup: Setup, run: Runner, base: list[Fit], alpha: floa
                "rig_flagged": float(rig_moved.mean()),
                "named": float(named[:, 0].mean()), "named_among_tied": float(named[:, 1].mean()),
                "named_of_found": float(named[found, 0].mean()) if found.any() else None,
-               "oracle_power": _oracle_power(setup, base[0], truth, alpha),
+               "oracle_power": _oracle_power(setup, base[0], single[0], truth, alpha),
+               "one_loop_baseline": {"found": found_one, "named": named_one},
                "size_rms_estimated_m": float(np.mean([t["arm"]["size_rms_m"] for t in tests])),
                "size_rms_true_m": float(true_size)}
         out[case.name] = fig
@@ -292,7 +334,8 @@ def _case_table(console, setup: Setup, run: Runner, base: list[Fit], alpha: floa
                       f"{fig['rig_flagged']:.0%}",
                       f"{fig['named']:.0%} / {fig['named_among_tied']:.0%}",
                       "-" if fig["named_of_found"] is None else f"{fig['named_of_found']:.0%}",
-                      f"{fig['size_rms_estimated_m'] * 1e6:.1f} / {true_size * 1e6:.1f} um")
+                      f"{fig['size_rms_estimated_m'] * 1e6:.1f} / {true_size * 1e6:.1f} um",
+                      f"{found_one:.0%} / {named_one:.0%}")
     console.print(table)
     console.print("named: the verdict's joint and component (the rig for the camera bump, and "
                   "then no joint), of all pairs and of the pairs whose change was found; the "

@@ -165,7 +165,9 @@ def _cmd_bench(args) -> int:
         elif args.what == "detection":
             from . import bench_detection
 
-            bench_detection.detection(robot_name=args.robot, repeats=args.repeats)
+            bench_detection.detection(robot_name=args.robot, repeats=args.repeats,
+                                      **({} if args.baseline_loops is None else
+                                         {"baseline_loops": args.baseline_loops}))
         else:
             getattr(bench, args.what)(robot_name=args.robot)
     return 0
@@ -556,6 +558,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--repeats", type=_positive, default=1.0,
                    help="detection: factor on the Monte Carlo counts (default 1: 200 no-change "
                         "pairs, 100 per change; about 15 min)")
+    p.add_argument("--baseline-loops", type=_at_least_one,
+                   help="detection: loops pooled into each baseline (default 3, as the "
+                        "estimator's baseline_loops)")
     p.set_defaults(func=_cmd_bench)
     return parser
 

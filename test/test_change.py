@@ -6,12 +6,13 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from robot_phm.assessment.change import Fit, change_test, verdict
+from robot_phm.assessment.change import Fit, change_test, pooled, verdict
 from robot_phm.assessment.drift import drift_test, remaining_life
 from robot_phm.bench_detection import (CAMERA_SIGMA_POSITION, CAMERA_SIGMA_ROTATION, _fit,
                                        make_setup, sized, CASES)
 from robot_phm.kinematics.se3 import make_transform, so3_exp
 from robot_phm.model import ERROR_COMPONENTS, ParameterLayout
+from robot_phm.model.gauge import gauge_null_directions
 
 SIGMA = {"sigma_position": CAMERA_SIGMA_POSITION, "sigma_rotation": CAMERA_SIGMA_ROTATION}
 
@@ -188,6 +189,33 @@ def test_drift_p_values_are_uniform_when_the_baseline_estimated_its_noise(fitted
     # the rates would be 21 % and 14 % (17 % and 11.5 % on these draws)
     assert 0.05 <= np.mean(omnibus < 0.1) <= 0.14
     assert np.mean(omnibus < 0.05) <= 0.08
+
+
+def test_a_pooled_baseline_has_the_information_of_its_loops(fitted):
+    setup, fit = fitted
+    three = pooled([fit, fit, fit])
+    free = np.diag(fit.covariance) > 0
+    assert np.allclose(three.covariance[np.ix_(free, free)],
+                       fit.covariance[np.ix_(free, free)] / 3, rtol=1e-6, atol=1e-20)
+    assert np.allclose(three.model.camera_from_target(setup.q), fit.model.camera_from_target(
+        setup.q), atol=1e-12)
+    assert three.noise_dof == pytest.approx(3 * fit.noise_dof)
+
+
+def test_a_pooled_baseline_puts_its_fits_in_one_gauge(fitted):
+    """Each fit holds the camera's z and rz at its own start; a fit moved along those null
+    directions predicts the same, and so must the pool of both (averaging the free partners
+    of the held values alone moves the predictions: 27 um here)."""
+    setup, fit = fitted
+    layout = fit.model.layout
+    slid = fit.model.retract(1e-4 * gauge_null_directions(fit.model)[1]
+                             + 4e-5 * gauge_null_directions(fit.model)[0])
+    predicted = fit.model.camera_from_target(setup.q)
+    assert np.abs(slid.camera_from_target(setup.q) - predicted).max() < 1e-8
+    both = pooled([fit, Fit(slid, fit.covariance, fit.noise_dof)])
+    assert np.abs(both.model.camera_from_target(setup.q)[:, :3, 3]
+                  - predicted[:, :3, 3]).max() < 1e-7
+    assert layout.n_parameters == both.covariance.shape[0]
 
 
 def test_the_noise_scale_dof_of_two_fits(fitted):

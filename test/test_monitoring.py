@@ -393,7 +393,7 @@ def test_each_assessment_is_tested_for_change_against_the_baseline(world, tmp_pa
     c[1, 5, 1] += 2e-4
     worn = truth.with_coefficients(c)
     records = []
-    for i, model in enumerate((truth, truth, worn)):
+    for i, model in enumerate((truth, truth, worn, worn)):
         mon = HealthMonitor(robot, min_poses=20)
         feed_loop(mon, model, loop, loop_id=f"L{i}", seed=i)
         records.append(assess_loop(mon, f"L{i}", robot_id="r1", history=history,
@@ -410,11 +410,16 @@ def test_each_assessment_is_tested_for_change_against_the_baseline(world, tmp_pa
     assert rows[1]["change_level"] == "OK" and rows[2]["change_level"] == "WARN"
     assert rows[2]["change_p_value"] < 0.01 < rows[1]["change_p_value"]
     assert "joint 2" in rows[2]["change_cause"]
+    # the loops right after the baseline join it (three by default), unless found changed
+    assert changed["vs_baseline"]["baseline_assessments"] == [rows[0]["id"], rows[1]["id"]]
+    assert records[3]["change"]["vs_baseline"]["baseline_assessments"] == [rows[0]["id"],
+                                                                           rows[1]["id"]]
+    assert records[3]["change"]["vs_baseline"]["verdict"]["level"] == "WARN"
     trend = history.trend("r1", threshold=0.5e-3)
     assert trend["change"]["vs_baseline"]["assessment_id"] == rows[0]["id"]
     from robot_phm.monitoring.diagnostics import HealthThresholds, health_statuses
     statuses = {name: (level, message, values) for name, level, message, values in
-                health_statuses(records[2], trend, {}, {}, HealthThresholds())}
+                health_statuses(records[3], trend, {}, {}, HealthThresholds())}
     level, message, values = statuses["trend"]
     assert level == "WARN" and "joint 2" in message
     assert values["change_cause_joint"] == 2 and values["change_p_value"] < 0.01

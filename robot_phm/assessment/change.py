@@ -41,6 +41,7 @@ from scipy import stats
 
 from ..kinematics.se3 import invert, se3_log
 from ..model import ERROR_COMPONENTS, JointErrorModel, loop_residual
+from ..model.gauge import gauge_null_directions
 
 DEFAULT_ALPHA = 0.01
 KEEP_FRACTION = 0.5          # of the median non-null eigenvalue of the whitened covariance
@@ -66,6 +67,53 @@ def noise_dof_of(summary: dict) -> float | None:
     dofs = [v["redundancy"] for v in (summary.get("variance_factors") or {}).values()
             if v.get("estimated") and v.get("redundancy")]
     return float(min(dofs)) if dofs else None
+
+
+def pooled(fits: list[Fit]) -> Fit:
+    """Return one fit of several of an unchanged arm and rig (e.g. a baseline of a few loops):
+    the information-weighted mean of their parameters, on the first one's layout and in its
+    tangent space (coefficients add, camera and target compose on the right, as in retract).
+
+    Its covariance is the inverse of the summed information over the parameters all of them
+    estimated, so a change test against it sees the noise of the new loop and little more.
+    Each fit's weak prior (estimation/gauss_helmert.py) is counted once per fit, which holds
+    only directions that no loop determines and that the change test leaves out anyway. The
+    noise scale's dof is the sum of the fits' (None if any took its sigmas as given).
+    """
+    if not fits:
+        raise ValueError("pooled needs at least one fit")
+    if len(fits) == 1:
+        return fits[0]
+    ref = fits[0].model
+    layout = ref.layout
+    # Each fit holds the camera's z and rz (the gauge along joint 1's axis) at its own starting
+    # value; slid along those null directions to the first fit's, the fits share one gauge.
+    base = layout.camera_from_base_slice.start
+    slide = gauge_null_directions(ref)[:2]            # camera dz, ez and their E_1 partners
+    free = np.all([np.diag(f.covariance) > 0 for f in fits], axis=0)
+    information = np.zeros((free.sum(), free.sum()))
+    weighted = np.zeros(free.sum())
+    for fit in fits:
+        if fit.model.layout.n_parameters != layout.n_parameters:
+            raise ValueError("pooled needs fits of one layout (order, compliance)")
+        m = fit.model.in_layout(layout)
+        delta = layout.join(m.joint_error_coefficients - ref.joint_error_coefficients,
+                            se3_log(invert(ref.camera_from_base) @ m.camera_from_base),
+                            se3_log(invert(ref.flange_from_target) @ m.flange_from_target))
+        if layout.n_compliances:
+            delta[layout.compliance_slice] = m.joint_compliance - ref.joint_compliance
+        delta -= delta[base + 2] * slide[0] + delta[base + 5] * slide[1]
+        h = np.linalg.inv(fit.covariance[np.ix_(free, free)])
+        information += h
+        weighted += h @ delta[free]
+    cov = np.linalg.inv(information)
+    step = np.zeros(layout.n_parameters)
+    step[free] = cov @ weighted
+    covariance = np.zeros_like(fits[0].covariance)
+    covariance[np.ix_(free, free)] = (cov + cov.T) / 2
+    dofs = [f.noise_dof for f in fits]
+    return Fit(ref.retract(step), covariance,
+               None if any(d is None for d in dofs) else float(sum(dofs)))
 
 
 def _scale_dof(before: Fit, after: Fit) -> float | None:

@@ -8,7 +8,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..assessment.change import DEFAULT_ALPHA, Fit, change_test, noise_dof_of, verdict
+from ..assessment.change import (DEFAULT_ALPHA, Fit, change_test, noise_dof_of, pooled,
+                                 verdict)
 from ..assessment.drift import DEFAULT_DRIFT_ALPHA, DEFAULT_WINDOW, drift_test
 from ..assessment.health import iso9283_pose
 from ..storage.history import HistoryError, HistoryQueued
@@ -31,6 +32,12 @@ def leading_coefficients(stored, joint: int, count: int = 3) -> list[dict]:
     return out
 
 
+# A change test sees the noise of both fits; a baseline pooled from three loops has a third of
+# one loop's, so the test sees 4/3 of one loop's noise instead of 2 (bench detection: a 15 um
+# change of joint 2 found in about 92 % of the pairs against one loop, 100 % against three).
+DEFAULT_BASELINE_LOOPS = 3
+
+
 @dataclass(frozen=True)
 class ChangeSettings:
     """How the change and drift tests read (declared as the estimator node's parameters)."""
@@ -41,6 +48,12 @@ class ChangeSettings:
     rig_practical_rad: float = 1e-4
     drift_alpha: float = DEFAULT_DRIFT_ALPHA   # false alarms per loop of the trend test
     drift_window: int = DEFAULT_WINDOW
+    baseline_loops: int = DEFAULT_BASELINE_LOOPS   # the baseline and the loops after it pooled
+
+    def __post_init__(self):
+        if int(self.baseline_loops) != self.baseline_loops or self.baseline_loops < 1:
+            raise ValueError(f"baseline_loops must be a whole number >= 1, got "
+                             f"{self.baseline_loops!r}")
 
 
 def _noise(meas, summary) -> tuple[float, float]:
@@ -100,10 +113,16 @@ def change_figures(history, robot_id: str, stored, q, noise, settings: ChangeSet
     sigma = {"sigma_position": noise[0], "sigma_rotation": noise[1]}
     base = next((r for r in rows if r["baseline"]), rows[0])
     if usable(base):
-        out["vs_baseline"] = _short(change_test(fit_of(base), fit, q, alpha=settings.alpha,
-                                                **sigma), settings,
-                                    {"assessment_id": base["id"], "loop_id": base["loop_id"]})
         later = [r for r in rows if (r["time"], r["id"]) > (base["time"], base["id"])]
+        # The loops right after the baseline join it, unless one of them was itself found
+        # changed against what came before it (or cannot be compared).
+        pool = [base] + [r for r in later[:max(settings.baseline_loops - 1, 0)]
+                         if r["change_level"] != "WARN" and usable(r)]
+        reference = pooled([fit_of(r) for r in pool])
+        out["vs_baseline"] = _short(change_test(reference, fit, q, alpha=settings.alpha,
+                                                **sigma), settings,
+                                    {"assessment_id": base["id"], "loop_id": base["loop_id"],
+                                     "baseline_assessments": [r["id"] for r in pool]})
         series = [(r["time"] / 3600.0, fit_of(r)) for r in later[-settings.drift_window:]
                   if usable(r)] + [(now / 3600.0, fit)]
         drift = drift_test(fit_of(base), series, q, baseline_hours=base["time"] / 3600.0,
@@ -182,7 +201,10 @@ def describe_change(change: dict | None) -> list[str]:
         test = change.get(key)
         if test:
             arm = test["arm"]
-            lines.append(f"change {label} (assessment {test['assessment_id']}): "
+            pool = test.get("baseline_assessments") or [test["assessment_id"]]
+            which = (f"assessment {pool[0]}" if len(pool) == 1 else
+                     f"assessments {', '.join(map(str, pool))} pooled")
+            lines.append(f"change {label} ({which}): "
                          f"{test['verdict']['level']}: {test['verdict']['message']} "
                          f"[arm chi2 {arm['statistic']:.1f} / {arm['dof']} dof]")
     drift = change.get("drift")

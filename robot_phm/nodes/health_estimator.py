@@ -83,7 +83,10 @@ class HealthEstimatorNode(Node):
                                       "reported as moved"),
             drift_alpha=declare(self, "drift_alpha", ChangeSettings.drift_alpha,
                                 "false alarms per drift test (it runs after every loop)"),
-            drift_window=declare(self, "drift_window", 20, "assessments the drift test uses"))
+            drift_window=declare(self, "drift_window", 20, "assessments the drift test uses"),
+            baseline_loops=declare(self, "baseline_loops", ChangeSettings.baseline_loops,
+                                   "the baseline and the loops after it that are pooled into "
+                                   "the reference of the change test"))
         self.keep_loops = declare(self, "journal_keep_loops", 100, "assessed loops whose journal "
                                   "is kept (0: all)")
         self.keep_days = declare(self, "journal_keep_days", 0.0, "assessed journals older than "
