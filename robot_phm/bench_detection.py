@@ -192,7 +192,8 @@ def detection(console: Console | None = None, robot_name: str = "ur3", repeats: 
         out["cases"] = _case_table(console, setup, run, base[:n_case], single[:n_case], alpha)
         curves = Table(title=f"Power against change size (joint 2 ez T1), single comparison "
                              f"against a baseline of {k} loop(s)")
-        for col in ("loop, noise", *(f"{s} um" for s in (5, 10, 15, 20, 30)), "95 % at",
+        sizes = [5, 10, 12, 15, 20, 25, 30]
+        for col in ("loop, noise", *(f"{s} um" for s in sizes), "95 % at",
                     "limit: 95 % at"):
             curves.add_column(col, justify="right")
         out["curves"] = {}
@@ -201,7 +202,6 @@ def detection(console: Console | None = None, robot_name: str = "ur3", repeats: 
             rows.append(("ur3_loop.yaml", 1.0, "64 poses, 1x, one-loop baseline"))
         rows += [("ur3_loop.yaml", 2.0, "64 poses, 2x"), ("ur3_loop_short.yaml", 1.0,
                                                           "30 poses, 1x")]
-        sizes = [5, 10, 15, 20, 30]
         size_fits: dict[int, list[Fit]] = {}
         for loop, noise, label in rows:
             first = label.startswith("64 poses, 1x")
@@ -346,8 +346,9 @@ def _case_table(console, setup: Setup, run: Runner, base: list[Fit], single: lis
 def _drift_table(console, setup: Setup, run: Runner, repeats: float, alpha: float,
                  drift_alpha: float = DEFAULT_DRIFT_ALPHA) -> dict:
     """Linear wear of 2 um mean TCP per loop (the sim's joint 2 wear pattern), one loop an
-    hour: loops until the drift test (at drift_alpha) and the single comparison (at alpha) flag
-    it; and false alarms of both over loops without change (30 x repeats runs of 26 loops, each
+    hour: loops until the drift test (at drift_alpha) and the single comparison (at alpha,
+    against the run's first loop alone: the wear starts at once, so there is no quiet loop to
+    pool) flag it; and false alarms of both over loops without change (30 x repeats runs of 26 loops, each
     from its own baseline: alarms within a run share that baseline, so a few runs say little)."""
     n_seq, n_loops = max(int(30 * repeats), 4), 12
     n_quiet, quiet_loops = max(int(30 * repeats), 2), 26

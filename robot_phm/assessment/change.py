@@ -78,7 +78,9 @@ def pooled(fits: list[Fit]) -> Fit:
     estimated, so a change test against it sees the noise of the new loop and little more.
     Each fit's weak prior (estimation/gauss_helmert.py) is counted once per fit, which holds
     only directions that no loop determines and that the change test leaves out anyway. The
-    noise scale's dof is the sum of the fits' (None if any took its sigmas as given).
+    noise scale's dof is the sum of the fits' (None if any took its sigmas as given). Fits of
+    one loop have layouts whose ranges differ by the encoder noise; their models are rewritten
+    on the first's layout, their covariances are taken as they are.
     """
     if not fits:
         raise ValueError("pooled needs at least one fit")
@@ -87,7 +89,8 @@ def pooled(fits: list[Fit]) -> Fit:
     ref = fits[0].model
     layout = ref.layout
     # Each fit holds the camera's z and rz (the gauge along joint 1's axis) at its own starting
-    # value; slid along those null directions to the first fit's, the fits share one gauge.
+    # value; slid along those null directions to the first fit's, the fits share one gauge (the
+    # other held constants, E_1..E_5's dz and ez and all of E_6's, are zero in every fit).
     base = layout.camera_from_base_slice.start
     slide = gauge_null_directions(ref)[:2]            # camera dz, ez and their E_1 partners
     free = np.all([np.diag(f.covariance) > 0 for f in fits], axis=0)

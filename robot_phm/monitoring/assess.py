@@ -33,8 +33,9 @@ def leading_coefficients(stored, joint: int, count: int = 3) -> list[dict]:
 
 
 # A change test sees the noise of both fits; a baseline pooled from three loops has a third of
-# one loop's, so the test sees 4/3 of one loop's noise instead of 2 (bench detection: a 15 um
-# change of joint 2 found in about 92 % of the pairs against one loop, 100 % against three).
+# one loop's, so the test sees 4/3 of one loop's noise instead of 2 (bench detection: 15 um of
+# joint 2 ez T1 found in 91 % of the pairs against one loop, 98 % against three; 95 % at
+# 17.7 um and 13.3 um).
 DEFAULT_BASELINE_LOOPS = 3
 
 
