@@ -200,6 +200,8 @@ def detection(console: Console | None = None, robot_name: str = "ur3", repeats: 
         rows = [("ur3_loop.yaml", 1.0, "64 poses, 1x")]
         if k > 1:
             rows.append(("ur3_loop.yaml", 1.0, "64 poses, 1x, one-loop baseline"))
+        # the ceiling of any number of baseline loops: the truth, its covariance negligible
+        rows.append(("ur3_loop.yaml", 1.0, "64 poses, 1x, baseline known exactly"))
         rows += [("ur3_loop.yaml", 2.0, "64 poses, 2x"), ("ur3_loop_short.yaml", 1.0,
                                                           "30 poses, 1x")]
         size_fits: dict[int, list[Fit]] = {}
@@ -207,9 +209,11 @@ def detection(console: Console | None = None, robot_name: str = "ur3", repeats: 
             first = label.startswith("64 poses, 1x")
             s = setup if first else make_setup(loop, noise)
             n = n_case if first else max(n_case // 2, 10)
-            if first:      # the same changed loops against both baselines: a paired comparison
-                b = (single if "one-loop" in label else base)[:n]
+            if first:      # the same changed loops against each baseline: paired comparisons
                 one = single[:n]
+                b = (single[:n] if "one-loop" in label else
+                     [Fit(setup.truth, f.covariance * 1e-4) for f in one] if "exactly" in label
+                     else base[:n])
             else:
                 b, one = run.baselines(s, n, k)
                 more = run.fits_of(s, [s.truth] * n)
