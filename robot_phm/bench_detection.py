@@ -5,7 +5,9 @@ worn joint 2, the true camera and target) written on the loop's joint range. Eac
 come from that truth with camera noise 20 um / 50" per pose and 2e-5 rad encoder noise
 (sim/synthetic.py), and each is fitted by the project's own estimator (workflow.calibrate). A
 change is injected into the truth and sized by the mean TCP (flange) position change it causes
-over the assessment's evaluation volume. Fits run on both cores; figures print as tables.
+over the assessment's evaluation volume. Each baseline pools three loops, as the estimator's
+(baseline_loops), and the same changed loops are also tested against one loop and against the
+truth itself (a baseline known exactly). Fits run on both cores; figures print as tables.
 """
 
 from __future__ import annotations
@@ -118,13 +120,6 @@ def _fit(args) -> Fit:
 class Runner:
     """Fits measurement sets on a process pool; seeds never repeat within one run."""
 
-    def baselines(self, setup: Setup, count: int, loops: int) -> tuple[list[Fit], list[Fit]]:
-        """Return `count` baselines pooled from `loops` loops each (as the estimator pools its
-        first loops) and each pool's first loop alone (the one-loop baseline it replaces)."""
-        singles = self.fits_of(setup, [setup.truth] * (count * loops))
-        groups = [singles[i * loops:(i + 1) * loops] for i in range(count)]
-        return [pooled(g) for g in groups], [g[0] for g in groups]
-
     def __init__(self, pool):
         self.pool, self.seed, self.fits = pool, 10_000, 0
 
@@ -133,6 +128,13 @@ class Runner:
         self.seed += len(truths)
         self.fits += len(truths)
         return self.pool.map(_fit, args, chunksize=4)
+
+    def baselines(self, setup: Setup, count: int, loops: int) -> tuple[list[Fit], list[Fit]]:
+        """Return `count` baselines pooled from `loops` loops each (as the estimator pools its
+        first loops) and each pool's first loop alone (the one-loop baseline it replaces)."""
+        singles = self.fits_of(setup, [setup.truth] * (count * loops))
+        groups = [singles[i * loops:(i + 1) * loops] for i in range(count)]
+        return [pooled(g) for g in groups], [g[0] for g in groups]
 
 
 def _test(setup: Setup, a: Fit, b: Fit) -> dict:
