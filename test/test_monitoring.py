@@ -423,6 +423,7 @@ def test_each_assessment_is_tested_for_change_against_the_baseline(world, tmp_pa
     level, message, values = statuses["trend"]
     assert level == "WARN" and "joint 2" in message
     assert values["change_cause_joint"] == 2 and values["change_p_value"] < 0.01
+    assert values["change_baseline_loops"] == 2
 
 
 def test_an_older_history_is_migrated_and_still_readable(tmp_path):
