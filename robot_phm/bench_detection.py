@@ -354,8 +354,9 @@ def _drift_table(console, setup: Setup, run: Runner, repeats: float, alpha: floa
     """Linear wear of 2 um mean TCP per loop (the sim's joint 2 wear pattern), one loop an
     hour: loops until the drift test (at drift_alpha) and the single comparison (at alpha,
     against the run's first loop alone: the wear starts at once, so there is no quiet loop to
-    pool) flag it; and false alarms of both over loops without change (30 x repeats runs of 26 loops, each
-    from its own baseline: alarms within a run share that baseline, so a few runs say little)."""
+    pool) flag it; and false alarms of both over loops without change (30 x repeats runs of 26
+    loops, each from its own baseline: alarms within a run share that baseline, so a few runs
+    say little)."""
     n_seq, n_loops = max(int(30 * repeats), 4), 12
     n_quiet, quiet_loops = max(int(30 * repeats), 2), 26
     sim = load_sim_truth(os.path.join(CONFIG, "sim_truth.yaml"), load_cell(default_cell_path()))

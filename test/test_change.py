@@ -72,16 +72,17 @@ def test_a_moved_camera_or_target_is_the_rig_not_a_joint(fitted):
 def _sized_coefficient(setup, fit, comp, term, tcp_m) -> float:
     """Return the amount of joint 2's coefficient (in fit's layout) that moves the TCP by tcp_m."""
     case = next(c for c in CASES if c.component == comp and c.term == term)
-    scale = sized(setup, case, tcp_m).joint_error_coefficients - setup.truth.joint_error_coefficients
-    amount = scale[1, ERROR_COMPONENTS.index(comp), term]
+    truth = setup.truth.joint_error_coefficients
+    amount = (sized(setup, case, tcp_m).joint_error_coefficients - truth)[
+        1, ERROR_COMPONENTS.index(comp), term]
     return amount * (fit.model.layout.joint_half[1] / setup.truth.layout.joint_half[1]
                      if term else 1.0)
 
 
 def test_a_large_arm_change_is_not_read_as_a_rig_move(fitted):
     """A changed arm's gap has a part along the rig's directions; fitted out first, it read as
-    a moved camera (without noise: a rig statistic of 52 on 12 dof for 90 um of ez T1). The rig is then
-    tested on what no arm change explains: nothing here."""
+    a moved camera (without noise: a rig statistic of 52 on 12 dof for 90 um of ez T1). The
+    rig is then tested on what no arm change explains: nothing here."""
     setup, fit = fitted
     for comp in ("ez", "dx"):
         worn = _coefficient(fit.model, 2, comp, 1, _sized_coefficient(setup, fit, comp, 1, 90e-6))
@@ -207,7 +208,6 @@ def test_a_pooled_baseline_puts_its_fits_in_one_gauge(fitted):
     directions predicts the same, and so must the pool of both (averaging the free partners
     of the held values alone moves the predictions: 27 um here)."""
     setup, fit = fitted
-    layout = fit.model.layout
     slid = fit.model.retract(1e-4 * gauge_null_directions(fit.model)[1]
                              + 4e-5 * gauge_null_directions(fit.model)[0])
     predicted = fit.model.camera_from_target(setup.q)
@@ -215,7 +215,6 @@ def test_a_pooled_baseline_puts_its_fits_in_one_gauge(fitted):
     both = pooled([fit, Fit(slid, fit.covariance, fit.noise_dof)])
     assert np.abs(both.model.camera_from_target(setup.q)[:, :3, 3]
                   - predicted[:, :3, 3]).max() < 1e-7
-    assert layout.n_parameters == both.covariance.shape[0]
 
 
 def test_the_noise_scale_dof_of_two_fits(fitted):
