@@ -426,6 +426,27 @@ def test_each_assessment_is_tested_for_change_against_the_baseline(world, tmp_pa
     assert values["change_baseline_loops"] == 2
 
 
+def test_a_loop_stored_without_its_own_change_test_is_not_pooled(world, tmp_path):
+    """A loop assessed while the history was away (stored later from the outbox) was never
+    compared with the baseline, so nothing says it is unchanged: it does not join the pool."""
+    from robot_phm.storage.model_file import model_to_dict
+
+    robot, truth, loop = world
+    history = History(tmp_path / "h.sqlite")
+    ids = []
+    for i in range(3):
+        mon = HealthMonitor(robot, min_poses=20)
+        feed_loop(mon, truth, loop, loop_id=f"L{i}", seed=10 + i)
+        away = i == 1
+        record, stored = assess_loop(mon, f"L{i}", robot_id="r1",
+                                     history=None if away else history, now=1e9 + 3600 * i)
+        if away:
+            record["assessment_id"] = history.add(record, model_to_dict(stored))
+        ids.append(record["assessment_id"])
+    assert "change" not in history.record(ids[1])[0]
+    assert record["change"]["vs_baseline"]["baseline_assessments"] == [ids[0]]
+
+
 def test_an_older_history_is_migrated_and_still_readable(tmp_path):
     import sqlite3
 

@@ -115,10 +115,11 @@ def change_figures(history, robot_id: str, stored, q, noise, settings: ChangeSet
     base = next((r for r in rows if r["baseline"]), rows[0])
     if usable(base):
         later = [r for r in rows if (r["time"], r["id"]) > (base["time"], base["id"])]
-        # The loops right after the baseline join it, unless one of them was itself found
-        # changed against what came before it (or cannot be compared).
+        # The loops right after the baseline join it if their own test against what came
+        # before them said OK (not if it warned, or none ran: stored from the outbox, another
+        # layout, a failed test).
         pool = [base] + [r for r in later[:max(settings.baseline_loops - 1, 0)]
-                         if r["change_level"] != "WARN" and usable(r)]
+                         if r["change_level"] == "OK" and usable(r)]
         reference = pooled([fit_of(r) for r in pool])
         out["vs_baseline"] = _short(change_test(reference, fit, q, alpha=settings.alpha,
                                                 **sigma), settings,
