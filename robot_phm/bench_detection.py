@@ -155,6 +155,13 @@ def _named(test: dict, case: Case) -> tuple[bool, bool]:
     return exact, exact or case.expected_joint in cause["or_joints"]
 
 
+def _found(tests: list[dict], case: Case) -> np.ndarray:
+    """Return per test whether the change was found: the arm flagged, or for a camera bump the
+    rig reported moved."""
+    return np.array([t["arm"]["changed"] or case.joint < 0 and verdict(t)["rig_moved"]
+                     for t in tests])
+
+
 def _crossing(sizes, powers, level: float = 0.95) -> float | None:
     """Return the size where the power curve first reaches `level` (linear interpolation)."""
     for k in range(len(sizes)):
@@ -319,11 +326,10 @@ def _case_table(console, setup: Setup, run: Runner, base: list[Fit], single: lis
         tests = [_test(setup, a, b) for a, b in zip(base, fits)]
         named = np.array([_named(t, case) for t in tests])
         tests_one = [_test(setup, a, b) for a, b in zip(single, fits)]
-        found_one = float(np.mean([t["arm"]["changed"] or case.joint < 0 and
-                                   verdict(t)["rig_moved"] for t in tests_one]))
+        found_one = float(_found(tests_one, case).mean())
         named_one = float(np.mean([_named(t, case)[0] for t in tests_one]))
         rig_moved = np.array([verdict(t)["rig_moved"] for t in tests])
-        found = np.array([t["arm"]["changed"] for t in tests]) | (case.joint < 0) & rig_moved
+        found = _found(tests, case)
         true_size = _test(setup, Fit(setup.truth, base[0].covariance),
                           Fit(truth, base[0].covariance))["arm"]["raw_rms_m"]
         fig = {"mean_tcp_m": tcp, "arm_flagged": float(np.mean([t["arm"]["changed"] for t in tests])),

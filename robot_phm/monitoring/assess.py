@@ -15,6 +15,7 @@ from ..assessment.health import iso9283_pose
 from ..storage.history import HistoryError, HistoryQueued
 from ..storage.model_file import model_from_dict, model_to_dict
 from ..workflow import assess, calibrate
+from .diagnostics import baseline_ids
 from .monitor import HealthMonitor
 
 
@@ -118,7 +119,7 @@ def change_figures(history, robot_id: str, stored, q, noise, settings: ChangeSet
         # The loops right after the baseline join it if their own test against what came
         # before them said OK (not if it warned, or none ran: stored from the outbox, another
         # layout, a failed test).
-        pool = [base] + [r for r in later[:max(settings.baseline_loops - 1, 0)]
+        pool = [base] + [r for r in later[:settings.baseline_loops - 1]
                          if r["change_level"] == "OK" and usable(r)]
         reference = pooled([fit_of(r) for r in pool])
         out["vs_baseline"] = _short(change_test(reference, fit, q, alpha=settings.alpha,
@@ -203,7 +204,7 @@ def describe_change(change: dict | None) -> list[str]:
         test = change.get(key)
         if test:
             arm = test["arm"]
-            pool = test.get("baseline_assessments") or [test["assessment_id"]]
+            pool = baseline_ids(test)
             which = (f"assessment {pool[0]}" if len(pool) == 1 else
                      f"assessments {', '.join(map(str, pool))} pooled")
             lines.append(f"change {label} ({which}): "

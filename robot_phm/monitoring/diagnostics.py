@@ -110,6 +110,15 @@ def _nan(value) -> float:
     return float("nan") if value is None else float(value)
 
 
+def baseline_ids(test: dict | None) -> list[int]:
+    """Return the assessments a change test compared with: those pooled into a baseline, else
+    its one reference (the previous assessment, or a baseline stored before pooling); no
+    test: none."""
+    if not test:
+        return []
+    return test.get("baseline_assessments") or [test["assessment_id"]]
+
+
 def _trend_status(trend: dict, limits: HealthThresholds) -> tuple[str, str, dict]:
     """Return (level, message, values) of the trend: the change test against the baseline (WARN
     when significant and above the practical size, or the rig moved), the drift test since the
@@ -144,14 +153,12 @@ def _trend_status(trend: dict, limits: HealthThresholds) -> tuple[str, str, dict
         warn |= rul is not None and rul < limits.warn_hours_to_threshold
     arm, rig = base.get("arm", {}), base.get("rig", {})
     cause = (base.get("verdict") or {}).get("cause") or {}
-    # the loops pooled into the reference (none without a test against the baseline)
-    pool = base.get("baseline_assessments") or ([base["assessment_id"]] if base else [])
     values = {
         "change_p_value": _nan(arm.get("p_value")), "change_size_rms_m": _nan(arm.get("size_rms_m")),
         "change_size_rms_low_m": _nan((arm.get("size_rms_95_m") or [None])[0]),
         "change_size_rms_high_m": _nan((arm.get("size_rms_95_m") or [None, None])[1]),
         "change_statistic": _nan(arm.get("statistic")), "change_dof": _nan(arm.get("dof")),
-        "change_baseline_loops": len(pool),
+        "change_baseline_loops": len(baseline_ids(base)),
         "change_cause_joint": _nan(cause.get("joint")),
         "change_cause_component": cause.get("component", ""),
         "rig_p_value": _nan(rig.get("p_value")),
