@@ -80,6 +80,19 @@ def test_a_mistyped_path_is_not_found_and_not_created(tmp_path, capsys):
     assert not missing.exists()
 
 
+def test_a_history_path_that_is_a_folder_gets_a_clear_error(tmp_path, capsys):
+    folder = tmp_path / "data"
+    folder.mkdir()
+    for argv in (["history", "--db", str(folder)], ["baseline", "set", "1", "--db", str(folder)],
+                 ["db", "migrate", "--db", str(folder)]):
+        assert main(argv) == 2
+        err = capsys.readouterr().err
+        assert f"{folder}: a folder, not a history file" in err and "Traceback" not in err
+    with pytest.raises(HistoryError, match="a folder"):
+        History(folder)                                    # a writer (the estimator) too
+    assert list(folder.iterdir()) == []
+
+
 def test_processes_creating_the_same_history_at_once(tmp_path):
     """Four processes create the same 15 new histories at the same moments: no "locked"."""
     script = f"""

@@ -112,11 +112,12 @@ class SqliteStore:
         self.db.close()
 
 
-def check_url(location) -> None:
-    """Raise StoreError for a history location that can never work: a URL of another kind, or a
-    PostgreSQL URL with a password in it."""
+def check_location(location) -> None:
+    """Raise StoreError for a history location that can never work: a URL of another kind, a
+    PostgreSQL URL with a password in it, or a folder."""
     text = str(location)
     if not is_url(text):
+        check_file(Path(text))
         return
     if text.split(":", 1)[0].lower() not in POSTGRES_SCHEMES:
         raise StoreError(f"{text}: a database URL of a kind this version does not keep "
@@ -125,6 +126,13 @@ def check_url(location) -> None:
         raise StoreError(f"{redacted(text)}: a password in the URL; give it in PGPASSWORD, "
                          "a password file (PGPASSFILE or ~/.pgpass) or a service file, never "
                          "on a command line or in a launch file")
+
+
+def check_file(path: Path) -> None:
+    """Raise StoreError for a SQLite history path that is a folder."""
+    if path.is_dir():
+        raise StoreError(f"{path}: a folder, not a history file; give the SQLite file in it "
+                         f"(e.g. {path / 'history.sqlite'}) or a postgresql:// URL")
 
 
 def has_password(url: str) -> bool:
@@ -139,7 +147,7 @@ class PostgresStore:
     dialect = "postgresql"
 
     def __init__(self, url: str, *, connect_timeout_s: float = 10.0):
-        check_url(url)
+        check_location(url)
         try:
             import psycopg
         except ImportError:                      # pragma: no cover - pinned in requirements
@@ -243,6 +251,7 @@ def open_store(location, *, create: bool):
     if is_url(text):
         return PostgresStore(text)
     path = Path(location)
+    check_file(path)
     if not path.exists():
         if not create:
             raise StoreError(f"{path}: history not found")

@@ -21,8 +21,8 @@ from pathlib import Path
 import numpy as np
 
 from ..assessment.drift import remaining_life
-from .backends import (DIALECTS, READER_ROLE, WRITER_ROLE, StoreError, check_url, open_store,
-                       redacted)
+from . import backends
+from .backends import DIALECTS, READER_ROLE, WRITER_ROLE, StoreError, open_store, redacted
 from .files import write_text_atomic
 
 SCHEMA_VERSION = 3
@@ -158,7 +158,7 @@ def schema_statements(dialect: str, statements) -> list[str]:
 def check_location(location) -> None:
     """Raise HistoryError for a history location that can never work (see backends)."""
     try:
-        check_url(location)
+        backends.check_location(location)
     except StoreError as exc:
         raise HistoryError(str(exc)) from None
 
