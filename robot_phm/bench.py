@@ -183,7 +183,27 @@ def estimator(console: Console | None = None, robot_name: str = "ur3") -> dict:
     results["points_fit_s"] = t_pts
     results["realistic"] = realistic_case(console)
     results["compliance"] = compliance_case(console, robot, q_fit, layout, truth, q_held)
+    results["replay"] = replay_case(console)
     return results
+
+
+def replay_case(console: Console) -> dict:
+    """Time `robot-phm replay` of the sample bag: reading, pairing and the assessment."""
+    from pathlib import Path
+
+    from .kinematics import load_robot
+    from .monitoring.replay import replay_bag
+
+    bag = Path(__file__).resolve().parents[1] / "bags" / "sample_run.mcap"
+    counts = {}
+
+    def once():
+        counts.update(replay_bag(bag, load_robot("ur3"), robot_id="ur3-sim")[1])
+    seconds = _best_of(once)
+    messages = sum(counts["messages"].values())
+    console.print(f"Replay of {bag.name} ({messages} messages, one 30-pose loop assessed): "
+                  f"{seconds:.2f} s, best of 3")
+    return {"replay_s": seconds, "messages": messages}
 
 
 def compliance_case(console, robot, q_fit, layout, truth, q_held) -> dict:

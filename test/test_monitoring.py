@@ -4,7 +4,6 @@ import json
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -357,9 +356,7 @@ def test_diagnostics_levels_and_figures(world):
 
 def test_replaying_the_sample_bag_reproduces_the_stored_assessment():
     stored = json.loads((BAGS / "sample_run.assessment.json").read_text())
-    started = time.monotonic()
     records, counts = replay_bag(BAGS / "sample_run.mcap", load_robot("ur3"), robot_id="ur3-sim")
-    assert time.monotonic() - started < 30.0
     assert len(records) == 1
     got = records[0]
     assert got["root_cause"][0]["joint"] == stored["root_cause"][0]["joint"] == 2
