@@ -195,8 +195,7 @@ class SimGraph:
             self.executor.spin_once(timeout_sec=0.1)
             dead = self.graph.dead()
             if dead:
-                raise RuntimeError(f"node {dead[0]} exited with status {dead[1]}; see "
-                                   f"{self.log_file.name}")
+                raise RuntimeError(f"{dead.describe()}; see {self.log_file.name}")
         return predicate()
 
 

@@ -1,10 +1,14 @@
 """`robot-phm launch CONFIG.yaml`: the graph as separate processes (launch_ros is not on PyPI).
 
 Each node gets a parameter file written from the config; its output is prefixed with its name.
-Ctrl-C or SIGTERM stops every node (SIGINT, then SIGKILL after a grace period); when one node
-exits on its own, the launcher says which and with what status, and stops the others. A node
-never outlives the launcher: it asks the kernel for SIGTERM when its parent dies
-(PR_SET_PDEATHSIG), so even a SIGKILLed launcher leaves no node behind.
+Ctrl-C or SIGTERM stops every node (SIGINT, then SIGKILL after a grace period). The nodes that
+measure (bridge, camera, executor, estimator) are required: when one exits on its own, the
+launcher says which and with what status, and stops the others (ROS 2 launch's
+`on_exit=Shutdown()`). A dashboard or a recorder is optional: when it exits, the launcher says
+which, with its status and last words, and the measurement goes on. A launch file's `required:
+true|false` on a node overrides its kind's default. A node never outlives the launcher: it asks
+the kernel for SIGTERM when its parent dies (PR_SET_PDEATHSIG), so even a SIGKILLed launcher
+leaves no node behind.
 """
 
 from __future__ import annotations
@@ -17,6 +21,7 @@ import sys
 import tempfile
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -32,6 +37,10 @@ EXECUTABLES = ("joint_state_bridge", "stereo_camera", "loop_executor", "health_e
                "bag_recorder", "opcua_server", "metrics_exporter", "foxglove_bridge")
 
 
+# The nodes that measure: without one of them no assessment can be made, so the graph stops.
+MEASURING = ("joint_state_bridge", "stereo_camera", "loop_executor", "health_estimator")
+NODE_KEYS = ("name", "executable", "parameters", "namespace", "required")
+
 _NAMESPACE = re.compile(r"^(/[A-Za-z_][A-Za-z0-9_]*)+$")
 
 
@@ -41,6 +50,11 @@ class NodeSpec:
     executable: str
     parameters: dict = field(default_factory=dict)
     namespace: str = ""               # "/cell_a": the node's cell; "" the root namespace
+    required: bool | None = None      # None: required if it measures (MEASURING)
+
+    def __post_init__(self):
+        if self.required is None:
+            self.required = self.executable in MEASURING
 
     @property
     def label(self) -> str:
@@ -48,11 +62,19 @@ class NodeSpec:
         return f"{self.namespace.lstrip('/')}/{self.name}" if self.namespace else self.name
 
 
-def load_launch(path) -> tuple[list[NodeSpec], dict]:
-    """Return the node specs and extra environment of a robot_phm.launch file."""
+def load_launch(path, *, allow_unknown_parameters: bool = False) -> tuple[list[NodeSpec], dict]:
+    """Return the node specs and extra environment of a robot_phm.launch file.
+
+    A parameter that no node declares is an error (most likely misspelt: the node would run on
+    its default); allow_unknown_parameters makes it a warning.
+    """
     doc = load_yaml(path, LAUNCH_FORMAT)
     specs = []
     for item in doc.sections("nodes"):
+        unknown = sorted(set(item.data) - set(NODE_KEYS))
+        if unknown:
+            raise ConfigError(f"{item.where}: unknown key(s) {', '.join(unknown)}; a node has "
+                              f"{', '.join(NODE_KEYS)}")
         executable = item.text("executable", choices=EXECUTABLES)
         params = item.data.get("parameters") or {}
         if not isinstance(params, dict):
@@ -64,11 +86,17 @@ def load_launch(path) -> tuple[list[NodeSpec], dict]:
                 raise ConfigError(f"{item.where}.namespace: {namespace!r} is not a ROS namespace "
                                   "(letters, digits and _ between slashes, e.g. /cell_a)")
         specs.append(NodeSpec(item.text("name", executable), executable, dict(params),
-                              namespace))
+                              namespace, item.flag("required", executable in MEASURING)))
     names = [s.label for s in specs]
     if len(set(names)) != len(names):
         raise ConfigError(f"{path}: node names must be unique within a namespace, got {names}")
-    errors, warnings = check_parameters(specs)
+    errors, unknown = check_parameters(specs)
+    warnings = []
+    if allow_unknown_parameters:
+        warnings = [f"{u}; ROS ignores it" for u in unknown]
+    elif unknown:
+        errors += unknown[:-1] + [f"{unknown[-1]}; a name no node declares is refused "
+                                  "(--allow-unknown-parameters lets such names through)"]
     for spec in specs:
         for key, value in spec.parameters.items():
             if isinstance(value, str) and is_url(value) and has_password(value):
@@ -83,8 +111,25 @@ def load_launch(path) -> tuple[list[NodeSpec], dict]:
     return specs, env
 
 
+@dataclass
+class Exit:
+    """A node that exited: its label, exit status, whether the graph needs it, its last lines."""
+
+    name: str
+    status: int
+    required: bool
+    last_words: list[str]
+
+    def describe(self) -> str:
+        words = f"; its last words: {' | '.join(self.last_words)}" if self.last_words else ""
+        kind = "node" if self.required else "optional node"
+        return f"{kind} {self.name} exited with status {self.status}{words}"
+
+
 class Graph:
     """Running node processes with prefixed output."""
+
+    LAST_WORDS = 3                      # lines of a node's output kept to say why it exited
 
     def __init__(self, specs: list[NodeSpec], env: dict | None = None, *, out=None,
                  grace: float = 10.0):
@@ -93,6 +138,10 @@ class Graph:
         self.env = {**os.environ, **(env or {}), PARENT_ENV: str(os.getpid())}
         self.tmp = tempfile.TemporaryDirectory(prefix="robot_phm_launch_")
         self.procs: dict[str, subprocess.Popen] = {}
+        self.required = {s.label: s.required for s in specs}
+        self.tails: dict[str, deque] = {}
+        self.reported: set[str] = set()
+        self.failed: Exit | None = None
         self.threads: list[threading.Thread] = []
         self.print_lock = threading.Lock()
 
@@ -112,23 +161,46 @@ class Graph:
             proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                     env=self.env, text=True, bufsize=1, start_new_session=True)
             self.procs[spec.label] = proc
-            thread = threading.Thread(target=self._pump, args=(spec.label, proc), daemon=True)
+            self.tails[spec.label] = deque(maxlen=self.LAST_WORDS)
+            thread = threading.Thread(target=self._pump, args=(spec.label, proc), daemon=True,
+                                      name=spec.label)
             thread.start()
             self.threads.append(thread)
 
     def _pump(self, name: str, proc: subprocess.Popen) -> None:
         for line in proc.stdout:
+            if line.strip():
+                self.tails[name].append(line.strip())
             with self.print_lock:
                 self.out.write(f"[{name}] {line}")
                 self.out.flush()
 
-    def dead(self) -> tuple[str, int] | None:
-        """Return (name, exit status) of a node that has exited, if any."""
+    def exits(self) -> list[Exit]:
+        """Return the nodes that exited since the last call (each once)."""
+        found = []
         for name, proc in self.procs.items():
             code = proc.poll()
-            if code is not None:
-                return name, code
-        return None
+            if code is not None and name not in self.reported:
+                self.reported.add(name)
+                # Its last lines are in once its output has closed (the pump reads to the end).
+                next(t for t in self.threads if t.name == name).join(timeout=2)
+                found.append(Exit(name, code, self.required[name], list(self.tails[name])))
+        return found
+
+    def dead(self, note=None) -> Exit | None:
+        """Return the first required node that has exited, if any; an optional node's exit is
+        told to note(text) once (default: this graph's output) and the graph goes on."""
+        for gone in self.exits():
+            if gone.required:
+                self.failed = self.failed or gone
+            else:
+                (note or self._note)(f"{gone.describe()}; the measurement goes on")
+        return self.failed
+
+    def _note(self, text: str) -> None:
+        with self.print_lock:
+            self.out.write(f"robot-phm launch: {text}\n")
+            self.out.flush()
 
     def stop(self) -> dict[str, int]:
         """Stop the nodes (SIGINT, SIGKILL after the grace period); recorders go last so that
@@ -160,9 +232,11 @@ class Graph:
         self.stop()
 
 
-def launch(config, *, record: str | None = None, out=None) -> int:
-    """Run the graph until Ctrl-C or a node exits; return 0 on Ctrl-C, 1 when a node died."""
-    specs, env = load_launch(config)
+def launch(config, *, record: str | None = None, out=None,
+           allow_unknown_parameters: bool = False) -> int:
+    """Run the graph until Ctrl-C or a required node exits; return 0 on Ctrl-C, 1 when a
+    required node died."""
+    specs, env = load_launch(config, allow_unknown_parameters=allow_unknown_parameters)
     if record:
         specs.append(NodeSpec("bag_recorder", "bag_recorder", {
             "path": str(Path(record) / time.strftime("run_%Y%m%d_%H%M%S.mcap")),
@@ -178,11 +252,11 @@ def launch(config, *, record: str | None = None, out=None) -> int:
     status = 0
     try:
         while True:
-            dead = graph.dead()
+            dead = graph.dead(note=lambda text: print(f"robot-phm launch: {text}",
+                                                      file=sys.stderr))
             if dead:
-                name, code = dead
-                print(f"robot-phm launch: node {name} exited with status {code}; stopping the "
-                      "others", file=sys.stderr)
+                print(f"robot-phm launch: {dead.describe()}; stopping the others",
+                      file=sys.stderr)
                 status = 1
                 break
             time.sleep(0.2)

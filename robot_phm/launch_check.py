@@ -3,8 +3,9 @@
 The nodes' `declare(...)` calls are the one place their parameters are defined; they are read
 here from the node modules' source (not imported: no ROS, no side effects). ROS parameters are
 statically typed: a float parameter given the integer 5 or a string given to an integer makes
-the node die at start, so such a value is an error here; a name no node declares is most likely
-misspelt and gets a warning (ROS would ignore it silently).
+the node die at start, so such a value is an error here; a name the node does not declare is
+most likely misspelt (ROS would ignore it silently and the node run on its default): it is
+returned apart, with the nearest declared name, for the launcher to refuse.
 """
 
 from __future__ import annotations
@@ -84,24 +85,27 @@ def _value_error(value, kind) -> str | None:
 
 
 def check_parameters(specs) -> tuple[list[str], list[str]]:
-    """Return (errors, warnings) of the node specs' parameters."""
-    errors, warnings = [], []
+    """Return (errors, unknown) of the node specs' parameters: values a node would die of, and
+    names the node does not declare, each with the nearest declared name."""
+    errors, unknown = [], []
     for spec in specs:
         declared = declared_parameters(spec.executable)
         for name, value in spec.parameters.items():
             if name not in declared:
-                close = [k for k in declared if _similar(k, name)]
-                hint = f" (did you mean {', '.join(close)}?)" if close else ""
-                warnings.append(f"node {spec.name}: unknown parameter {name!r}{hint}; "
-                                "ROS would ignore it")
+                unknown.append(f"node {spec.label}: unknown parameter {name!r} "
+                               f"({_nearest(name, declared)})")
                 continue
             problem = _value_error(value, declared[name])
             if problem:
-                errors.append(f"node {spec.name}: parameter {name}: {problem}")
-    return errors, warnings
+                errors.append(f"node {spec.label}: parameter {name}: {problem}")
+    return errors, unknown
 
 
-def _similar(a: str, b: str) -> bool:
-    from difflib import SequenceMatcher
+def _nearest(name: str, declared) -> str:
+    """Say which declared name `name` is most likely a misspelling of."""
+    from difflib import get_close_matches
 
-    return SequenceMatcher(None, a, b).ratio() >= 0.8
+    close = get_close_matches(name, list(declared), n=1, cutoff=0.5)
+    if close:
+        return f"did you mean {close[0]}?"
+    return f"none is close; it declares {', '.join(sorted(declared))}"

@@ -1,6 +1,7 @@
 """The launcher (processes, prefixed logs, clean stops) and the estimator node's bad inputs."""
 
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -261,3 +262,82 @@ def test_launch_parameters_are_checked_before_anything_starts(tmp_path):
     assert "parameter home: item 0 is an integer" in result.stderr
     assert "node health_estimator: parameter order: 'two' is not an integer" in result.stderr
     assert "unknown parameter 'ordr' (did you mean order?)" in result.stderr
+
+
+def test_a_misspelt_launch_parameter_is_refused_before_anything_starts(tmp_path):
+    config = _launch_file(tmp_path, (
+        "  - {name: joint_state_bridge, executable: joint_state_bridge}\n"
+        "  - {name: health_estimator, executable: health_estimator, namespace: cell_a,"
+        " parameters: {min_pose: 5}}\n"))
+    result = subprocess.run([ROBOT_PHM, "launch", str(config)], capture_output=True, text=True,
+                            timeout=60)
+    assert result.returncode == 2, result.stderr
+    assert "[joint_state_bridge]" not in result.stdout
+    assert ("node cell_a/health_estimator: unknown parameter 'min_pose' (did you mean "
+            "min_poses?)") in result.stderr
+    assert "--allow-unknown-parameters" in result.stderr
+    # The rare deliberate case: let through with a warning.
+    from robot_phm.launch import load_launch
+
+    specs, _ = load_launch(config, allow_unknown_parameters=True)
+    assert specs[1].parameters == {"min_pose": 5}
+
+
+def _busy_port():
+    import socket
+
+    holder = socket.socket()
+    holder.bind(("127.0.0.1", 0))
+    holder.listen()
+    return holder
+
+
+def test_an_optional_node_that_dies_does_not_stop_the_measurement(tmp_path):
+    holder = _busy_port()                       # the exporter's port is taken: it cannot start
+    port = holder.getsockname()[1]
+    config = _launch_file(tmp_path, (
+        "  - {name: joint_state_bridge, executable: joint_state_bridge}\n"
+        f"  - {{name: metrics_exporter, executable: metrics_exporter,"
+        f" parameters: {{port: {port}}}}}\n"))
+    proc = subprocess.Popen([ROBOT_PHM, "launch", str(config)], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    try:
+        lines = "".join(_lines_until(proc, "the measurement goes on", 60.0))
+        assert "optional node metrics_exporter exited with status 2" in lines, lines
+        assert "Address already in use" in lines.split("optional node metrics_exporter")[1]
+        # The bridge still streams: it says it is ready (if it was slower) and is still running.
+        assert proc.poll() is None
+        assert subprocess.run(["pgrep", "-f", "bin/joint_state_bridge"],
+                              capture_output=True).returncode == 0
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=30) == 0
+    finally:
+        holder.close()
+        if proc.poll() is None:
+            proc.terminate()
+            proc.wait(timeout=30)
+
+
+def test_a_node_marked_required_stops_the_graph_and_required_must_be_a_flag(tmp_path):
+    from robot_phm.io.config_file import ConfigError
+    from robot_phm.launch import load_launch
+
+    holder = _busy_port()
+    port = holder.getsockname()[1]
+    config = _launch_file(tmp_path, (
+        "  - {name: joint_state_bridge, executable: joint_state_bridge}\n"
+        f"  - {{name: metrics_exporter, executable: metrics_exporter, required: true,"
+        f" parameters: {{port: {port}}}}}\n"))
+    try:
+        result = subprocess.run([ROBOT_PHM, "launch", str(config)], capture_output=True,
+                                text=True, timeout=90)
+    finally:
+        holder.close()
+    assert result.returncode == 1
+    assert "node metrics_exporter exited with status 2" in result.stderr
+    assert "stopping the others" in result.stderr
+    for bad, error in (("required: maybe", "required: expected true or false"),
+                       ("requried: false", "unknown key(s) requried")):
+        path = _launch_file(tmp_path, f"  - {{name: a, executable: metrics_exporter, {bad}}}\n")
+        with pytest.raises(ConfigError, match=re.escape(error)):
+            load_launch(path)

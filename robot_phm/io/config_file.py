@@ -62,6 +62,12 @@ class Section:
             raise ConfigError(f"{self._path(key)}: expected an integer, got {self.data[key]!r}")
         return int(value)
 
+    def flag(self, key: str, default: bool) -> bool:
+        value = self.data.get(key, default)
+        if not isinstance(value, bool):
+            raise ConfigError(f"{self._path(key)}: expected true or false, got {value!r}")
+        return value
+
     def text(self, key: str, default: str | None = None, *, choices=None) -> str:
         if key not in self.data:
             if default is None:

@@ -84,7 +84,8 @@ def run(node_class, args=None) -> None:
     try:
         try:
             node = node_class()
-        except ValueError as exc:      # a parameter that can never work: say so, exit 2
+        except (ValueError, OSError) as exc:   # a parameter that can never work, a port
+            # already taken, a file it cannot read: say so, exit 2
             print(f"{node_class.__name__}: error: {exc}", file=sys.stderr)
             raise SystemExit(2) from None
         rclpy.spin(node)
