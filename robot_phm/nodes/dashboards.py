@@ -66,13 +66,21 @@ class _DashboardNode(Node):
     def endpoint(self) -> str:
         raise NotImplementedError
 
+    def problem(self) -> str:
+        """Say what keeps the server from serving its users ("" when nothing does)."""
+        return ""
+
     def _statuses(self):
         robots = sorted(self.board.snapshot())
         values = {"endpoint": self.endpoint(), "robots": ", ".join(robots),
                   "updates_served": self.served,
                   **{f"bad input {k}": v for k, v in sorted(self.bad.items())}}
-        level = "WARN" if self.bad else "OK"
+        problem = self.problem()
+        level = "WARN" if self.bad or problem else "OK"
         message = f"serving {len(robots)} robot(s) at {self.endpoint()}"
+        if problem:
+            message += f"; {problem}"
+            values["problem"] = problem
         if self.bad:
             message += f"; {sum(self.bad.values())} problems" + (
                 f", last: {self.last_error}" if self.last_error else "")
@@ -102,12 +110,17 @@ class OpcUaServerNode(_DashboardNode):
         self.get_logger().info(f"ready: OPC UA at {self.settings.endpoint} (Basic256Sha256 "
                                f"Sign & Encrypt, anonymous "
                                f"{'on' if self.settings.allow_anonymous else 'off'})")
+        if self.problem():
+            self.get_logger().warning(self.problem())
 
     def serve(self, robots) -> None:
         self.server.publish(robots)
 
     def endpoint(self) -> str:
         return self.settings.endpoint
+
+    def problem(self) -> str:
+        return self.server.access_problem()
 
     def destroy_node(self):
         self.server.stop()

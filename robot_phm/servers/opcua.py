@@ -7,8 +7,9 @@ A dashboard subscribes to data changes; values change when the estimator's diagn
 
 Security: only Basic256Sha256 with Sign & Encrypt; the server's certificate and key are created
 on first start (self-signed, one year) at the configured paths; user names with PBKDF2 password
-hashes come from a users file (`robot-phm opcua-user` writes one); anonymous access only when
-the configuration turns it on. Every variable is read-only for clients.
+hashes come from a users file (`robot-phm opcua-user` writes one; read again when it changes,
+and a server whose file does not exist yet runs and refuses every login); anonymous access only
+when the configuration turns it on. Every variable is read-only for clients.
 
 The server runs its asyncio loop in a thread of its own (OpcUaThread), so that a ROS node (or
 anything else) hands it snapshots of the HealthBoard without knowing about asyncio.
@@ -19,7 +20,6 @@ from __future__ import annotations
 import asyncio
 import hashlib
 import hmac
-import logging
 import math
 import os
 import secrets
@@ -99,7 +99,52 @@ class OpcUaSettings:
     allow_anonymous: bool = False
 
 
-def _user_manager(users: dict[str, str], allow_anonymous: bool):
+class UsersFile:
+    """The users file as it is now: read again when it changes, so a user added with
+    `robot-phm opcua-user` can log in without a restart.
+
+    A missing file (none written yet) means no users; `problem` then says which command adds
+    one. A file that cannot be read at start is an error (ConfigError); one that breaks later
+    (half written, edited by hand) keeps the users read last, and `problem` says why.
+    """
+
+    def __init__(self, path: str):
+        self.path = Path(path) if path else None
+        self.users: dict[str, str] = {}
+        self.problem = ""
+        self._stamp = None
+        self._lock = threading.Lock()
+        self.current(strict=True)
+
+    def current(self, *, strict: bool = False) -> dict[str, str]:
+        """Return {user name: password hash} as the file holds them now."""
+        if self.path is None:
+            return self.users
+        with self._lock:
+            try:
+                info = self.path.stat()
+                stamp = (info.st_mtime_ns, info.st_size, info.st_ino)
+            except FileNotFoundError:
+                self.users, self._stamp = {}, None
+                self.problem = (f"no OPC UA users: {self.path} does not exist yet; add one with "
+                                f"`robot-phm opcua-user {self.path} NAME`")
+                return self.users
+            if stamp != self._stamp:
+                try:
+                    self.users = load_users(self.path)
+                    self.problem = ""
+                    if not self.users:
+                        self.problem = (f"no OPC UA users in {self.path}; add one with "
+                                        f"`robot-phm opcua-user {self.path} NAME`")
+                except ConfigError as exc:
+                    if strict:
+                        raise
+                    self.problem = f"{exc}; the users read before still apply"
+                self._stamp = stamp
+            return self.users
+
+
+def _user_manager(users: UsersFile, allow_anonymous: bool):
     from asyncua.crypto.permission_rules import User, UserRole
 
     class Users:
@@ -111,7 +156,7 @@ def _user_manager(users: dict[str, str], allow_anonymous: bool):
                 return None
             if username is None and password is None:
                 return User(role=UserRole.User) if allow_anonymous else None
-            stored = users.get(username or "")
+            stored = users.current().get(username or "")
             if stored is None or not verify_password(stored, password or ""):
                 return None
             return User(role=UserRole.User, name=username)
@@ -124,6 +169,7 @@ class HealthServer:
 
     def __init__(self, settings: OpcUaSettings):
         self.settings = settings
+        self.users = UsersFile(settings.users_file)
         self.server = None
         self.index = None
         self.nodes: dict[str, dict] = {}        # robot id -> {path: node}
@@ -135,11 +181,7 @@ class HealthServer:
         from cryptography.x509.oid import ExtendedKeyUsageOID
 
         s = self.settings
-        users = load_users(s.users_file) if s.users_file else {}
-        if not users and not s.allow_anonymous:
-            logging.getLogger(__name__).warning(
-                "OPC UA: no users file and anonymous access off: no client can log in")
-        server = Server(user_manager=_user_manager(users, s.allow_anonymous))
+        server = Server(user_manager=_user_manager(self.users, s.allow_anonymous))
         await server.init()
         server.set_endpoint(s.endpoint)
         server.set_server_name("robot_phm health")
@@ -162,6 +204,15 @@ class HealthServer:
         self.root = await server.nodes.objects.add_folder(self.index, "RobotPHM")
         await server.start()
         self.server = server
+
+    def access_problem(self) -> str:
+        """Say why no client can log in now ("" when one can)."""
+        if self.settings.allow_anonymous or self.users.current():
+            return ""
+        if self.users.path is None:
+            return ("no client can log in: no users_file given; write one with `robot-phm "
+                    "opcua-user FILE NAME` and set users_file")
+        return f"no client can log in: {self.users.problem}"
 
     async def stop(self) -> None:
         if self.server is not None:
@@ -269,6 +320,10 @@ class OpcUaThread:
 
     def publish(self, robots: dict[str, RobotHealth], timeout: float = 10.0) -> None:
         self._call(self.server.publish(robots), timeout)
+
+    def access_problem(self) -> str:
+        """Say why no client can log in now, or why the users file is not what it was."""
+        return self.server.access_problem() or self.server.users.problem
 
     def stop(self) -> None:
         try:
