@@ -55,21 +55,32 @@ def _cmd_demo(args) -> int:
 def _cmd_launch(args) -> int:
     from .launch import launch
 
-    return launch(args.config, record=args.record)
+    return launch(args.config, record=args.record,
+                  allow_unknown_parameters=args.allow_unknown_parameters)
 
 
 def _cmd_replay(args) -> int:
     import json
 
+    from pathlib import Path
+
     from .kinematics import load_robot
-    from .monitoring.replay import format_record, replay_bag
+    from .monitoring.replay import HealthRecording, format_record, replay_bag
     from .storage.history import History
 
+    if args.record and Path(args.record).resolve() == Path(args.bag).resolve():
+        raise ValueError(f"--record {args.record}: that is the bag being replayed; give "
+                         "another file")
     # Opened (and checked writable) before the replay, not found unwritable at its end.
     history = History(args.history) if args.history else None
-    records, counts = replay_bag(args.bag, load_robot(args.robot), robot_id=args.robot_id,
-                                 history=history, min_poses=args.min_poses,
-                                 namespace=args.namespace)
+    recording = HealthRecording(args.record) if args.record else None
+    try:
+        records, counts = replay_bag(args.bag, load_robot(args.robot), robot_id=args.robot_id,
+                                     history=history, min_poses=args.min_poses,
+                                     namespace=args.namespace, recording=recording)
+    finally:
+        if recording is not None:
+            recording.close()
     if args.json:
         print(json.dumps({"assessments": records, "inputs": counts}, indent=2))
     else:
@@ -80,6 +91,9 @@ def _cmd_replay(args) -> int:
             print("\n".join(format_record(record)))
         if counts["bad_inputs"]:
             print(f"bad inputs ignored: {counts['bad_inputs']}")
+        if recording is not None:
+            print(f"{args.record}: the inputs and the estimator's outputs, "
+                  f"{recording.recorder.count} messages")
     failed = [r["history_error"] for r in records if "history_error" in r]
     for message in failed:
         print(f"robot-phm replay: error: {message}", file=sys.stderr)
@@ -428,6 +442,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("launch", help="start the node graph of a launch file")
     p.add_argument("config", help="robot_phm.launch YAML, e.g. config/sim_cell_graph.yaml")
     p.add_argument("--record", metavar="DIR", help="record every topic to an MCAP bag in DIR")
+    p.add_argument("--allow-unknown-parameters", action="store_true",
+                   help="warn about a parameter no node declares instead of refusing the file")
     p.set_defaults(func=_cmd_launch)
 
     where = ("a SQLite file, or a postgresql://user@host:port/db URL (password from PGPASSWORD, "
@@ -439,6 +455,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--robot-id", help="the arm's id (default: the one recorded in the bag)")
     p.add_argument("--history", help="also store the assessments in this history: " + where)
     p.add_argument("--min-poses", type=int, default=20)
+    p.add_argument("--record", metavar="OUT.mcap", help="also write the inputs and what the "
+                   "estimator publishes (/diagnostics, /phm/assessment, /phm/joint_health) "
+                   "at their log times, for Foxglove")
     p.add_argument("--namespace", default="", help="the cell to replay from a recording of "
                                                    "several (e.g. /cell_a)")
     p.set_defaults(func=_cmd_replay)

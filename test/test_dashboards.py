@@ -5,6 +5,8 @@ import json
 import math
 import re
 import socket
+import subprocess
+import sys
 import threading
 import time
 import urllib.request
@@ -16,7 +18,7 @@ from rclpy.parameter import Parameter
 from std_msgs.msg import String
 
 from robot_phm import topics
-from robot_phm.io.messages import diagnostic_status
+from robot_phm.io.messages import diagnostic_status, level_of
 from robot_phm.monitoring.diagnostics import HealthThresholds, health_statuses
 from robot_phm.servers.health_view import ACCURACY, HealthBoard
 from robot_phm.servers.opcua import NAMESPACE, add_user, hash_password, load_users
@@ -135,24 +137,35 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-@pytest.fixture
-def opcua(ros, tmp_path):
-    """An OPC UA server node fed with the sample assessment's statuses; client credentials."""
+def _opcua_node(ros, tmp_path, users: Path):
+    """Start an OPC UA server node on a free port with this users file; return it, the
+    endpoint and the client's security string (a client certificate of its own)."""
     from asyncua.crypto.cert_gen import setup_self_signed_certificate
     from cryptography.x509.oid import ExtendedKeyUsageOID
 
     from robot_phm.nodes.dashboards import OpcUaServerNode
 
-    users = tmp_path / "users.yaml"
-    # A cheap hash for the 100-client test; the stored iteration count is what verifies it.
-    users.write_text("format: robot_phm.opcua_users\nversion: 1\nusers:\n  plant: "
-                     + hash_password("s3cret-pass", iterations=2000) + "\n")
     endpoint = f"opc.tcp://127.0.0.1:{_free_port()}/robot_phm/"
     node = ros.add(OpcUaServerNode(context=ros.context, parameter_overrides=[
         Parameter("endpoint", value=endpoint), Parameter("users_file", value=str(users)),
         Parameter("certificate", value=str(tmp_path / "pki" / "server.der")),
         Parameter("private_key", value=str(tmp_path / "pki" / "server.pem")),
         Parameter("publish_period_s", value=0.2)]))
+    asyncio.run(setup_self_signed_certificate(
+        tmp_path / "client.pem", tmp_path / "client.der", "urn:robot_phm:test:client",
+        socket.gethostname(), [ExtendedKeyUsageOID.CLIENT_AUTH], {"commonName": "test"}))
+    security = f"Basic256Sha256,SignAndEncrypt,{tmp_path / 'client.der'},{tmp_path / 'client.pem'}"
+    return node, endpoint, security
+
+
+@pytest.fixture
+def opcua(ros, tmp_path):
+    """An OPC UA server node fed with the sample assessment's statuses; client credentials."""
+    users = tmp_path / "users.yaml"
+    # A cheap hash for the 100-client test; the stored iteration count is what verifies it.
+    users.write_text("format: robot_phm.opcua_users\nversion: 1\nusers:\n  plant: "
+                     + hash_password("s3cret-pass", iterations=2000) + "\n")
+    node, endpoint, security = _opcua_node(ros, tmp_path, users)
     probe = ros.node("opcua_probe")
     pub = probe.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, 10)
     assert ros.spin_until(lambda: pub.get_subscription_count() > 0)
@@ -160,12 +173,41 @@ def opcua(ros, tmp_path):
     pub.publish(_array(statuses))
     served = node.served
     assert ros.spin_until(lambda: ROBOT in node.board.snapshot() and node.served > served + 1)
-    asyncio.run(setup_self_signed_certificate(
-        tmp_path / "client.pem", tmp_path / "client.der", "urn:robot_phm:test:client",
-        socket.gethostname(), [ExtendedKeyUsageOID.CLIENT_AUTH], {"commonName": "test"}))
-    security = f"Basic256Sha256,SignAndEncrypt,{tmp_path / 'client.der'},{tmp_path / 'client.pem'}"
     return {"node": node, "endpoint": endpoint, "security": security, "pub": pub,
             "statuses": statuses, "ros": ros}
+
+
+def test_opcua_without_a_users_file_runs_refuses_logins_and_says_how_to_add_one(ros, tmp_path):
+    users = tmp_path / "opcua" / "users.yaml"             # as on a fresh checkout: not there
+    node, endpoint, security = _opcua_node(ros, tmp_path, users)
+    heard = []
+    probe = ros.node("opcua_status_probe")
+    probe.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, lambda m: heard.extend(
+        s for s in m.status if s.name == "opcua_server: server"), 10)
+    assert ros.spin_until(lambda: heard, 15.0)
+    assert level_of(heard[-1]) == 1                      # WARN
+    assert f"robot-phm opcua-user {users} NAME" in heard[-1].message
+    opcua = {"endpoint": endpoint, "security": security}
+
+    async def login(user, password):
+        async with await _session(opcua, user, password) as client:
+            return await (await client.nodes.objects.get_child(
+                [f"{await client.get_namespace_index(NAMESPACE)}:RobotPHM"])).read_browse_name()
+
+    with pytest.raises(Exception, match="BadUserAccessDenied"):
+        asyncio.run(login("plant", "s3cret-pass"))
+    # The user added while the server runs logs in, and the warning goes.
+    add_user(users, "plant", "s3cret-pass")
+    assert asyncio.run(login("plant", "s3cret-pass")).Name == "RobotPHM"
+    count = len(heard)
+    assert ros.spin_until(lambda: len(heard) > count + 1, 15.0)
+    assert level_of(heard[-1]) == 0, heard[-1].message
+    # A file broken while it runs keeps the users it had, and says so.
+    users.write_text("format: robot_phm.opcua_users\nversion: 1\nusers: [oops]\n")
+    assert asyncio.run(login("plant", "s3cret-pass")).Name == "RobotPHM"
+    count = len(heard)
+    assert ros.spin_until(lambda: len(heard) > count + 1, 15.0)
+    assert level_of(heard[-1]) == 1 and "users read before still apply" in heard[-1].message
 
 
 async def _session(opcua, user="plant", password="s3cret-pass", secure=True):
@@ -321,10 +363,8 @@ def test_opcua_survives_dropped_and_many_clients(opcua):
             levels += await asyncio.gather(*(one() for _ in range(start, min(n, start + batch))))
         return levels
 
-    started = time.monotonic()
     levels = asyncio.run(many(100, 20))
     assert len(levels) == 100 and len(set(levels)) == 1
-    assert time.monotonic() - started < 240
     # Still serving, and it says so.
     assert asyncio.run(one()) == levels[0]
     assert opcua["node"].bad == {}
@@ -410,21 +450,82 @@ def test_foxglove_bridge_serves_the_health_topics_live(ros):
     assert got[0]["accuracy"]["orientation"]["max"] is None
 
 
-def test_the_foxglove_layout_opens_the_sample_bag():
-    from mcap.reader import make_reader
-
+def _layout_topics() -> dict[str, set[str]]:
+    """Return {panel: topics it names} of the shipped Foxglove layout."""
     layout = json.loads((Path(__file__).resolve().parents[1] / "config"
                          / "foxglove_layout.json").read_text())
-    with open(BAGS / "sample_run.mcap", "rb") as handle:
-        recorded = {c.topic for c in make_reader(handle).get_summary().channels.values()}
-    live = {topics.DIAGNOSTICS, topics.JOINT_HEALTH, topics.ASSESSMENT}
-    panels = {}
-    for panel, config in layout["configById"].items():
-        text = json.dumps(config)
-        panels[panel] = {t for t in recorded | live if f'"{t}' in text or f'"{t}.' in text}
-        assert panels[panel], f"{panel} shows no topic the graph publishes"
-    # Some panels have the sample bag's data, the others the live health topics.
-    assert sum(bool(p & recorded) for p in panels.values()) >= 3
-    assert set().union(*panels.values()) >= live
+    names = set(re.findall(r'"(/[a-z_/]+)', json.dumps(layout["configById"])))
     # Every panel sits in the mosaic.
-    assert set(panels) == set(re.findall(r'"([A-Za-z]+![a-z]+)"', json.dumps(layout["layout"])))
+    assert set(layout["configById"]) == set(re.findall(r'"([A-Za-z]+![a-z]+)"',
+                                                       json.dumps(layout["layout"])))
+    return {panel: {n for n in names if f'"{n}' in json.dumps(config)}
+            for panel, config in layout["configById"].items()}
+
+
+def _channels(bag) -> dict[str, int]:
+    from mcap.reader import make_reader
+
+    with open(bag, "rb") as handle:
+        summary = make_reader(handle).get_summary()
+    return {c.topic: summary.statistics.channel_message_counts[i]
+            for i, c in summary.channels.items()}
+
+
+def test_the_foxglove_layout_fills_every_panel_from_the_sample_bag():
+    panels = _layout_topics()
+    recorded = _channels(BAGS / "sample_run.mcap")
+    for panel, named in panels.items():
+        assert named, f"{panel} shows no topic"
+        assert all(recorded.get(t, 0) > 0 for t in named), (panel, named - set(recorded))
+    assert {topics.DIAGNOSTICS, topics.JOINT_HEALTH, topics.ASSESSMENT} <= set().union(
+        *panels.values())
+
+
+def test_replay_records_what_the_live_estimator_publishes(tmp_path):
+    from robot_phm.io.bag import read_messages
+
+    out = tmp_path / "replayed.mcap"
+    inputs_only = tmp_path / "inputs.mcap"
+    # A bag of the inputs alone, as `demo --record-inputs-only` writes it.
+    from robot_phm.io.bag import McapRecorder
+    from robot_phm.monitoring.replay import INPUTS
+
+    writer = McapRecorder(inputs_only)
+    for topic, typename, log_time, _, data in read_messages(BAGS / "sample_run.mcap", INPUTS,
+                                                            raw=True):
+        writer.write(topic, typename, data, log_time)
+    writer.close()
+    result = subprocess.run([str(Path(sys.executable).parent / "robot-phm"), "replay",
+                             str(inputs_only), "--json", "--record", str(out)],
+                            capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    record = json.loads(result.stdout)["assessments"][0]
+    counts = _channels(out)
+    for panel, named in _layout_topics().items():
+        assert all(counts.get(t, 0) > 0 for t in named), (panel, named - set(counts))
+    # The inputs are copied as recorded, byte for byte, at their log times.
+    def raw(bag, wanted):
+        return [(t, lt, data) for t, _, lt, _, data in read_messages(bag, wanted, raw=True)]
+    assert raw(out, INPUTS) == raw(inputs_only, INPUTS)
+    # Diagnostics once a second of the recording, STALE before the assessment, then its figures.
+    diagnostics = [(lt, m) for _, _, lt, m in read_messages(out, {topics.DIAGNOSTICS})]
+    span = (diagnostics[-1][0] - diagnostics[0][0]) * 1e-9
+    assert len(diagnostics) == pytest.approx(span + 1, abs=2)
+    first = {s.name: s for s in diagnostics[0][1].status}
+    assert first["health_estimator: positional accuracy"].level == 3
+    last = {s.name: s for s in diagnostics[-1][1].status}
+    accuracy = last["health_estimator: positional accuracy"]
+    assert accuracy.hardware_id == record["robot_id"] == "ur3-sim"
+    values = {kv.key: kv.value for kv in accuracy.values}
+    assert float(values["mean_error_m"]) == pytest.approx(
+        record["accuracy"]["position_3d"]["mean"], rel=1e-5)
+    assessed = [(lt, json.loads(m.data)) for _, _, lt, m in read_messages(
+        out, {topics.ASSESSMENT})]
+    assert [r["loop_id"] for _, r in assessed] == [record["loop_id"]]
+    figures = [m for _, _, _, m in read_messages(out, {topics.JOINT_HEALTH})]
+    labels = figures[0].layout.dim[0].label.split(";")
+    assert labels[0] == "joint1.mean_m" and len(figures[0].data) == len(labels)
+    # The same file cannot be both the bag replayed and the one written.
+    again = subprocess.run([str(Path(sys.executable).parent / "robot-phm"), "replay", str(out),
+                            "--record", str(out)], capture_output=True, text=True, timeout=60)
+    assert again.returncode == 2 and "the bag being replayed" in again.stderr

@@ -9,6 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 from rosbags.typesys import Stores, get_typestore
@@ -52,6 +53,11 @@ class McapRecorder:
                 topic=topic, message_encoding="cdr", schema_id=self.schemas[typename])
         return self.channels[topic]
 
+    def write_message(self, topic: str, msg, log_time_ns: int) -> None:
+        """Write a rosbags message (as read_messages yields, or made by the builders below)."""
+        typename = msg.__msgtype__
+        self.write(topic, typename, bytes(typestore().serialize_cdr(msg, typename)), log_time_ns)
+
     def write(self, topic: str, typename: str, data: bytes, log_time_ns: int,
               publish_time_ns: int | None = None) -> None:
         self.writer.add_message(channel_id=self.channel(topic, typename), log_time=log_time_ns,
@@ -64,6 +70,44 @@ class McapRecorder:
             self.writer.finish()
             self._file.close()
             self._file = None
+
+
+def _type(name: str):
+    return typestore().types[name]
+
+
+def _stamp(seconds: float):
+    sec = int(seconds // 1)
+    return _type("builtin_interfaces/msg/Time")(sec=sec, nanosec=int(round((seconds - sec) * 1e9))
+                                                 % 1_000_000_000)
+
+
+def diagnostic_array(stamp: float, statuses):
+    """Return a diagnostic_msgs/DiagnosticArray of (name, level, message, hardware_id, values)
+    rows, written as the nodes write theirs (io.messages.diagnostic_status)."""
+    from .messages import LEVELS, value_text
+
+    status, pair = _type("diagnostic_msgs/msg/DiagnosticStatus"), _type(
+        "diagnostic_msgs/msg/KeyValue")
+    header = _type("std_msgs/msg/Header")(stamp=_stamp(stamp), frame_id="")
+    return _type("diagnostic_msgs/msg/DiagnosticArray")(header=header, status=[
+        status(level=LEVELS[level][0], name=name, message=message, hardware_id=hardware_id,
+               values=[pair(key=str(k), value=value_text(v)) for k, v in values.items()])
+        for name, level, message, hardware_id, values in statuses])
+
+
+def string_message(text: str):
+    return _type("std_msgs/msg/String")(data=text)
+
+
+def float64_array(labels, values):
+    """Return a std_msgs/Float64MultiArray with its labels in layout.dim[0].label, ';'-joined,
+    as the estimator publishes /phm/joint_health."""
+    dim = _type("std_msgs/msg/MultiArrayDimension")(label=";".join(labels), size=len(values),
+                                                     stride=len(values))
+    layout = _type("std_msgs/msg/MultiArrayLayout")(dim=[dim], data_offset=0)
+    return _type("std_msgs/msg/Float64MultiArray")(layout=layout,
+                                                    data=np.asarray(values, dtype=np.float64))
 
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -82,8 +126,10 @@ class BagReport:
                 f"from its complete chunks ({self.reason})")
 
 
-def read_messages(path, topics: set[str] | None = None, report: BagReport | None = None):
-    """Yield (topic, typename, log_time_ns, message) in log-time order, decoded with rosbags.
+def read_messages(path, topics: set[str] | None = None, report: BagReport | None = None, *,
+                  raw: bool = False):
+    """Yield (topic, typename, log_time_ns, message) in log-time order, decoded with rosbags
+    (raw: with the message's CDR bytes as recorded after it, for a copy that is exact).
 
     A file without its closing footer (a recorder killed with SIGKILL) is read linearly: every
     complete chunk is recovered, in the order it was written (the recorder's log-time order),
@@ -108,6 +154,8 @@ def read_messages(path, topics: set[str] | None = None, report: BagReport | None
             raise BagError(f"{path}: message on {channel.topic} at {message.log_time} ns "
                            f"does not decode as {typename} ({exc})") from None
         report.messages += 1
+        if raw:
+            return channel.topic, typename, message.log_time, decoded, bytes(message.data)
         return channel.topic, typename, message.log_time, decoded
 
     try:

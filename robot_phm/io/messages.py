@@ -118,11 +118,12 @@ def diagnostic_status(name: str, level: str, message: str, hardware_id: str,
     status.level = LEVELS[level]
     status.message = message
     status.hardware_id = hardware_id
-    status.values = [KeyValue(key=str(k), value=_text(v)) for k, v in values.items()]
+    status.values = [KeyValue(key=str(k), value=value_text(v)) for k, v in values.items()]
     return status
 
 
-def _text(value) -> str:
+def value_text(value) -> str:
+    """Return a diagnostics value as diagnostic_updater writes it: numbers as plain text."""
     if isinstance(value, (bool, np.bool_)):
         return "true" if value else "false"
     if isinstance(value, (float, np.floating)):

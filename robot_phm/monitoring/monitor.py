@@ -84,6 +84,13 @@ class HealthMonitor:
         if journal is not None:
             self._restore()
 
+    def loop_inputs(self) -> dict:
+        """Return the measurement status's view of the loop in progress: active_loop, frames,
+        windows and frames waiting for their joints (monitoring.diagnostics.health_statuses)."""
+        data = self.loops.get(self.active) if self.active else None
+        return {"active_loop": self.active, "frames": len(data.frames) if data else 0,
+                "windows": len(data.windows) if data else 0, "waiting": len(self.waiting)}
+
     # --- inputs -----------------------------------------------------------------------------
     def on_joints(self, stamp: float, q: np.ndarray) -> None:
         refused = self.joints.add(stamp, q)

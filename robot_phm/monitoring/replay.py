@@ -1,4 +1,10 @@
-"""Feed a recorded run (MCAP) through the health monitor as fast as it goes; print the result."""
+"""Feed a recorded run (MCAP) through the health monitor as fast as it goes; print the result.
+
+With a HealthRecording the replay also writes what the live graph would have published: the
+inputs as read, the estimator's /diagnostics once a second of the recording's time and, after
+each assessment, /phm/assessment and /phm/joint_health, all at their log times (so a bag of the
+inputs alone fills every panel of the Foxglove layout).
+"""
 
 from __future__ import annotations
 
@@ -7,10 +13,12 @@ import json
 import numpy as np
 
 from .. import topics
-from ..io.bag import BagError, BagReport, read_messages
+from ..io.bag import (BagError, BagReport, McapRecorder, diagnostic_array, float64_array,
+                      read_messages, string_message)
 from ..io.messages import covariance_of, joint_order, pose_to_matrix, stamp_to_seconds
 from ..kinematics import RobotModel
 from .assess import assess_loop, describe_change
+from .diagnostics import HealthThresholds, health_statuses, joint_figures
 from .monitor import HealthMonitor
 
 INPUT_TYPES = {topics.JOINT_STATES: "sensor_msgs/msg/JointState",
@@ -19,15 +27,82 @@ INPUT_TYPES = {topics.JOINT_STATES: "sensor_msgs/msg/JointState",
 INPUTS = set(INPUT_TYPES)
 
 
+class HealthRecording:
+    """Write a replay's inputs and the estimator's outputs to an MCAP file at their log times.
+
+    The statuses are those the estimator node publishes (monitoring.diagnostics), named as a
+    node `health_estimator` in the replayed cell's namespace; the period is the node's (1 s).
+    """
+
+    PERIOD_NS = 1_000_000_000
+
+    def __init__(self, path, *, limits: HealthThresholds = HealthThresholds(),
+                 threshold_m: float = 0.5e-3):
+        self.path, self.limits, self.threshold = path, limits, threshold_m
+        self.recorder = McapRecorder(path)
+        self.namespace, self.node = "", "health_estimator"
+        self.record, self.trend = None, None
+        self.next_ns: int | None = None
+        self.joint_seen = self.camera_seen = None      # log times (s) of the latest inputs
+        self.clock = None                              # the latest joint stamp (the cell's clock)
+
+    def start(self, namespace: str) -> None:
+        self.namespace = namespace
+        self.node = f"{namespace.strip('/')}/health_estimator" if namespace else "health_estimator"
+
+    def input(self, bag_topic: str, topic: str, typename: str, msg, data: bytes,
+              log_time_ns: int) -> None:
+        """Copy an input message as it was recorded (its CDR bytes)."""
+        self.recorder.write(bag_topic, typename, data, log_time_ns)
+        if topic == topics.JOINT_STATES:
+            self.joint_seen, self.clock = log_time_ns * 1e-9, stamp_to_seconds(msg.header.stamp)
+        elif topic == topics.TARGET_POSE:
+            self.camera_seen = log_time_ns * 1e-9
+
+    def tick(self, monitor: HealthMonitor, log_time_ns: int, hardware_id: str) -> None:
+        """Write /diagnostics for every period that has passed by log_time_ns."""
+        if self.next_ns is None:
+            self.next_ns = log_time_ns
+        while log_time_ns >= self.next_ns:
+            self._diagnostics(monitor, self.next_ns, hardware_id)
+            self.next_ns += self.PERIOD_NS
+
+    def _diagnostics(self, monitor: HealthMonitor, at_ns: int, hardware_id: str) -> None:
+        now = at_ns * 1e-9
+        inputs = {"joint_age_s": None if self.joint_seen is None else now - self.joint_seen,
+                  "camera_age_s": None if self.camera_seen is None else now - self.camera_seen,
+                  **monitor.loop_inputs()}
+        statuses = health_statuses(self.record, self.trend, dict(monitor.counts), inputs,
+                                   self.limits, dict(monitor.notes))
+        rows = [(f"{self.node}: {name}", level, message, hardware_id, values)
+                for name, level, message, values in statuses]
+        stamp = self.clock if self.clock is not None else now
+        self.recorder.write_message(topics.DIAGNOSTICS, diagnostic_array(stamp, rows), at_ns)
+
+    def assessment(self, record: dict, log_time_ns: int, history=None) -> None:
+        self.record = record
+        if history is not None and "assessment_id" in record:
+            self.trend = history.trend(record["robot_id"], threshold=self.threshold)
+        self.recorder.write_message(self.namespace + topics.ASSESSMENT,
+                                    string_message(json.dumps(record)), log_time_ns)
+        self.recorder.write_message(self.namespace + topics.JOINT_HEALTH,
+                                    float64_array(*joint_figures(record)), log_time_ns)
+
+    def close(self) -> None:
+        self.recorder.close()
+
+
 def replay_bag(path, robot: RobotModel, *, robot_id: str | None = None, history=None,
                order: int = 2, min_poses: int = 20, prefix: str = "",
-               namespace: str = "") -> tuple[list[dict], dict]:
+               namespace: str = "", recording: HealthRecording | None = None,
+               ) -> tuple[list[dict], dict]:
     """Return (assessment records of the bag's completed loops, input counts).
 
     robot_id: the arm's id in the records (default: the one the bag's loop events name, else
     "ur3-sim" as in older recordings). A loop run on another robot model is refused.
     namespace: the cell's, for a recording of several cells ("/cell_a": its topics are
-    /cell_a/joint_states, ...).
+    /cell_a/joint_states, ...). recording: also write the inputs and what the estimator would
+    have published (the caller closes it).
     """
     namespace = "/" + namespace.strip("/") if namespace.strip("/") else ""
     recorded_as = {namespace + topic: topic for topic in INPUTS}     # bag topic -> input
@@ -38,23 +113,35 @@ def replay_bag(path, robot: RobotModel, *, robot_id: str | None = None, history=
     records, seen = [], dict.fromkeys(sorted(INPUTS), 0)
 
     recorded_ids: dict[str, str] = {}
+    if recording is not None:
+        recording.start(namespace)
+
+    def arm_id(loop_id=None) -> str:
+        return robot_id or recorded_ids.get(loop_id, None) or next(
+            reversed(recorded_ids.values()), "ur3-sim")
 
     def assess(loop_id):
-        arm = robot_id or recorded_ids.get(loop_id, "ur3-sim")
-        return assess_loop(monitor, loop_id, robot_id=arm, history=history)[0]
+        record = assess_loop(monitor, loop_id, robot_id=arm_id(loop_id), history=history)[0]
+        if recording is not None:
+            recording.assessment(record, int(now[0] * 1e9), history)
+        return record
 
     def assess_ready():
         for loop_id in monitor.take_ready():
             records.append(assess(loop_id))
 
     report = BagReport()
-    for bag_topic, typename, log_time, msg in read_messages(path, set(recorded_as), report):
+    for bag_topic, typename, log_time, msg, data in read_messages(path, set(recorded_as), report,
+                                                                raw=True):
         topic = recorded_as[bag_topic]
         if typename != INPUT_TYPES[topic]:
             raise BagError(f"{path}: topic {bag_topic} carries {typename}, expected "
                            f"{INPUT_TYPES[topic]}; not a recording of the robot_phm graph")
         seen[topic] += 1
         now[0] = log_time * 1e-9
+        if recording is not None:
+            recording.tick(monitor, log_time, arm_id())
+            recording.input(bag_topic, topic, typename, msg, data, log_time)
         if topic == topics.JOINT_STATES:
             try:
                 q = np.asarray(msg.position, dtype=float)[joint_order(list(msg.name),
@@ -101,6 +188,8 @@ def replay_bag(path, robot: RobotModel, *, robot_id: str | None = None, history=
                 record["warning"] = (f"the recording ends inside loop {loop_id}: assessed from "
                                      f"its first {len(data.windows)} static windows")
                 records.append(record)
+    if recording is not None:          # the statuses of the last assessment, as a second later
+        recording.tick(monitor, int(now[0] * 1e9) + recording.PERIOD_NS, arm_id())
     missing = [namespace + t for t in (topics.JOINT_STATES, topics.TARGET_POSE,
                                        topics.STATIC_WINDOW) if seen[t] == 0]
     if missing:

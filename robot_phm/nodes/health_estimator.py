@@ -310,14 +310,9 @@ class HealthEstimatorNode(Node):
         now = time.monotonic()
         with self.lock:
             counts, notes = dict(self.monitor.counts), dict(self.monitor.notes)
-            active = self.monitor.active
-            data = self.monitor.loops.get(active) if active else None
             inputs = {"joint_age_s": None if self.joint_seen is None else now - self.joint_seen,
                       "camera_age_s": None if self.camera_seen is None else now - self.camera_seen,
-                      "active_loop": active, "frames": len(data.frames) if data else 0,
-                      "windows": len(data.windows) if data else 0,
-                      "waiting": len(self.monitor.waiting),
-                      "camera_warning": self.camera_warning}
+                      **self.monitor.loop_inputs(), "camera_warning": self.camera_warning}
         for name, level, message, values in health_statuses(self.record, self.trend, counts,
                                                             inputs, self.limits, notes):
             if name == "positional accuracy" and self.last_error:
