@@ -53,9 +53,11 @@ def _ignore_sigint():
 def test_launch_prefixes_logs_and_stops_on_ctrl_c(tmp_path, stop):
     config = _launch_file(tmp_path, "  - {name: joint_state_bridge, executable: joint_state_bridge,"
                                     " parameters: {time_scale: 1.0}}\n")
+    # The parameter files go under tmp_path: every node's command line names it.
+    env = {**os.environ, "TMPDIR": str(tmp_path)}
     proc = subprocess.Popen([ROBOT_PHM, "launch", str(config)], stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True, start_new_session=True,
-                            preexec_fn=_ignore_sigint)
+                            preexec_fn=_ignore_sigint, env=env)
     try:
         lines = _lines_until(proc, "ready: pybullet backend", 30.0)
         assert lines[-1].startswith("[joint_state_bridge] ")
@@ -69,8 +71,7 @@ def test_launch_prefixes_logs_and_stops_on_ctrl_c(tmp_path, stop):
             except subprocess.TimeoutExpired:
                 proc.kill()
     assert "stopping" in proc.stdout.read()
-    assert subprocess.run(["pgrep", "-f", "lib/.*joint_state_bridge|bin/joint_state_bridge"],
-                          capture_output=True).returncode == 1
+    assert not _processes_mentioning(str(tmp_path))          # its node is gone too
 
 
 def test_launch_stops_everything_when_a_node_dies(tmp_path):
@@ -292,7 +293,7 @@ def _busy_port():
     return holder
 
 
-def test_an_optional_node_that_dies_does_not_stop_the_measurement(tmp_path):
+def test_an_optional_node_that_dies_does_not_stop_the_measurement(ros, tmp_path):
     holder = _busy_port()                       # the exporter's port is taken: it cannot start
     port = holder.getsockname()[1]
     config = _launch_file(tmp_path, (
@@ -305,10 +306,12 @@ def test_an_optional_node_that_dies_does_not_stop_the_measurement(tmp_path):
         lines = "".join(_lines_until(proc, "the measurement goes on", 60.0))
         assert "optional node metrics_exporter exited with status 2" in lines, lines
         assert "Address already in use" in lines.split("optional node metrics_exporter")[1]
-        # The bridge still streams: it says it is ready (if it was slower) and is still running.
+        # The bridge still streams joint states after the exporter is gone.
+        heard = []
+        ros.node("joints_probe").create_subscription(JointState, topics.JOINT_STATES,
+                                                     heard.append, 10)
+        assert ros.spin_until(lambda: len(heard) > 10, 30.0)
         assert proc.poll() is None
-        assert subprocess.run(["pgrep", "-f", "bin/joint_state_bridge"],
-                              capture_output=True).returncode == 0
         proc.send_signal(signal.SIGINT)
         assert proc.wait(timeout=30) == 0
     finally:

@@ -1,0 +1,90 @@
+"""The shipped launch file of the simulated cell, launched as is from a fresh checkout."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import urllib.request
+from pathlib import Path
+
+from diagnostic_msgs.msg import DiagnosticArray
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+
+from robot_phm import topics
+from robot_phm.io.config_file import config_path
+from robot_phm.io.messages import level_of
+from robot_phm.kinematics import load_robot
+from robot_phm.monitoring.replay import replay_bag
+
+ROBOT_PHM = str(Path(sys.executable).parent / "robot-phm")
+
+
+def _stop(proc) -> str:
+    """Stop the launcher as Ctrl-C does; return what it printed."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=10)
+    return proc.stdout.read()
+
+
+def test_the_shipped_sim_graph_runs_a_loop_to_its_assessment_from_a_fresh_checkout(ros, tmp_path):
+    # The working folder has no out/ yet (no OPC UA users, certificates, history), as on a fresh
+    # clone; the launch file is the shipped one, unchanged.
+    proc = subprocess.Popen([ROBOT_PHM, "launch", str(config_path("sim_cell_graph.yaml")),
+                             "--record", "bags"], cwd=tmp_path, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    printed = ""
+    try:
+        probe = ros.node("shipped_graph_probe")
+        records, statuses = [], {}
+        probe.create_subscription(String, topics.ASSESSMENT,
+                                  lambda m: records.append(json.loads(m.data)), 10)
+        probe.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, lambda m: statuses.update(
+            {s.name: s for s in m.status}), 50)
+
+        def value(status, key):
+            found = statuses.get(status)
+            return next((kv.value for kv in found.values if kv.key == key), "") if found else ""
+
+        # The loop's first events must reach the estimator and the recorder, and the estimator
+        # must hear the joints, before the loop starts (the camera sees the target only once
+        # the arm has moved to the loop's first pose).
+        def ready():
+            joint_age = value("health_estimator: measurement", "joint_age_s")
+            return (int(value("loop_executor: loop", "window listeners") or 0) >= 2
+                    and joint_age not in ("", "nan"))
+        assert ros.spin_until(lambda: ready() or proc.poll() is not None, 120), statuses.keys()
+        assert proc.poll() is None, _stop(proc)
+        # The dashboard without users runs, refuses logins and says how to add one.
+        assert ros.spin_until(lambda: "opcua_server: server" in statuses, 60), statuses.keys()
+        server = statuses["opcua_server: server"]
+        assert level_of(server) == 1, server.message
+        assert "robot-phm opcua-user out/opcua/users.yaml NAME" in server.message
+        client = probe.create_client(Trigger, "/loop_executor/run")
+        assert ros.spin_until(client.service_is_ready, 30)
+        future = client.call_async(Trigger.Request())
+        assert ros.spin_until(future.done, 30) and future.result().success, future.result()
+        assert ros.spin_until(lambda: records or proc.poll() is not None, 900)
+        assert proc.poll() is None and records, _stop(proc)
+        record = records[0]
+        assert "error" not in record, record
+        assert record["poses"] == 64 and record["fit"]["status"] == "converged"
+        assert record["root_cause"][0]["joint"] == 2                 # the sim truth's worn joint
+        assert "assessment_id" in record                              # stored in out/history
+        # Grafana's source serves it.
+        text = urllib.request.urlopen("http://127.0.0.1:9464/metrics", timeout=10).read().decode()
+        assert 'robot_phm_position_error_meters{robot_id="ur3-sim",stat="mean"}' in text
+    finally:
+        printed += _stop(proc)
+    assert proc.returncode == 0, printed
+    assert "exited" not in printed, printed                       # every node ran to the end
+    assert (tmp_path / "out" / "history.sqlite").exists()
+    bag = next((tmp_path / "bags").glob("run_*.mcap"))
+    replayed, _ = replay_bag(bag, load_robot("ur3"))
+    assert replayed[0]["root_cause"][0]["joint"] == 2
