@@ -64,7 +64,7 @@ class NodeProcess:
                 else str(value))
             args += ["-p", f"{key}:={text}"]
         self.log = open(self.log_path, "w")
-        # The node dies with this test process, however it ends (see robot_phm.process).
+        # The node dies with this test process, however it ends (see robot_phm.io.process).
         env = {**os.environ, "ROBOT_PHM_PARENT_PID": str(os.getpid())}
         self.process = subprocess.Popen(args, stdout=self.log, stderr=subprocess.STDOUT,
                                         env=env, start_new_session=True)

@@ -8,7 +8,7 @@ from robot_phm.estimation import estimate
 from robot_phm.kinematics import forward, load_robot
 from robot_phm.model import ERROR_COMPONENTS
 from robot_phm.sim.synthetic import make_measurements, realistic_truth, spread_joints
-from robot_phm.workflow import layout_from_data
+from robot_phm.model import layout_from_data
 
 ROBOT = load_robot("ur3")
 Q = spread_joints(ROBOT, 120, seed=1)

@@ -13,7 +13,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from trajectory_msgs.msg import JointTrajectory
 
-from robot_phm import topics
+from robot_phm.io import topics
 from robot_phm.io.messages import joint_state, joint_trajectory, stamp_to_seconds
 from robot_phm.kinematics import UR_JOINT_NAMES
 from robot_phm.nodes.joint_state_bridge import JointStateBridge

@@ -9,7 +9,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import Image
 
-from robot_phm import topics
+from robot_phm.io import topics
 from robot_phm.io.config_file import config_path
 from robot_phm.io.messages import (covariance_of, mono_image, pose_stamped, pose_to_matrix,
                                    stamp_to_seconds)

@@ -8,7 +8,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from robot_phm import topics
+from robot_phm.io import topics
 from robot_phm.io.config_file import config_path
 from robot_phm.io.messages import stamp_to_seconds
 from robot_phm.planning import load_loop, save_loop
@@ -150,11 +150,14 @@ def test_periodic_runs_and_resume_from_a_chosen_pose(ros, short_loop):
     executor.period = 0.0
     executor.set_parameters([Parameter("resume_from", value=3)])
     assert ros.spin_until(lambda: executor.runner.state == "done", 20.0)
-    # A third periodic run may have started before the period was set to 0 (a busy machine):
-    # count from what has completed by now, not from 2.
+    # More periodic runs may have started before the period was set to 0, and the probe hears
+    # the executor's events later than they happen (the more so on a busy machine): wait until
+    # it has heard every run's five windows and its end, so that what follows is the resume's.
+    runs = executor.runs
+    assert ros.spin_until(lambda: done(runs) and len(probe.windows) >= 5 * runs, 20.0), (
+        runs, probe.events)
     before = len(probe.windows)
-    completed = sum(e["event"] == "complete" for e in probe.events)
     result = probe.call(ros, "/loop_executor/resume")
     assert result.success, result.message
-    assert ros.spin_until(lambda: done(completed + 1), 30.0)
+    assert ros.spin_until(lambda: done(runs + 1) and len(probe.windows) >= before + 2, 30.0)
     assert [w["pose_index"] for w in probe.windows[before:]] == [3, 4]

@@ -8,7 +8,7 @@ from scipy import stats
 
 from robot_phm.assessment.change import Fit, change_test, pooled, verdict
 from robot_phm.assessment.drift import drift_test, remaining_life
-from robot_phm.bench_detection import (CAMERA_SIGMA_POSITION, CAMERA_SIGMA_ROTATION, _fit,
+from robot_phm.bench.detection import (CAMERA_SIGMA_POSITION, CAMERA_SIGMA_ROTATION, _fit,
                                        make_setup, sized, CASES)
 from robot_phm.kinematics.se3 import make_transform, so3_exp
 from robot_phm.model import ERROR_COMPONENTS, ParameterLayout

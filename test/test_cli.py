@@ -30,7 +30,7 @@ def test_demo_names_the_worn_joint(capsys):
 def test_demo_figures_are_the_injected_wear():
     from rich.console import Console
 
-    from robot_phm import demo
+    from robot_phm.demos import offline as demo
 
     result = demo.offline(Console(file=open(os.devnull, "w")))
     assert result["worst_joint"] == 2

@@ -17,7 +17,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.parameter import Parameter
 from std_msgs.msg import String
 
-from robot_phm import topics
+from robot_phm.io import topics
 from robot_phm.io.messages import diagnostic_status, level_of
 from robot_phm.monitoring.diagnostics import HealthThresholds, health_statuses
 from robot_phm.servers.health_view import ACCURACY, HealthBoard

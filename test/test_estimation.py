@@ -6,7 +6,7 @@ from robot_phm.kinematics import load_robot
 from robot_phm.kinematics.se3 import se3_exp
 from robot_phm.model import JointErrorModel
 from robot_phm.sim.synthetic import make_measurements, realistic_truth, spread_joints
-from robot_phm.workflow import layout_from_data
+from robot_phm.model import layout_from_data
 
 ROBOT = load_robot("ur3")
 Q_FIT = spread_joints(ROBOT, 120, seed=1)

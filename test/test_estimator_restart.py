@@ -8,7 +8,7 @@ from geometry_msgs.msg import PoseWithCovarianceStamped
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
-from robot_phm import topics
+from robot_phm.io import topics
 from robot_phm.io.config_file import config_path
 from robot_phm.io.messages import joint_state, pose_with_covariance
 from robot_phm.kinematics import UR_JOINT_NAMES

@@ -5,7 +5,7 @@ import json
 
 from diagnostic_msgs.msg import DiagnosticArray
 
-from robot_phm import topics
+from robot_phm.io import topics
 from robot_phm.io.config_file import config_path
 from robot_phm.io.messages import level_of
 from robot_phm.monitoring.journal import LoopJournal
@@ -68,7 +68,7 @@ def test_an_estimator_keeps_its_assessment_while_the_database_is_away(ros, postg
 
 
 def test_two_cells_in_one_graph_write_one_history(postgres, tmp_path):
-    from robot_phm import fleet_demo
+    from robot_phm.demos import fleet as fleet_demo
 
     result = fleet_demo.run(out_dir=tmp_path, timeout=600)
     records = result["records"]

@@ -24,7 +24,7 @@ def _estimator_drops(bag, reason: str) -> int:
 
 
 def test_simulated_cell_end_to_end(tmp_path):
-    from robot_phm import graph_demo
+    from robot_phm.demos import cell as graph_demo
 
     result = graph_demo.run(out_dir=tmp_path, loop_file=config_path(
         "ur3_loop_short.yaml"), timeout=400)

@@ -16,7 +16,7 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
-from robot_phm import topics
+from robot_phm.io import topics
 from robot_phm.io.messages import joint_state, pose_with_covariance
 from robot_phm.kinematics import UR_JOINT_NAMES
 from robot_phm.nodes.common import CAMERA_POSES
@@ -50,17 +50,22 @@ def _ignore_sigint():
 # SIGINT as Ctrl-C in a terminal, but with SIGINT ignored as a background job inherits it;
 # SIGTERM as a service manager stops it.
 @pytest.mark.parametrize("stop", [signal.SIGINT, signal.SIGTERM])
-def test_launch_prefixes_logs_and_stops_on_ctrl_c(tmp_path, stop):
+def test_launch_prefixes_logs_and_stops_on_ctrl_c(ros, tmp_path, stop):
     config = _launch_file(tmp_path, "  - {name: joint_state_bridge, executable: joint_state_bridge,"
                                     " parameters: {time_scale: 1.0}}\n")
     # The parameter files go under tmp_path: every node's command line names it.
     env = {**os.environ, "TMPDIR": str(tmp_path)}
-    proc = subprocess.Popen([ROBOT_PHM, "launch", str(config)], stdout=subprocess.PIPE,
+    proc = subprocess.Popen([ROBOT_PHM, "launch", str(config), "--record",
+                             str(tmp_path / "bags")], stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True, start_new_session=True,
                             preexec_fn=_ignore_sigint, env=env)
     try:
         lines = _lines_until(proc, "ready: pybullet backend", 30.0)
         assert lines[-1].startswith("[joint_state_bridge] ")
+        # The recorder has found the joint states, and records a second of them.
+        probe = ros.node("recorder_probe")
+        assert ros.spin_until(lambda: probe.count_subscribers(topics.JOINT_STATES) > 0, 30.0)
+        ros.spin_until(lambda: False, 1.0)
         proc.send_signal(stop)
         assert proc.wait(timeout=20) == 0
     finally:
@@ -71,7 +76,14 @@ def test_launch_prefixes_logs_and_stops_on_ctrl_c(tmp_path, stop):
             except subprocess.TimeoutExpired:
                 proc.kill()
     assert "stopping" in proc.stdout.read()
-    assert not _processes_mentioning(str(tmp_path))          # its node is gone too
+    assert not _processes_mentioning(str(tmp_path))          # its nodes are gone too
+    # --record: the recorder stopped last, with a closed bag of the joint states.
+    from robot_phm.io.bag import BagReport, read_messages
+
+    report = BagReport()
+    bag = next((tmp_path / "bags").glob("run_*.mcap"))
+    assert sum(1 for _ in read_messages(bag, {topics.JOINT_STATES}, report)) > 0
+    assert not report.salvaged
 
 
 def test_launch_stops_everything_when_a_node_dies(tmp_path):
@@ -176,10 +188,10 @@ def _processes_mentioning(text: str) -> list[int]:
 
 _ORPHAN = """
 import signal, subprocess, sys, time, os
-from robot_phm.process import PARENT_ENV
+from robot_phm.io.process import PARENT_ENV
 child = subprocess.Popen([sys.executable, "-c", (
     "import signal, time\\n"
-    "from robot_phm.process import die_with_parent\\n"
+    "from robot_phm.io.process import die_with_parent\\n"
     "die_with_parent()\\n"
     "signal.signal(signal.SIGTERM, signal.SIG_IGN)\\n"   # a node that does not stop on SIGTERM
     "print('ready', flush=True)\\n"

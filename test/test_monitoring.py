@@ -383,7 +383,7 @@ def test_each_assessment_is_tested_for_change_against_the_baseline(world, tmp_pa
     history = History(tmp_path / "h.sqlite")
     # joint 2: ez growing with its angle over the loop's range (on the truth's +-360 deg range a
     # T1 term is mostly a constant over the loop: joint 3's zero offset)
-    from robot_phm.workflow import layout_from_data
+    from robot_phm.model import layout_from_data
 
     truth = truth.in_layout(layout_from_data(loop.joints, 2))
     c = truth.joint_error_coefficients.copy()

@@ -8,7 +8,7 @@ from robot_phm.io.csv_io import CsvError, measurements_to_csv, read_measurement_
 from robot_phm.kinematics import load_robot
 from robot_phm.sim.synthetic import make_measurements, realistic_truth, spread_joints
 from robot_phm.storage.model_file import load_model
-from robot_phm.workflow import layout_from_data
+from robot_phm.model import layout_from_data
 
 ROBOT = load_robot("ur3")
 

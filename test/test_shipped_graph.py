@@ -9,14 +9,14 @@ import urllib.request
 from pathlib import Path
 
 from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseWithCovarianceStamped
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from robot_phm import topics
+from robot_phm.io import topics
 from robot_phm.io.config_file import config_path
-from robot_phm.io.messages import level_of
-from robot_phm.kinematics import load_robot
-from robot_phm.monitoring.replay import replay_bag
+from robot_phm.io.messages import level_of, stamp_to_seconds
+from robot_phm.nodes.common import CAMERA_POSES, LATCHED_LISTENER
 
 ROBOT_PHM = str(Path(sys.executable).parent / "robot-phm")
 
@@ -36,15 +36,21 @@ def _stop(proc) -> str:
 def test_the_shipped_sim_graph_runs_a_loop_to_its_assessment_from_a_fresh_checkout(ros, tmp_path):
     # The working folder has no out/ yet (no OPC UA users, certificates, history), as on a fresh
     # clone; the launch file is the shipped one, unchanged.
-    proc = subprocess.Popen([ROBOT_PHM, "launch", str(config_path("sim_cell_graph.yaml")),
-                             "--record", "bags"], cwd=tmp_path, stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    proc = subprocess.Popen([ROBOT_PHM, "launch", str(config_path("sim_cell_graph.yaml"))],
+                            cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True, start_new_session=True)
     printed = ""
     try:
         probe = ros.node("shipped_graph_probe")
-        records, statuses = [], {}
+        records, statuses, events, camera = [], {}, [], set()
         probe.create_subscription(String, topics.ASSESSMENT,
                                   lambda m: records.append(json.loads(m.data)), 10)
+        probe.create_subscription(String, topics.LOOP_STATUS,
+                                  lambda m: events.append(json.loads(m.data)), LATCHED_LISTENER)
+        # An independent count of what the camera published, to check that the estimator kept all.
+        probe.create_subscription(PoseWithCovarianceStamped, topics.TARGET_POSE,
+                                  lambda m: camera.add(stamp_to_seconds(m.header.stamp)),
+                                  CAMERA_POSES)
         probe.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, lambda m: statuses.update(
             {s.name: s for s in m.status}), 50)
 
@@ -52,12 +58,13 @@ def test_the_shipped_sim_graph_runs_a_loop_to_its_assessment_from_a_fresh_checko
             found = statuses.get(status)
             return next((kv.value for kv in found.values if kv.key == key), "") if found else ""
 
-        # The loop's first events must reach the estimator and the recorder, and the estimator
+        # The loop's first events must reach the estimator and this probe, and the estimator
         # must hear the joints, before the loop starts (the camera sees the target only once
         # the arm has moved to the loop's first pose).
         def ready():
             joint_age = value("health_estimator: measurement", "joint_age_s")
-            return (int(value("loop_executor: loop", "window listeners") or 0) >= 2
+            return (int(value("loop_executor: loop", "status listeners") or 0) >= 2
+                    and int(value("loop_executor: loop", "window listeners") or 0) >= 1
                     and joint_age not in ("", "nan"))
         assert ros.spin_until(lambda: ready() or proc.poll() is not None, 120), statuses.keys()
         assert proc.poll() is None, _stop(proc)
@@ -80,11 +87,28 @@ def test_the_shipped_sim_graph_runs_a_loop_to_its_assessment_from_a_fresh_checko
         # Grafana's source serves it.
         text = urllib.request.urlopen("http://127.0.0.1:9464/metrics", timeout=10).read().decode()
         assert 'robot_phm_position_error_meters{robot_id="ur3-sim",stat="mean"}' in text
+        # Windows wait for the camera (min_frames 6), so a busy machine loses no pose. Per
+        # static window the estimator holds the frames the executor counted in it. Under load
+        # DDS delivers the joint stream with gaps (up to 0.66 s; cause not found): a frame in a
+        # gap while the arm still crept (> 1e-4 rad, e.g. settling at a window's start) cannot
+        # be paired and is dropped with that reason. Every frame a window lacks must be such a
+        # counted drop, and they stay rare; none goes missing silently.
+        span = [e["stamp"] for e in events if e["loop_id"] == record["loop_id"]]
+        published = sum(min(span) <= t <= max(span) for t in camera)
+        measurement = record["measurement"]
+        assert 0.9 * published <= measurement["frames_journaled"] <= published, (
+            published, measurement["frames_journaled"])
+        assert len(measurement["window_frames"]) == 64
+        missing = 0
+        for index, counted, journaled in measurement["window_frames"]:
+            assert counted - 1 <= journaled <= counted, (index, counted, journaled)
+            missing += counted - journaled
+        moved = sum(int(v) for k, v in (
+            (kv.key, kv.value) for kv in statuses["health_estimator: measurement"].values)
+            if k.startswith("bad input") and "while the arm moved" in k)
+        assert missing <= min(moved, 2), (missing, moved)
     finally:
         printed += _stop(proc)
     assert proc.returncode == 0, printed
     assert "exited" not in printed, printed                       # every node ran to the end
     assert (tmp_path / "out" / "history.sqlite").exists()
-    bag = next((tmp_path / "bags").glob("run_*.mcap"))
-    replayed, _ = replay_bag(bag, load_robot("ur3"))
-    assert replayed[0]["root_cause"][0]["joint"] == 2

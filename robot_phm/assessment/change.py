@@ -76,7 +76,7 @@ def pooled(fits: list[Fit]) -> Fit:
 
     Its covariance is the inverse of the summed information over the parameters all of them
     estimated, so a change test against it sees the noise of the new loop and little more.
-    Each fit's weak prior (estimation/gauss_helmert.py) is counted once per fit, which holds
+    Each fit's weak prior (estimation/solver.py) is counted once per fit, which holds
     only directions that no loop determines and that the change test leaves out anyway. The
     noise scale's dof is the sum of the fits' (None if any took its sigmas as given). Fits of
     one loop have layouts whose ranges differ by the encoder noise; their models are rewritten

@@ -171,3 +171,8 @@ CONFIG_DIR = Path(__file__).resolve().parents[2] / "config"
 def config_path(name: str) -> Path:
     """Return a file shipped in the repository's config/ folder (rig, target, cells, loops)."""
     return CONFIG_DIR / name
+
+
+def sample_bag() -> Path:
+    """Return the shipped sample recording, bags/sample_run.mcap (see bags/README.md)."""
+    return CONFIG_DIR.parent / "bags" / "sample_run.mcap"

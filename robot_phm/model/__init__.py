@@ -2,7 +2,7 @@
 
 from .error_model import JointErrorModel, LoopResidual, joint_error_twists, loop_residual
 from .gauge import gauge_null_directions
-from .layout import ERROR_COMPONENTS, ParameterLayout
+from .layout import ERROR_COMPONENTS, ParameterLayout, layout_from_data
 
 __all__ = ["ERROR_COMPONENTS", "JointErrorModel", "LoopResidual", "ParameterLayout",
-           "gauge_null_directions", "joint_error_twists", "loop_residual"]
+           "gauge_null_directions", "joint_error_twists", "layout_from_data", "loop_residual"]

@@ -177,3 +177,17 @@ class ParameterLayout:
                 reasons[i] = (f"{name}: screw along joint {j + 1}'s axis, same as joint "
                               f"{j + 1}'s constant")
         return reasons
+
+
+def layout_from_data(joints: np.ndarray, order: int, margin: float = 0.01,
+                     compliance: bool = False) -> ParameterLayout:
+    """Return a layout normalising each joint over the range its readings span (+ margin);
+    compliance: with a joint compliance term (see model.error_model)."""
+    lo, hi = joints.min(axis=0), joints.max(axis=0)
+    span = hi - lo
+    flat = np.nonzero(span < 1e-6)[0]
+    if order > 0 and flat.size:
+        raise ValueError(f"joint(s) {', '.join(str(j + 1) for j in flat)} do not move in the data;"
+                         f" their error functions of order {order} cannot be identified")
+    span = np.maximum(span, 1e-6)
+    return ParameterLayout.from_range(order, lo - margin * span, hi + margin * span, compliance)

@@ -14,7 +14,7 @@ from ..assessment.drift import DEFAULT_DRIFT_ALPHA, DEFAULT_WINDOW, drift_test
 from ..assessment.health import iso9283_pose
 from ..storage.history import HistoryError, HistoryQueued
 from ..storage.model_file import model_from_dict, model_to_dict
-from ..workflow import assess, calibrate
+from .workflow import assess, calibrate
 from .diagnostics import baseline_ids
 from .monitor import HealthMonitor
 

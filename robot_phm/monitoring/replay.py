@@ -12,7 +12,7 @@ import json
 
 import numpy as np
 
-from .. import topics
+from ..io import topics
 from ..io.bag import (BagError, BagReport, McapRecorder, diagnostic_array, float64_array,
                       read_messages, string_message)
 from ..io.messages import covariance_of, joint_order, pose_to_matrix, stamp_to_seconds

@@ -11,8 +11,8 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
-from .. import topics
-from ..process import die_with_parent
+from ..io import topics
+from ..io.process import die_with_parent
 
 
 # /phm/loop_status is latched: a node (estimator, recorder) whose subscription matches late

@@ -17,10 +17,10 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray, String
 
-from .. import topics
+from ..io import topics
 from ..io.messages import diagnostic_status, level_of
 from ..servers.health_view import HealthBoard
-from ..topics import local
+from ..io.topics import local
 from .common import DiagnosticsPublisher, declare, node_label, run
 
 

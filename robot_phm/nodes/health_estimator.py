@@ -33,7 +33,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String
 from std_srvs.srv import Trigger
 
-from .. import topics
+from ..io import topics
 from ..io.messages import (covariance_of, diagnostic_status, joint_order, pose_to_matrix,
                            stamp_to_seconds)
 from ..kinematics import load_robot
@@ -43,7 +43,7 @@ from ..monitoring.journal import LoopJournal
 from ..monitoring.monitor import HealthMonitor
 from ..storage.history import History, HistoryError, Outbox, check_location
 from ..storage.model_file import model_to_dict
-from ..topics import local
+from ..io.topics import local
 from .common import (CAMERA_POSES, JOINT_STREAM, LATCHED_LISTENER, DiagnosticsPublisher,
                      declare, node_label, run)
 

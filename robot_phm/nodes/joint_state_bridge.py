@@ -21,12 +21,12 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from trajectory_msgs.msg import JointTrajectory
 
-from .. import topics
+from ..io import topics
 from ..io.config_file import config_path
 from ..io.messages import (diagnostic_status, joint_order, joint_state, joint_trajectory,
                            pose_stamped, seconds_to_stamp, stamp_to_seconds, trajectory_points)
 from ..kinematics import ROBOT_NAMES, load_robot
-from ..topics import local
+from ..io.topics import local
 from .common import (JOINT_STREAM, DiagnosticsPublisher, declare, declare_choice, node_label,
                      now_seconds, run)
 

@@ -24,14 +24,14 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
-from .. import topics
+from ..io import topics
 from ..io.config_file import config_path
 from ..io.messages import (diagnostic_status, joint_order, joint_trajectory, stamp_to_seconds)
 from ..kinematics import load_robot
 from ..planning import load_loop
 from ..planning.executor import ExecutionLimits, LoopExecutor
 from ..planning.segments import Motion
-from ..topics import local
+from ..io.topics import local
 from .common import (CAMERA_POSES, LATCHED, DiagnosticsPublisher, declare, node_label,
                      now_seconds, run)
 

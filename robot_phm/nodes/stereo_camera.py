@@ -9,15 +9,13 @@ with the skew measured; `topics` pairs two sensor_msgs/Image streams by stamp.
 
 from __future__ import annotations
 
-
 import cv2
-import numpy as np
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import Image
 
-from .. import topics
+from ..io import topics
 from ..io.config_file import config_path
 from ..io.messages import (diagnostic_status, image_to_grey, mono_image, pose_to_matrix,
                            pose_with_covariance, stamp_to_seconds)
@@ -26,7 +24,7 @@ from ..sensing.monitor import MeasurementMonitor, MonitorThresholds
 from ..sensing.rig import load_rig
 from ..sensing.stereo import Acceptance, StereoPoseEstimator
 from ..sensing.target import load_target
-from ..topics import local
+from ..io.topics import local
 from .common import (CAMERA_POSES, DiagnosticsPublisher, declare, declare_choice, node_label,
                      now_seconds, run)
 

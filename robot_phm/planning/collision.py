@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..process import quiet_output
+from ..io.process import quiet_output
 
 with quiet_output():               # PyBullet prints its build time on import
     import pybullet

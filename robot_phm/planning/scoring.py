@@ -5,11 +5,16 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError
 
-from ..estimation import Measurements, observability_indices, whitened_jacobian_blocks
+from ..estimation import (
+    DEFAULT_SIGMA_JOINT,
+    DEFAULT_SIGMA_POSITION,
+    DEFAULT_SIGMA_ROTATION,
+    Measurements,
+    observability_indices,
+    whitened_jacobian_blocks,
+)
 from ..kinematics import forward
-from ..model import JointErrorModel, ParameterLayout
-from ..workflow import (DEFAULT_SIGMA_JOINT, DEFAULT_SIGMA_POSITION, DEFAULT_SIGMA_ROTATION,
-                        layout_from_data)
+from ..model import JointErrorModel, ParameterLayout, layout_from_data
 from .cell import Cell
 
 BIN = np.radians(10.0)

@@ -13,7 +13,7 @@ import math
 
 import foxglove
 
-from .. import topics
+from ..io import topics
 
 # JSON schemas, so that Foxglove's plot and table panels know the fields.
 _SCHEMAS = {

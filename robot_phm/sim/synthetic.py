@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..estimation.gauss_helmert import Measurements
+from ..estimation.measurements import Measurements
 from ..kinematics import RobotModel
 from ..kinematics.se3 import invert, make_transform, so3_exp
 from ..model import ERROR_COMPONENTS, JointErrorModel, ParameterLayout

@@ -1,1 +1,2 @@
-"""Result files: model.json and (later) the assessment history."""
+"""What is kept: model.json and the result files (atomic writes), and the assessment history
+(SQLite or PostgreSQL: schema, migrations, trends, the fleet, the outbox)."""

@@ -1,8 +1,6 @@
-"""`robot-phm demo`: the main job on built-in defaults.
-
-`run` drives the whole graph on the simulated cell (see graph_demo.py); `offline` is the earlier
-no-ROS demo: a known wear pattern on joint 2, the TCP deviation it causes over the working volume,
-and its blind identification from a simulated loop.
+"""`robot-phm demo --offline`: the no-ROS demo of the error model (`make demo` runs the whole
+graph instead: demos/cell.py): a known wear pattern on joint 2, the TCP deviation it causes over
+the working volume, and its blind identification from a simulated loop.
 """
 
 from __future__ import annotations
@@ -13,11 +11,11 @@ import numpy as np
 from rich.console import Console
 from rich.table import Table
 
-from .assessment.accuracy import deviation_statistics, pose_deviation
-from .assessment.health import accuracy_over_volume, root_cause
-from .assessment.volume import cartesian_grid, check_round_trip
-from .kinematics import forward, load_robot
-from .model import ERROR_COMPONENTS, JointErrorModel, ParameterLayout
+from ..assessment.accuracy import deviation_statistics, pose_deviation
+from ..assessment.health import accuracy_over_volume, root_cause
+from ..assessment.volume import cartesian_grid, check_round_trip
+from ..kinematics import forward, load_robot
+from ..model import ERROR_COMPONENTS, JointErrorModel, ParameterLayout
 
 
 def worn_joint_model(robot, order: int = 2) -> JointErrorModel:
@@ -98,10 +96,14 @@ def offline(console: Console | None = None) -> dict:
 
 def _identify(console: Console, robot, truth: JointErrorModel) -> dict:
     """Measure the worn arm with a simulated 6-D instrument and identify it blind."""
-    from .estimation import estimate
-    from .sim.synthetic import (DEFAULT_CAMERA_FROM_BASE, DEFAULT_FLANGE_FROM_TARGET,
-                                make_measurements, spread_joints)
-    from .workflow import layout_from_data
+    from ..estimation import estimate
+    from ..model import layout_from_data
+    from ..sim.synthetic import (
+        DEFAULT_CAMERA_FROM_BASE,
+        DEFAULT_FLANGE_FROM_TARGET,
+        make_measurements,
+        spread_joints,
+    )
 
     console.rule("[bold]Blind identification from a simulated 120-pose loop")
     truth = JointErrorModel(robot, truth.layout, truth.joint_error_coefficients,

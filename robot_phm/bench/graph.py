@@ -19,10 +19,10 @@ import numpy as np
 from rich.console import Console
 from rich.table import Table
 
-from .graph_demo import SimGraph, sim_specs
-from .io.config_file import config_path
-from .monitoring.journal import LoopJournal
-from .planning import load_loop, save_loop
+from ..demos.cell import SimGraph, sim_specs
+from ..io.config_file import config_path
+from ..monitoring.journal import LoopJournal
+from ..planning import load_loop, save_loop
 
 _TICK = 100.0           # clock ticks per second of /proc/<pid>/stat (USER_HZ on Linux)
 
@@ -114,7 +114,7 @@ def _run_loops(console, *, rate: float, frame_rate: float, poses: int, time_scal
         figures["cpu_share"] = {n: (_cpu_seconds(p) - cpu0[n]) / wall for n, p in pids.items()}
         figures["peak_mb"] = {n: _memory_mb(p)[1] for n, p in pids.items()}
         figures["wall_s"] = wall
-    from .storage.history import History
+    from ..storage.history import History
 
     history = History(data / "history.sqlite", create=False, writable=False)
     figures["history_rows"] = len(history.rows())

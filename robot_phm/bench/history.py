@@ -24,19 +24,20 @@ import numpy as np
 from rich.console import Console
 from rich.table import Table
 
-from .storage.history import History
+from ..storage.history import History
 
 WRITERS = 8
 
 
 def sample_assessment() -> tuple[dict, dict]:
     """Return (record, model) of the sample bag's assessment, as the estimator stores it."""
-    from .kinematics import load_robot
-    from .monitoring.replay import replay_bag
+    from ..io.config_file import sample_bag
+    from ..kinematics import load_robot
+    from ..monitoring.replay import replay_bag
 
     with tempfile.TemporaryDirectory() as folder:
         history = History(Path(folder) / "h.sqlite")
-        bag = Path(__file__).resolve().parents[1] / "bags" / "sample_run.mcap"
+        bag = sample_bag()
         records, _ = replay_bag(bag, load_robot("ur3"), history=history)
         record, model = history.record(records[0]["assessment_id"])
         history.close()
@@ -119,7 +120,7 @@ def history(*, count: int = 50, total: int = 10_000, robots: int = 20,
             console: Console | None = None) -> dict:
     """Print and return the write rate (WRITERS writers x count) and the query times over
     `total` stored assessments of `robots` robots, on SQLite and on PostgreSQL."""
-    from .storage.local_postgres import LocalPostgres
+    from ..storage.local_postgres import LocalPostgres
 
     console = console or Console(width=max(Console().width, 120))
     record, model = sample_assessment()

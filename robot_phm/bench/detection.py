@@ -12,7 +12,6 @@ truth itself (a baseline known exactly). Fits run on both cores; figures print a
 
 from __future__ import annotations
 
-import os
 import time
 from dataclasses import dataclass, replace
 from multiprocessing import Pool
@@ -22,23 +21,23 @@ from rich.console import Console
 from rich.table import Table
 from scipy import stats
 
-from .assessment.accuracy import pose_deviation
-from .assessment.change import DEFAULT_ALPHA, Fit, change_test, noise_dof_of, pooled, verdict
-from .assessment.drift import DEFAULT_DRIFT_ALPHA, drift_test
-from .kinematics import load_robot
-from .kinematics.se3 import make_transform, so3_exp
-from .model import ERROR_COMPONENTS, JointErrorModel
-from .monitoring.assess import DEFAULT_BASELINE_LOOPS
-from .planning.cell import default_cell_path, load_cell
-from .planning.loop_file import load_loop
-from .sim.synthetic import make_measurements
-from .sim.truth import load_sim_truth
-from .workflow import calibrate, evaluation_joints, layout_from_data
+from ..assessment.accuracy import pose_deviation
+from ..assessment.change import DEFAULT_ALPHA, Fit, change_test, noise_dof_of, pooled, verdict
+from ..assessment.drift import DEFAULT_DRIFT_ALPHA, drift_test
+from ..io.config_file import config_path
+from ..kinematics import load_robot
+from ..kinematics.se3 import make_transform, so3_exp
+from ..model import ERROR_COMPONENTS, JointErrorModel, layout_from_data
+from ..monitoring.assess import DEFAULT_BASELINE_LOOPS
+from ..monitoring.workflow import calibrate, evaluation_joints
+from ..planning.cell import default_cell_path, load_cell
+from ..planning.loop_file import load_loop
+from ..sim.synthetic import make_measurements
+from ..sim.truth import load_sim_truth
 
 CAMERA_SIGMA_POSITION = 2e-5            # m per pose
 CAMERA_SIGMA_ROTATION = np.radians(50 / 3600)
 ENCODER_SIGMA = 2e-5                    # rad
-CONFIG = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "config")
 
 
 @dataclass(frozen=True)
@@ -73,8 +72,8 @@ class Setup:
 
 def make_setup(loop: str = "ur3_loop.yaml", noise: float = 1.0) -> Setup:
     robot = load_robot("ur3")
-    q = load_loop(os.path.join(CONFIG, loop)).joints
-    sim = load_sim_truth(os.path.join(CONFIG, "sim_truth.yaml"), load_cell(default_cell_path()))
+    q = load_loop(config_path(loop)).joints
+    sim = load_sim_truth(config_path("sim_truth.yaml"), load_cell(default_cell_path()))
     truth = sim.model(robot).in_layout(layout_from_data(q, sim.layout.order))
     return Setup(q, truth, evaluation_joints(truth), noise)
 
@@ -365,7 +364,7 @@ def _drift_table(console, setup: Setup, run: Runner, repeats: float, alpha: floa
     say little)."""
     n_seq, n_loops = max(int(30 * repeats), 4), 12
     n_quiet, quiet_loops = max(int(30 * repeats), 2), 26
-    sim = load_sim_truth(os.path.join(CONFIG, "sim_truth.yaml"), load_cell(default_cell_path()))
+    sim = load_sim_truth(config_path("sim_truth.yaml"), load_cell(default_cell_path()))
     wear = replace(setup.truth, joint_error_coefficients=sim.wear_per_1000h).in_layout(
         setup.truth.layout).joint_error_coefficients
     per_unit = mean_tcp_change(setup, setup.truth.with_coefficients(

@@ -15,13 +15,13 @@ from pathlib import Path
 
 from rich.console import Console
 
-from .graph_demo import SimGraph, dashboard_overrides, served_means
-from .history_view import print_fleet
-from .io.config_file import config_path
-from .launch import load_launch
-from .planning import load_loop, save_loop
-from .storage.history import History
-from .storage.local_postgres import LocalPostgres
+from ..io.config_file import config_path
+from ..launch import load_launch
+from ..monitoring.history_view import print_fleet
+from ..planning import load_loop, save_loop
+from ..storage.history import History
+from ..storage.local_postgres import LocalPostgres
+from .cell import SimGraph, dashboard_overrides, served_means
 
 CELLS = {"/cell_a": "ur3-cell-a", "/cell_b": "ur3-cell-b"}
 DATABASE = "robot_phm"
@@ -103,8 +103,8 @@ def run(console: Console | None = None, *, out_dir="out", n_poses: int | None = 
 def _against_truth(console, history: History, records: dict, specs) -> dict:
     """Print and return each cell's identified accuracy and root cause beside its simulation's
     truth (the model as stored in the fleet's history)."""
-    from .graph_demo import truth_figures
-    from .storage.model_file import model_from_dict
+    from ..storage.model_file import model_from_dict
+    from .cell import truth_figures
 
     truth_files = {s.namespace: s.parameters["truth_file"] for s in specs
                    if s.executable == "joint_state_bridge"}

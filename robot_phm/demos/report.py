@@ -6,11 +6,11 @@ from __future__ import annotations
 import html
 from pathlib import Path
 
-from .assessment.health import joint_error_functions
-from .assessment.plots import plot_error_distribution, plot_joint_errors
-from .monitoring.assess import describe_change
-from .storage.files import write_json_atomic, write_text_atomic
-from .workflow import evaluation_joints
+from ..assessment.health import joint_error_functions
+from ..assessment.plots import plot_error_distribution, plot_joint_errors
+from ..monitoring.assess import describe_change
+from ..monitoring.workflow import evaluation_joints
+from ..storage.files import write_json_atomic, write_text_atomic
 
 
 def write_report(out_dir, record: dict, stored, history_rows: list[dict], trend: dict,

@@ -1,4 +1,5 @@
-"""The offline jobs behind the CLI: calibrate from readings, assess a model. Pure, no ROS."""
+"""The offline jobs behind the CLI and each loop's assessment: calibrate from readings, assess a
+stored model, write the assessment. Pure, no ROS."""
 
 from __future__ import annotations
 
@@ -6,31 +7,13 @@ from pathlib import Path
 
 import numpy as np
 
-from .assessment.health import accuracy_over_volume, joint_error_functions, root_cause
-from .assessment.volume import cartesian_grid
-from .estimation import Measurements, estimate
-from .kinematics import RobotModel
-from .model import JointErrorModel, ParameterLayout
-from .storage.files import write_json_atomic
-from .storage.model_file import StoredModel
-
-DEFAULT_SIGMA_JOINT = 2e-5      # rad: a UR encoder's effective noise at rest
-DEFAULT_SIGMA_POSITION = 5e-5   # m: a calibrated low-cost stereo rig near 1 m
-DEFAULT_SIGMA_ROTATION = 1e-4   # rad
-
-
-def layout_from_data(joints: np.ndarray, order: int, margin: float = 0.01,
-                     compliance: bool = False) -> ParameterLayout:
-    """Return a layout normalising each joint over the range its readings span (+ margin);
-    compliance: with a joint compliance term (see model.error_model)."""
-    lo, hi = joints.min(axis=0), joints.max(axis=0)
-    span = hi - lo
-    flat = np.nonzero(span < 1e-6)[0]
-    if order > 0 and flat.size:
-        raise ValueError(f"joint(s) {', '.join(str(j + 1) for j in flat)} do not move in the data;"
-                         f" their error functions of order {order} cannot be identified")
-    span = np.maximum(span, 1e-6)
-    return ParameterLayout.from_range(order, lo - margin * span, hi + margin * span, compliance)
+from ..assessment.health import accuracy_over_volume, joint_error_functions, root_cause
+from ..assessment.volume import cartesian_grid
+from ..estimation import Measurements, estimate
+from ..kinematics import RobotModel
+from ..model import JointErrorModel, layout_from_data
+from ..storage.files import write_json_atomic
+from ..storage.model_file import StoredModel
 
 
 def prediction_rms(model: JointErrorModel, joints, measured) -> float:
@@ -122,7 +105,7 @@ def assess(stored: StoredModel, *, q=None, functions=None,
 
 def write_assessment(stored: StoredModel, out_dir) -> dict:
     """Write assessment.json, error_distribution.png and joint_errors.png; return the report."""
-    from .assessment.plots import plot_error_distribution, plot_joint_errors
+    from ..assessment.plots import plot_error_distribution, plot_joint_errors
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

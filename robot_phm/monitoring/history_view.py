@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from rich.table import Table
 
-from .monitoring.assess import describe_change
+from .assess import describe_change
 
 
 def number(value, scale=1.0, digits=3):

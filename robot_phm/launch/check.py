@@ -46,7 +46,7 @@ def declared_parameters(executable: str) -> dict:
     module, classes = MODULES[executable], None
     if isinstance(module, tuple):
         module, classes = module
-    source = Path(__file__).parent / "nodes" / f"{module}.py"
+    source = Path(__file__).parents[1] / "nodes" / f"{module}.py"
     tree = ast.parse(source.read_text(), str(source))
     scopes = [tree] if classes is None else [
         n for n in tree.body if isinstance(n, ast.ClassDef) and n.name in classes]

@@ -1,4 +1,6 @@
-"""`robot-phm bench ...`: throughput and accuracy figures, printed, never asserted."""
+"""`robot-phm bench estimator`: this estimator against naive, constant-error and output-error
+least squares and the Cramer-Rao bound; a position-only fit, a realistic UR5 case, joint
+compliance, and the time to replay the sample bag."""
 
 from __future__ import annotations
 
@@ -8,73 +10,13 @@ import numpy as np
 from rich.console import Console
 from rich.table import Table
 
-
-def _best_of(fn, repeats: int = 3) -> float:
-    best = np.inf
-    for _ in range(repeats):
-        started = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - started)
-    return best
-
-
-def kinematics(console: Console | None = None, robot_name: str = "ur3") -> dict:
-    """Time batch FK (100,000 configurations), all IK branches (10,000 poses), and pinocchio FK."""
-    import pinocchio as pin
-
-    from .kinematics import forward, inverse, inverse_many, load_robot
-    from .kinematics.urdf import robot_to_urdf
-
-    console = console or Console()
-    robot = load_robot(robot_name)
-    rng = np.random.default_rng(0)
-    q_fk = rng.uniform(-np.pi, np.pi, (100_000, 6))
-    t_fk = _best_of(lambda: forward(robot, q_fk))
-
-    poses = forward(robot, rng.uniform(-np.pi, np.pi, (10_000, 6)))
-    t_ik = _best_of(lambda: inverse_many(robot, poses))
-    joints, valid = inverse_many(robot, poses)
-    reached = forward(robot, np.where(valid[..., None], joints, 0.0))
-    ik_gap = float(np.abs(reached - poses[:, None])[valid].max())
-    few = poses[:200]
-    t_full = _best_of(lambda: [inverse(robot, p) for p in few], repeats=1)
-    n_full = int(np.mean([len(inverse(robot, p)) for p in few[:50]]))
-
-    model = pin.buildModelFromXML(robot_to_urdf(robot))
-    data = model.createData()
-    frame = model.getFrameId("tool0")
-    n_pin = 20_000
-
-    def pin_fk():
-        for qi in q_fk[:n_pin]:
-            pin.framesForwardKinematics(model, data, qi)
-            data.oMf[frame]
-
-    t_pin = _best_of(pin_fk, repeats=1)
-    pin.framesForwardKinematics(model, data, q_fk[0])
-    pin_gap = float(np.abs(data.oMf[frame].homogeneous - forward(robot, q_fk[0])).max())
-
-    table = Table(title=f"Kinematics benchmark ({robot.name}, best of 3, one process)")
-    for col in ("task", "size", "time (s)", "rate (/s)", "target"):
-        table.add_column(col, justify="right")
-    table.add_row("FK, numpy batch", "100,000 configs", f"{t_fk:.3f}", f"{1e5 / t_fk:,.0f}",
-                  "<= 0.2 s")
-    table.add_row("IK, all 8 branches", "10,000 poses", f"{t_ik:.3f}", f"{1e4 / t_ik:,.0f}",
-                  "<= 0.5 s")
-    table.add_row(f"IK with +-2pi reps (~{n_full}/pose)", "200 poses", f"{t_full:.3f}",
-                  f"{200 / t_full:,.0f}", "")
-    table.add_row("FK, pinocchio (python loop)", f"{n_pin:,} configs", f"{t_pin:.3f}",
-                  f"{n_pin / t_pin:,.0f}", "")
-    console.print(table)
-    console.print(f"IK round trip max gap {ik_gap:.1e} (pose entries); pinocchio vs numpy FK "
-                  f"{pin_gap:.1e} m; valid branches {valid.mean() * 8:.2f} per pose.")
-    return {"fk_s": t_fk, "ik_s": t_ik, "pinocchio_rate": n_pin / t_pin, "ik_gap": ik_gap}
+from .common import best_of
 
 
 def _crb_prediction_rms(truth, meas, free, q_held) -> float:
     """Return the Cramer-Rao bound on the RMS of predicted target positions at q_held (m)."""
-    from .estimation import cramer_rao_covariance
-    from .model import loop_residual
+    from ..estimation import cramer_rao_covariance
+    from ..model import loop_residual
 
     crb = cramer_rao_covariance(truth, meas, free)
     g = loop_residual(truth, q_held, truth.camera_from_target(q_held)[:, :3, 3]).d_parameters
@@ -86,7 +28,7 @@ def _output_error_fit(robot, layout, meas, free, x0, z0, numeric: bool):
     """Fit with joints taken as exact: scipy least_squares, as a user would write it."""
     from scipy.optimize import least_squares
 
-    from .model import JointErrorModel, loop_residual
+    from ..model import JointErrorModel, loop_residual
 
     start = JointErrorModel.nominal(robot, layout, x0, z0)
     scale = np.sqrt(np.diagonal(meas.measurement_covariance, axis1=1, axis2=2))
@@ -115,11 +57,11 @@ def estimator(console: Console | None = None, robot_name: str = "ur3") -> dict:
     Fit times of this estimator are the best of 3 runs (the first pays one-off imports); the
     scipy baselines run once.
     """
-    from .estimation import estimate, initial_transforms
-    from .kinematics import load_robot
-    from .model import JointErrorModel, ParameterLayout
-    from .sim.synthetic import make_measurements, realistic_truth, spread_joints
-    from .workflow import layout_from_data, prediction_rms
+    from ..estimation import estimate, initial_transforms
+    from ..kinematics import load_robot
+    from ..model import JointErrorModel, ParameterLayout, layout_from_data
+    from ..monitoring.workflow import prediction_rms
+    from ..sim.synthetic import make_measurements, realistic_truth, spread_joints
 
     console = console or Console()
     robot = load_robot(robot_name)
@@ -139,7 +81,7 @@ def estimator(console: Console | None = None, robot_name: str = "ur3") -> dict:
         for col in ("method", "RMS (um)", "/ CRB", "fit time (s)"):
             table.add_column(col, justify="right")
         ours = estimate(meas, robot=robot, layout=layout)
-        t_ours = _best_of(lambda: estimate(meas, robot=robot, layout=layout))
+        t_ours = best_of(lambda: estimate(meas, robot=robot, layout=layout))
         free = ours.free
         crb = _crb_prediction_rms(truth, meas, free, q_held)
         x0, z0 = initial_transforms(robot, meas.joints, meas.measured)
@@ -176,7 +118,7 @@ def estimator(console: Console | None = None, robot_name: str = "ur3") -> dict:
     pts = make_measurements(truth_p, q_pts, sigma_joint=2e-5, sigma_position=2e-5,
                             sigma_rotation=None, kind="point", seed=5)
     fit = estimate(pts.measurements, robot=robot, layout=layout_p)
-    t_pts = _best_of(lambda: estimate(pts.measurements, robot=robot, layout=layout_p))
+    t_pts = best_of(lambda: estimate(pts.measurements, robot=robot, layout=layout_p))
     console.print(f"Position-only, 1,000 poses: fit {t_pts:.3f} s (target <= 1 s), "
                   f"{fit.iterations} iterations, chi2/dof {fit.chi2_per_dof:.3f}, "
                   f"{len(fit.free)} identifiable parameters.")
@@ -189,17 +131,16 @@ def estimator(console: Console | None = None, robot_name: str = "ur3") -> dict:
 
 def replay_case(console: Console) -> dict:
     """Time `robot-phm replay` of the sample bag: reading, pairing and the assessment."""
-    from pathlib import Path
+    from ..io.config_file import sample_bag
+    from ..kinematics import load_robot
+    from ..monitoring.replay import replay_bag
 
-    from .kinematics import load_robot
-    from .monitoring.replay import replay_bag
-
-    bag = Path(__file__).resolve().parents[1] / "bags" / "sample_run.mcap"
+    bag = sample_bag()
     counts = {}
 
     def once():
         counts.update(replay_bag(bag, load_robot("ur3"), robot_id="ur3-sim")[1])
-    seconds = _best_of(once)
+    seconds = best_of(once)
     messages = sum(counts["messages"].values())
     console.print(f"Replay of {bag.name} ({messages} messages, one 30-pose loop assessed): "
                   f"{seconds:.2f} s, best of 3")
@@ -208,10 +149,10 @@ def replay_case(console: Console) -> dict:
 
 def compliance_case(console, robot, q_fit, layout, truth, q_held) -> dict:
     """Injected joint compliance recovered; the term on data without compliance costs nothing."""
-    from .estimation import estimate
-    from .model import JointErrorModel
-    from .sim.synthetic import make_measurements
-    from .workflow import layout_from_data, prediction_rms
+    from ..estimation import estimate
+    from ..model import JointErrorModel, layout_from_data
+    from ..monitoring.workflow import prediction_rms
+    from ..sim.synthetic import make_measurements
 
     layout_c = layout_from_data(q_fit, 2, compliance=True)
     kappa = np.array([0.0, 1.0e-4, 1.5e-4, 2.0e-4, 2.0e-4, 0.0])      # rad/Nm
@@ -245,11 +186,10 @@ def realistic_case(console: Console | None = None, n: int = 1000, seed: int = 21
     3 (1e-5 rad x cos of the link angles); 5 % gross outliers of 1-3 mm. Against the truth on
     1,000 held-out poses of the same region, and against the CRB at the true noise.
     """
-    from .estimation import cramer_rao_covariance, estimate
-    from .kinematics import load_robot
-    from .model import loop_residual
-    from .sim.synthetic import make_measurements, realistic_truth, spread_joints
-    from .workflow import layout_from_data
+    from ..estimation import cramer_rao_covariance, estimate
+    from ..kinematics import load_robot
+    from ..model import layout_from_data, loop_residual
+    from ..sim.synthetic import make_measurements, realistic_truth, spread_joints
 
     console = console or Console()
     robot = load_robot("ur5")
@@ -275,7 +215,7 @@ def realistic_case(console: Console | None = None, n: int = 1000, seed: int = 21
     measured = meas.measured.copy()
     measured[data.outlier_indices] += extra                 # outliers of 1 to ~3 mm
     commanded = q + (meas.joints - (q + sag(q)))            # the encoders read q + noise
-    from .estimation import Measurements
+    from ..estimation import Measurements
 
     claimed = Measurements.isotropic(commanded, measured, sigma_joint=told[0],
                                      sigma_position=told[1])

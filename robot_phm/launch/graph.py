@@ -27,10 +27,10 @@ from pathlib import Path
 
 import yaml
 
-from .io.config_file import ConfigError, load_yaml
-from .launch_check import check_parameters
-from .process import PARENT_ENV
-from .storage.backends import has_password, is_url, redacted
+from ..io.config_file import ConfigError, load_yaml
+from ..io.process import PARENT_ENV
+from ..storage.backends import has_password, is_url, redacted
+from .check import check_parameters
 
 LAUNCH_FORMAT = "robot_phm.launch"
 EXECUTABLES = ("joint_state_bridge", "stereo_camera", "loop_executor", "health_estimator",

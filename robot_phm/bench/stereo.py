@@ -34,15 +34,15 @@ def _wrong_rigs(rig) -> dict:
 
 
 def _pose_error(estimated: np.ndarray, truth: np.ndarray) -> np.ndarray:
-    from .kinematics.se3 import so3_log
+    from ..kinematics.se3 import so3_log
 
     return np.r_[estimated[:3, 3] - truth[:3, 3], so3_log(estimated[:3, :3] @ truth[:3, :3].T)]
 
 
 def corner_bias(rig, target, n_poses: int) -> list[dict]:
     """Return per optics the mean and max corner error (px) on noise-free images, both methods."""
-    from .sensing.charuco import CornerDetector
-    from .sensing.render import RenderSettings, StereoRenderer, random_target_poses
+    from ..sensing.charuco import CornerDetector
+    from ..sensing.render import RenderSettings, StereoRenderer, random_target_poses
 
     poses = random_target_poses(rig, target, n_poses, seed=31)
     layout = target.chessboard_corners()
@@ -77,9 +77,9 @@ def pose_accuracy(rig, target, n_poses: int, blur: float, rig_windows: int) -> d
     and the wrong ones; a window is flagged when the camera's monitor says "inconsistent" after
     its frames (the monitor combines the latest frames, as the node does).
     """
-    from .sensing.monitor import MeasurementMonitor, MonitorThresholds
-    from .sensing.render import RenderSettings, StereoRenderer, random_target_poses
-    from .sensing.stereo import StereoPoseEstimator
+    from ..sensing.monitor import MeasurementMonitor, MonitorThresholds
+    from ..sensing.render import RenderSettings, StereoRenderer, random_target_poses
+    from ..sensing.stereo import StereoPoseEstimator
 
     renderer = StereoRenderer(rig, target, RenderSettings.optics(blur))
     estimators = {k: StereoPoseEstimator(rig, target, refinement=k) for k in ("model", "subpix")}
@@ -118,7 +118,7 @@ def pose_accuracy(rig, target, n_poses: int, blur: float, rig_windows: int) -> d
 
 
 def _render_rate(rig, target, n_poses: int = 20) -> float:
-    from .sensing.render import StereoRenderer, random_target_poses
+    from ..sensing.render import StereoRenderer, random_target_poses
 
     renderer = StereoRenderer(rig, target)
     poses = random_target_poses(rig, target, n_poses, seed=5)
@@ -133,9 +133,9 @@ def stereo(console: Console | None = None, robot_name: str = "ur3", n_poses: int
     """Print the corner bias, pose accuracy and rig self-check tables (issue targets below)."""
     import cv2
 
-    from .io.config_file import config_path
-    from .sensing.rig import load_rig
-    from .sensing.target import load_target
+    from ..io.config_file import config_path
+    from ..sensing.rig import load_rig
+    from ..sensing.target import load_target
 
     console = console or Console(width=max(Console().width, 120))
     cv2.setNumThreads(1)            # figures are per core, like the BLAS limit of the CLI
@@ -176,7 +176,7 @@ def stereo(console: Console | None = None, robot_name: str = "ur3", n_poses: int
                                         "nees": np.mean(r["nees"]) / 6, "pairs_per_s": rate}
     console.print(table)
 
-    from .sensing.monitor import MonitorThresholds
+    from ..sensing.monitor import MonitorThresholds
 
     table = Table(title=f"Rig self-check: windows of {FRAMES_PER_WINDOW} frames at one pose, "
                         f"{RIG_WINDOWS} poses (one loop), flagged when the board scale the views "

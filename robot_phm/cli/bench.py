@@ -1,0 +1,65 @@
+"""`robot-phm bench`: print throughput and accuracy figures."""
+
+from __future__ import annotations
+
+from .common import at_least_one, positive
+
+
+def _cmd_bench(args) -> int:
+    from threadpoolctl import threadpool_limits
+
+    # Figures are per core: BLAS threads only add overhead on these small matrices, and on a
+    # 2-core machine they would also make the numbers depend on what else runs.
+    with threadpool_limits(limits=1):
+        if args.what in ("graph", "soak"):
+            from ..bench import graph
+
+            options = {"poses": args.poses, "time_scale": args.time_scale}
+            if args.what == "soak":
+                options["loops"] = args.loops
+            getattr(graph, args.what)(robot_name=args.robot, **{
+                k: v for k, v in options.items() if v is not None})
+        elif args.what == "stereo":
+            from ..bench.stereo import stereo
+
+            stereo(**({} if args.poses is None else {"n_poses": args.poses}))
+        elif args.what == "history":
+            from ..bench.history import history
+
+            history(**({} if args.total is None else {"total": args.total}))
+        elif args.what == "detection":
+            from ..bench.detection import detection
+
+            detection(robot_name=args.robot, repeats=args.repeats,
+                                      **({} if args.baseline_loops is None else
+                                         {"baseline_loops": args.baseline_loops}))
+        elif args.what == "kinematics":
+            from ..bench.kinematics import kinematics
+
+            kinematics(robot_name=args.robot)
+        else:
+            from ..bench.estimator import estimator
+
+            estimator(robot_name=args.robot)
+    return 0
+
+
+def register(sub) -> None:
+    p = sub.add_parser("bench", help="print throughput and accuracy figures")
+    p.add_argument("what", choices=["kinematics", "estimator", "stereo", "graph", "soak",
+                                    "detection", "history"])
+    p.add_argument("--robot", default="ur3")
+    p.add_argument("--poses", type=int, help="graph, soak: poses of the short loop (default 30); "
+                                             "stereo: rendered poses (default 200)")
+    p.add_argument("--time-scale", type=float,
+                   help="graph, soak: simulation speed (default 1 and 4)")
+    p.add_argument("--loops", type=int, help="soak: consecutive loops (default 20)")
+    p.add_argument("--total", type=at_least_one,
+                   help="history: stored assessments the queries run over (default 10000)")
+    p.add_argument("--repeats", type=positive, default=1.0,
+                   help="detection: factor on the Monte Carlo counts (default 1: 200 no-change "
+                        "pairs, 100 per change; about 15 min)")
+    p.add_argument("--baseline-loops", type=at_least_one,
+                   help="detection: loops pooled into each baseline (default 3, as the "
+                        "estimator's baseline_loops)")
+    p.set_defaults(func=_cmd_bench)

@@ -1,0 +1,79 @@
+"""`robot-phm measure / calibrate-rig`: the stereo instrument: one measurement, the rig
+calibration."""
+
+from __future__ import annotations
+
+import sys
+
+from ..io.config_file import config_path
+
+
+def _cmd_measure(args) -> int:
+    import json
+
+    from ..sensing.calibration import read_grey
+    from ..sensing.rig import load_rig
+    from ..sensing.stereo import StereoPoseEstimator
+    from ..sensing.target import load_target
+
+    estimator = StereoPoseEstimator(load_rig(args.rig), load_target(args.target))
+    left, right = read_grey(args.left), read_grey(args.right)
+    for name, image, camera in (("left", left, estimator.rig.left),
+                                ("right", right, estimator.rig.right)):
+        if image.shape[::-1] != tuple(camera.image_size):
+            raise ValueError(f"{getattr(args, name)}: image is {image.shape[1]}x{image.shape[0]}, "
+                             f"the rig's {name} camera is {camera.image_size[0]}x"
+                             f"{camera.image_size[1]}")
+    result = estimator.measure(left, right, stamp_left=args.stamp_left,
+                               stamp_right=args.stamp_right, exposure=args.exposure)
+    print(json.dumps(result.to_dict(), indent=2))
+    return 0 if result.accepted else 1
+
+
+def _cmd_calibrate_rig(args) -> int:
+    from ..io.config_file import dump_yaml
+    from ..sensing.calibration import calibrate_rig, image_pairs, read_grey
+    from ..sensing.rig import rig_to_dict
+    from ..sensing.target import load_target
+    from ..storage.files import write_text_atomic
+
+    files = image_pairs(args.images)
+    if not files:
+        raise ValueError(f"{args.images}: no image pairs (left/ and right/ folders with the same "
+                         "names, or NAME_left.png with NAME_right.png)")
+    pairs = [(read_grey(left), read_grey(right)) for left, right in files]
+    cal = calibrate_rig(pairs, load_target(args.target), names=[p[0].name for p in files],
+                        fix_k3=not args.free_k3)
+    header = (f"# Calibrated by robot-phm calibrate-rig from {len(files)} pairs in {args.images}:\n"
+              f"# reprojection RMS left {cal.rms_left:.3f} px ({cal.views_left} views), right "
+              f"{cal.rms_right:.3f} px ({cal.views_right}), stereo {cal.rms_stereo:.3f} px "
+              f"({cal.views_stereo})\n")
+    write_text_atomic(args.out, header + dump_yaml(rig_to_dict(cal.rig)))
+    print(header.replace("# ", "").rstrip())
+    print(f"baseline {cal.rig.baseline * 1e3:.2f} mm; focal lengths left "
+          f"{cal.rig.left.focal_length:.1f} px, right {cal.rig.right.focal_length:.1f} px")
+    for line in cal.skipped:
+        print(f"skipped {line}")
+    for line in cal.warnings():
+        print(f"warning: {line}", file=sys.stderr)
+    print(f"wrote {args.out}")
+    return 0
+
+
+def register(sub) -> None:
+    p = sub.add_parser("measure", help="target pose from one stereo pair, as JSON")
+    p.add_argument("left")
+    p.add_argument("right")
+    p.add_argument("--rig", default=str(config_path("stereo_rig.yaml")), help="rig YAML")
+    p.add_argument("--target", default=str(config_path("charuco_target.yaml")),
+                   help="target YAML")
+    p.add_argument("--stamp-left", type=float, help="exposure start of the left image (s)")
+    p.add_argument("--stamp-right", type=float, help="exposure start of the right image (s)")
+    p.add_argument("--exposure", type=float, default=0.0, help="exposure time (s)")
+    p.set_defaults(func=_cmd_measure)
+    p = sub.add_parser("calibrate-rig", help="intrinsics and extrinsics from board image pairs")
+    p.add_argument("images", help="folder: left/ and right/ with equal names, or *_left/*_right")
+    p.add_argument("--target", default=str(config_path("charuco_target.yaml")))
+    p.add_argument("--out", required=True, help="rig YAML to write")
+    p.add_argument("--free-k3", action="store_true", help="also estimate k3 (default fixed at 0)")
+    p.set_defaults(func=_cmd_calibrate_rig)

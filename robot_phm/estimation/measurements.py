@@ -1,0 +1,94 @@
+"""One loop's readings with their covariances, and the default noise of the instruments."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..model.error_model import measurement_kind
+
+# The groups of readings whose variance factors the estimator can estimate (variance.py).
+GROUPS = ("joints", "positions", "rotations")
+
+DEFAULT_SIGMA_JOINT = 2e-5      # rad: a UR encoder's effective noise at rest
+DEFAULT_SIGMA_POSITION = 5e-5   # m: a calibrated low-cost stereo rig near 1 m
+DEFAULT_SIGMA_ROTATION = 1e-4   # rad
+
+
+@dataclass(frozen=True)
+class Measurements:
+    """One loop's readings with their covariances.
+
+    joints: (N, 6) rad; measured: (N, 4, 4) camera_from_target or (N, 3) points (m);
+    joint_covariance: (N, 6, 6) rad^2; measurement_covariance: (N, m, m) in the order
+    (x, y, z, rx, ry, rz), camera frame (m^2, rad^2); stamps: (N,) s.
+    """
+
+    joints: np.ndarray
+    measured: np.ndarray
+    joint_covariance: np.ndarray
+    measurement_covariance: np.ndarray
+    stamps: np.ndarray | None = None
+
+    def __post_init__(self):
+        kind = measurement_kind(self.measured)
+        n, m = len(self.joints), (6 if kind == "pose" else 3)
+        if np.shape(self.joints) != (n, 6) or len(self.measured) != n:
+            raise ValueError(f"need (N, 6) joints and N measurements, got {np.shape(self.joints)}"
+                             f" and {np.shape(self.measured)}")
+        for name, cov, size in (("joint_covariance", self.joint_covariance, 6),
+                                ("measurement_covariance", self.measurement_covariance, m)):
+            if np.shape(cov) != (n, size, size):
+                raise ValueError(f"{name} must have shape ({n}, {size}, {size}), "
+                                 f"got {np.shape(cov)}")
+            if not np.all(np.linalg.eigvalsh(0.5 * (cov + np.swapaxes(cov, 1, 2))) > 0):
+                raise ValueError(f"{name} must be positive definite for every pose")
+
+    @property
+    def kind(self) -> str:
+        return measurement_kind(self.measured)
+
+    @property
+    def size(self) -> int:
+        """Rows of one pose's residual: 6 for poses, 3 for points."""
+        return 6 if self.kind == "pose" else 3
+
+    def __len__(self) -> int:
+        return len(self.joints)
+
+    @classmethod
+    def isotropic(cls, joints, measured, *, sigma_joint: float, sigma_position: float,
+                  sigma_rotation: float | None = None, stamps=None) -> "Measurements":
+        """Return measurements with diagonal covariances from standard deviations (rad, m)."""
+        joints = np.asarray(joints, dtype=float)
+        measured = np.asarray(measured, dtype=float)
+        n = len(joints)
+        diag = [sigma_position] * 3
+        if measurement_kind(measured) == "pose":
+            if sigma_rotation is None:
+                raise ValueError("6-D poses need sigma_rotation")
+            diag += [sigma_rotation] * 3
+        return cls(joints, measured, np.tile(np.eye(6) * sigma_joint ** 2, (n, 1, 1)),
+                   np.tile(np.diag(np.square(diag)), (n, 1, 1)), stamps)
+
+    def scaled(self, factors: dict[str, float]) -> "Measurements":
+        """Return the readings with each group's standard deviations times factors[group]."""
+        f_q = factors.get("joints", 1.0)
+        d = np.array([factors.get("positions", 1.0)] * 3 + [factors.get("rotations", 1.0)] * 3)
+        d = d[:self.size]
+        return Measurements(self.joints, self.measured, self.joint_covariance * f_q ** 2,
+                            self.measurement_covariance * np.outer(d, d), self.stamps)
+
+    def subset(self, mask) -> "Measurements":
+        return Measurements(self.joints[mask], self.measured[mask], self.joint_covariance[mask],
+                            self.measurement_covariance[mask],
+                            None if self.stamps is None else self.stamps[mask])
+
+
+def group_slices(m: int) -> dict[str, slice]:
+    """Where each group's readings sit in a pose's readings (6 joints, then the measurement)."""
+    out = {"joints": slice(0, 6), "positions": slice(6, 9)}
+    if m == 6:
+        out["rotations"] = slice(9, 12)
+    return out
