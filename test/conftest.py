@@ -43,25 +43,21 @@ def ros():
         harness.close()
 
 
-# Under `pytest -n 2 --dist loadgroup` (make test) the tests that run a whole simulated graph
-# (bridge, camera, executor, estimator: about 1.7 cores at 2x) share one worker and so run one
-# after the other, never two graphs on the two cores at once. The other tests that start ROS
-# nodes or node processes form a second group, which runs one after the other on the other
-# worker, between the pure computations: every live test runs with the other core busy, the
-# condition it must pass in anyway. Measured on the 2-core machine (pytest --durations=0):
-# whole graphs 412 s, other live tests 181 s, pure tests 179 s; as one live group the suite took
-# 598 s, as two 4xx s. A test that looks for processes names only its own (its tmp_path), never
-# "any joint_state_bridge": the other worker may run one.
-GRAPH_FILES = {"test_graph_e2e.py", "test_shipped_graph.py", "test_fleet_graph.py"}
-LIVE_FILES = {"test_cell_graph.py", "test_dashboards.py", "test_launch_estimator.py",
+# Under `pytest -n 2 --dist loadgroup` (make test) the tests that run ROS nodes or node
+# processes share one worker and so run one after the other, each with the other core busy
+# with the pure computations: the condition every live test must pass in anyway, without two
+# graphs competing for the same two cores. Tried the other way (the whole-graph tests on one
+# worker, the other live tests beside them on the other): no faster, since the suite is bound by
+# the two cores' work (about 1,100 core-seconds, three quarters of it the simulated graphs), and
+# the in-process 8x bridge of test_cell_graph then went stale under the load.
+LIVE_FILES = {"test_graph_e2e.py", "test_shipped_graph.py", "test_cell_graph.py",
+              "test_dashboards.py", "test_fleet_graph.py", "test_launch_estimator.py",
               "test_estimator_restart.py", "test_camera_node.py", "test_bridge_backends.py"}
 
 
 def pytest_collection_modifyitems(config, items):
     for item in items:
-        if item.path.name in GRAPH_FILES:
-            item.add_marker(pytest.mark.xdist_group("graph"))
-        elif item.path.name in LIVE_FILES or "ros" in getattr(item, "fixturenames", ()):
+        if item.path.name in LIVE_FILES or "ros" in getattr(item, "fixturenames", ()):
             item.add_marker(pytest.mark.xdist_group("live"))
 
 

@@ -264,8 +264,8 @@ def test_launch_parameters_are_checked_before_anything_starts(tmp_path):
     config = _launch_file(tmp_path, (
         "  - {name: joint_state_bridge, executable: joint_state_bridge,"
         " parameters: {time_scale: 5, home: [0, -1.57, 1.57, -1.57, -1.57, 0]}}\n"
-        "  - {name: health_estimator, executable: health_estimator,"
-        " parameters: {order: two, ordr: 3, use_sim_time: true}}\n"))
+        "  - {name: health_estimator, executable: health_estimator, namespace: cell_a,"
+        " parameters: {order: two, min_pose: 5, use_sim_time: true}}\n"))
     result = subprocess.run([ROBOT_PHM, "launch", str(config)], capture_output=True, text=True,
                             timeout=60)
     assert result.returncode == 2, result.stderr
@@ -273,27 +273,21 @@ def test_launch_parameters_are_checked_before_anything_starts(tmp_path):
     assert ("node joint_state_bridge: parameter time_scale: 5 is an integer; ROS needs a float "
             "here (write 5.0)") in result.stderr
     assert "parameter home: item 0 is an integer" in result.stderr
-    assert "node health_estimator: parameter order: 'two' is not an integer" in result.stderr
-    assert "unknown parameter 'ordr' (did you mean order?)" in result.stderr
-
-
-def test_a_misspelt_launch_parameter_is_refused_before_anything_starts(tmp_path):
-    config = _launch_file(tmp_path, (
-        "  - {name: joint_state_bridge, executable: joint_state_bridge}\n"
-        "  - {name: health_estimator, executable: health_estimator, namespace: cell_a,"
-        " parameters: {min_pose: 5}}\n"))
-    result = subprocess.run([ROBOT_PHM, "launch", str(config)], capture_output=True, text=True,
-                            timeout=60)
-    assert result.returncode == 2, result.stderr
-    assert "[joint_state_bridge]" not in result.stdout
+    assert "node cell_a/health_estimator: parameter order: 'two' is not an integer" in result.stderr
+    # A misspelt name is refused too (ROS would ignore it and the node run on its default),
+    # with the nearest declared one, unless the rare deliberate case is asked for.
     assert ("node cell_a/health_estimator: unknown parameter 'min_pose' (did you mean "
             "min_poses?)") in result.stderr
     assert "--allow-unknown-parameters" in result.stderr
-    # The rare deliberate case: let through with a warning.
     from robot_phm.launch import load_launch
 
+    config = _launch_file(tmp_path, "  - {name: health_estimator, executable: health_estimator,"
+                                    " parameters: {min_pose: 5}}\n")
+    alone = subprocess.run([ROBOT_PHM, "launch", str(config)], capture_output=True, text=True,
+                           timeout=60)
+    assert alone.returncode == 2 and "[health_estimator]" not in alone.stdout, alone.stderr
     specs, _ = load_launch(config, allow_unknown_parameters=True)
-    assert specs[1].parameters == {"min_pose": 5}
+    assert specs[0].parameters == {"min_pose": 5}
 
 
 def _busy_port():
