@@ -75,8 +75,15 @@ def test_the_shipped_sim_graph_runs_a_loop_to_its_assessment_from_a_fresh_checko
         assert "robot-phm opcua-user out/opcua/users.yaml NAME" in server.message
         client = probe.create_client(Trigger, "/loop_executor/run")
         assert ros.spin_until(client.service_is_ready, 30)
-        future = client.call_async(Trigger.Request())
-        assert ros.spin_until(future.done, 30) and future.result().success, future.result()
+        # The executor hears the joint states on its own subscription, maybe later than the
+        # estimator on a busy machine: ask again while it says it has none yet (bounded).
+        for _ in range(60):
+            future = client.call_async(Trigger.Request())
+            assert ros.spin_until(future.done, 30), "no answer from /loop_executor/run"
+            if future.result().success or "joint states" not in future.result().message:
+                break
+            ros.spin_until(lambda: False, 1.0)
+        assert future.result().success, future.result()
         assert ros.spin_until(lambda: records or proc.poll() is not None, 900)
         assert proc.poll() is None and records, _stop(proc)
         record = records[0]
