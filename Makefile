@@ -18,9 +18,8 @@ $(STAMP): requirements.txt pyproject.toml setup.py setup.cfg package.xml
 demo: $(STAMP)
 	$(BIN)/robot-phm demo --loops 3
 
-# Two workers: the tests that run a simulated arm on one, one after the other; the lighter ROS
-# node tests and the pure ones on the other (test/conftest.py groups them); the ten slowest
-# are listed at the end.
+# Two workers: the live tests (ROS nodes, node processes) on one, one after the other, the
+# pure ones on the other (test/conftest.py groups them); the ten slowest are listed at the end.
 test: $(STAMP)
 	$(BIN)/python -m pytest -q -n 2 --dist loadgroup --durations=10 test
 

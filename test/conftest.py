@@ -43,28 +43,23 @@ def ros():
         harness.close()
 
 
-# Under `pytest -n 2 --dist loadgroup` (make test) the tests that run a simulated arm (the
-# whole graphs, the bridge and executor processes, the restarted estimator, the RTDE emulator)
-# share one worker and so run one after the other, never two at once: each runs with the other
-# core busy, the condition every live test must pass in anyway, without two simulations
-# competing for the same two cores. The other tests that start ROS nodes (dashboards, the
-# launcher, the camera node) are light: they form a second group, which runs one after the
-# other on the other worker between the pure computations. Measured on the 2-core machine: the
-# suite is bound by the two cores' work (about 1,100 core-seconds, three quarters of it the
-# simulated graphs); with every live test in one group it took 600 s, the light ones beside
-# it save their 90 s. (Putting the in-process 8x bridges of test_cell_graph beside a whole graph
-# made them go stale: they stay in the first group.)
-SIMULATION_FILES = {"test_graph_e2e.py", "test_shipped_graph.py", "test_fleet_graph.py",
-                    "test_cell_graph.py", "test_estimator_restart.py", "test_bridge_backends.py"}
-NODE_FILES = {"test_dashboards.py", "test_launch_estimator.py", "test_camera_node.py"}
+# Under `pytest -n 2 --dist loadgroup` (make test) the tests that run ROS nodes or node
+# processes share one worker and so run one after the other, each with the other core busy
+# with the pure computations: the condition every live test must pass in anyway, without two
+# graphs competing for the same two cores. The suite is bound by the two cores' work (about
+# 1,000-1,100 core-seconds, three quarters of it the three simulated-graph tests): splitting the
+# live tests into two groups that run side by side was tried twice and was slower (fresh clone
+# 11:45 and 11:25 against 11:01), since the Monte Carlo tests and the graphs then slow each
+# other down, and the in-process 8x bridge of test_cell_graph went stale beside a whole graph.
+LIVE_FILES = {"test_graph_e2e.py", "test_shipped_graph.py", "test_cell_graph.py",
+              "test_dashboards.py", "test_fleet_graph.py", "test_launch_estimator.py",
+              "test_estimator_restart.py", "test_camera_node.py", "test_bridge_backends.py"}
 
 
 def pytest_collection_modifyitems(config, items):
     for item in items:
-        if item.path.name in SIMULATION_FILES:
-            item.add_marker(pytest.mark.xdist_group("simulation"))
-        elif item.path.name in NODE_FILES or "ros" in getattr(item, "fixturenames", ()):
-            item.add_marker(pytest.mark.xdist_group("nodes"))
+        if item.path.name in LIVE_FILES or "ros" in getattr(item, "fixturenames", ()):
+            item.add_marker(pytest.mark.xdist_group("live"))
 
 
 @pytest.fixture(scope="session")
