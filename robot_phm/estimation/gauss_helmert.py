@@ -120,7 +120,7 @@ def estimate(measurements: Measurements, model: JointErrorModel | None = None, *
     the reason, never dropped silently.
     """
     meas = measurements
-    model, start = _start_model(meas, model, robot, layout, initialise)
+    model = start = _start_model(meas, model, robot, layout, initialise)
     free, fixed_reasons = _free_parameters(model, meas, rank_tolerance)
     prior = prior_diagonal(model.layout, free, prior_sigma)
     limits = robust_limits(meas.size, len(meas), huber_quantile=huber_quantile,
@@ -132,8 +132,8 @@ def estimate(measurements: Measurements, model: JointErrorModel | None = None, *
                    outlier_alpha=outlier_alpha)
 
 
-def _start_model(meas: Measurements, model, robot, layout, initialise: bool):
-    """Return (the model to start from, the start as reported): the given model, or the nominal
+def _start_model(meas: Measurements, model, robot, layout, initialise: bool) -> JointErrorModel:
+    """Return the model to start from (and to report as the start): the given model, or the nominal
     one of robot and layout; with `initialise`, camera_from_base and flange_from_target from the
     closed-form fit on nominal kinematics and the coefficients from zero."""
     if model is None:
@@ -143,7 +143,7 @@ def _start_model(meas: Measurements, model, robot, layout, initialise: bool):
     if initialise:
         x0, z0 = initial_transforms(model.robot, meas.joints, meas.measured)
         model = JointErrorModel.nominal(model.robot, model.layout, x0, z0)
-    return model, model
+    return model
 
 
 def _free_parameters(model, meas: Measurements, rank_tolerance: float):

@@ -110,8 +110,9 @@ class OpcUaServerNode(_DashboardNode):
         self.get_logger().info(f"ready: OPC UA at {self.settings.endpoint} (Basic256Sha256 "
                                f"Sign & Encrypt, anonymous "
                                f"{'on' if self.settings.allow_anonymous else 'off'})")
-        if self.problem():
-            self.get_logger().warning(self.problem())
+        problem = self.problem()
+        if problem:
+            self.get_logger().warning(problem)
 
     def serve(self, robots) -> None:
         self.server.publish(robots)
