@@ -117,8 +117,11 @@ def replay_bag(path, robot: RobotModel, *, robot_id: str | None = None, history=
         recording.start(namespace)
 
     def arm_id(loop_id=None) -> str:
-        return robot_id or recorded_ids.get(loop_id, None) or next(
-            reversed(recorded_ids.values()), "ur3-sim")
+        """The arm's id for a loop's record; without a loop (the diagnostics' hardware_id),
+        the one the recording named last."""
+        if loop_id is None:
+            return robot_id or next(reversed(recorded_ids.values()), "ur3-sim")
+        return robot_id or recorded_ids.get(loop_id, "ur3-sim")
 
     def assess(loop_id):
         record = assess_loop(monitor, loop_id, robot_id=arm_id(loop_id), history=history)[0]
