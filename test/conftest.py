@@ -51,7 +51,7 @@ def ros():
 # live tests into two groups that run side by side was tried twice and was slower (fresh clone
 # 11:45 and 11:25 against 11:01), since the Monte Carlo tests and the graphs then slow each
 # other down, and the in-process 8x bridge of test_cell_graph went stale beside a whole graph.
-LIVE_FILES = {"test_graph_e2e.py", "test_shipped_graph.py", "test_cell_graph.py",
+LIVE_FILES = {"test_shipped_graph.py", "test_cell_graph.py",
               "test_dashboards.py", "test_fleet_graph.py", "test_launch_estimator.py",
               "test_estimator_restart.py", "test_camera_node.py", "test_bridge_backends.py"}
 

@@ -1,4 +1,6 @@
-"""The shipped launch file of the simulated cell, launched as is from a fresh checkout."""
+"""The shipped launch file of the simulated cell, launched as is from a fresh checkout and
+recorded, end to end: what `make demo` runs (the demo adds its own overrides to this file), to
+its assessment, the report against the simulation's truth, and the replay of the recording."""
 
 import json
 import os
@@ -9,13 +11,17 @@ import urllib.request
 from pathlib import Path
 
 from diagnostic_msgs.msg import DiagnosticArray
+from mcap.reader import make_reader
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
+from robot_phm.demos.cell import report_run
 from robot_phm.io import topics
 from robot_phm.io.config_file import config_path
 from robot_phm.io.messages import level_of, stamp_to_seconds
+from robot_phm.kinematics import load_robot
+from robot_phm.monitoring.replay import replay_bag
 from robot_phm.nodes.common import CAMERA_POSES, LATCHED_LISTENER
 
 ROBOT_PHM = str(Path(sys.executable).parent / "robot-phm")
@@ -36,7 +42,8 @@ def _stop(proc) -> str:
 def test_the_shipped_sim_graph_runs_a_loop_to_its_assessment_from_a_fresh_checkout(ros, tmp_path):
     # The working folder has no out/ yet (no OPC UA users, certificates, history), as on a fresh
     # clone; the launch file is the shipped one, unchanged.
-    proc = subprocess.Popen([ROBOT_PHM, "launch", str(config_path("sim_cell_graph.yaml"))],
+    proc = subprocess.Popen([ROBOT_PHM, "launch", str(config_path("sim_cell_graph.yaml")),
+                             "--record", "bags"],
                             cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                             text=True, start_new_session=True)
     printed = ""
@@ -118,4 +125,23 @@ def test_the_shipped_sim_graph_runs_a_loop_to_its_assessment_from_a_fresh_checko
         printed += _stop(proc)
     assert proc.returncode == 0, printed
     assert "exited" not in printed, printed                       # every node ran to the end
-    assert (tmp_path / "out" / "history.sqlite").exists()
+    # The report, against the simulation's truth over the same volume (the shipped truth file).
+    truth, trend, page = report_run(record, tmp_path / "out" / "history.sqlite",
+                                    tmp_path / "report")
+    assert truth["root_cause_joint"] == 2 and trend["assessments"] == 1
+    mean = record["accuracy"]["position_3d"]["mean"]
+    assert 0.5 * truth["mean_m"] < mean < 2.0 * truth["mean_m"], (mean, truth)
+    for name in ("assessment.json", "error_distribution.png", "joint_errors.png", "index.html"):
+        assert (page.parent / name).stat().st_size > 500, name
+    assert "ISO 9283" in page.read_text()
+    assert json.loads((page.parent / "assessment.json").read_text())["truth"][
+        "root_cause_joint"] == 2
+    # The recording holds the estimator's inputs and replays to the same assessment.
+    (bag,) = (tmp_path / "bags").glob("*.mcap")
+    with open(bag, "rb") as handle:
+        recorded = {c.topic for c in make_reader(handle).get_summary().channels.values()}
+    assert {topics.JOINT_STATES, topics.TARGET_POSE, topics.STATIC_WINDOW} <= recorded
+    replayed, _ = replay_bag(bag, load_robot("ur3"), robot_id="ur3-sim")
+    assert [r["loop_id"] for r in replayed] == [record["loop_id"]]
+    assert replayed[0]["root_cause"][0]["joint"] == 2
+    assert abs(replayed[0]["accuracy"]["position_3d"]["mean"] - mean) < 0.15 * mean

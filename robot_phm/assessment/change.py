@@ -282,15 +282,9 @@ def change_test(before: Fit, after: Fit, q, *, sigma_position: float = 2e-5,
     """
     q = _check(before, after, q)
     layout = before.model.layout
-    n = len(q)
     rig = _rig_indices(layout)
     t_after = after.model.camera_from_target(q)
-    res_a = loop_residual(before.model, q, t_after)
-    res_b = loop_residual(after.model, q, before.model.camera_from_target(q))
-    ja = res_a.d_parameters.reshape(6 * n, -1)
-    jb = res_b.d_parameters.reshape(6 * n, -1)
-    white = _Whitening.of(ja @ before.covariance @ ja.T + jb @ after.covariance @ jb.T,
-                          _noise_scale(n, sigma_position, sigma_rotation))
+    white, res_a, ja = _metric(before, after, q, t_after, sigma_position, sigma_rotation)
     w = white.w
     y0 = w @ res_a.f.reshape(-1)
     model, f, jac = _align_rig(before.model, q, t_after, w)
@@ -311,7 +305,7 @@ def change_test(before: Fit, after: Fit, q, *, sigma_position: float = 2e-5,
         rig_stat = max(float(y0 @ y0) - arm["statistic"], 0.0)
     rig_p = _sf(rig_stat, rig_rank, scale_dof)
     out = {
-        "poses": n, "alpha": alpha, "dof_total": len(y), "noise_scale_dof": scale_dof,
+        "poses": len(q), "alpha": alpha, "dof_total": len(y), "noise_scale_dof": scale_dof,
         "arm": {**arm, **_size(f, g_rig, white)},
         "rig": {"statistic": rig_stat, "dof": rig_rank, "p_value": rig_p,
                 "changed": bool(rig_p < alpha), "given_arm_change": arm["changed"],
@@ -319,6 +313,33 @@ def change_test(before: Fit, after: Fit, q, *, sigma_position: float = 2e-5,
         "causes": causes,
     }
     return out
+
+
+def _metric(before: Fit, after: Fit, q, t_after, sigma_position: float, sigma_rotation: float):
+    """Return the test's whitening of the gap between the two fits' predictions at q, the gap's
+    residual (before's model against after's predictions t_after) and its Jacobian (6N, P)."""
+    n = len(q)
+    res_a = loop_residual(before.model, q, t_after)
+    res_b = loop_residual(after.model, q, before.model.camera_from_target(q))
+    ja = res_a.d_parameters.reshape(6 * n, -1)
+    jb = res_b.d_parameters.reshape(6 * n, -1)
+    white = _Whitening.of(ja @ before.covariance @ ja.T + jb @ after.covariance @ jb.T,
+                          _noise_scale(n, sigma_position, sigma_rotation))
+    return white, res_a, ja
+
+
+def true_change_size(true_before: JointErrorModel, true_after: JointErrorModel, before: Fit,
+                     after: Fit, q, *, sigma_position: float = 2e-5,
+                     sigma_rotation: float = 2.5e-4) -> float:
+    """Return what change_test's size_rms_m estimates, for a known change: the RMS target
+    position change at q between two true models with the rig fitted out in the metric the
+    test of the fits `before` and `after` uses. For checking the size's interval (bench
+    coverage)."""
+    q = _check(before, after, q)
+    white, _, _ = _metric(before, after, q, after.model.camera_from_target(q), sigma_position,
+                          sigma_rotation)
+    _, f, _ = _align_rig(true_before, q, true_after.camera_from_target(q), white.w)
+    return float(np.sqrt(np.mean(np.sum(f[:, :3] ** 2, axis=1))))
 
 
 def _rig_move(before: JointErrorModel, aligned: JointErrorModel) -> dict:

@@ -1,9 +1,10 @@
 """Positional health from an identified model (METHOD.md section 4).
 
 Accuracy = attained - commanded: the controller runs nominal IK for a commanded pose, the arm
-attains the identified model's FK at those joints. Frames: the base frame is fixed by the gauge
-(joint 1's axis, with rotation about it and height along it as nominal), the flange by the nominal
-last joint; so figures are absolute accuracy in that base frame, without the camera.
+attains the identified model's FK at those joints. Frames: the base frame is joint 1's axis, the
+flange the nominal last joint's. What no loop can see (a base turn about and lift along joint 1's
+axis, a constant flange transform) is aligned away before any figure (assessment.accuracy), so
+the figures do not depend on how the estimator or a truth fixed those directions.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ from ..kinematics import forward, jacobian
 from ..kinematics.se3 import invert, pose_gap, so3_log
 from ..model import ERROR_COMPONENTS, JointErrorModel, loop_residual
 from ..model.chebyshev import basis, normalise
-from .accuracy import deviation_statistics, pose_deviation
+from .accuracy import EXCLUDED, Alignment, align_deviation, deviation_statistics, pose_deviation
 
 
 def flange_model(model: JointErrorModel) -> JointErrorModel:
@@ -37,32 +38,77 @@ def _covariance_root(cov: np.ndarray) -> np.ndarray:
     return vecs * np.sqrt(np.clip(vals, 0.0, None))
 
 
+STATISTICS = ("mean", "std", "max", "rms")
+COVERAGE = 0.95
+
+
+def _draw_statistics(values: np.ndarray) -> dict[str, np.ndarray]:
+    """Return each statistic over axis 0 of values (N, S): one per draw."""
+    return {"mean": values.mean(axis=0), "std": values.std(axis=0), "max": values.max(axis=0),
+            "rms": np.sqrt(np.mean(values ** 2, axis=0))}
+
+
+def _with_interval(figure: dict, draws: dict[str, np.ndarray], *, non_negative: bool) -> None:
+    """Turn figure's plug-in statistics into bias-corrected ones with their 95 % interval.
+
+    A statistic f of the deviation (a mean of norms, a max) is non-linear in the model: f at the
+    estimate is biased (noise inflates a norm). The draws f_d around the estimate show that bias
+    (mean f_d - f); the corrected value is f - bias, and the interval is the basic bootstrap's
+    [2 f - q_hi, 2 f - q_lo] of the draws' quantiles, which carries the same correction.
+    """
+    lo_q, hi_q = (1 - COVERAGE) / 2, (1 + COVERAGE) / 2
+    for stat, values in draws.items():
+        plug_in = figure[stat]
+        bias = float(values.mean() - plug_in)
+        lo, hi = 2 * plug_in - np.quantile(values, hi_q), 2 * plug_in - np.quantile(values, lo_q)
+        value = plug_in - bias
+        if non_negative:
+            value, lo, hi = max(value, 0.0), max(lo, 0.0), max(hi, 0.0)
+        figure.update({stat: float(value), f"{stat}_plug_in": float(plug_in),
+                       f"{stat}_bias": bias, f"{stat}_sigma": float(values.std()),
+                       f"{stat}_interval": [float(lo), float(hi)]})
+
+
 def accuracy_over_volume(model: JointErrorModel, covariance: np.ndarray, q, *,
-                         samples: int = 200, seed: int = 0) -> dict:
+                         samples: int = 400, seed: int = 0) -> dict:
     """Return deviation statistics over evaluation joints q (N, 6) with their uncertainty.
 
-    The uncertainty of each statistic is its standard deviation over `samples` draws of the
-    coefficients from N(estimate, covariance), propagated linearly through the position Jacobian.
+    The deviation is attained - commanded after the best alignment of what no loop can see
+    (`align_deviation`: base turn and lift about joint 1's axis, a constant flange transform).
+    Each position statistic is bias-corrected and has a 95 % interval (`_with_interval`) from
+    `samples` draws of the coefficients from N(estimate, covariance), propagated linearly
+    through the position Jacobian and aligned the same way (to first order).
     """
     n_c = model.layout.n_coefficients
-    commanded = forward(model.robot, q)
-    position, orientation = pose_deviation(commanded, flange_model(model).base_from_flange(q))
-    figures = deviation_statistics(position, orientation)
+    figures, aligned = volume_figures(model, q)
     _, jac = position_error_jacobian(model, q)
     root = _covariance_root(covariance[:n_c, :n_c])
-    rng = np.random.default_rng(seed)
-    draws = []
-    for z in rng.standard_normal((samples, root.shape[1])):
-        p = position + jac @ (root @ z)
-        draws.append(deviation_statistics(p, orientation))
-    for key in ("x", "y", "z", "position_3d"):
-        for stat in ("mean", "std", "max", "rms"):
-            figures[key][f"{stat}_sigma"] = float(np.std([d[key][stat] for d in draws]))
+    z = np.random.default_rng(seed).standard_normal((root.shape[1], samples))
+    change = np.moveaxis(jac @ (root @ z), -1, 0)                      # (S, N, 3)
+    drawn = aligned.position + aligned.project(change)                 # (S, N, 3)
+    for i, key in enumerate("xyz"):
+        _with_interval(figures[key], _draw_statistics(drawn[..., i].T), non_negative=False)
+    _with_interval(figures["position_3d"], _draw_statistics(np.linalg.norm(drawn, axis=2).T),
+                   non_negative=True)
     point_sigma = np.sqrt(np.einsum("nic,cd,nid->n", jac, covariance[:n_c, :n_c], jac))
     figures["model_uncertainty_3d"] = {"mean": float(point_sigma.mean()),
                                        "max": float(point_sigma.max())}
-    figures["n_poses"] = int(len(q))
     return figures
+
+
+def volume_figures(model: JointErrorModel, q) -> tuple[dict, Alignment]:
+    """Return the deviation statistics of a model (identified or true) over joints q (N, 6)
+    after the best alignment of what no loop sees, and that alignment. The excluded part is
+    given as information: the alignment's size and the mean 3-D deviation before it."""
+    commanded = forward(model.robot, q)
+    attained = flange_model(model).base_from_flange(q)
+    unaligned, _ = pose_deviation(commanded, attained)
+    aligned = align_deviation(commanded, attained)
+    figures = deviation_statistics(aligned.position, aligned.orientation)
+    figures["n_poses"] = int(len(q))
+    figures["aligned"] = {**aligned.summary(), "unaligned_mean_3d_m": float(
+        np.linalg.norm(unaligned, axis=1).mean()), "excluded": EXCLUDED}
+    return figures, aligned
 
 
 @dataclass(frozen=True)
@@ -99,7 +145,8 @@ def joint_error_functions(model: JointErrorModel, covariance: np.ndarray,
 
 
 def root_cause(model: JointErrorModel, q) -> list[dict]:
-    """Rank joints by the TCP position deviation their errors alone cause over q (N, 6).
+    """Rank joints by the TCP position deviation their errors alone cause over q (N, 6), each
+    after the best alignment of what no loop sees (`align_deviation`).
 
     Returns one entry per joint, worst first: joint (1-based), name, mean and max 3-D deviation
     (m), largest orientation deviation (rad), share of the sum, and the dominant component with
@@ -111,14 +158,14 @@ def root_cause(model: JointErrorModel, q) -> list[dict]:
     for j in range(model.robot.n_joints):
         only = np.zeros_like(model.joint_error_coefficients)
         only[j] = model.joint_error_coefficients[j]
-        p, o = pose_deviation(commanded, flange.with_coefficients(only).base_from_flange(q))
+        alone = align_deviation(commanded, flange.with_coefficients(only).base_from_flange(q))
         per_comp = []
         for m in range(6):
             single = np.zeros_like(only)
             single[j, m] = only[j, m]
-            pc, _ = pose_deviation(commanded, flange.with_coefficients(single).base_from_flange(q))
-            per_comp.append(float(np.linalg.norm(pc, axis=1).mean()))
-        norm = np.linalg.norm(p, axis=1)
+            pc = align_deviation(commanded, flange.with_coefficients(single).base_from_flange(q))
+            per_comp.append(float(np.linalg.norm(pc.position, axis=1).mean()))
+        norm, o = np.linalg.norm(alone.position, axis=1), alone.orientation
         best = int(np.argmax(per_comp))
         rows.append({"joint": j + 1, "name": model.robot.joint_names[j],
                      "mean_m": float(norm.mean()), "max_m": float(norm.max()),

@@ -97,14 +97,14 @@ def _cmd_predict(args) -> int:
 
 
 def _cmd_assess(args) -> int:
+    from ..assessment.accuracy import accuracy_text
     from ..monitoring.workflow import write_assessment
     from ..storage.model_file import load_model
 
     report = write_assessment(load_model(args.model), args.out)
     acc = report["accuracy"]["position_3d"]
-    print(f"TCP position error over {report['evaluation_poses']} poses: mean "
-          f"{acc['mean'] * 1e3:.4f} +- {acc['mean_sigma'] * 1e3:.4f} mm, max "
-          f"{acc['max'] * 1e3:.4f} mm")
+    print(f"TCP position error over {report['evaluation_poses']} poses (base and tool "
+          f"aligned): {accuracy_text(acc, digits=4)}")
     print(report["verdict"])
     print(f"wrote {args.out}/assessment.json, error_distribution.png, joint_errors.png")
     return 0

@@ -16,11 +16,10 @@ import numpy as np
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-from ..assessment.accuracy import deviation_statistics, pose_deviation
-from ..assessment.health import flange_model, root_cause
+from ..assessment.accuracy import align_deviation, covers
+from ..assessment.health import root_cause, volume_figures
 from ..io import topics
 from ..io.config_file import config_path
-from ..kinematics import forward
 from ..launch import Graph, NodeSpec, load_launch
 from ..monitoring.assess import describe_change
 from ..monitoring.replay import format_record
@@ -40,12 +39,11 @@ def truth_figures(stored, sim_time: float, truth_file=None) -> dict:
     truth = load_sim_truth(truth_file or config_path("sim_truth.yaml"), cell).model(cell.robot,
                                                                                     sim_time)
     q = evaluation_joints(stored.model)
-    true_flange = flange_model(truth)
-    pos, ori = pose_deviation(forward(cell.robot, q), true_flange.base_from_flange(q))
-    stats = deviation_statistics(pos, ori)
+    stats, _ = volume_figures(truth, q)          # the same figures as the assessment's
     return {"mean_m": stats["position_3d"]["mean"], "max_m": stats["position_3d"]["max"],
             "std_m": stats["position_3d"]["std"],
-            "root_cause_joint": root_cause(true_flange, q)[0]["joint"], "sim_time_s": sim_time}
+            "unaligned_mean_m": stats["aligned"]["unaligned_mean_3d_m"],
+            "root_cause_joint": root_cause(truth, q)[0]["joint"], "sim_time_s": sim_time}
 
 
 class SimGraph(GraphProbe):
@@ -190,8 +188,8 @@ def demo_truth(loop, path: Path, change_per_loop_m: float) -> Path:
     sim = load_sim_truth(config_path("sim_truth.yaml"), cell)
     q = evaluation_joints(sim.model(cell.robot).in_layout(layout_from_data(loop.joints, 2)))
     aged = sim.model(cell.robot, 1000.0 / sim.hours_per_sim_second)     # 1000 h later
-    p, _ = pose_deviation(sim.model(cell.robot).base_from_flange(q), aged.base_from_flange(q))
-    per_1000h = float(np.linalg.norm(p, axis=1).mean())
+    worn = align_deviation(sim.model(cell.robot).base_from_flange(q), aged.base_from_flange(q))
+    per_1000h = float(np.linalg.norm(worn.position, axis=1).mean())
     loop_seconds = sum(pose.move_time + pose.dwell for pose in loop.poses)
     doc = yaml.safe_load(config_path("sim_truth.yaml").read_text(encoding="utf-8"))
     doc["operating_hours"]["per_sim_second"] = float(
@@ -199,6 +197,25 @@ def demo_truth(loop, path: Path, change_per_loop_m: float) -> Path:
     path.write_text("# written by robot-phm demo --loops: config/sim_truth.yaml, faster wear\n"
                     + yaml.safe_dump(doc, sort_keys=False), encoding="utf-8")
     return path
+
+
+def report_run(record: dict, history_file, report_dir, truth_file=None):
+    """Write the report of a simulated cell's assessment `record`, stored in history_file: its
+    model beside the history, the sim truth's figures over the same volume, the trend; return
+    (truth, trend, report page)."""
+    history = History(history_file, create=False)
+    try:
+        _, model_doc = history.record(record["assessment_id"])
+        model_path = Path(history_file).parent / "model.json"
+        model_path.write_text(json.dumps(model_doc))
+        stored = load_model(model_path)
+        truth = truth_figures(stored, record["stamp"], truth_file)
+        trend = history.trend(record["robot_id"], threshold=0.5e-3)
+        page = write_report(report_dir, record, stored, history.rows(record["robot_id"]), trend,
+                            truth)
+    finally:
+        history.close()
+    return truth, trend, page
 
 
 def run(console: Console | None = None, *, out_dir="out", n_poses: int | None = None,
@@ -273,21 +290,15 @@ def run(console: Console | None = None, *, out_dir="out", n_poses: int | None = 
             console.print(f"Prometheus serves the assessment: robot_phm_position_error_meters"
                           f"{{stat=\"mean\"}} = {served * 1e3:.3f} mm")
     record = sim.records[-1]
-    history = History(data / "history.sqlite")
-    summary, model_doc = history.record(record["assessment_id"])
-    model_path = data / "model.json"
-    model_path.write_text(json.dumps(model_doc))
-    stored = load_model(model_path)
-    truth = truth_figures(stored, record["stamp"], truth_file)
-    trend = history.trend("ur3-sim", threshold=0.5e-3)
-    page = write_report(out / "report", record, stored, history.rows("ur3-sim"), trend, truth)
-    history.close()
+    truth, trend, page = report_run(record, data / "history.sqlite", out / "report", truth_file)
     for line in format_record(record):
         console.print(line)
     p = record["accuracy"]["position_3d"]
-    console.print(f"[bold]against the simulation's truth:[/bold] mean {p['mean'] * 1e3:.3f} mm "
-                  f"identified vs {truth['mean_m'] * 1e3:.3f} mm true; max {p['max'] * 1e3:.3f} vs "
-                  f"{truth['max_m'] * 1e3:.3f} mm; root cause joint "
+    console.print(f"[bold]against the simulation's truth[/bold] (both aligned the same way): "
+                  f"mean {p['mean'] * 1e3:.3f} mm identified vs {truth['mean_m'] * 1e3:.3f} mm "
+                  f"true, {covers(p, truth['mean_m'])}; std {p['std'] * 1e3:.3f} vs "
+                  f"{truth['std_m'] * 1e3:.3f} mm, {covers(p, truth['std_m'], 'std')}; max "
+                  f"{p['max'] * 1e3:.3f} vs {truth['max_m'] * 1e3:.3f} mm; root cause joint "
                   f"{record['root_cause'][0]['joint']} (truth: joint {truth['root_cause_joint']})")
     console.print(f"trend over {trend['assessments']} assessment(s) in {data / 'history.sqlite'}: "
                   f"mean error {trend['change_vs_baseline'] * 1e3:+.3f} mm vs baseline; remaining "

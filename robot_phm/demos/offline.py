@@ -11,10 +11,10 @@ import numpy as np
 from rich.console import Console
 from rich.table import Table
 
-from ..assessment.accuracy import deviation_statistics, pose_deviation
-from ..assessment.health import accuracy_over_volume, root_cause
+from ..assessment.accuracy import accuracy_text, covers
+from ..assessment.health import accuracy_over_volume, root_cause, volume_figures
 from ..assessment.volume import cartesian_grid, check_round_trip
-from ..kinematics import forward, load_robot
+from ..kinematics import load_robot
 from ..model import ERROR_COMPONENTS, JointErrorModel, ParameterLayout
 
 
@@ -61,9 +61,9 @@ def offline(console: Console | None = None) -> dict:
                   f"{check_round_trip(robot, poses, q):.1e} m.")
 
     model = worn_joint_model(robot)
-    position, orientation = pose_deviation(forward(robot, q), model.base_from_flange(q))
-    stats = deviation_statistics(position, orientation)
-    table = Table(title="TCP deviation with the injected wear (attained - commanded)")
+    stats, _ = volume_figures(model, q)
+    table = Table(title="TCP deviation with the injected wear (attained - commanded, base and "
+                  "tool aligned)")
     for col in ("figure", "mean", "std", "max"):
         table.add_column(col, justify="right")
     for key, label in (("x", "X (mm)"), ("y", "Y (mm)"), ("z", "Z (mm)"),
@@ -116,17 +116,16 @@ def _identify(console: Console, robot, truth: JointErrorModel) -> dict:
     fit_s = time.perf_counter() - started
     q_eval = spread_joints(robot, 1000, seed=3, half_range=0.9 * np.pi)
     est = accuracy_over_volume(result.model, result.covariance, q_eval)["position_3d"]
-    true = accuracy_over_volume(truth, np.zeros((truth.layout.n_parameters,) * 2),
-                                q_eval)["position_3d"]
+    true = volume_figures(truth, q_eval)[0]["position_3d"]
     top = root_cause(result.model, q_eval)[0]
     console.print(f"Camera 20 um / 50 urad, encoders 2e-5 rad, 2 gross outliers planted "
                   f"(found: poses {sorted(result.outlier_reasons)}, planted "
                   f"{data.outlier_indices.tolist()}).")
     console.print(f"Fit: {result.status} in {result.iterations} iterations, {fit_s:.2f} s; "
                   f"chi2/dof {result.chi2_per_dof:.3f}; condition {result.observability['condition']:.1f}.")
-    console.print(f"TCP accuracy over the volume: identified {est['mean'] * 1e3:.4f} +- "
-                  f"{est['mean_sigma'] * 1e3:.4f} mm mean, {est['max'] * 1e3:.4f} mm max; "
-                  f"truth {true['mean'] * 1e3:.4f} mm mean, {true['max'] * 1e3:.4f} mm max.")
+    console.print(f"TCP accuracy over the volume (base and tool aligned): identified "
+                  f"{accuracy_text(est, digits=4)}; truth {true['mean'] * 1e3:.4f} mm mean "
+                  f"({covers(est, true['mean'])}), {true['max'] * 1e3:.4f} mm max.")
     console.print(f"Root cause: joint {top['joint']} ({top['name']}), mostly "
                   f"{top['dominant_component']} ({top['share'] * 100:.0f} % of the deviation).")
     return {"root_cause_joint": top["joint"], "mean_m": est["mean"], "truth_mean_m": true["mean"],

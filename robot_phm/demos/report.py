@@ -6,6 +6,7 @@ from __future__ import annotations
 import html
 from pathlib import Path
 
+from ..assessment.accuracy import ACCURACY_MEANING, accuracy_text, covers
 from ..assessment.health import joint_error_functions
 from ..assessment.plots import plot_error_distribution, plot_joint_errors
 from ..monitoring.assess import describe_change
@@ -41,7 +42,8 @@ def write_report(out_dir, record: dict, stored, history_rows: list[dict], trend:
         f"<td>{'baseline' if h['baseline'] else ''}</td></tr>" for h in history_rows)
     truth_line = ""
     if truth:
-        truth_line = (f"<p>Simulation truth over the same volume: mean {mm(truth['mean_m'])} mm, "
+        truth_line = (f"<p>Simulation truth over the same volume, aligned the same way: mean "
+                      f"{mm(truth['mean_m'])} mm ({covers(acc['position_3d'], truth['mean_m'])}), "
                       f"max {mm(truth['max_m'])} mm; worst joint {truth['root_cause_joint']}.</p>")
     rate = trend.get("rate_per_hour")
     life = trend.get("remaining_life") or {}
@@ -53,10 +55,10 @@ td,th{{border:1px solid #ccc;padding:3px 8px;text-align:right}}img{{max-width:10
 <h1>Positional health of {html.escape(record['robot_id'])}</h1>
 <p>Loop {html.escape(record['loop_id'])}: {record['poses']} poses. {html.escape(record['verdict'])}.</p>
 <h2>Accuracy over the working volume</h2>
-<p>TCP position error: mean {mm(acc['position_3d']['mean'])} &plusmn;
-{mm(acc['position_3d'].get('mean_sigma'))} mm, std {mm(acc['position_3d']['std'])} mm,
-max {mm(acc['position_3d']['max'])} mm; orientation mean {acc['orientation']['mean'] * 1e3:.3f} mrad.
-Fit chi2/dof {record['fit']['chi2_per_dof']:.2f}.</p>{truth_line}
+<p>TCP position error: {html.escape(accuracy_text(acc['position_3d']))};
+orientation mean {acc['orientation']['mean'] * 1e3:.3f} mrad.
+Fit chi2/dof {record['fit']['chi2_per_dof']:.2f}.</p>
+<p>{html.escape(ACCURACY_MEANING)}</p>{truth_line}
 <img src="error_distribution.png" alt="error distribution">
 <h2>Joints</h2><table><tr><th>joint</th><th>mean (mm)</th><th>max (mm)</th>
 <th>orientation max (mrad)</th><th>share</th><th>mostly</th></tr>{rows}</table>

@@ -12,6 +12,7 @@ import json
 
 import numpy as np
 
+from ..assessment.accuracy import accuracy_text
 from ..io import topics
 from ..io.bag import (BagError, BagReport, McapRecorder, diagnostic_array, float64_array,
                       read_messages, string_message)
@@ -95,14 +96,15 @@ class HealthRecording:
 def replay_bag(path, robot: RobotModel, *, robot_id: str | None = None, history=None,
                order: int = 2, min_poses: int = 20, prefix: str = "",
                namespace: str = "", recording: HealthRecording | None = None,
-               ) -> tuple[list[dict], dict]:
+               measurements: dict | None = None) -> tuple[list[dict], dict]:
     """Return (assessment records of the bag's completed loops, input counts).
 
     robot_id: the arm's id in the records (default: the one the bag's loop events name, else
     "ur3-sim" as in older recordings). A loop run on another robot model is refused.
     namespace: the cell's, for a recording of several cells ("/cell_a": its topics are
     /cell_a/joint_states, ...). recording: also write the inputs and what the estimator would
-    have published (the caller closes it).
+    have published (the caller closes it). measurements: a dict that gets each assessed loop's
+    Measurements (the windows as the estimator formed them), by loop id.
     """
     namespace = "/" + namespace.strip("/") if namespace.strip("/") else ""
     recorded_as = {namespace + topic: topic for topic in INPUTS}     # bag topic -> input
@@ -124,6 +126,8 @@ def replay_bag(path, robot: RobotModel, *, robot_id: str | None = None, history=
         return robot_id or recorded_ids.get(loop_id, "ur3-sim")
 
     def assess(loop_id):
+        if measurements is not None:
+            measurements[loop_id] = monitor.measurements(loop_id)[0]
         record = assess_loop(monitor, loop_id, robot_id=arm_id(loop_id), history=history)[0]
         if recording is not None:
             recording.assessment(record, int(now[0] * 1e9), history)
@@ -217,9 +221,8 @@ def format_record(record: dict) -> list[str]:
              f"({record['measurement']['frame_outliers']} outliers)",
              f"fit: {fit['status']}, chi2/dof {fit['chi2_per_dof']:.2f}, condition "
              f"{fit['condition']:.0f}",
-             f"TCP position error over the volume: mean {p['mean'] * 1e3:.3f} "
-             f"+- {p.get('mean_sigma', 0) * 1e3:.3f} mm, std {p['std'] * 1e3:.3f} mm, max "
-             f"{p['max'] * 1e3:.3f} mm; orientation mean {o['mean'] * 1e3:.3f} mrad, max "
+             f"TCP position error over the volume (base and tool aligned): "
+             f"{accuracy_text(p)}; orientation mean {o['mean'] * 1e3:.3f} mrad, max "
              f"{o['max'] * 1e3:.3f} mrad",
              f"largest error: {record['verdict']}"]
     for row in sorted(record["joints"], key=lambda r: r["joint"]):
