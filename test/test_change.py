@@ -241,6 +241,23 @@ def test_remaining_life_has_a_band_or_says_why_not():
     assert flat["status"] == "no significant wear" and flat["hours"] is None
 
 
+def test_remaining_life_is_printed_with_the_precision_it_has(tmp_path):
+    from robot_phm.assessment.drift import duration_text
+    from robot_phm.assessment.plots import plot_trend
+
+    # Before: "1 h (95 % 1-1 h)", a band that says nothing.
+    assert duration_text(1.2, (0.9, 1.4)) == "1.2 h (95 % 0.9-1.4 h)"
+    assert duration_text(0.4, (0.2, 0.9)) == "24 min (95 % 12-54 min)"
+    assert duration_text(500.0, (300.0, 2000.0)) == "21 days (95 % 12-83 days)"
+    hours = np.arange(6.0)
+    values = 1e-4 + 1e-6 * hours + np.array([0, 2, -1, 1, -2, 0]) * 1e-7
+    life = remaining_life(hours, values, 2e-4)
+    assert life["message"].endswith("days)") and "95 %" in life["message"]
+    path = plot_trend(hours, values, [(v - 2e-7, v + 2e-7) for v in values],
+                      tmp_path / "trend.png", threshold=2e-4, life=life)
+    assert path.stat().st_size > 5000
+
+
 def test_a_model_keeps_its_errors_on_another_layout(ur3, rng):
     old = ParameterLayout.from_range(2, -np.pi * np.ones(6), np.pi * np.ones(6))
     new = ParameterLayout.from_range(3, -1.0 * np.ones(6), 2.0 * np.ones(6))

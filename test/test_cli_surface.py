@@ -25,9 +25,11 @@ COMMANDS = {
     "opcua-user": "users_file name --password-stdin",
     "measure": "left right --rig --target --stamp-left --stamp-right --exposure",
     "calibrate-rig": "images --target --out --free-k3",
-    "bench": "what --robot --poses --time-scale --loops --total --repeats --baseline-loops",
+    "bench": "what --robot --poses --time-scale --loops --total --repeats --baseline-loops "
+             "--fits --pairs --chain --noise --bag",
 }
-BENCHES = ["kinematics", "estimator", "stereo", "graph", "soak", "detection", "history"]
+BENCHES = ["kinematics", "estimator", "stereo", "graph", "soak", "detection", "history",
+           "coverage", "residuals"]
 SCRIPTS = {
     "robot-phm": "robot_phm.cli:main",
     "stereo_camera": "robot_phm.nodes.stereo_camera:main",

@@ -131,7 +131,8 @@ def test_the_shipped_sim_graph_runs_a_loop_to_its_assessment_from_a_fresh_checko
     assert truth["root_cause_joint"] == 2 and trend["assessments"] == 1
     mean = record["accuracy"]["position_3d"]["mean"]
     assert 0.5 * truth["mean_m"] < mean < 2.0 * truth["mean_m"], (mean, truth)
-    for name in ("assessment.json", "error_distribution.png", "joint_errors.png", "index.html"):
+    for name in ("assessment.json", "error_distribution.png", "joint_errors.png", "trend.png",
+                 "index.html"):
         assert (page.parent / name).stat().st_size > 500, name
     assert "ISO 9283" in page.read_text()
     assert json.loads((page.parent / "assessment.json").read_text())["truth"][

@@ -102,4 +102,15 @@ def remaining_life(hours, values, threshold: float) -> dict:
                 "message": "no significant wear (the rate's 95 % interval includes zero)"}
     return {**out, "status": "estimated", "hours": float(gap / slope) if slope > 0 else None,
             "hours_95": [float(gap / high), float(gap / low)],
-            "message": f"{gap / slope:.0f} h (95 % {gap / high:.0f}-{gap / low:.0f} h)"}
+            "message": duration_text(gap / slope, (gap / high, gap / low))}
+
+
+def duration_text(hours: float, band: tuple[float, float]) -> str:
+    """Return "1.2 h (95 % 0.8-1.9 h)": two significant digits in the unit of the value
+    (min below 1 h, h below 3 days, else days), never more precision than that."""
+    unit, per = ("min", 1 / 60) if hours < 1 else ("h", 1.0) if hours < 72 else ("days", 24.0)
+
+    def two(v: float) -> str:
+        v = float(f"{v / per:.2g}")
+        return f"{v:.0f}" if v >= 10 else f"{v:g}"
+    return f"{two(hours)} {unit} (95 % {two(band[0])}-{two(band[1])} {unit})"

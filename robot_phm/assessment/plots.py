@@ -57,3 +57,40 @@ def plot_joint_errors(functions: list[JointErrorFunction], path) -> Path:
     fig.savefig(path, dpi=100)
     plt.close(fig)
     return path
+
+
+def plot_trend(hours, means, intervals, path, *, threshold: float | None = None,
+               life: dict | None = None, baseline_index: int = 0) -> Path:
+    """Mean TCP error (mm) per assessment with its 95 % interval over operating time (h), the
+    threshold, and the remaining-life extrapolation from the latest value with its band (the
+    Theil-Sen rate's 95 % interval of assessment.drift.remaining_life)."""
+    hours, means = np.asarray(hours, float), np.asarray(means, float)
+    t = hours - hours[baseline_index]
+    fig, ax = plt.subplots(figsize=(9, 3.6), constrained_layout=True)
+    low = np.array([m - (iv or (m, m))[0] for m, iv in zip(means, intervals)])
+    high = np.array([(iv or (m, m))[1] - m for m, iv in zip(means, intervals)])
+    ax.errorbar(t, means * 1e3, yerr=np.vstack([low, high]) * 1e3, fmt="o", color="#3b6ea5",
+                ecolor="#3b6ea5", capsize=3, ms=4, label="mean TCP error, 95 % interval")
+    if threshold is not None:
+        ax.axhline(threshold * 1e3, color="#a23b3b", lw=1, ls="--", label="threshold")
+    life = life or {}
+    if life.get("status") == "estimated":
+        rate, (r_lo, r_hi) = life["rate_per_hour"], life["rate_per_hour_95"]
+        end = t[-1] + max(life["hours_95"][1], life["hours"] or 0.0)
+        ahead = np.linspace(t[-1], end, 50)
+        ax.plot(ahead, (means[-1] + rate * (ahead - t[-1])) * 1e3, color="#f2b134",
+                label=f"extrapolation: {life['message']}")
+        ax.fill_between(ahead, (means[-1] + r_lo * (ahead - t[-1])) * 1e3,
+                        (means[-1] + r_hi * (ahead - t[-1])) * 1e3, color="#f2b134", alpha=0.3,
+                        lw=0)
+        if threshold is not None:
+            ax.set_ylim(top=max(threshold * 1.1, means.max() * 1.1) * 1e3)
+    ax.set_xlabel("operating time since the baseline (h)")
+    ax.set_ylabel("mean TCP error (mm)")
+    ax.legend(fontsize=8, loc="upper left")
+    ax.set_title(f"Trend over {len(means)} assessment(s)" + (
+        "" if life.get("status") == "estimated" else f": {life.get('message', '')}"), fontsize=9)
+    path = Path(path)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path

@@ -67,15 +67,22 @@ class Setup:
     q: np.ndarray                # the loop's commanded joints (N, 6)
     truth: JointErrorModel       # on the loop's range
     q_eval: np.ndarray           # evaluation volume (as the assessment's)
-    noise: float                 # factor on the camera and encoder noise
+    sigma_joint: float = ENCODER_SIGMA                # rad per pose
+    sigma_position: float = CAMERA_SIGMA_POSITION     # m per pose and axis
+    sigma_rotation: float = CAMERA_SIGMA_ROTATION     # rad per pose and axis
 
 
-def make_setup(loop: str = "ur3_loop.yaml", noise: float = 1.0) -> Setup:
+def make_setup(loop: str = "ur3_loop.yaml", noise: float = 1.0,
+               sigmas: tuple[float, float, float] | None = None) -> Setup:
+    """Return the loop's setup with the stand-in noise times `noise`, or with sigmas (joint
+    rad, position m, rotation rad per pose) when given."""
     robot = load_robot("ur3")
     q = load_loop(config_path(loop)).joints
     sim = load_sim_truth(config_path("sim_truth.yaml"), load_cell(default_cell_path()))
     truth = sim.model(robot).in_layout(layout_from_data(q, sim.layout.order))
-    return Setup(q, truth, evaluation_joints(truth), noise)
+    sigmas = sigmas or (ENCODER_SIGMA * noise, CAMERA_SIGMA_POSITION * noise,
+                        CAMERA_SIGMA_ROTATION * noise)
+    return Setup(q, truth, evaluation_joints(truth), *sigmas)
 
 
 def changed(setup: Setup, case: Case, amount: float) -> JointErrorModel:
@@ -109,10 +116,9 @@ def _init_worker() -> None:
 
 
 def _fit(args) -> Fit:
-    truth, q, noise, seed = args
-    data = make_measurements(truth, q, sigma_joint=ENCODER_SIGMA * noise,
-                             sigma_position=CAMERA_SIGMA_POSITION * noise,
-                             sigma_rotation=CAMERA_SIGMA_ROTATION * noise, seed=seed)
+    truth, q, (sigma_joint, sigma_position, sigma_rotation), seed = args
+    data = make_measurements(truth, q, sigma_joint=sigma_joint, sigma_position=sigma_position,
+                             sigma_rotation=sigma_rotation, seed=seed)
     stored, _, summary = calibrate(truth.robot, data.measurements, truth.layout.order)
     return Fit(stored.model, stored.covariance, noise_dof_of(summary))
 
@@ -124,7 +130,8 @@ class Runner:
         self.pool, self.seed, self.fits = pool, 10_000, 0
 
     def fits_of(self, setup: Setup, truths: list[JointErrorModel]) -> list[Fit]:
-        args = [(t, setup.q, setup.noise, self.seed + i) for i, t in enumerate(truths)]
+        sigmas = (setup.sigma_joint, setup.sigma_position, setup.sigma_rotation)
+        args = [(t, setup.q, sigmas, self.seed + i) for i, t in enumerate(truths)]
         self.seed += len(truths)
         self.fits += len(truths)
         return self.pool.map(_fit, args, chunksize=4)
@@ -138,8 +145,8 @@ class Runner:
 
 
 def _test(setup: Setup, a: Fit, b: Fit) -> dict:
-    return change_test(a, b, setup.q, sigma_position=CAMERA_SIGMA_POSITION * setup.noise,
-                       sigma_rotation=CAMERA_SIGMA_ROTATION * setup.noise)
+    return change_test(a, b, setup.q, sigma_position=setup.sigma_position,
+                       sigma_rotation=setup.sigma_rotation)
 
 
 def _named(test: dict, case: Case) -> tuple[bool, bool]:
@@ -381,8 +388,8 @@ def _drift_table(console, setup: Setup, run: Runner, repeats: float, alpha: floa
         alarms_drift = alarms_single = 0
         for t in range(1, len(later) + 1):
             d = drift_test(base, [(float(h), f) for h, f in enumerate(later[:t], 1)], setup.q,
-                           baseline_hours=0.0, sigma_position=CAMERA_SIGMA_POSITION,
-                           sigma_rotation=CAMERA_SIGMA_ROTATION, alpha=drift_alpha)
+                           baseline_hours=0.0, sigma_position=setup.sigma_position,
+                           sigma_rotation=setup.sigma_rotation, alpha=drift_alpha)
             s = _test(setup, base, later[t - 1])["arm"]["changed"]
             alarms_drift += bool(d["drifting"])
             alarms_single += bool(s)
@@ -424,3 +431,64 @@ def _drift_table(console, setup: Setup, run: Runner, repeats: float, alpha: floa
                       f"{s['p90_loops']:.0f}", f"{fig['false_alarms_per_100_loops'][key]:.1f}")
     console.print(table)
     return fig
+
+
+CHAIN_SIZES_UM = (2, 4, 6, 8, 10, 15)
+
+
+def chain_sigmas() -> tuple[tuple[float, float, float], str]:
+    """Return the chain's per-pose noise (joint rad, position m, rotation rad per axis): the
+    median of the windows' stated sigmas of the sample run (bags/sample_run.mcap) times the
+    variance factors its fit estimated; and a line that says so."""
+    from .coverage import chain_noise
+
+    chain = chain_noise()
+    position, rotation = chain.sigmas()
+    joint = float(np.sqrt(np.median(np.diagonal(chain.joint_covariance, axis1=1, axis2=2))))
+    f = chain.factors
+    sigmas = (joint * f.get("joints", 1.0), position * f.get("positions", 1.0),
+              rotation * f.get("rotations", 1.0))
+    return sigmas, (f"chain noise per pose: windows' median sigmas {position * 1e6:.2f} um / "
+                    f"{np.degrees(rotation) * 3600:.2f}\" / {joint:.1e} rad times the sample "
+                    "fit's factors " + ", ".join(f"{g} {v:.2f}" for g, v in f.items())
+                    + f" -> {sigmas[1] * 1e6:.2f} um / {np.degrees(sigmas[2]) * 3600:.2f}\" / "
+                      f"{sigmas[0]:.1e} rad")
+
+
+def chain_detection(console: Console | None = None, repeats: float = 1.0,
+                    alpha: float = DEFAULT_ALPHA,
+                    baseline_loops: int = DEFAULT_BASELINE_LOOPS) -> dict:
+    """The change test at the chain's noise (chain_sigmas) on the 64-pose loop: false alarms
+    over no-change pairs and the power against the size of joint 2's ez T1 change."""
+    console = console or Console(width=max(Console().width, 110))
+    started = time.perf_counter()
+    sigmas, line = chain_sigmas()
+    console.print(line)
+    n_null, n_case = max(int(200 * repeats), 10), max(int(100 * repeats), 10)
+    out: dict = {"sigmas": sigmas}
+    with Pool(2, initializer=_init_worker) as pool:
+        run = Runner(pool)
+        setup = make_setup(sigmas=sigmas)
+        base, _ = run.baselines(setup, n_null, baseline_loops)
+        again = run.fits_of(setup, [setup.truth] * n_null)
+        out["null"] = _null_table(console, [_test(setup, a, b) for a, b in zip(base, again)],
+                                  alpha, f"64-pose loop, chain noise, baseline of "
+                                         f"{baseline_loops} loop(s)")
+        powers = []
+        for size in CHAIN_SIZES_UM:
+            fits = run.fits_of(setup, [sized(setup, CASES[0], size * 1e-6)] * n_case)
+            powers.append(float(np.mean([_test(setup, a, b)["arm"]["changed"]
+                                         for a, b in zip(base[:n_case], fits)])))
+        table = Table(title=f"Power at the chain's noise (joint 2 ez T1, {n_case} pairs per size, "
+                            f"baseline of {baseline_loops} loop(s))")
+        for col in (*(f"{s} um" for s in CHAIN_SIZES_UM), "95 % at"):
+            table.add_column(col, justify="right")
+        at = _crossing(list(CHAIN_SIZES_UM), powers)
+        table.add_row(*(f"{p:.0%}" for p in powers), "-" if at is None else f"{at:.1f} um")
+        console.print(table)
+        out.update(sizes_um=list(CHAIN_SIZES_UM), power=powers, at_95_um=at, fits=run.fits)
+    out["seconds"] = time.perf_counter() - started
+    console.print(f"{out['fits']} fits and their tests in {out['seconds']:.0f} s on 2 processes; "
+                  f"alpha {alpha}; sizes are mean TCP (flange) position changes over the volume, "
+                  "base and tool aligned.")
+    return out

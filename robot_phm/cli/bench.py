@@ -28,11 +28,25 @@ def _cmd_bench(args) -> int:
 
             history(**({} if args.total is None else {"total": args.total}))
         elif args.what == "detection":
-            from ..bench.detection import detection
+            from ..bench.detection import chain_detection, detection
 
-            detection(robot_name=args.robot, repeats=args.repeats,
-                                      **({} if args.baseline_loops is None else
-                                         {"baseline_loops": args.baseline_loops}))
+            options = {} if args.baseline_loops is None else {
+                "baseline_loops": args.baseline_loops}
+            if args.noise == "chain":
+                chain_detection(repeats=args.repeats, **options)
+            else:
+                detection(robot_name=args.robot, repeats=args.repeats, **options)
+        elif args.what == "coverage":
+            from ..bench.coverage import coverage
+
+            coverage(fits=args.fits, pairs=args.pairs, chain_loops=args.chain)
+        elif args.what == "residuals":
+            from ..bench.residuals import residuals
+
+            if not args.bag:
+                raise SystemExit("robot-phm bench residuals: needs --bag, a recording of the "
+                                 "simulated cell with every topic (robot-phm demo)")
+            residuals(args.bag)
         elif args.what == "kinematics":
             from ..bench.kinematics import kinematics
 
@@ -47,7 +61,7 @@ def _cmd_bench(args) -> int:
 def register(sub) -> None:
     p = sub.add_parser("bench", help="print throughput and accuracy figures")
     p.add_argument("what", choices=["kinematics", "estimator", "stereo", "graph", "soak",
-                                    "detection", "history"])
+                                    "detection", "history", "coverage", "residuals"])
     p.add_argument("--robot", default="ur3")
     p.add_argument("--poses", type=int, help="graph, soak: poses of the short loop (default 30); "
                                              "stereo: rendered poses (default 200)")
@@ -62,4 +76,14 @@ def register(sub) -> None:
     p.add_argument("--baseline-loops", type=at_least_one,
                    help="detection: loops pooled into each baseline (default 3, as the "
                         "estimator's baseline_loops)")
+    p.add_argument("--fits", type=at_least_one, default=200,
+                   help="coverage: synthetic loops per noise setting (default 200)")
+    p.add_argument("--pairs", type=at_least_one, default=100,
+                   help="coverage: change-test pairs per noise setting (default 100)")
+    p.add_argument("--chain", type=int, default=0, metavar="LOOPS",
+                   help="coverage: also LOOPS loops through the full simulated chain (e.g. 10)")
+    p.add_argument("--noise", choices=["stand-in", "chain"], default="stand-in",
+                   help="detection: the stand-in noise (20 um / 50\" per pose, default) or the "
+                        "chain's (the sample run's windows times its fit's factors)")
+    p.add_argument("--bag", help="residuals: a recording of the simulated cell with every topic")
     p.set_defaults(func=_cmd_bench)

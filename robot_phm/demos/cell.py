@@ -28,7 +28,7 @@ from ..nodes.probe import GraphProbe
 from ..planning import load_cell, load_loop, save_loop
 from ..sim.truth import load_sim_truth
 from ..storage.history import History
-from ..storage.model_file import load_model
+from ..storage.model_file import model_from_dict
 from .report import write_report
 
 
@@ -208,11 +208,13 @@ def report_run(record: dict, history_file, report_dir, truth_file=None):
         _, model_doc = history.record(record["assessment_id"])
         model_path = Path(history_file).parent / "model.json"
         model_path.write_text(json.dumps(model_doc))
-        stored = load_model(model_path)
+        stored = model_from_dict(model_doc, str(model_path))
         truth = truth_figures(stored, record["stamp"], truth_file)
         trend = history.trend(record["robot_id"], threshold=0.5e-3)
-        page = write_report(report_dir, record, stored, history.rows(record["robot_id"]), trend,
-                            truth)
+        rows = history.rows(record["robot_id"])
+        intervals = [history.record(r["id"])[0].get("accuracy", {}).get("position_3d", {}).get(
+            "mean_interval") for r in rows if r["mean_error_m"] is not None]
+        page = write_report(report_dir, record, stored, rows, trend, truth, intervals)
     finally:
         history.close()
     return truth, trend, page
@@ -224,7 +226,8 @@ def run(console: Console | None = None, *, out_dir="out", n_poses: int | None = 
         wear_per_loop_m: float = 20e-6) -> dict:
     """Run the graph on the simulated cell for `loops` loops back to back; print and return the
     summary. With more than one loop the arm wears by wear_per_loop_m of mean TCP error per loop
-    (demo_truth), and each loop's change and drift tests are printed as they come.
+    (demo_truth; 0: at the cell's own slow wear), and each loop's change and drift tests are
+    printed as they come.
 
     record_topics: record only these topics (default: every topic of the graph).
     """
@@ -245,7 +248,7 @@ def run(console: Console | None = None, *, out_dir="out", n_poses: int | None = 
     start_time = (previous[-1]["stamp"] + 2.0e5) if previous and loops == 1 else 0.0
     history.close()
     overrides, truth_file = {}, None
-    if loops > 1:
+    if loops > 1 and wear_per_loop_m > 0:
         truth_file = demo_truth(loop, data / "sim_truth.yaml", wear_per_loop_m)
         overrides["joint_state_bridge"] = {"truth_file": str(truth_file)}
     overrides.update(dashboard_overrides(data / "opcua"))
@@ -278,9 +281,10 @@ def run(console: Console | None = None, *, out_dir="out", n_poses: int | None = 
                     baseline = History(data / "history.sqlite", create=False)
                     baseline.set_baseline(record["assessment_id"])
                     baseline.close()
+                    wear = (f"wears by {wear_per_loop_m * 1e6:.0f} um of mean TCP error per "
+                            "loop" if truth_file else "wears at the cell's own rate")
                     console.print(f"baseline: assessment {record['assessment_id']} (this run's "
-                                  "first loop); the arm now wears by "
-                                  f"{wear_per_loop_m * 1e6:.0f} um of mean TCP error per loop")
+                                  f"first loop); the arm now {wear}")
                 console.print(f"[bold]loop {k + 1} of {loops}[/bold] ({record['loop_id']}): mean "
                               f"TCP error {record['accuracy']['position_3d']['mean'] * 1e3:.3f} mm")
                 for line in describe_change(record.get("change")):
@@ -310,7 +314,8 @@ def run(console: Console | None = None, *, out_dir="out", n_poses: int | None = 
     console.print(f"camera frames in the loop: {published} published, "
                   f"{record['measurement']['frames_journaled']} kept by the estimator")
     console.print(f"report: {page}; bag: {bag}; took {time.monotonic() - started:.0f} s")
-    return {"record": record, "truth": truth, "trend": trend, "bag": str(bag),
+    return {"record": record, "records": list(sim.records), "truth": truth, "trend": trend,
+            "bag": str(bag),
             "report": str(page), "seconds": time.monotonic() - started,
             "camera_frames_published": published, "events": sim.events,
             "endpoints": dict(sim.endpoints), "served_mean_m": served}

@@ -8,15 +8,17 @@ from pathlib import Path
 
 from ..assessment.accuracy import ACCURACY_MEANING, accuracy_text, covers
 from ..assessment.health import joint_error_functions
-from ..assessment.plots import plot_error_distribution, plot_joint_errors
+from ..assessment.plots import plot_error_distribution, plot_joint_errors, plot_trend
 from ..monitoring.assess import describe_change
 from ..monitoring.workflow import evaluation_joints
 from ..storage.files import write_json_atomic, write_text_atomic
 
 
 def write_report(out_dir, record: dict, stored, history_rows: list[dict], trend: dict,
-                 truth: dict | None = None) -> Path:
-    """Write assessment.json, the two plots and index.html under out_dir; return the page."""
+                 truth: dict | None = None, intervals: list | None = None) -> Path:
+    """Write assessment.json, the three plots and index.html under out_dir; return the page.
+
+    intervals: per history row, the 95 % interval of its mean error (None where unknown)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     write_json_atomic(out / "assessment.json", {**record, "truth": truth, "trend": trend})
@@ -24,6 +26,13 @@ def write_report(out_dir, record: dict, stored, history_rows: list[dict], trend:
     plot_error_distribution(stored.model, q, out / "error_distribution.png")
     plot_joint_errors(joint_error_functions(stored.model, stored.covariance),
                       out / "joint_errors.png")
+    rows_with = [r for r in history_rows if r["mean_error_m"] is not None]
+    if rows_with:
+        base = next((i for i, r in enumerate(rows_with) if r["baseline"]), 0)
+        plot_trend([r["time"] / 3600.0 for r in rows_with], [r["mean_error_m"] for r in rows_with],
+                   intervals or [None] * len(rows_with), out / "trend.png",
+                   threshold=trend.get("threshold"), life=trend.get("remaining_life"),
+                   baseline_index=base)
     acc = record["accuracy"]
     iso = record.get("iso9283", {})
 
@@ -72,6 +81,7 @@ Fit chi2/dof {record['fit']['chi2_per_dof']:.2f}.</p>
 <p>Mean error against the baseline: {mm(trend.get('change_vs_baseline'))} mm;
 rate {'-' if rate is None else f'{rate * 1e6:.3f} um/h'}; remaining life to
 {mm(trend.get('threshold'))} mm: {html.escape(life.get('message', '-'))}.</p>
+<img src="trend.png" alt="mean TCP error per assessment with its interval, threshold and extrapolation">
 <table><tr><th>id</th><th>loop</th><th>poses</th><th>mean (mm)</th><th>max (mm)</th>
 <th>chi2/dof</th><th>root cause</th><th></th></tr>{hist}</table>
 </body></html>
