@@ -1,9 +1,16 @@
 import os
 
-import numpy as np
-import pytest
+# One BLAS thread per process, set before numpy loads (node processes the tests start inherit
+# it): the matrices are small, and OpenBLAS threads spin while they wait, so beside a second
+# worker and a simulated graph on two cores they cost CPU the tests need (measured: a monitor
+# test with one other core busy, 13.8 core-s with the default threads, 8.0 with one).
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
 
-from robot_phm.kinematics import load_robot
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+from robot_phm.kinematics import load_robot  # noqa: E402
 
 
 @pytest.fixture

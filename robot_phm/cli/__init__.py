@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from ..io.process import single_blas_thread
 from . import bench, demo, history, launch, model, opcua, plan, replay, stereo
 
 COMMAND_GROUPS = (demo, launch, replay, history, model, plan, opcua, stereo, bench)
@@ -27,6 +28,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    single_blas_thread()
     try:
         return args.func(args)
     except (ValueError, OSError, RuntimeError) as exc:

@@ -69,3 +69,17 @@ def die_with_parent(signum: int = 15, *, grace: float = ORPHAN_GRACE) -> None:
         os._exit(128 + signum)
 
     threading.Thread(target=watch, name="die-with-parent", daemon=True).start()
+
+
+def single_blas_thread() -> None:
+    """Limit BLAS and OpenMP to one thread in this process (the nodes' and the CLI's).
+
+    The project's matrices are small (hundreds of parameters): BLAS threads only add overhead,
+    and OpenBLAS's idle threads spin, taking the cores that the camera and the other nodes of a
+    cell computer need (measured: 13.8 core-s for a monitor test with one other core busy,
+    8.0 with one thread). Child processes inherit the limit through the environment."""
+    from threadpoolctl import threadpool_limits
+
+    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
+    threadpool_limits(limits=1)

@@ -12,7 +12,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
 from ..io import topics
-from ..io.process import die_with_parent
+from ..io.process import die_with_parent, single_blas_thread
 
 
 # /phm/loop_status is latched: a node (estimator, recorder) whose subscription matches late
@@ -79,6 +79,7 @@ class DiagnosticsPublisher:
 def run(node_class, args=None) -> None:
     """Init rclpy, spin one node until Ctrl-C or shutdown, and clean up (Jazzy-safe)."""
     die_with_parent()              # never outlive the launcher, even a SIGKILLed one
+    single_blas_thread()
     rclpy.init(args=sys.argv if args is None else args)
     node = None
     try:
