@@ -170,4 +170,6 @@ def test_volume_figures_are_bias_corrected_with_an_interval(worn):
     assert est["mean_bias"] > 0
     # A model with no uncertainty has no bias and a point interval.
     true = accuracy_over_volume(result.model, np.zeros_like(result.covariance), q_eval)
-    assert true["position_3d"]["mean_interval"] == [true["position_3d"]["mean"]] * 2
+    assert true["position_3d"]["mean_interval"] == pytest.approx([true["position_3d"]["mean"]] * 2,
+                                                                 abs=1e-15)
+    assert true["position_3d"]["mean_bias"] == pytest.approx(0.0, abs=1e-15)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from robot_phm.assessment.change import Fit, change_test, pooled, verdict
+from robot_phm.assessment.change import Fit, change_test, pooled, true_change_size, verdict
 from robot_phm.assessment.drift import drift_test, remaining_life
 from robot_phm.bench.detection import (CAMERA_SIGMA_POSITION, CAMERA_SIGMA_ROTATION, _fit,
                                        make_setup, sized, CASES)
@@ -21,7 +21,20 @@ SIGMA = {"sigma_position": CAMERA_SIGMA_POSITION, "sigma_rotation": CAMERA_SIGMA
 def fitted():
     """One fit of the 64-pose loop on the sim truth (the bench's setup)."""
     setup = make_setup()
-    return setup, _fit((setup.truth, setup.q, 1.0, 1))
+    return setup, _fit((setup.truth, setup.q, setup.sigmas, 1))
+
+
+def test_the_true_change_size_is_what_the_change_test_estimates(fitted):
+    """bench coverage checks the size's interval against true_change_size: it must read zero
+    for no change and lie in the test's interval for a known one (seeds fixed)."""
+    setup, fit = fitted
+    assert true_change_size(setup.truth, setup.truth, fit, fit, setup.q, **SIGMA) < 1e-9
+    worn = sized(setup, CASES[0], 20e-6)
+    after = _fit((worn, setup.q, setup.sigmas, 2))
+    test = change_test(fit, after, setup.q, **SIGMA)
+    true = true_change_size(setup.truth, worn, fit, after, setup.q, **SIGMA)
+    low, high = test["arm"]["size_rms_95_m"]
+    assert 5e-6 < true and low <= true <= high, (low, true, high)
 
 
 def _moved(fit: Fit, delta: np.ndarray) -> Fit:
@@ -127,9 +140,9 @@ def test_a_real_refit_of_the_same_arm_is_not_a_change_and_wear_is(fitted):
     pairs, a 40 um joint 2 ez T1 change found and named each time."""
     setup, fit = fitted
     worn = sized(setup, CASES[0], 40e-6)
-    same = [_fit((setup.truth, setup.q, 1.0, 100 + i)) for i in range(6)]
-    later = [_fit((worn, setup.q, 1.0, 200 + i)) for i in range(3)]
-    base = [_fit((setup.truth, setup.q, 1.0, 300 + i)) for i in range(6)]
+    same = [_fit((setup.truth, setup.q, setup.sigmas, 100 + i)) for i in range(6)]
+    later = [_fit((worn, setup.q, setup.sigmas, 200 + i)) for i in range(3)]
+    base = [_fit((setup.truth, setup.q, setup.sigmas, 300 + i)) for i in range(6)]
     null = [change_test(a, b, setup.q, **SIGMA) for a, b in zip(base, same)]
     ratio = np.mean([t["arm"]["statistic"] / t["arm"]["dof"] for t in null])
     assert sum(t["arm"]["changed"] or t["rig"]["changed"] for t in null) <= 1

@@ -71,6 +71,11 @@ class Setup:
     sigma_position: float = CAMERA_SIGMA_POSITION     # m per pose and axis
     sigma_rotation: float = CAMERA_SIGMA_ROTATION     # rad per pose and axis
 
+    @property
+    def sigmas(self) -> tuple[float, float, float]:
+        """(joint, position, rotation) sigmas per pose, as _fit takes them."""
+        return self.sigma_joint, self.sigma_position, self.sigma_rotation
+
 
 def make_setup(loop: str = "ur3_loop.yaml", noise: float = 1.0,
                sigmas: tuple[float, float, float] | None = None) -> Setup:
@@ -130,8 +135,7 @@ class Runner:
         self.pool, self.seed, self.fits = pool, 10_000, 0
 
     def fits_of(self, setup: Setup, truths: list[JointErrorModel]) -> list[Fit]:
-        sigmas = (setup.sigma_joint, setup.sigma_position, setup.sigma_rotation)
-        args = [(t, setup.q, sigmas, self.seed + i) for i, t in enumerate(truths)]
+        args = [(t, setup.q, setup.sigmas, self.seed + i) for i, t in enumerate(truths)]
         self.seed += len(truths)
         self.fits += len(truths)
         return self.pool.map(_fit, args, chunksize=4)
