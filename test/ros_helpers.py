@@ -22,9 +22,9 @@ class RosHarness:
         return node
 
     def node(self, name: str):
-        from rclpy.node import Node
+        from robot_phm.nodes.common import GraphNode
 
-        return self.add(Node(name, context=self.context))
+        return self.add(GraphNode(name, context=self.context))
 
     def spin_until(self, predicate, timeout: float = 10.0, step: float = 0.05) -> bool:
         """Spin until predicate() is true or timeout (s) passes; return whether it became true."""

@@ -8,6 +8,7 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import ExternalShutdownException
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
@@ -74,6 +75,29 @@ class DiagnosticsPublisher:
         msg.header.stamp = self.node.get_clock().now().to_msg()
         msg.status = list(self.collect())
         self.publisher.publish(msg)
+
+
+class GraphNode(Node):
+    """A node of this graph: its publishers and subscriptions go without rclpy's default QoS
+    event handlers, unless they talk to another program (`external=True`).
+
+    rclpy gives every publisher and subscription an incompatible-QoS handler, and the executor
+    puts each into its wait set again on every wake-up: on a 125 Hz joint stream at 2x that
+    cost the loop executor a third of a core (measured: 0.34 core with them, 0.21 without).
+    Between the project's own nodes the QoS are fixed in this module and tested; a topic of
+    another program (a camera or robot driver) keeps the handler, so a mismatch is logged."""
+
+    def create_subscription(self, *args, external: bool = False, **kwargs):
+        if not external:
+            kwargs.setdefault("event_callbacks",
+                              SubscriptionEventCallbacks(use_default_callbacks=False))
+        return super().create_subscription(*args, **kwargs)
+
+    def create_publisher(self, *args, external: bool = False, **kwargs):
+        if not external:
+            kwargs.setdefault("event_callbacks",
+                              PublisherEventCallbacks(use_default_callbacks=False))
+        return super().create_publisher(*args, **kwargs)
 
 
 def run(node_class, args=None) -> None:

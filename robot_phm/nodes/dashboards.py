@@ -14,17 +14,16 @@ import time
 from collections import Counter
 
 from diagnostic_msgs.msg import DiagnosticArray
-from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray, String
 
 from ..io import topics
 from ..io.messages import diagnostic_status, level_of
 from ..servers.health_view import HealthBoard
 from ..io.topics import local
-from .common import DiagnosticsPublisher, declare, node_label, run
+from .common import DiagnosticsPublisher, GraphNode, declare, node_label, run
 
 
-class _DashboardNode(Node):
+class _DashboardNode(GraphNode):
     """Subscribe /diagnostics into a HealthBoard; publish this node's own status."""
 
     def __init__(self, name: str, **kwargs):

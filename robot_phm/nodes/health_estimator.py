@@ -28,7 +28,6 @@ from pathlib import Path
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseWithCovarianceStamped
-from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String
 from std_srvs.srv import Trigger
@@ -45,10 +44,10 @@ from ..storage.history import History, HistoryError, Outbox, check_location
 from ..storage.model_file import model_to_dict
 from ..io.topics import local
 from .common import (CAMERA_POSES, JOINT_STREAM, LATCHED_LISTENER, DiagnosticsPublisher,
-                     declare, node_label, run)
+                     GraphNode, declare, node_label, run)
 
 
-class HealthEstimatorNode(Node):
+class HealthEstimatorNode(GraphNode):
     def __init__(self, **kwargs):
         super().__init__("health_estimator", **kwargs)
         robot = declare(self, "robot", "ur3", "robot model")

@@ -14,7 +14,6 @@ from collections import deque
 
 import numpy as np
 from geometry_msgs.msg import PoseStamped
-from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -27,13 +26,13 @@ from ..io.messages import (diagnostic_status, joint_order, joint_state, joint_tr
                            pose_stamped, seconds_to_stamp, stamp_to_seconds, trajectory_points)
 from ..kinematics import ROBOT_NAMES, load_robot
 from ..io.topics import local
-from .common import (JOINT_STREAM, DiagnosticsPublisher, declare, declare_choice, node_label,
-                     now_seconds, run)
+from .common import (JOINT_STREAM, DiagnosticsPublisher, GraphNode, declare, declare_choice,
+                     node_label, now_seconds, run)
 
 BACKENDS = ("pybullet", "rtde", "ros")
 
 
-class JointStateBridge(Node):
+class JointStateBridge(GraphNode):
     def __init__(self, **kwargs):
         super().__init__("joint_state_bridge", **kwargs)
         self.backend_name = declare_choice(self, "backend", "pybullet", BACKENDS, "robot source")
@@ -104,12 +103,13 @@ class JointStateBridge(Node):
         self.driver_prefix = declare(self, "driver_prefix", "", "the driver's joint name prefix")
         self.driver_command = self.create_publisher(JointTrajectory, declare(
             self, "driver_command_topic", local(topics.UR_DRIVER_COMMAND),
-            "the driver's trajectory topic"), 10)
+            "the driver's trajectory topic"), 10, external=True)
         self.driver_state = {"connected": False, "mode": "UNKNOWN", "protective_stop": False,
                              "emergency_stop": False, "moving": False}
         self.create_subscription(JointState, declare(
             self, "driver_joint_states_topic", "/ur/joint_states", "the driver's joint states "
-            "(remap it away from /joint_states)"), self._on_driver_joints, qos_profile_sensor_data)
+            "(remap it away from /joint_states)"), self._on_driver_joints, qos_profile_sensor_data,
+            external=True)
 
     def _on_driver_joints(self, msg: JointState) -> None:
         try:

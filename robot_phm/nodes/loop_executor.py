@@ -18,7 +18,6 @@ import time
 import numpy as np
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from rclpy.clock import Clock, ClockType
-from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
@@ -32,11 +31,11 @@ from ..planning import load_loop
 from ..planning.executor import ExecutionLimits, LoopExecutor
 from ..planning.segments import Motion
 from ..io.topics import local
-from .common import (CAMERA_POSES, LATCHED, DiagnosticsPublisher, declare, node_label,
+from .common import (CAMERA_POSES, LATCHED, DiagnosticsPublisher, GraphNode, declare, node_label,
                      now_seconds, run)
 
 
-class LoopExecutorNode(Node):
+class LoopExecutorNode(GraphNode):
     def __init__(self, **kwargs):
         super().__init__("loop_executor", **kwargs)
         loop_file = declare(self, "loop_file", str(config_path("ur3_loop.yaml")), "loop YAML")

@@ -17,7 +17,7 @@ from std_srvs.srv import Trigger
 
 from ..io import topics
 from ..io.messages import stamp_to_seconds
-from .common import CAMERA_POSES
+from .common import CAMERA_POSES, GraphNode
 
 
 class CellProbe:
@@ -126,7 +126,7 @@ class GraphProbe:
         os.environ.update(self.env)    # the probe talks to the nodes like they talk to each other
         self.context = Context()
         rclpy.init(context=self.context)
-        self.node = rclpy.create_node("demo_probe", context=self.context)
+        self.node = GraphNode("demo_probe", context=self.context)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self.cells = [CellProbe(self, namespace) for namespace in self.namespaces]

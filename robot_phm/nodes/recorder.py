@@ -4,11 +4,10 @@ from __future__ import annotations
 
 import importlib
 
-from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
 from ..io.bag import McapRecorder
-from .common import declare, run
+from .common import GraphNode, declare, run
 
 
 def _message_class(typename: str):
@@ -16,7 +15,7 @@ def _message_class(typename: str):
     return getattr(importlib.import_module(f"{package}.msg"), name)
 
 
-class RecorderNode(Node):
+class RecorderNode(GraphNode):
     def __init__(self, **kwargs):
         super().__init__("bag_recorder", **kwargs)
         self.recorder = McapRecorder(declare(self, "path", "out/run.mcap", "MCAP file to write"))

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import cv2
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
-from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import Image
 
@@ -25,13 +24,13 @@ from ..sensing.rig import load_rig
 from ..sensing.stereo import Acceptance, StereoPoseEstimator
 from ..sensing.target import load_target
 from ..io.topics import local
-from .common import (CAMERA_POSES, DiagnosticsPublisher, declare, declare_choice, node_label,
-                     now_seconds, run)
+from .common import (CAMERA_POSES, DiagnosticsPublisher, GraphNode, declare, declare_choice,
+                     node_label, now_seconds, run)
 
 BACKENDS = ("sim", "v4l2", "topics")
 
 
-class StereoCameraNode(Node):
+class StereoCameraNode(GraphNode):
     def __init__(self, **kwargs):
         super().__init__("stereo_camera", **kwargs)
         self.backend = declare_choice(self, "backend", "sim", BACKENDS, "image source")
@@ -137,7 +136,7 @@ class StereoCameraNode(Node):
                                       declare(self, "right_topic", local(topics.RIGHT_IMAGE),
                                               "right images"))):
             self.create_subscription(Image, topic, lambda msg, s=side: self._on_image(s, msg),
-                                     qos_profile_sensor_data)
+                                     qos_profile_sensor_data, external=True)
 
     def _on_image(self, side: int, msg: Image) -> None:
         try:
