@@ -70,18 +70,18 @@ def test_an_estimator_keeps_its_assessment_while_the_database_is_away(ros, postg
 def test_two_cells_in_one_graph_write_one_history(postgres, tmp_path):
     from robot_phm.demos import fleet as fleet_demo
 
-    result = fleet_demo.run(out_dir=tmp_path, n_poses=20, timeout=600)
+    result = fleet_demo.run(out_dir=tmp_path, timeout=600)
     records = result["records"]
     assert set(records) == {"cell_a", "cell_b"}
     assert {r["robot_id"] for r in records.values()} == {"ur3-cell-a", "ur3-cell-b"}
     for namespace, record in records.items():
         truth = result["truth"][namespace]
-        assert record["poses"] == 20 and record["fit"]["status"] == "converged"
+        assert record["poses"] == 30 and record["fit"]["status"] == "converged"
         mean = record["accuracy"]["position_3d"]["mean"]
         assert 0.5 * truth["mean_m"] < mean < 2.0 * truth["mean_m"], namespace
         assert "assessment_id" in record                       # stored, not queued
-    # cell_a's worn joint 2 is named; cell_b's worn joint 3 is not, on these 20 poses (its
-    # error is put on other joints: an open finding of the root cause, not of the fleet).
+    # cell_a's worn joint 2 is named; cell_b's worn joint 3 is not, on this 30-pose loop (its
+    # error is put on joints 1 and 4: an open finding of the root cause, not of the fleet).
     assert records["cell_a"]["root_cause"][0]["joint"] == result["truth"]["cell_a"][
         "root_cause_joint"] == 2
     assert result["truth"]["cell_b"]["root_cause_joint"] == 3
