@@ -53,11 +53,13 @@ def ros():
 # Under `pytest -n 2 --dist loadgroup` (make test) the tests that run ROS nodes or node
 # processes share one worker and so run one after the other, each with the other core busy
 # with the pure computations: the condition every live test must pass in anyway, without two
-# graphs competing for the same two cores. The suite is bound by the two cores' work (about
-# 1,000-1,100 core-seconds, three quarters of it the three simulated-graph tests): splitting the
-# live tests into two groups that run side by side was tried twice and was slower (fresh clone
-# 11:45 and 11:25 against 11:01), since the Monte Carlo tests and the graphs then slow each
-# other down, and the in-process 8x bridge of test_cell_graph went stale beside a whole graph.
+# graphs competing for the same two cores. Measured on fresh clones (2-core machine): the
+# suite takes about 800-900 core-seconds and uses both cores ~90 % of the time; the live
+# worker is the longer (the shipped 64-pose graph ~175-195 s, the two-cell fleet ~115 s, the
+# estimator restart ~34 s, the cell graph ~45 s). Before BLAS ran on one thread per process
+# (above) the same tests took ~1,300 core-seconds: OpenBLAS's spinning threads. Splitting the
+# live tests into two groups that run side by side was tried twice, before that fix, and was
+# slower (11:45 and 11:25 against 11:01): the graphs then slow each other down.
 LIVE_FILES = {"test_shipped_graph.py", "test_cell_graph.py",
               "test_dashboards.py", "test_fleet_graph.py", "test_launch_estimator.py",
               "test_estimator_restart.py", "test_camera_node.py", "test_bridge_backends.py"}
