@@ -38,7 +38,6 @@ def _covariance_root(cov: np.ndarray) -> np.ndarray:
     return vecs * np.sqrt(np.clip(vals, 0.0, None))
 
 
-STATISTICS = ("mean", "std", "max", "rms")
 COVERAGE = 0.95
 
 
