@@ -4,8 +4,8 @@ A recording of the simulated cell with every topic (`robot-phm demo`, not --reco
 holds what the estimator saw (the windows of /joint_states and /stereo/target_pose) and what was
 true (/sim/truth/camera_from_target, the target's true pose). At each static window:
 
-    camera:  the window's mean measured pose against the true pose in the window,
-             normalised by the window's stated covariance (what the camera contributes);
+    camera:  the window's mean measured pose against the true pose in the window (camera
+             frame), normalised by the window's stated covariance (what the camera contributes);
     joints:  the true model at the window's mean joint readings against the true pose,
              normalised by the readings' stated covariance through the loop's Jacobian;
     wear:    the true model at the window's time against the true model at the loop's middle
@@ -27,7 +27,7 @@ from ..io.bag import read_messages
 from ..io.config_file import config_path
 from ..io.messages import pose_to_matrix, stamp_to_seconds
 from ..kinematics import load_robot
-from ..kinematics.se3 import invert, se3_log
+from ..kinematics.se3 import invert, se3_log, so3_log
 from ..model import loop_residual
 from ..monitoring.replay import replay_bag
 from ..planning.cell import default_cell_path, load_cell
@@ -78,7 +78,10 @@ def split(bag, truth_file=None) -> dict:
         model = sim.model(robot, float(t))
         q = meas.joints[i:i + 1]
         cov_m = meas.measurement_covariance[i]
-        cam = se3_log(invert(meas.measured[i]) @ true[i])          # measured vs true
+        # The correction (dt, dphi) that moves the measured pose onto the true one, in the
+        # camera frame: the frame and order of the window's covariance.
+        cam = np.r_[true[i][:3, 3] - meas.measured[i][:3, 3],
+                    so3_log(true[i][:3, :3] @ meas.measured[i][:3, :3].T)]
         out["camera"].append(cam / np.sqrt(np.diag(cov_m)))
         res = loop_residual(model, q, true[i:i + 1])                 # model(q_read) vs true
         jq = res.d_joints[0]
@@ -100,7 +103,8 @@ def residuals(bag, console: Console | None = None, truth_file=None) -> dict:
     """Print the split of the bag's first loop; return it."""
     console = console or Console(width=max(Console().width, 110))
     out = split(bag, truth_file)
-    table = Table(title=f"Loop {out['loop_id']}: RMS of the normalised residual per source "
+    table = Table(title=f"Loop {out['loop_id']}: RMS of the normalised residual per source; camera "
+                        f"in the camera frame, the others in the target frame "
                         f"({len(out['total'])} windows; 1 = as stated; the fit read chi2/dof "
                         f"{out['chi2_per_dof']:.2f})")
     table.add_column("source")
