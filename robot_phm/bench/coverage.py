@@ -195,7 +195,7 @@ def synthetic(console: Console, fits: int = 200, pairs: int = 100) -> dict:
 def chain(console: Console, loops: int, out_dir: Path) -> dict:
     """Run `loops` loops of the short loop through the simulated graph; print the coverage."""
     from ..demos import cell as demo
-    from ..demos.cell import truth_figures
+    from ..demos.cell import loop_middle, truth_figures
     from ..storage.history import History
     from ..storage.model_file import model_from_dict
 
@@ -208,7 +208,7 @@ def chain(console: Console, loops: int, out_dir: Path) -> dict:
     for record in result["records"]:
         _, doc = history.record(record["assessment_id"])
         stored = model_from_dict(doc)
-        truth = truth_figures(stored, record["stamp"])
+        truth = truth_figures(stored, loop_middle(record))
         p = record["accuracy"]["position_3d"]
         for s in STATS:
             rows[s].append((p[s], *p[f"{s}_interval"], truth[f"{s}_m"]))

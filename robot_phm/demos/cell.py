@@ -32,9 +32,16 @@ from ..storage.model_file import model_from_dict
 from .report import write_report
 
 
+def loop_middle(record: dict) -> float:
+    """Return the simulated time (s) in the middle of an assessment's loop: what a static fit of
+    a wearing arm estimates (to first order in the wear), so the time its truth is taken at."""
+    return 0.5 * (record.get("first_stamp", record["stamp"]) + record["stamp"])
+
+
 def truth_figures(stored, sim_time: float, truth_file=None) -> dict:
     """Return the true TCP deviation over the assessment's evaluation joints and its worst joint
-    (truth_file: the sim truth the bridge ran, default config/sim_truth.yaml)."""
+    at sim_time (loop_middle of the record; truth_file: the sim truth the bridge ran, default
+    config/sim_truth.yaml)."""
     cell = load_cell(config_path("ur3_cell.yaml"))
     truth = load_sim_truth(truth_file or config_path("sim_truth.yaml"), cell).model(cell.robot,
                                                                                     sim_time)
@@ -209,7 +216,7 @@ def report_run(record: dict, history_file, report_dir, truth_file=None):
         model_path = Path(history_file).parent / "model.json"
         model_path.write_text(json.dumps(model_doc))
         stored = model_from_dict(model_doc, str(model_path))
-        truth = truth_figures(stored, record["stamp"], truth_file)
+        truth = truth_figures(stored, loop_middle(record), truth_file)
         trend = history.trend(record["robot_id"], threshold=0.5e-3)
         rows = history.rows(record["robot_id"])
         intervals = [history.record(r["id"])[0].get("accuracy", {}).get("position_3d", {}).get(

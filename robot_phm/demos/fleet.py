@@ -104,7 +104,7 @@ def _against_truth(console, history: History, records: dict, specs) -> dict:
     """Print and return each cell's identified accuracy and root cause beside its simulation's
     truth (the model as stored in the fleet's history)."""
     from ..storage.model_file import model_from_dict
-    from .cell import truth_figures
+    from .cell import loop_middle, truth_figures
 
     truth_files = {s.namespace: s.parameters["truth_file"] for s in specs
                    if s.executable == "joint_state_bridge"}
@@ -112,7 +112,7 @@ def _against_truth(console, history: History, records: dict, specs) -> dict:
     for namespace, record in records.items():
         _, model = history.record(record["assessment_id"])
         stored = model_from_dict(model, f"{history.path}: assessment {record['assessment_id']}")
-        truth = truth_figures(stored, record["stamp"], truth_files["/" + namespace])
+        truth = truth_figures(stored, loop_middle(record), truth_files["/" + namespace])
         out_truth[namespace] = truth
         mean = record["accuracy"]["position_3d"]["mean"]
         console.print(f"{namespace}: mean {mean * 1e3:.3f} mm identified vs "

@@ -154,7 +154,7 @@ def assess_loop(monitor: HealthMonitor, loop_id: str, *, robot_id: str, history=
         joints.append({**row, "leading_coefficients": leading_coefficients(stored, row["joint"] - 1)})
     now = time.time() if now is None else now
     record = {
-        "time": now, "stamp": float(meas.stamps[-1]),
+        "time": now, "stamp": float(meas.stamps[-1]), "first_stamp": float(meas.stamps[0]),
         "uid": uuid.uuid4().hex,        # the assessment's own id: stored once, however often sent
         "robot_id": robot_id, "loop_id": loop_id, "robot": monitor.robot.name,
         "poses": len(meas), "measurement": info, "fit": summary,
