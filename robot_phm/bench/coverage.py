@@ -192,7 +192,7 @@ def synthetic(console: Console, fits: int = 200, pairs: int = 100) -> dict:
     return out
 
 
-def chain(console: Console, loops: int, out_dir: Path) -> dict:
+def chain_path(console: Console, loops: int, out_dir: Path) -> dict:
     """Run `loops` loops of the short loop through the simulated graph; print the coverage."""
     from ..demos import cell as demo
     from ..demos.cell import loop_middle, truth_figures
@@ -242,6 +242,6 @@ def coverage(console: Console | None = None, *, fits: int = 200, pairs: int = 10
     if chain_loops:
         began = time.perf_counter()
         with tempfile.TemporaryDirectory() as tmp:
-            out["chain"] = chain(console, chain_loops, Path(out_dir or tmp))
+            out["chain"] = chain_path(console, chain_loops, Path(out_dir or tmp))
         console.print(f"chain path: {chain_loops} loops in {time.perf_counter() - began:.0f} s")
     return out
