@@ -350,3 +350,35 @@ def test_a_node_marked_required_stops_the_graph_and_required_must_be_a_flag(tmp_
         path = _launch_file(tmp_path, f"  - {{name: a, executable: metrics_exporter, {bad}}}\n")
         with pytest.raises(ConfigError, match=re.escape(error)):
             load_launch(path)
+
+
+def test_graph_nodes_leave_the_default_qos_event_handlers_off_but_on_a_drivers_topics(ros):
+    """Each default handler is rebuilt into the executor's wait set on every wake-up (a third
+    of a core on a 125 Hz joint stream): our own topics go without, a driver's keep them."""
+    from sensor_msgs.msg import JointState
+
+    from robot_phm.nodes.common import JOINT_STREAM
+
+    node = ros.node("qos_events_probe")
+    assert node.create_subscription(JointState, "/joint_states", lambda m: None,
+                                    JOINT_STREAM).event_handlers == []
+    assert node.create_publisher(JointState, "/joint_states", JOINT_STREAM).event_handlers == []
+    driver = node.create_subscription(JointState, "/ur/joint_states", lambda m: None, 10,
+                                      external=True)
+    assert len(driver.event_handlers) >= 1
+
+
+def test_the_project_runs_blas_on_one_thread():
+    import os
+    import subprocess
+    import sys
+
+    code = ("import os; os.environ.pop('OPENBLAS_NUM_THREADS', None); import numpy; "
+            "from threadpoolctl import threadpool_info; "
+            "from robot_phm.io.process import single_blas_thread; single_blas_thread(); "
+            "print(max(i['num_threads'] for i in threadpool_info() if i['user_api'] == 'blas'))")
+    env = {k: v for k, v in os.environ.items() if not k.endswith("_NUM_THREADS")}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
+                         timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "1"
