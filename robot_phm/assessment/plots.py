@@ -76,7 +76,10 @@ def plot_trend(hours, means, intervals, path, *, threshold: float | None = None,
     life = life or {}
     if life.get("status") == "estimated":
         rate, (r_lo, r_hi) = life["rate_per_hour"], life["rate_per_hour_95"]
-        end = t[-1] + max(life["hours_95"][1], life["hours"] or 0.0)
+        # To where the slow end of the band reaches the threshold, but not beyond ten times the
+        # span the assessments cover (a band to 1e6 h would flatten the picture).
+        span = max(float(np.ptp(t)), 1e-3)
+        end = t[-1] + min(max(life["hours_95"][1], life["hours"] or 0.0), 10 * span)
         ahead = np.linspace(t[-1], end, 50)
         ax.plot(ahead, (means[-1] + rate * (ahead - t[-1])) * 1e3, color="#f2b134",
                 label=f"extrapolation: {life['message']}")
