@@ -32,11 +32,12 @@ from ..estimation import Measurements
 from ..io.config_file import config_path, sample_bag
 from ..kinematics import load_robot
 from ..kinematics.se3 import so3_exp
-from ..model import ERROR_COMPONENTS, JointErrorModel
+from ..model import JointErrorModel
 from ..monitoring.replay import replay_bag
 from ..monitoring.workflow import calibrate, evaluation_joints
 from ..planning.cell import default_cell_path, load_cell
 from ..sim.truth import load_sim_truth
+from .detection import CASES, Setup, _init_worker, sized
 
 STATS = ("mean", "std", "max")
 CHANGE_TCP_M = 20e-6
@@ -105,19 +106,6 @@ def _volume(args) -> dict:
             **{s: (est[s], *est[f"{s}_interval"], true[s]) for s in STATS}}
 
 
-def changed_truth(truth: JointErrorModel, q_eval, tcp_m: float) -> JointErrorModel:
-    """Return the truth with joint 2's ez T1 changed by a mean TCP change of tcp_m (m)."""
-    from ..assessment.accuracy import align_deviation
-
-    def bumped(amount):
-        c = truth.joint_error_coefficients.copy()
-        c[1, ERROR_COMPONENTS.index("ez"), 1] += amount
-        return truth.with_coefficients(c)
-    unit = 1e-4
-    moved = align_deviation(truth.base_from_flange(q_eval), bumped(unit).base_from_flange(q_eval))
-    return bumped(unit * tcp_m / float(np.linalg.norm(moved.position, axis=1).mean()))
-
-
 def _change(args) -> tuple[float, float, float, float]:
     """One pair: (estimated size, interval low, high, true size) of the change test."""
     chain, after_truth, factors, seed = args
@@ -132,12 +120,6 @@ def _change(args) -> tuple[float, float, float, float]:
     true = true_change_size(chain.truth, after_truth, fits[0], fits[1], chain.joints,
                             sigma_position=sigma_p, sigma_rotation=sigma_r)
     return arm["size_rms_m"], *arm["size_rms_95_m"], true
-
-
-def _init_worker() -> None:
-    from threadpoolctl import threadpool_limits
-
-    threadpool_limits(limits=1)
 
 
 def _covered(rows) -> float:
@@ -175,7 +157,9 @@ def synthetic(console: Console, fits: int = 200, pairs: int = 100) -> dict:
                           *(f"{100 * figures[s]:.1f} %" for s in STATS),
                           f"{out[name]['mean_bias_m'] * 1e6:+.2f}")
         console.print(table)
-        after = changed_truth(chain.truth, evaluation_joints(chain.truth), CHANGE_TCP_M)
+        # joint 2's ez T1 sized to the mean TCP change, as bench detection sizes its cases
+        after = sized(Setup(chain.joints, chain.truth, evaluation_joints(chain.truth)), CASES[0],
+                      CHANGE_TCP_M)
         change = Table(title=f"Change size (joint 2 ez T1, {CHANGE_TCP_M * 1e6:.0f} um mean TCP "
                              f"change; {pairs} pairs per setting)")
         for col in ("noise", "size covered", "true size (um)", "estimated (um, median)"):
