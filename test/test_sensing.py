@@ -162,6 +162,22 @@ def test_model_corners_are_unbiased_on_sharp_and_soft_optics(rig, target, sharp_
         CornerDetector(target, "fast")
 
 
+def test_model_corners_stay_unbiased_at_the_far_end_of_the_loop(rig, target):
+    # At 1.5 m the markers' gap is 3.6 px wide in the image: the fit's window must still hold
+    # enough pixels, or the corner keeps cornerSubPix's bias, which is fixed per view (the
+    # frames of a static window do not average it; it made the loops' chi2/dof read 2).
+    r = StereoRenderer(rig, target, RenderSettings(read_noise=0.0, shot_noise=0.0,
+                                                   gain_range=(1, 1)))
+    detector = CornerDetector(target)
+    for pose in random_target_poses(rig, target, 2, seed=3, distance=1.5, spread=0.05):
+        corners = detector.detect(r.render_view(0, pose, np.random.default_rng(0)))
+        assert len(corners) >= 30
+        assert corners.model_fitted == len(corners)
+        truth = rig.left.project(target.chessboard_corners()[corners.ids] @ pose[:3, :3].T
+                                 + pose[:3, 3])
+        assert np.sqrt(((corners.pixels - truth) ** 2).sum(axis=1).mean()) < 0.01
+
+
 def test_degenerate_corner_geometry_falls_back_instead_of_failing(rig, target, sharp_and_soft):
     from robot_phm.sensing.xcorner import refine_corners
 

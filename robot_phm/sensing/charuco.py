@@ -18,8 +18,15 @@ from .xcorner import refine_corners
 # Refinement stops when a corner moves less than 1e-4 px (default criteria stop at ~1e-2 px).
 SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 100, 1e-4)
 REFINEMENTS = ("model", "subpix")
-# The model fit uses pixels at least this far (px, on each board axis) inside the markers' gap.
+# The model fit uses pixels at least this far (px, on each board axis) inside the markers' gap,
+# so that the blurred marker edges stay out of its window; where the gap is too narrow in the
+# image for a window of MIN_HALF_WINDOW_PX either side of the corner (the plate far away or
+# foreshortened) the margin shrinks towards MIN_GAP_MARGIN_PX. Measured on noise-free renders at
+# 1.5 m (gap 3.6 px): a 2 px margin left fewer than the fit's 12 pixels at 95 % of the corners,
+# which then kept cornerSubPix's 0.05 px bias (fixed per view: frames do not average it).
 GAP_MARGIN_PX = 2.0
+MIN_GAP_MARGIN_PX = 0.75
+MIN_HALF_WINDOW_PX = 2.0
 
 
 def make_board(target: CharucoTarget):
@@ -99,7 +106,8 @@ class CornerDetector:
         if self.refinement == "subpix" or axes is None:
             return Corners(ids, pixels, sigma)
         scale = np.linalg.norm(axes, axis=1).min(axis=1)          # px per m, each corner
-        half_gap = gap - GAP_MARGIN_PX / scale
+        margin = np.clip(gap * scale - MIN_HALF_WINDOW_PX, MIN_GAP_MARGIN_PX, GAP_MARGIN_PX)
+        half_gap = gap - margin / scale
         fit = refine_corners(image, pixels, axes, half_gap)
         pixels[fit.ok] = fit.pixels[fit.ok]
         sigma[fit.ok] = fit.sigma_px[fit.ok]
