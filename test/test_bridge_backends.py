@@ -125,3 +125,28 @@ def test_ros_backend_relays_the_ur_driver(ros):
     assert ros.spin_until(lambda: forwarded, 5.0)
     assert forwarded[0].joint_names == ["ur_" + n for n in UR_JOINT_NAMES]
     assert np.allclose(forwarded[0].points[0].positions, q + 0.1)
+
+
+def test_a_demo_truth_ages_the_simulated_arm_once_per_loop_end(ros, tmp_path):
+    from robot_phm.demos.cell import demo_truth
+    from robot_phm.io.config_file import config_path
+    from robot_phm.nodes.common import LATCHED
+    from robot_phm.planning import load_loop
+
+    truth_file = demo_truth(load_loop(config_path("ur3_loop_short.yaml")),
+                            tmp_path / "sim_truth.yaml", 20e-6)
+    bridge = ros.add(JointStateBridge(context=ros.context, parameter_overrides=[
+        Parameter("truth_file", value=str(truth_file))]))
+    status = ros.node("executor_stand_in").create_publisher(String, topics.LOOP_STATUS, LATCHED)
+    assert ros.spin_until(lambda: status.get_subscription_count() > 0)
+    for data in ("not json", json.dumps({"event": "started", "loop_id": "loop-1"}),
+                 json.dumps({"event": "complete", "loop_id": "loop-1"}),
+                 json.dumps({"event": "complete", "loop_id": "loop-1"}),     # heard again
+                 json.dumps(["complete"])):
+        status.publish(String(data=data))
+        ros.spin_until(lambda: False, 0.3)
+    assert ros.spin_until(lambda: bridge.backend.sim.loops_ended == 1)
+    assert ros.spin_until(lambda: bridge.counts.get("bad input loop status is not a JSON "
+                                                    "object") == 1)
+    assert bridge.counts["bad input loop status is not JSON"] == 1
+    assert bridge.backend.sim.loops_ended == 1

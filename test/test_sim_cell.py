@@ -82,6 +82,27 @@ def test_hidden_truth_wears_and_the_encoders_are_noisy(cell, truth):
         sim.close()
 
 
+def test_the_demos_truth_ages_between_loops_not_during_them(tmp_path, cell):
+    from robot_phm.assessment.accuracy import align_deviation
+    from robot_phm.demos.cell import demo_truth
+    from robot_phm.model import layout_from_data
+    from robot_phm.monitoring.workflow import evaluation_joints
+
+    loop = load_loop(config_path("ur3_loop_short.yaml"))
+    sim = load_sim_truth(demo_truth(loop, tmp_path / "sim_truth.yaml", 20e-6), cell)
+    q = evaluation_joints(sim.model(cell.robot).in_layout(layout_from_data(loop.joints, 2)))
+
+    def change(a, b):               # mean TCP change over the volume, base and tool aligned
+        moved = align_deviation(a.base_from_flange(q), b.base_from_flange(q))
+        return float(np.linalg.norm(moved.position, axis=1).mean())
+
+    # A run of the 30-pose loop takes about 250 s of simulated time.
+    start, end = sim.model(cell.robot, 0.0), sim.model(cell.robot, 250.0)
+    assert change(start, end) < 1e-6              # the cell's own wear during a loop
+    assert change(end, sim.model(cell.robot, 250.0, loops_ended=1)) == pytest.approx(20e-6,
+                                                                                     rel=0.05)
+
+
 def test_bad_truth_file_names_the_key(tmp_path, cell):
     text = config_path("sim_truth.yaml").read_text().replace("  joint2:\n", "  joint7:\n", 1)
     (tmp_path / "truth.yaml").write_text(text)

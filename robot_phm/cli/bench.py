@@ -46,7 +46,7 @@ def _cmd_bench(args) -> int:
             if not args.bag:
                 raise SystemExit("robot-phm bench residuals: needs --bag, a recording of the "
                                  "simulated cell with every topic (robot-phm demo)")
-            residuals(args.bag)
+            residuals(args.bag, truth_file=args.truth)
         elif args.what == "kinematics":
             from ..bench.kinematics import kinematics
 
@@ -86,4 +86,7 @@ def register(sub) -> None:
                    help="detection: the stand-in noise (20 um / 50\" per pose, default) or the "
                         "chain's (the sample run's windows times its fit's factors)")
     p.add_argument("--bag", help="residuals: a recording of the simulated cell with every topic")
+    p.add_argument("--truth", help="residuals: the sim truth the recording was made with (default "
+                                   "config/sim_truth.yaml; `robot-phm demo --loops N` writes its "
+                                   "faster-wearing one to OUT/demo/sim_truth.yaml)")
     p.set_defaults(func=_cmd_bench)

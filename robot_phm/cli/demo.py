@@ -36,8 +36,8 @@ def register(sub) -> None:
     p.add_argument("--time-scale", type=float, default=2.0, help="simulated s per wall s")
     p.add_argument("--loops", type=at_least_one, default=1,
                    help="run N loops back to back; with N > 1 the first is the baseline and the "
-                        "arm wears fast (nominally 20 um of mean TCP error per loop) to show the "
-                        "change and drift tests")
+                        "arm ages fast between loops (nominally 20 um of mean TCP error per loop) "
+                        "to show the change and drift tests")
     p.add_argument("--fleet", action="store_true",
                    help="two simulated cells in one graph (namespaces /cell_a, /cell_b) writing "
                         "one PostgreSQL history on a throw-away local server; default loop "

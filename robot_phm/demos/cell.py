@@ -38,13 +38,13 @@ def loop_middle(record: dict) -> float:
     return 0.5 * (record.get("first_stamp", record["stamp"]) + record["stamp"])
 
 
-def truth_figures(stored, sim_time: float, truth_file=None) -> dict:
+def truth_figures(stored, sim_time: float, truth_file=None, loops_ended: int = 0) -> dict:
     """Return the true TCP deviation over the assessment's evaluation joints and its worst joint
-    at sim_time (loop_middle of the record; truth_file: the sim truth the bridge ran, default
-    config/sim_truth.yaml)."""
+    at sim_time (loop_middle of the record) after loops_ended loops of the bridge's run
+    (truth_file: the sim truth the bridge ran, default config/sim_truth.yaml)."""
     cell = load_cell(config_path("ur3_cell.yaml"))
-    truth = load_sim_truth(truth_file or config_path("sim_truth.yaml"), cell).model(cell.robot,
-                                                                                    sim_time)
+    truth = load_sim_truth(truth_file or config_path("sim_truth.yaml"), cell).model(
+        cell.robot, sim_time, loops_ended)
     q = evaluation_joints(stored.model)
     stats, _ = volume_figures(truth, q)          # the same figures as the assessment's
     return {"mean_m": stats["position_3d"]["mean"], "max_m": stats["position_3d"]["max"],
@@ -181,12 +181,19 @@ def served_means(sim, records: list[dict], wait: float = 15.0) -> dict:
 
 
 def demo_truth(loop, path: Path, change_per_loop_m: float) -> Path:
-    """Write the sim truth with its wear sped up so that each loop of `loop` wears joint 2 by
-    change_per_loop_m of mean TCP error (over the loop's evaluation volume); return the file.
+    """Write the sim truth with extra ageing between loops, so that from one loop of `loop` to the
+    next joint 2 wears by change_per_loop_m of mean TCP error (over the loop's evaluation
+    volume); return the file.
 
     The cell's wear (config/sim_truth.yaml, wear_per_1000h) is slow on purpose; a demo of a few
-    loops shows the change and drift tests reacting only if the arm ages faster.
+    loops shows the change and drift tests reacting only if the arm ages faster. It ages at the
+    end of each loop (operating_hours.per_loop, applied by the bridge when it hears the loop's
+    end), as a plant's arm does between assessments hours apart: wearing that much during a
+    loop would be a change no static fit can follow (measured: chi2/dof 3.2-3.8 on the 64-pose
+    loops when the wear ran during them, 1 at the truth otherwise).
     """
+    from dataclasses import replace
+
     import yaml
 
     from ..model import layout_from_data
@@ -194,29 +201,28 @@ def demo_truth(loop, path: Path, change_per_loop_m: float) -> Path:
     cell = load_cell(config_path("ur3_cell.yaml"))
     sim = load_sim_truth(config_path("sim_truth.yaml"), cell)
     q = evaluation_joints(sim.model(cell.robot).in_layout(layout_from_data(loop.joints, 2)))
-    aged = sim.model(cell.robot, 1000.0 / sim.hours_per_sim_second)     # 1000 h later
+    aged = replace(sim, start_hours=sim.start_hours + 1000.0).model(cell.robot)   # 1000 h later
     worn = align_deviation(sim.model(cell.robot).base_from_flange(q), aged.base_from_flange(q))
     per_1000h = float(np.linalg.norm(worn.position, axis=1).mean())
-    loop_seconds = sum(pose.move_time + pose.dwell for pose in loop.poses)
     doc = yaml.safe_load(config_path("sim_truth.yaml").read_text(encoding="utf-8"))
-    doc["operating_hours"]["per_sim_second"] = float(
-        1000.0 * change_per_loop_m / per_1000h / loop_seconds)
-    path.write_text("# written by robot-phm demo --loops: config/sim_truth.yaml, faster wear\n"
+    doc["operating_hours"]["per_loop"] = float(1000.0 * change_per_loop_m / per_1000h)
+    path.write_text("# written by robot-phm demo --loops: config/sim_truth.yaml, ageing between "
+                    "loops\n"
                     + yaml.safe_dump(doc, sort_keys=False), encoding="utf-8")
     return path
 
 
-def report_run(record: dict, history_file, report_dir, truth_file=None):
+def report_run(record: dict, history_file, report_dir, truth_file=None, loops_ended: int = 0):
     """Write the report of a simulated cell's assessment `record`, stored in history_file: its
-    model beside the history, the sim truth's figures over the same volume, the trend; return
-    (truth, trend, report page)."""
+    model beside the history, the sim truth's figures over the same volume (after loops_ended
+    loops of the bridge's run), the trend; return (truth, trend, report page)."""
     history = History(history_file, create=False)
     try:
         _, model_doc = history.record(record["assessment_id"])
         model_path = Path(history_file).parent / "model.json"
         model_path.write_text(json.dumps(model_doc))
         stored = model_from_dict(model_doc, str(model_path))
-        truth = truth_figures(stored, loop_middle(record), truth_file)
+        truth = truth_figures(stored, loop_middle(record), truth_file, loops_ended)
         trend = history.trend(record["robot_id"], threshold=0.5e-3)
         rows = history.rows(record["robot_id"])
         intervals = [history.record(r["id"])[0].get("accuracy", {}).get("position_3d", {}).get(
@@ -232,8 +238,8 @@ def run(console: Console | None = None, *, out_dir="out", n_poses: int | None = 
         record_topics: list[str] | None = None, loop_file=None, loops: int = 1,
         wear_per_loop_m: float = 20e-6) -> dict:
     """Run the graph on the simulated cell for `loops` loops back to back; print and return the
-    summary. With more than one loop the arm wears by wear_per_loop_m of mean TCP error per loop
-    (demo_truth; 0: at the cell's own slow wear), and each loop's change and drift tests are
+    summary. With more than one loop the arm ages by wear_per_loop_m of mean TCP error after each
+    loop (demo_truth; 0: at the cell's own slow wear), and each loop's change and drift tests are
     printed as they come.
 
     record_topics: record only these topics (default: every topic of the graph).
@@ -288,8 +294,8 @@ def run(console: Console | None = None, *, out_dir="out", n_poses: int | None = 
                     baseline = History(data / "history.sqlite", create=False)
                     baseline.set_baseline(record["assessment_id"])
                     baseline.close()
-                    wear = (f"wears by {wear_per_loop_m * 1e6:.0f} um of mean TCP error per "
-                            "loop" if truth_file else "wears at the cell's own rate")
+                    wear = (f"ages by {wear_per_loop_m * 1e6:.0f} um of mean TCP error after "
+                            "each loop" if truth_file else "wears at the cell's own rate")
                     console.print(f"baseline: assessment {record['assessment_id']} (this run's "
                                   f"first loop); the arm now {wear}")
                 console.print(f"[bold]loop {k + 1} of {loops}[/bold] ({record['loop_id']}): mean "
@@ -301,7 +307,8 @@ def run(console: Console | None = None, *, out_dir="out", n_poses: int | None = 
             console.print(f"Prometheus serves the assessment: robot_phm_position_error_meters"
                           f"{{stat=\"mean\"}} = {served * 1e3:.3f} mm")
     record = sim.records[-1]
-    truth, trend, page = report_run(record, data / "history.sqlite", out / "report", truth_file)
+    truth, trend, page = report_run(record, data / "history.sqlite", out / "report", truth_file,
+                                    loops_ended=loops - 1)
     for line in format_record(record):
         console.print(line)
     p = record["accuracy"]["position_3d"]

@@ -26,8 +26,8 @@ from ..io.messages import (diagnostic_status, joint_order, joint_state, joint_tr
                            pose_stamped, seconds_to_stamp, stamp_to_seconds, trajectory_points)
 from ..kinematics import ROBOT_NAMES, load_robot
 from ..io.topics import local
-from .common import (JOINT_STREAM, DiagnosticsPublisher, GraphNode, declare, declare_choice,
-                     node_label, now_seconds, run)
+from .common import (JOINT_STREAM, LATCHED_LISTENER, DiagnosticsPublisher, GraphNode, declare,
+                     declare_choice, node_label, now_seconds, run)
 
 BACKENDS = ("pybullet", "rtde", "ros")
 
@@ -79,10 +79,28 @@ class JointStateBridge(GraphNode):
                       start_time=declare(self, "start_time", 0.0, "simulated time at start (s); "
                                          "wear follows it"))
         self.backend = SimBackend(sim, scale, truth_every)
+        if truth.hours_per_loop > 0:            # the arm ages between loops (a demo's truth)
+            self.loops_heard: set = set()
+            self.create_subscription(String, local(topics.LOOP_STATUS), self._on_loop_status,
+                                     LATCHED_LISTENER)
         self.clock_pub = self.create_publisher(Clock, local(topics.CLOCK), 10)
         self.truth_pub = self.create_publisher(PoseStamped, local(topics.SIM_TRUE_TARGET_POSE),
                                                qos_profile_sensor_data)
         self.create_timer(min(0.004, 1.0 / self.rate / scale), self._poll)
+
+    def _on_loop_status(self, msg: String) -> None:
+        try:
+            info = json.loads(msg.data)
+        except ValueError:
+            self._bad_input("loop status is not JSON")
+            return
+        if not isinstance(info, dict):
+            self._bad_input("loop status is not a JSON object")
+            return
+        loop_id = info.get("loop_id")
+        if info.get("event") in ("complete", "aborted") and loop_id not in self.loops_heard:
+            self.loops_heard.add(loop_id)
+            self.backend.sim.loops_ended += 1
 
     def _start_rtde(self) -> None:
         from ..io.ur_rtde_client import RtdeRobot

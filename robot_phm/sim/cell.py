@@ -27,6 +27,7 @@ class SimCell:
         self.truth = truth
         self.dt = 1.0 / rate
         self.t = float(start_time)
+        self.loops_ended = 0            # assessment loops finished: the truth's per-loop wear
         self.rng = np.random.default_rng(seed)
         self.q_cmd = np.array(home, dtype=float)         # what the controller drives to
         self.qd_cmd = np.zeros(6)
@@ -106,4 +107,5 @@ class SimCell:
 
     def true_camera_from_target(self) -> np.ndarray:
         """Return the target's true pose (4, 4) in the rig's left optical frame, now."""
-        return self.truth.model(self.robot, self.t).camera_from_target(self.q_link[None])[0]
+        return self.truth.model(self.robot, self.t, self.loops_ended).camera_from_target(
+            self.q_link[None])[0]

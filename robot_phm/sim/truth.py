@@ -27,7 +27,10 @@ class SimTruth:
     """What the monitor must find: coefficients now, their drift, and the sensor imperfections.
 
     coefficients and wear_per_1000h: (6, 6, K+1) in the layout's units (m, rad). Operating hours
-    advance with simulated time: hours = start_hours + hours_per_sim_second * t.
+    advance with simulated time and, optionally, by hours_per_loop at the end of each assessment
+    loop: hours = start_hours + hours_per_sim_second * t + hours_per_loop * loops_ended. The
+    second is how a demo shows months of wear in minutes without the arm wearing during a loop
+    (a plant's loops are hours apart; a few minutes of a loop wear it by nothing).
     """
 
     layout: ParameterLayout
@@ -39,13 +42,14 @@ class SimTruth:
     backlash: np.ndarray = field(default_factory=lambda: np.zeros(6))
     start_hours: float = 0.0
     hours_per_sim_second: float = 0.0
+    hours_per_loop: float = 0.0
 
-    def hours(self, t: float) -> float:
-        return self.start_hours + self.hours_per_sim_second * t
+    def hours(self, t: float, loops_ended: int = 0) -> float:
+        return self.start_hours + self.hours_per_sim_second * t + self.hours_per_loop * loops_ended
 
-    def model(self, robot, t: float = 0.0) -> JointErrorModel:
-        """Return the true model at simulated time t (s)."""
-        c = self.coefficients + self.wear_per_1000h * (self.hours(t) / 1000.0)
+    def model(self, robot, t: float = 0.0, loops_ended: int = 0) -> JointErrorModel:
+        """Return the true model at simulated time t (s), after loops_ended assessment loops."""
+        c = self.coefficients + self.wear_per_1000h * (self.hours(t, loops_ended) / 1000.0)
         return JointErrorModel(robot, self.layout, c, self.camera_from_base,
                                self.flange_from_target)
 
@@ -95,4 +99,5 @@ def load_sim_truth(path, cell: Cell) -> SimTruth:
         _perturb(cell.target.flange_from_target, doc.array("target_offset", (6,),
                                                             default=np.zeros(6))),
         doc.number("encoder_noise_rad", 2e-5, minimum=0.0), backlash,
-        hours.number("start", 0.0, minimum=0.0), hours.number("per_sim_second", 0.0, minimum=0.0))
+        hours.number("start", 0.0, minimum=0.0), hours.number("per_sim_second", 0.0, minimum=0.0),
+        hours.number("per_loop", 0.0, minimum=0.0))
