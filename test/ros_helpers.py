@@ -49,7 +49,8 @@ class NodeProcess:
     Output goes to a log file, shown by `tail()` when a test needs to say what went wrong.
     """
 
-    def __init__(self, script: str, params: dict, log_dir, name: str | None = None):
+    def __init__(self, script: str, params: dict, log_dir, name: str | None = None,
+                 env: dict | None = None):
         import os
         import subprocess
         import sys
@@ -65,7 +66,7 @@ class NodeProcess:
             args += ["-p", f"{key}:={text}"]
         self.log = open(self.log_path, "w")
         # The node dies with this test process, however it ends (see robot_phm.io.process).
-        env = {**os.environ, "ROBOT_PHM_PARENT_PID": str(os.getpid())}
+        env = {**os.environ, **(env or {}), "ROBOT_PHM_PARENT_PID": str(os.getpid())}
         self.process = subprocess.Popen(args, stdout=self.log, stderr=subprocess.STDOUT,
                                         env=env, start_new_session=True)
 

@@ -107,8 +107,8 @@ def test_topics_backend_pairs_images_and_rejects_bad_ones(ros, scene):
     left, right = StereoRenderer(rig, target).render(poses[1], seed=5)
     camera = _camera(ros, backend="topics", sync_tolerance_s=0.001)
     probe = Probe(ros)
-    pubs = [probe.node.create_publisher(Image, t, qos_profile_sensor_data)
-            for t in (topics.LEFT_IMAGE, topics.RIGHT_IMAGE)]
+    pubs = [probe.node.create_publisher(Image, t, 10) for t in (topics.LEFT_IMAGE,
+                                                                topics.RIGHT_IMAGE)]
     assert ros.spin_until(lambda: all(p.get_subscription_count() > 0 for p in pubs)
                           and camera.pose_pub.get_subscription_count() > 0)
     pubs[0].publish(mono_image(left, 5.0, "left"))
@@ -119,7 +119,8 @@ def test_topics_backend_pairs_images_and_rejects_bad_ones(ros, scene):
     odd.encoding = "yuv422"
     pubs[0].publish(odd)
     assert ros.spin_until(lambda: camera.monitor.bad_inputs[
-        "left image: image encoding 'yuv422' is not supported (mono8, mono16, rgb8, bgr8)"] == 1)
+        "left image: image encoding 'yuv422' is not supported (mono8, 8UC1, mono16, rgb8, bgr8, "
+        "bayer_rggb8, bayer_bggr8, bayer_gbrg8, bayer_grbg8)"] == 1)
 
 
 def test_parameters_load_from_the_shipped_yaml(ros):
@@ -135,3 +136,101 @@ def test_unknown_backend_is_refused(ros):
     with pytest.raises(ValueError, match="parameter backend: 'usb' is not one of"):
         StereoCameraNode(context=ros.context, parameter_overrides=[Parameter("backend",
                                                                              value="usb")])
+
+
+@pytest.mark.parametrize("transports", ["UDPv4", "DEFAULT"])
+def test_a_drivers_full_size_colour_pairs_are_all_measured(ros, tmp_path, transports):
+    # As on a real cell: a driver process sends bgr8 1280 x 1024 pairs (3.9 MB per image,
+    # reliable, equal stamps) to the camera node's own process; over UDP only (as from another
+    # host) and over Fast DDS's default transports (shared memory on one host). Before the
+    # images were subscribed reliably a third of the pairs were lost, mostly as one half.
+    from ros_helpers import NodeProcess
+
+    pairs = 30
+    env = {"FASTDDS_BUILTIN_TRANSPORTS": transports}
+    camera = NodeProcess("stereo_camera", {"backend": "topics", "max_queued_pairs": pairs},
+                         tmp_path, env=env)
+    driver = NodeProcess("sim_camera_driver", {"encoding": "bgr8", "pairs": pairs,
+                                               "frame_rate": 5.0}, tmp_path, env=env)
+    probe = Probe(ros)
+    try:
+        def measured():
+            _, values = probe.last_status()
+            return values.get("pairs_measured") == str(pairs)
+
+        assert ros.spin_until(measured, timeout=120.0), camera.tail() + driver.tail()
+        status, values = probe.last_status()
+        assert values["images_left"] == values["images_right"] == str(pairs)
+        assert values["pairs_formed"] == str(pairs) and values["unpaired_images"] == "0"
+        assert values["pairs_dropped_busy"] == "0" and values["accepted"] == str(pairs)
+        assert values["camera_info_left"] == values["camera_info_right"] == (
+            "agrees with the rig file")
+        assert status.level == b"\x00", status.message
+    finally:
+        driver.stop()
+        camera.stop()
+
+
+def test_a_camera_too_slow_for_its_driver_drops_whole_pairs_and_counts_them(ros, scene):
+    import time
+
+    rig, target, poses = scene
+    left, right = StereoRenderer(rig, target).render(poses[0], seed=2)
+    camera = _camera(ros, backend="topics", max_queued_pairs=2)
+    measure = camera.estimator.measure
+
+    def slow(*args, **kwargs):          # a node made too slow on purpose: 0.3 s per pair
+        time.sleep(0.3)
+        return measure(*args, **kwargs)
+
+    camera.estimator.measure = slow
+    probe = Probe(ros)
+    pubs = [probe.node.create_publisher(Image, t, 10) for t in (topics.LEFT_IMAGE,
+                                                                topics.RIGHT_IMAGE)]
+    assert ros.spin_until(lambda: all(p.get_subscription_count() > 0 for p in pubs))
+    for k in range(20):
+        for pub, image in zip(pubs, (left, right)):
+            pub.publish(mono_image(image, 10.0 + 0.05 * k, "stereo"))
+        ros.spin_until(lambda: False, 0.05)
+    assert ros.spin_until(lambda: camera.counts["pairs_formed"] == 20)
+    assert ros.spin_until(lambda: not camera.pairs and camera.counts["pairs_measured"]
+                          + camera.counts["pairs_dropped_busy"] == 20, timeout=20.0)
+    assert camera.counts["pairs_dropped_busy"] > 0 and camera.sync.dropped == 0
+    assert camera.counts["images_left"] == camera.counts["images_right"] == 20
+
+
+def test_compressed_bayer_pairs_and_a_drivers_camera_info(ros, scene):
+    from sensor_msgs.msg import CameraInfo, CompressedImage
+
+    from robot_phm.io.images import camera_info, compressed_image, encode_image, mosaic
+
+    rig, target, poses = scene
+    left, right = StereoRenderer(rig, target).render(poses[1], seed=4)
+    _camera(ros, backend="topics", image_transport="compressed")
+    probe = Probe(ros)
+    pubs = [probe.node.create_publisher(CompressedImage, t + "/compressed", 10)
+            for t in (topics.LEFT_IMAGE, topics.RIGHT_IMAGE)]
+    infos = [probe.node.create_publisher(CameraInfo, t, 5)
+             for t in ("/stereo/left/camera_info", "/stereo/right/camera_info")]
+    assert ros.spin_until(lambda: all(p.get_subscription_count() > 0 for p in pubs + infos))
+    wrong = camera_info(rig.left)
+    wrong.k[0] += 6.0                   # the driver carries another calibration
+    infos[0].publish(wrong)
+    infos[1].publish(camera_info(rig.right))
+    for pub, image in zip(pubs, (left, right)):
+        msg = encode_image(image, "bayer_rggb8", "stereo", 7.0)
+        msg.data = mosaic(np.repeat(image[:, :, None], 3, axis=2), "bayer_rggb8").tobytes()
+        pub.publish(compressed_image(msg))
+    assert ros.spin_until(lambda: len(probe.poses) == 1, timeout=15.0)
+    got = pose_to_matrix(probe.poses[0].pose.pose)
+    assert np.linalg.norm(got[:3, 3] - poses[1][:3, 3]) < 3e-4
+
+    def warned():
+        status, values = probe.last_status()
+        return status is not None and status.level == b"\x01" and "fx 1806.00 px" in values.get(
+            "camera_info_left", "")
+
+    assert ros.spin_until(warned, timeout=10.0)
+    status, values = probe.last_status()
+    assert "left camera_info differs from the rig file" in status.message
+    assert values["camera_info_right"] == "agrees with the rig file"

@@ -26,13 +26,14 @@ COMMANDS = {
     "measure": "left right --rig --target --stamp-left --stamp-right --exposure",
     "calibrate-rig": "images --target --out --free-k3",
     "bench": "what --robot --poses --time-scale --loops --total --repeats --baseline-loops "
-             "--fits --pairs --chain --noise --bag",
+             "--fits --pairs --chain --noise --bag --truth",
 }
 BENCHES = ["kinematics", "estimator", "stereo", "graph", "soak", "detection", "history",
            "coverage", "residuals"]
 SCRIPTS = {
     "robot-phm": "robot_phm.cli:main",
     "stereo_camera": "robot_phm.nodes.stereo_camera:main",
+    "sim_camera_driver": "robot_phm.nodes.sim_camera_driver:main",
     "joint_state_bridge": "robot_phm.nodes.joint_state_bridge:main",
     "loop_executor": "robot_phm.nodes.loop_executor:main",
     "health_estimator": "robot_phm.nodes.health_estimator:main",

@@ -288,6 +288,15 @@ def test_launch_parameters_are_checked_before_anything_starts(tmp_path):
     assert alone.returncode == 2 and "[health_estimator]" not in alone.stdout, alone.stderr
     specs, _ = load_launch(config, allow_unknown_parameters=True)
     assert specs[0].parameters == {"min_pose": 5}
+    # ROS 2's QoS overrides are names rclpy declares for a topic: let through, values typed.
+    from robot_phm.launch import NodeSpec
+    from robot_phm.launch.check import check_parameters
+
+    topic = "qos_overrides./stereo/left/image_raw.subscription"
+    errors, unknown = check_parameters([NodeSpec("stereo_camera", "stereo_camera", {
+        f"{topic}.reliability": "best_effort", f"{topic}.depth": "5"})])
+    assert unknown == [] and errors == [f"node stereo_camera: parameter {topic}.depth: '5' is "
+                                        "not an integer"]
 
 
 def _busy_port():

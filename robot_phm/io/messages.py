@@ -1,4 +1,5 @@
-"""Conversions between ROS messages and numpy (the only module below nodes/ that knows messages)."""
+"""Conversions between ROS messages and numpy (with io/images.py for camera messages: the only
+modules below nodes/ that know messages)."""
 
 from __future__ import annotations
 
@@ -82,27 +83,6 @@ def mono_image(image: np.ndarray, stamp: float, frame_id: str) -> Image:
     msg.step = image.shape[1]
     msg.data = np.ascontiguousarray(image, dtype=np.uint8).tobytes()
     return msg
-
-
-def image_to_grey(msg: Image) -> np.ndarray:
-    """Return (H, W) uint8 from a mono8, mono16, rgb8 or bgr8 Image; ValueError otherwise."""
-    import cv2
-
-    data = np.frombuffer(bytes(msg.data), dtype=np.uint8)
-    channels = {"mono8": 1, "8UC1": 1, "rgb8": 3, "bgr8": 3, "mono16": 2}.get(msg.encoding)
-    if channels is None:
-        raise ValueError(f"image encoding {msg.encoding!r} is not supported "
-                         "(mono8, mono16, rgb8, bgr8)")
-    if msg.step < msg.width * channels or data.size < msg.step * msg.height:
-        raise ValueError(f"image data is {data.size} bytes, expected {msg.step * msg.height}")
-    rows = data[:msg.step * msg.height].reshape(msg.height, msg.step)[:, :msg.width * channels]
-    if msg.encoding == "mono16":
-        wide = rows.copy().view("<u2" if not msg.is_bigendian else ">u2")
-        return (wide >> 8).astype(np.uint8)
-    if channels == 3:
-        code = cv2.COLOR_RGB2GRAY if msg.encoding == "rgb8" else cv2.COLOR_BGR2GRAY
-        return cv2.cvtColor(rows.reshape(msg.height, msg.width, 3), code)
-    return rows.copy()
 
 
 def level_of(status: DiagnosticStatus) -> int:

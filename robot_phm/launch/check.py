@@ -11,17 +11,23 @@ returned apart, with the nearest declared name, for the launcher to refuse.
 from __future__ import annotations
 
 import ast
+import re
 from functools import lru_cache
 from pathlib import Path
 
 MODULES = {"joint_state_bridge": "joint_state_bridge", "stereo_camera": "stereo_camera",
            "loop_executor": "loop_executor", "health_estimator": "health_estimator",
-           "bag_recorder": "recorder",
+           "bag_recorder": "recorder", "sim_camera_driver": "sim_camera_driver",
            # Nodes that share a module: (module, the classes whose declarations are theirs).
            "opcua_server": ("dashboards", ("_DashboardNode", "OpcUaServerNode")),
            "metrics_exporter": ("dashboards", ("_DashboardNode", "MetricsExporterNode")),
            "foxglove_bridge": ("dashboards", ("_DashboardNode", "FoxgloveBridgeNode"))}
 BUILT_IN = {"use_sim_time": bool}       # declared by rclpy itself
+# ROS 2's QoS overrides, declared by rclpy for the topics a node offers them on (io of other
+# programs: the camera's image subscriptions and pose publisher, the driver stand-in's images).
+QOS_OVERRIDE = re.compile(r"qos_overrides\./[\w/~]+\.(publisher|subscription)\."
+                          r"(reliability|durability|history|depth)")
+QOS_TYPES = {"reliability": str, "durability": str, "history": str, "depth": int}
 UNKNOWN = object()                       # default not a literal: any type is let through
 
 
@@ -91,6 +97,12 @@ def check_parameters(specs) -> tuple[list[str], list[str]]:
     for spec in specs:
         declared = declared_parameters(spec.executable)
         for name, value in spec.parameters.items():
+            qos = QOS_OVERRIDE.fullmatch(name)
+            if qos:
+                problem = _value_error(value, QOS_TYPES[qos.group(2)])
+                if problem:
+                    errors.append(f"node {spec.label}: parameter {name}: {problem}")
+                continue
             if name not in declared:
                 unknown.append(f"node {spec.label}: unknown parameter {name!r} "
                                f"({_nearest(name, declared)})")

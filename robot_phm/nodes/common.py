@@ -10,7 +10,8 @@ from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import ExternalShutdownException
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, QoSPolicyKind, QoSProfile, ReliabilityPolicy
+from rclpy.qos_overriding_options import QoSOverridingOptions
 
 from ..io import topics
 from ..io.process import die_with_parent, single_blas_thread
@@ -32,6 +33,20 @@ JOINT_STREAM = QoSProfile(depth=int(500 * WORST_LATENCY_S), reliability=Reliabil
 # Camera poses, 10-30 Hz: few and precious (every one is a measurement): reliable, 60 s at 30 Hz.
 # A best-effort subscriber (a plotting tool) still matches this reliable publisher.
 CAMERA_POSES = QoSProfile(depth=30 * 60, reliability=ReliabilityPolicy.RELIABLE)
+# Camera images, 1-4 MB each: reliable, so that a sample whose DDS fragments did not all arrive
+# (a socket buffer full under a multi-MB burst) is repaired instead of lost with its pair; the
+# subscriber's callback only queues the image, so a short history suffices. Measured with a
+# driver sending bgr8 1280 x 1024 pairs: best effort, depth 5 (sensor data) lost a third of the
+# pairs on one host, over shared memory and over UDP.
+IMAGES = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+
+
+def overridable() -> QoSOverridingOptions:
+    """Return ROS 2's QoS overriding options for a topic of another program: the parameters
+    `qos_overrides.<topic>.<publisher|subscription>.<reliability|durability|history|depth>`
+    (read-only, set at start, as every ROS 2 node that offers them)."""
+    return QoSOverridingOptions(policy_kinds=(QoSPolicyKind.RELIABILITY, QoSPolicyKind.DURABILITY,
+                                              QoSPolicyKind.HISTORY, QoSPolicyKind.DEPTH))
 
 
 def declare(node: Node, name: str, default, description: str, *, read_only: bool = True):

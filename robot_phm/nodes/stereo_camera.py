@@ -4,28 +4,36 @@ Publishes geometry_msgs/PoseWithCovarianceStamped on /stereo/target_pose (target
 optical frame, stamp = exposure mid-point, covariance x y z rx ry rz), optionally the images, and
 /diagnostics. Backends: `sim` renders the true target pose that the simulated cell publishes;
 `v4l2` grabs two cv2.VideoCapture devices (or one side-by-side device), software-synchronised
-with the skew measured; `topics` pairs two sensor_msgs/Image streams by stamp.
+with the skew measured; `topics` pairs two image streams of a camera driver by stamp
+(sensor_msgs/Image in any of io.images.ENCODINGS, or CompressedImage), compares the driver's
+CameraInfo with the rig file, and measures the pairs in a worker thread: the callbacks only
+decode and pair, so no image waits in DDS while a pair is measured; when the worker falls
+behind, whole pairs are dropped, oldest first, and counted as such.
 """
 
 from __future__ import annotations
 
+import threading
+from collections import deque
+
 import cv2
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
-from rclpy.qos import qos_profile_sensor_data
-from sensor_msgs.msg import Image
+from rclpy.qos import QoSProfile, qos_profile_sensor_data
+from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 
 from ..io import topics
 from ..io.config_file import config_path
-from ..io.messages import (diagnostic_status, image_to_grey, mono_image, pose_to_matrix,
-                           pose_with_covariance, stamp_to_seconds)
+from ..io.images import camera_info_topic, compressed_to_grey, image_to_grey
+from ..io.messages import (diagnostic_status, mono_image, pose_to_matrix, pose_with_covariance,
+                           stamp_to_seconds)
 from ..io.sync import PairSync
 from ..sensing.monitor import MeasurementMonitor, MonitorThresholds
 from ..sensing.rig import load_rig
 from ..sensing.stereo import Acceptance, StereoPoseEstimator
 from ..sensing.target import load_target
 from ..io.topics import local
-from .common import (CAMERA_POSES, DiagnosticsPublisher, GraphNode, declare, declare_choice,
-                     node_label, now_seconds, run)
+from .common import (CAMERA_POSES, IMAGES, DiagnosticsPublisher, GraphNode, declare,
+                     declare_choice, node_label, now_seconds, overridable, run)
 
 BACKENDS = ("sim", "v4l2", "topics")
 
@@ -63,8 +71,9 @@ class StereoCameraNode(GraphNode):
         self.estimator = StereoPoseEstimator(self.rig, self.target, acceptance,
                                              refinement=refinement)
         self.monitor = MeasurementMonitor()
+        self.lock = threading.Lock()           # the monitor: the worker, callbacks, diagnostics
         self.pose_pub = self.create_publisher(PoseWithCovarianceStamped, local(topics.TARGET_POSE),
-                                              CAMERA_POSES)
+                                              CAMERA_POSES, qos_overriding_options=overridable())
         self.image_pubs = (self.create_publisher(Image, local(topics.LEFT_IMAGE),
                                                  qos_profile_sensor_data),
                            self.create_publisher(Image, local(topics.RIGHT_IMAGE),
@@ -89,7 +98,7 @@ class StereoCameraNode(GraphNode):
         try:
             self.truth = (stamp_to_seconds(msg.header.stamp), pose_to_matrix(msg.pose))
         except ValueError as exc:
-            self.monitor.bad_input(f"true pose: {exc}")
+            self._bad_input(f"true pose: {exc}")
 
     def _sim_frame(self) -> None:
         if self.truth is None or self.truth is self.truth_rendered:
@@ -119,7 +128,7 @@ class StereoCameraNode(GraphNode):
             stamps.append(now_seconds(self))
         frames = [c.retrieve()[1] if ok else None for c, ok in zip(self.captures, grabbed)]
         if any(f is None for f in frames):
-            self.monitor.bad_input("camera delivered no frame")
+            self._bad_input("camera delivered no frame")
             return
         grey = [cv2.cvtColor(f, cv2.COLOR_BGR2GRAY) if f.ndim == 3 else f for f in frames]
         if len(grey) == 1:                     # side by side: left half, right half
@@ -130,41 +139,102 @@ class StereoCameraNode(GraphNode):
     def _start_topics(self, rate: float) -> None:
         tolerance = declare(self, "sync_tolerance_s", 0.001, "pair images closer than this "
                             "(0: exact stamps)")
+        transport = declare_choice(self, "image_transport", "raw", ("raw", "compressed"),
+                                   "raw: sensor_msgs/Image on the topics; compressed: "
+                                   "CompressedImage on <topic>/compressed")
+        self.queue_pairs = declare(self, "max_queued_pairs", 4, "pairs waiting to be measured; "
+                                   "beyond it the oldest pair is dropped (node busy)")
+        check_info = declare(self, "check_camera_info", True, "compare the driver's CameraInfo "
+                             "(beside each image topic) with the rig file; WARN on a mismatch")
         self.sync = PairSync(tolerance)
-        for side, topic in enumerate((declare(self, "left_topic", local(topics.LEFT_IMAGE),
-                                              "left images"),
-                                      declare(self, "right_topic", local(topics.RIGHT_IMAGE),
-                                              "right images"))):
-            self.create_subscription(Image, topic, lambda msg, s=side: self._on_image(s, msg),
-                                     qos_profile_sensor_data, external=True)
+        self.counts = {"images_left": 0, "images_right": 0, "pairs_formed": 0,
+                       "pairs_measured": 0, "pairs_dropped_busy": 0}
+        self.skew_max = 0.0
+        self.camera_info: dict = {}           # side -> mismatches ([] when it agrees)
+        self.pairs: deque = deque()
+        self.wake = threading.Condition()
+        self.stopping = False
+        names = (declare(self, "left_topic", local(topics.LEFT_IMAGE), "left images"),
+                 declare(self, "right_topic", local(topics.RIGHT_IMAGE), "right images"))
+        kind, suffix = (Image, "") if transport == "raw" else (CompressedImage, "/compressed")
+        self.decode = image_to_grey if transport == "raw" else compressed_to_grey
+        for side, topic in enumerate(names):
+            self.create_subscription(kind, topic + suffix,
+                                     lambda msg, s=side: self._on_image(s, msg), IMAGES,
+                                     external=True, qos_overriding_options=overridable())
+            if check_info:
+                self.create_subscription(CameraInfo, camera_info_topic(topic),
+                                         lambda msg, s=side: self._on_camera_info(s, msg),
+                                         QoSProfile(depth=5), external=True)
+        self.worker = threading.Thread(target=self._measure_pairs, name="stereo-measure",
+                                       daemon=True)
+        self.worker.start()
 
-    def _on_image(self, side: int, msg: Image) -> None:
+    def _on_image(self, side: int, msg) -> None:
+        label = ("left", "right")[side]
+        self.counts[f"images_{label}"] += 1
         try:
-            grey = image_to_grey(msg)
-        except ValueError as exc:
-            self.monitor.bad_input(f"{('left', 'right')[side]} image: {exc}")
+            grey = self.decode(msg)
+        except (ValueError, cv2.error) as exc:
+            self._bad_input(f"{label} image: {exc}")
             return
         for stamp_l, left, stamp_r, right in self.sync.push(side, stamp_to_seconds(
                 msg.header.stamp), grey):
-            self._process(left, right, stamp_l, stamp_r)
+            self.counts["pairs_formed"] += 1
+            self.skew_max = max(self.skew_max, abs(stamp_r - stamp_l))
+            with self.wake:
+                if len(self.pairs) >= self.queue_pairs:
+                    self.pairs.popleft()
+                    self.counts["pairs_dropped_busy"] += 1
+                self.pairs.append((left, right, stamp_l, stamp_r))
+                self.wake.notify()
+
+    def _measure_pairs(self) -> None:
+        while True:
+            with self.wake:
+                self.wake.wait_for(lambda: self.pairs or self.stopping)
+                if self.stopping:
+                    return
+                pair = self.pairs.popleft()
+            self._process(*pair)
+            self.counts["pairs_measured"] += 1
+
+    def _on_camera_info(self, side: int, msg: CameraInfo) -> None:
+        camera = (self.rig.left, self.rig.right)[side]
+        found = camera.differences((msg.width, msg.height), msg.k, msg.d)
+        label = ("left", "right")[side]
+        if found != self.camera_info.get(label):
+            if found:
+                self.get_logger().warning(f"{label} camera_info differs from the rig file: "
+                                          f"{'; '.join(found)}")
+            self.camera_info[label] = found
+
+    def destroy_node(self):
+        if self.backend == "topics":
+            with self.wake:
+                self.stopping = True
+                self.wake.notify()
+            self.worker.join(timeout=5.0)
+        return super().destroy_node()
 
     # --- common ---------------------------------------------------------------------------
     def _process(self, left, right, stamp_left, stamp_right, exposure: float = 0.0) -> None:
         self.frame_count += 1
         for side, image, camera in ((0, left, self.rig.left), (1, right, self.rig.right)):
             if image.shape[::-1] != tuple(camera.image_size):
-                self.monitor.bad_input(f"{('left', 'right')[side]} image size "
-                                       f"{image.shape[1]}x{image.shape[0]} is not the rig's")
+                self._bad_input(f"{('left', 'right')[side]} image size "
+                                f"{image.shape[1]}x{image.shape[0]} is not the rig's")
                 return
         try:
             result = self.estimator.measure(left, right, stamp_left=stamp_left,
                                             stamp_right=stamp_right, exposure=exposure)
         except (ValueError, ArithmeticError, cv2.error) as exc:     # LinAlgError is a ValueError
             # A frame the maths cannot handle is a bad frame, never the end of the camera.
-            self.monitor.bad_input(f"measurement failed: {type(exc).__name__}: {exc}")
+            self._bad_input(f"measurement failed: {type(exc).__name__}: {exc}")
             self.get_logger().warning(f"frame {self.frame_count}: measurement failed: {exc}")
             return
-        self.monitor.record(result, now_seconds(self))
+        with self.lock:
+            self.monitor.record(result, now_seconds(self))
         if result.accepted:
             self.pose_pub.publish(pose_with_covariance(result.camera_from_target,
                                                        result.covariance, result.stamp,
@@ -173,11 +243,26 @@ class StereoCameraNode(GraphNode):
             for pub, image, stamp in zip(self.image_pubs, (left, right), (stamp_left, stamp_right)):
                 pub.publish(mono_image(image, stamp + exposure / 2, self.frame_id))
 
+    def _bad_input(self, reason: str) -> None:
+        with self.lock:
+            self.monitor.bad_input(reason)
+
     def _statuses(self):
-        level, message, values = self.monitor.status(now_seconds(self), self.limits)
+        with self.lock:
+            level, message, values = self.monitor.status(now_seconds(self), self.limits)
         values["backend"] = self.backend
         if self.backend == "topics":
+            values.update(self.counts)
             values["unpaired_images"] = self.sync.dropped
+            values["pairs_queued"] = len(self.pairs)
+            values["pairing_skew_max_s"] = self.skew_max
+            for label, found in self.camera_info.items():
+                values[f"camera_info_{label}"] = "; ".join(found) or "agrees with the rig file"
+            mismatched = [label for label, found in self.camera_info.items() if found]
+            if mismatched and level == "OK":
+                level = "WARN"
+                message = (f"{' and '.join(mismatched)} camera_info differs from the rig file "
+                           f"({'; '.join(self.camera_info[mismatched[0]])})")
         yield diagnostic_status(f"{node_label(self)}: measurement", level, message,
                                 self.hardware_id, values)
 

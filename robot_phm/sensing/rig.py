@@ -48,6 +48,34 @@ class CameraModel:
                   & (pix[:, 1] >= margin_px - 0.5) & (pix[:, 1] <= h - 0.5 - margin_px))
         return ahead & inside
 
+    def differences(self, size, k, d, *, tolerance_px: float = 0.5,
+                    tolerance_distortion: float = 1e-3) -> list[str]:
+        """Say where another calibration of this camera (a driver's CameraInfo: size (w, h), K
+        (9,), D) differs from this one: each figure beyond its tolerance, with both values; []
+        when they agree. K all zero (an uncalibrated driver) has nothing to compare."""
+        k = np.asarray(k, float).reshape(-1)
+        found = []
+        if tuple(int(v) for v in size) != tuple(self.image_size):
+            found.append(f"image size {int(size[0])}x{int(size[1])} px against the rig file's "
+                         f"{self.image_size[0]}x{self.image_size[1]}")
+        if k.size != 9 or not np.any(k):
+            return found
+        mine = self.camera_matrix.reshape(-1)
+        for name, i in (("fx", 0), ("fy", 4), ("cx", 2), ("cy", 5)):
+            if abs(k[i] - mine[i]) > tolerance_px:
+                found.append(f"{name} {k[i]:.2f} px against the rig file's {mine[i]:.2f} px")
+        d = np.asarray(d, float).reshape(-1)
+        ours = np.zeros(max(d.size, self.dist_coeffs.size))
+        theirs = ours.copy()
+        ours[:self.dist_coeffs.size], theirs[:d.size] = self.dist_coeffs.reshape(-1), d
+        worst = int(np.argmax(np.abs(theirs - ours)))
+        if abs(theirs[worst] - ours[worst]) > tolerance_distortion:
+            names = ("k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6")
+            label = names[worst] if worst < len(names) else f"d[{worst}]"
+            found.append(f"distortion {label} {theirs[worst]:.5f} against the rig file's "
+                         f"{ours[worst]:.5f}")
+        return found
+
 
 @dataclass(frozen=True)
 class StereoRig:
