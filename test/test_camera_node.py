@@ -123,6 +123,24 @@ def test_topics_backend_pairs_images_and_rejects_bad_ones(ros, scene):
         "bayer_rggb8, bayer_bggr8, bayer_gbrg8, bayer_grbg8)"] == 1)
 
 
+def test_image_qos_follows_ros_2s_qos_overrides(ros, scene):
+    # A driver that publishes best effort (sensor data QoS) does not match the reliable default;
+    # the user sets the override, as for any ROS 2 node that offers them.
+    rig, target, poses = scene
+    left, right = StereoRenderer(rig, target).render(poses[2], seed=6)
+    overrides = {f"qos_overrides.{t}.subscription.reliability": "best_effort"
+                 for t in (topics.LEFT_IMAGE, topics.RIGHT_IMAGE)}
+    camera = _camera(ros, backend="topics", **overrides)
+    assert camera.get_parameter(f"qos_overrides.{topics.LEFT_IMAGE}.subscription.depth").value == 10
+    probe = Probe(ros)
+    pubs = [probe.node.create_publisher(Image, t, qos_profile_sensor_data)
+            for t in (topics.LEFT_IMAGE, topics.RIGHT_IMAGE)]
+    assert ros.spin_until(lambda: all(p.get_subscription_count() > 0 for p in pubs))
+    for pub, image in zip(pubs, (left, right)):
+        pub.publish(mono_image(image, 8.0, "stereo"))
+    assert ros.spin_until(lambda: len(probe.poses) == 1, timeout=10.0)
+
+
 def test_parameters_load_from_the_shipped_yaml(ros):
     camera = ros.add(StereoCameraNode(context=ros.context, cli_args=[
         "--ros-args", "--params-file", str(config_path("stereo_camera.yaml"))]))
