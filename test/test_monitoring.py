@@ -560,3 +560,27 @@ def test_a_gap_in_the_joint_stream_is_bridged_only_at_rest():
     buf.add(6.0, q + 0.01)                                    # at rest, but too long
     got, why = buf.lookup(3.0)
     assert got is None and "too long" in why
+
+
+def test_a_windows_covariance_is_inflated_only_when_its_frames_scatter_more_than_stated():
+    from robot_phm.kinematics.se3 import make_transform
+    from robot_phm.monitoring.windows import Frame, combine_window
+
+    rng = np.random.default_rng(8)
+    sigma = 5e-6
+    stated = np.diag([sigma ** 2] * 3 + [1e-10] * 3)
+
+    def window(scale):
+        frames = [Frame(float(k), np.zeros(6), make_transform(np.eye(3), np.array(
+            [0.0, 0.0, 1.0]) + rng.normal(scale=scale * sigma, size=3)), stated)
+            for k in range(9)]
+        pose, why = combine_window(frames, 0)
+        assert pose is not None, why
+        return pose.covariance[0, 0] / (sigma ** 2 / 9)
+
+    # Frames as stated: the window states frame / n (inflating at every ratio above 1 made it
+    # 11 % larger on average); frames three times noisier: inflated by what they show.
+    as_stated = [window(1.0) for _ in range(300)]
+    assert np.mean(as_stated) < 1.02 and np.mean(np.array(as_stated) > 1.0 + 1e-9) < 0.03
+    noisy = np.median([window(3.0) for _ in range(100)])
+    assert noisy == pytest.approx(9.0, rel=0.25)

@@ -7,6 +7,7 @@ from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.stats import chi2
 
 from ..kinematics.se3 import make_transform, so3_exp, so3_log
 
@@ -109,15 +110,19 @@ class PoseMeasurement:
 
 
 def combine_window(frames: list[Frame], pose_index: int, *, min_frames: int = 2,
-                   joint_sigma_floor: float = 2e-5, outlier_factor: float = 5.0):
+                   joint_sigma_floor: float = 2e-5, outlier_factor: float = 5.0,
+                   inflation_alpha: float = 0.01):
     """Return (PoseMeasurement, None) from a window's frames, or (None, reason).
 
     Frames whose position is further than outlier_factor robust standard deviations (MAD, but
     never less than the frames' own predicted sigma) from the median are dropped. The mean pose
     is the mean of the (dt, dphi) deviations from the median-nearest frame; its covariance is the
-    mean predicted one, inflated by the ratio of observed to predicted position scatter when
-    that exceeds 1, over n. Joints: mean, with a
-    covariance floor of joint_sigma_floor^2 / n per joint.
+    mean predicted one over n, inflated by the ratio of observed to predicted position scatter
+    when the frames scatter significantly more than predicted (the ratio beyond its chi2 quantile
+    at inflation_alpha: a vibrating or drifting target). Inflating whenever the ratio exceeded 1
+    overstated windows whose frames were as predicted by 11 % in variance on average (the
+    ratio's upper half, for 8-10 frames). Joints: mean, with a covariance floor of
+    joint_sigma_floor^2 / n per joint.
     """
     if len(frames) < min_frames:
         return None, f"window of pose {pose_index} has {len(frames)} camera frames (< {min_frames})"
@@ -139,8 +144,11 @@ def combine_window(frames: list[Frame], pose_index: int, *, min_frames: int = 2,
     sample = np.cov(dev.T) if n > 1 else np.zeros((6, 6))
     predicted_cov = np.mean([f.covariance for f in used], axis=0)
     # A few frames give a rank-deficient sample covariance: keep the predicted shape and inflate
-    # it when the frames scatter more than predicted.
-    inflation = max(1.0, np.trace(sample[:3, :3]) / np.trace(predicted_cov[:3, :3]))
+    # it when the frames scatter significantly more than predicted (the trace ratio of n frames
+    # is about chi2 with 3 (n - 1) dof over its dof when they scatter as predicted).
+    ratio = np.trace(sample[:3, :3]) / np.trace(predicted_cov[:3, :3])
+    dof = 3 * (n - 1)
+    inflation = ratio if n > 1 and ratio > chi2.ppf(1 - inflation_alpha, dof) / dof else 1.0
     cov = inflation * predicted_cov / n
     joints = np.array([f.joints for f in used])
     joint_var = np.maximum(joints.var(axis=0, ddof=1) if n > 1 else 0.0, joint_sigma_floor ** 2)
