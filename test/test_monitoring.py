@@ -552,13 +552,15 @@ def test_a_gap_in_the_joint_stream_is_bridged_only_at_rest():
     q = np.array([0.1, -1.2, 1.0, -0.5, 0.3, 0.2])
     for t in (0.0, 0.008, 0.3, 0.308):                         # 0.29 s gap, arm at rest
         buf.add(t, q + rng.normal(scale=2e-5, size=6))
-    got, why = buf.lookup(0.15)
+    got, why, variance = buf.lookup(0.15)
     assert why == "" and np.abs(got - q).max() < 1e-4
+    assert variance == pytest.approx(0.5 ** 2 + 0.5 ** 2, rel=0.02)     # halfway: half
+    assert buf.lookup(0.3)[2] == 1.0                                     # a sample itself
     buf.add(0.7, q + 0.01)                                    # a gap across a motion
-    got, why = buf.lookup(0.5)
+    got, why, _ = buf.lookup(0.5)
     assert got is None and "while the arm moved" in why
     buf.add(6.0, q + 0.01)                                    # at rest, but too long
-    got, why = buf.lookup(3.0)
+    got, why, _ = buf.lookup(3.0)
     assert got is None and "too long" in why
 
 
@@ -584,3 +586,28 @@ def test_a_windows_covariance_is_inflated_only_when_its_frames_scatter_more_than
     assert np.mean(as_stated) < 1.02 and np.mean(np.array(as_stated) > 1.0 + 1e-9) < 0.03
     noisy = np.median([window(3.0) for _ in range(100)])
     assert noisy == pytest.approx(9.0, rel=0.25)
+
+
+def test_a_windows_joint_covariance_is_what_its_interpolated_readings_have():
+    from robot_phm.kinematics.se3 import make_transform
+    from robot_phm.monitoring.windows import Frame, JointBuffer, combine_window
+
+    # 125 Hz encoder samples with the stated noise, read at 10 Hz camera stamps between them:
+    # the window's stated variance of its mean joints against the mean's actual scatter.
+    rng = np.random.default_rng(2)
+    sigma, q = 2e-5, np.array([0.1, -1.2, 1.0, -0.5, 0.3, 0.2])
+    stated, means = [], []
+    for w in range(400):
+        buf = JointBuffer()
+        for k in range(130):
+            buf.add(w * 10.0 + k * 0.008, q + rng.normal(scale=sigma, size=6))
+        frames = []
+        for j in range(9):
+            got, _, variance = buf.lookup(w * 10.0 + 0.013 + 0.1 * j)
+            frames.append(Frame(0.1 * j, got, make_transform(np.eye(3), np.ones(3)),
+                                np.eye(6) * 1e-10, variance))
+        pose, _ = combine_window(frames, 0, joint_sigma_floor=sigma)
+        stated.append(np.diag(pose.joint_covariance))
+        means.append(pose.joints - q)
+    ratio = np.var(np.array(means), axis=0).mean() / np.mean(stated)
+    assert ratio == pytest.approx(1.0, abs=0.1)     # was 0.61: the floor at every window

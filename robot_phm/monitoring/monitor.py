@@ -170,11 +170,12 @@ class HealthMonitor:
             self._pair(self.waiting.popleft())
 
     def _pair(self, waiting: WaitingFrame) -> None:
-        joints, why = self.joints.lookup(waiting.stamp)
+        joints, why, variance = self.joints.lookup(waiting.stamp)
         if joints is None:
             self.counts[f"camera pose without joint states: {why}"] += 1
             return
-        frame = Frame(waiting.stamp, joints, waiting.camera_from_target, waiting.covariance)
+        frame = Frame(waiting.stamp, joints, waiting.camera_from_target, waiting.covariance,
+                      variance)
         loop_id = self._loop_at(waiting.stamp)
         if loop_id is None:
             self.notes["camera frames outside a loop"] += 1

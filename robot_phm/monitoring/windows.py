@@ -44,30 +44,32 @@ class JointBuffer:
 
     def at(self, stamp: float) -> np.ndarray | None:
         """Return q interpolated at stamp, or None if no samples bracket it within max_gap."""
-        q, _ = self.lookup(stamp)
+        q, _, _ = self.lookup(stamp)
         return q
 
-    def lookup(self, stamp: float) -> tuple[np.ndarray | None, str]:
-        """Return (q interpolated at stamp, "") or (None, why there is none)."""
+    def lookup(self, stamp: float) -> tuple[np.ndarray | None, str, float]:
+        """Return (q interpolated at stamp, "", its variance in units of one sample's) or (None,
+        why there is none, nan). Linear interpolation at fraction f between two samples of
+        independent noise has (1 - f)^2 + f^2 of a sample's variance (1/2 halfway)."""
         stamps = self.stamps
         i = bisect_left(stamps, stamp)
         if i < len(stamps) and stamps[i] == stamp:
-            return self.values[i].copy(), ""
+            return self.values[i].copy(), "", 1.0
         if not stamps:
-            return None, "no joint states received"
+            return None, "no joint states received", np.nan
         if i == len(stamps):
-            return None, "joint states have not reached its stamp"
+            return None, "joint states have not reached its stamp", np.nan
         if i == 0:
-            return None, "its stamp is older than the buffered joint states"
+            return None, "its stamp is older than the buffered joint states", np.nan
         t0, t1 = stamps[i - 1], stamps[i]
         if t1 - t0 > self.max_gap:
             moved = float(np.max(np.abs(self.values[i] - self.values[i - 1])))
             if t1 - t0 > self.max_rest_gap or moved > self.rest_tolerance:
                 why = "while the arm moved" if moved > self.rest_tolerance else "(too long)"
                 return None, (f"joint states have a gap of more than {self.max_gap:g} s at its "
-                              f"stamp {why}")
+                              f"stamp {why}"), np.nan
         f = (stamp - t0) / (t1 - t0)
-        return (1 - f) * self.values[i - 1] + f * self.values[i], ""
+        return (1 - f) * self.values[i - 1] + f * self.values[i], "", (1 - f) ** 2 + f ** 2
 
     @property
     def latest(self) -> float | None:
@@ -82,17 +84,20 @@ class Frame:
     joints: np.ndarray           # (6,) rad
     camera_from_target: np.ndarray   # (4, 4)
     covariance: np.ndarray       # (6, 6) x y z rx ry rz
+    joint_variance: float = 1.0  # the joints' variance in units of one encoder sample's
 
     def to_dict(self) -> dict:
         return {"stamp": self.stamp, "joints": self.joints.tolist(),
                 "camera_from_target": self.camera_from_target.reshape(-1).tolist(),
-                "covariance": self.covariance.reshape(-1).tolist()}
+                "covariance": self.covariance.reshape(-1).tolist(),
+                "joint_variance": self.joint_variance}
 
     @classmethod
     def from_dict(cls, d: dict) -> "Frame":
         return cls(float(d["stamp"]), np.array(d["joints"], float),
                    np.array(d["camera_from_target"], float).reshape(4, 4),
-                   np.array(d["covariance"], float).reshape(6, 6))
+                   np.array(d["covariance"], float).reshape(6, 6),
+                   float(d.get("joint_variance", 1.0)))    # journals before 2026-12-21: 1
 
 
 @dataclass
@@ -121,8 +126,12 @@ def combine_window(frames: list[Frame], pose_index: int, *, min_frames: int = 2,
     when the frames scatter significantly more than predicted (the ratio beyond its chi2 quantile
     at inflation_alpha: a vibrating or drifting target). Inflating whenever the ratio exceeded 1
     overstated windows whose frames were as predicted by 11 % in variance on average (the
-    ratio's upper half, for 8-10 frames). Joints: mean, with a covariance floor of
-    joint_sigma_floor^2 / n per joint.
+    ratio's upper half, for 8-10 frames). Joints: the mean, its variance per joint the stated
+    encoder noise joint_sigma_floor^2 times the readings' interpolation factor, over n; or the
+    readings' own variance over n where it is significantly larger (at inflation_alpha). Taking
+    the larger of the two at every window overstated the joints by a third in variance
+    (readings interpolated between samples have half to all of a sample's variance, 2/3 on
+    average).
     """
     if len(frames) < min_frames:
         return None, f"window of pose {pose_index} has {len(frames)} camera frames (< {min_frames})"
@@ -151,6 +160,11 @@ def combine_window(frames: list[Frame], pose_index: int, *, min_frames: int = 2,
     inflation = ratio if n > 1 and ratio > chi2.ppf(1 - inflation_alpha, dof) / dof else 1.0
     cov = inflation * predicted_cov / n
     joints = np.array([f.joints for f in used])
-    joint_var = np.maximum(joints.var(axis=0, ddof=1) if n > 1 else 0.0, joint_sigma_floor ** 2)
+    joint_var = np.full(joints.shape[1], joint_sigma_floor ** 2 * np.mean(
+        [f.joint_variance for f in used]))
+    if n > 1:
+        sample_var = joints.var(axis=0, ddof=1)
+        larger = sample_var > joint_var * chi2.ppf(1 - inflation_alpha, n - 1) / (n - 1)
+        joint_var = np.where(larger, sample_var, joint_var)
     return PoseMeasurement(pose_index, float(np.mean([f.stamp for f in used])), joints.mean(axis=0),
                            np.diag(joint_var / n), pose, cov, n, int(len(frames) - n)), None
