@@ -129,9 +129,9 @@ def combine_window(frames: list[Frame], pose_index: int, *, min_frames: int = 2,
     ratio's upper half, for 8-10 frames). Joints: the mean, its variance per joint the stated
     encoder noise joint_sigma_floor^2 times the readings' interpolation factor, over n; or the
     readings' own variance over n where it is significantly larger (at inflation_alpha). Taking
-    the larger of the two at every window overstated the joints by a third in variance
-    (readings interpolated between samples have half to all of a sample's variance, 2/3 on
-    average).
+    the larger of the two at every window overstated the joints' variance 1.6 times (readings
+    interpolated between samples have half to all of a sample's variance, 2/3 on average, and
+    the larger of two estimates is biased up).
     """
     if len(frames) < min_frames:
         return None, f"window of pose {pose_index} has {len(frames)} camera frames (< {min_frames})"

@@ -196,7 +196,11 @@ class StereoCameraNode(GraphNode):
                 if self.stopping:
                     return
                 pair = self.pairs.popleft()
-            self._process(*pair)
+            try:
+                self._process(*pair)
+            except Exception as exc:       # noqa: BLE001 - the worker must outlive any pair
+                self._bad_input(f"measurement failed: {type(exc).__name__}: {exc}")
+                self.get_logger().error(f"pair at {pair[2]:.3f} s: {type(exc).__name__}: {exc}")
             self.counts["pairs_measured"] += 1
 
     def _on_camera_info(self, side: int, msg: CameraInfo) -> None:
