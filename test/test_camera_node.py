@@ -27,9 +27,10 @@ def scene():
 
 
 class Probe:
-    """Collects the camera node's poses and diagnostics."""
+    """Collects the camera node's poses and diagnostics (of one hardware_id, if given)."""
 
-    def __init__(self, ros):
+    def __init__(self, ros, hardware_id: str | None = None):
+        self.hardware_id = hardware_id
         self.node = ros.node("probe")
         self.poses, self.diagnostics = [], []
         self.node.create_subscription(PoseWithCovarianceStamped, topics.TARGET_POSE,
@@ -40,7 +41,8 @@ class Probe:
     def last_status(self):
         for msg in reversed(self.diagnostics):
             for status in msg.status:
-                if status.name == "stereo_camera: measurement":
+                if status.name == "stereo_camera: measurement" and self.hardware_id in (
+                        None, status.hardware_id):
                     return status, {kv.key: kv.value for kv in status.values}
         return None, {}
 
@@ -166,17 +168,24 @@ def test_a_drivers_full_size_colour_pairs_are_all_measured(ros, tmp_path, transp
 
     pairs = 30
     env = {"FASTDDS_BUILTIN_TRANSPORTS": transports}
-    camera = NodeProcess("stereo_camera", {"backend": "topics", "max_queued_pairs": pairs},
+    # Topics of this test alone: a killed process of an earlier test (a recorder subscribed to
+    # every topic) stays in DDS discovery until its lease ends, and the driver, which starts
+    # when its topics have subscribers, would start before the camera matched it.
+    names = {"left_topic": f"/{transports.lower()}/left/image_raw",
+             "right_topic": f"/{transports.lower()}/right/image_raw"}
+    camera = NodeProcess("stereo_camera", {"backend": "topics", "max_queued_pairs": pairs,
+                                           "hardware_id": f"rig-{transports}", **names},
                          tmp_path, env=env)
     driver = NodeProcess("sim_camera_driver", {"encoding": "bgr8", "pairs": pairs,
-                                               "frame_rate": 5.0}, tmp_path, env=env)
-    probe = Probe(ros)
+                                               "frame_rate": 5.0, **names}, tmp_path, env=env)
+    probe = Probe(ros, hardware_id=f"rig-{transports}")
     try:
         def measured():
             _, values = probe.last_status()
             return values.get("pairs_measured") == str(pairs)
 
-        assert ros.spin_until(measured, timeout=120.0), camera.tail() + driver.tail()
+        assert ros.spin_until(measured, timeout=120.0), (
+            f"{probe.last_status()[1]}\n{camera.tail()}\n{driver.tail()}")
         status, values = probe.last_status()
         assert values["images_left"] == values["images_right"] == str(pairs)
         assert values["pairs_formed"] == str(pairs) and values["unpaired_images"] == "0"
