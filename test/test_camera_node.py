@@ -152,6 +152,15 @@ def test_parameters_load_from_the_shipped_yaml(ros):
     assert "frames per second" in descriptor.description
 
 
+def test_bad_topic_parameters_are_refused(ros):
+    with pytest.raises(ValueError, match="parameter max_queued_pairs: 0 must be >= 1"):
+        StereoCameraNode(context=ros.context, parameter_overrides=[
+            Parameter("backend", value="topics"), Parameter("max_queued_pairs", value=0)])
+    with pytest.raises(ValueError, match="parameter image_transport: 'theora' is not one of"):
+        StereoCameraNode(context=ros.context, parameter_overrides=[
+            Parameter("backend", value="topics"), Parameter("image_transport", value="theora")])
+
+
 def test_unknown_backend_is_refused(ros):
     with pytest.raises(ValueError, match="parameter backend: 'usb' is not one of"):
         StereoCameraNode(context=ros.context, parameter_overrides=[Parameter("backend",

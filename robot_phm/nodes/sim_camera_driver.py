@@ -38,11 +38,13 @@ class SimCameraDriver(GraphNode):
         self.transport = declare_choice(self, "transport", "raw", ("raw", "compressed"),
                                         "raw Image or CompressedImage (PNG, lossless)")
         rate = declare(self, "frame_rate", 10.0, "pairs per second")
+        if not rate > 0:
+            raise ValueError(f"parameter frame_rate: {rate!r} is not a positive rate (pairs/s)")
         self.pairs = declare(self, "pairs", 0, "pairs to publish (0: until stopped)")
         n_poses = declare(self, "poses", 4, "distinct target poses, cycled")
         self.wait = declare(self, "wait_for_subscribers", True, "start sending when both image "
                             "topics have a subscriber (a trial counts every pair)")
-        frame_ids = ("stereo_left_optical", "stereo_right_optical")
+        frame_ids = (topics.LEFT_OPTICAL_FRAME, "stereo_right_optical")
         names = (declare(self, "left_topic", local(topics.LEFT_IMAGE), "left images"),
                  declare(self, "right_topic", local(topics.RIGHT_IMAGE), "right images"))
         kind = Image if self.transport == "raw" else CompressedImage

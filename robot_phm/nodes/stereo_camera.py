@@ -144,6 +144,8 @@ class StereoCameraNode(GraphNode):
                                    "CompressedImage on <topic>/compressed")
         self.queue_pairs = declare(self, "max_queued_pairs", 4, "pairs waiting to be measured; "
                                    "beyond it the oldest pair is dropped (node busy)")
+        if self.queue_pairs < 1:
+            raise ValueError(f"parameter max_queued_pairs: {self.queue_pairs} must be >= 1")
         check_info = declare(self, "check_camera_info", True, "compare the driver's CameraInfo "
                              "(beside each image topic) with the rig file; WARN on a mismatch")
         self.sync = PairSync(tolerance)
