@@ -103,6 +103,20 @@ def test_the_demos_truth_ages_between_loops_not_during_them(tmp_path, cell):
                                                                                      rel=0.05)
 
 
+def test_a_demo_of_several_loops_keeps_an_earlier_history_aside(tmp_path):
+    from robot_phm.demos.cell import keep_aside
+
+    history = tmp_path / "history.sqlite"
+    history.write_bytes(b"first")
+    assert keep_aside(history) == tmp_path / "history.1.sqlite"
+    history.write_bytes(b"second")
+    (tmp_path / "history.sqlite-wal").write_bytes(b"wal")
+    assert keep_aside(history) == tmp_path / "history.2.sqlite"
+    assert (tmp_path / "history.1.sqlite").read_bytes() == b"first"
+    assert (tmp_path / "history.2.sqlite-wal").read_bytes() == b"wal"
+    assert not history.exists() and not (tmp_path / "history.sqlite-wal").exists()
+
+
 def test_bad_truth_file_names_the_key(tmp_path, cell):
     text = config_path("sim_truth.yaml").read_text().replace("  joint2:\n", "  joint7:\n", 1)
     (tmp_path / "truth.yaml").write_text(text)

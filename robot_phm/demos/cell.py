@@ -180,6 +180,19 @@ def served_means(sim, records: list[dict], wait: float = 15.0) -> dict:
     return found
 
 
+def keep_aside(path: Path) -> Path:
+    """Rename a SQLite file (and its -wal, -shm if any) to NAME.N.SUFFIX, the first N free;
+    return the new path."""
+    n = 1
+    while (aside := path.with_name(f"{path.stem}.{n}{path.suffix}")).exists():
+        n += 1
+    for extra in ("-wal", "-shm", ""):          # the main file last: never one without the rest
+        part = path.with_name(path.name + extra)
+        if part.exists():
+            part.rename(aside.with_name(aside.name + extra))
+    return aside
+
+
 def demo_truth(loop, path: Path, change_per_loop_m: float) -> Path:
     """Write the sim truth with extra ageing between loops, so that from one loop of `loop` to the
     next joint 2 wears by change_per_loop_m of mean TCP error (over the loop's evaluation
@@ -256,10 +269,14 @@ def run(console: Console | None = None, *, out_dir="out", n_poses: int | None = 
     loop_file = save_loop(loop, data / "loop.yaml")
     history = History(data / "history.sqlite")
     previous = history.rows("ur3-sim")
-    # Each demo run continues the cell's simulated life, so repeated runs show wear; a run of
-    # several loops starts the arm at its initial age and takes its first loop as the baseline.
-    start_time = (previous[-1]["stamp"] + 2.0e5) if previous and loops == 1 else 0.0
     history.close()
+    # Each demo run continues the cell's simulated life, so repeated runs show wear; a run of
+    # several loops starts the arm at its initial age and takes its first loop as the baseline,
+    # so it begins a history of its own: an earlier one is kept beside it, never overwritten.
+    start_time = (previous[-1]["stamp"] + 2.0e5) if previous and loops == 1 else 0.0
+    if previous and loops > 1:
+        kept = keep_aside(data / "history.sqlite")
+        console.print(f"this run starts the arm anew: the earlier history is kept as {kept}")
     overrides, truth_file = {}, None
     if loops > 1 and wear_per_loop_m > 0:
         truth_file = demo_truth(loop, data / "sim_truth.yaml", wear_per_loop_m)
