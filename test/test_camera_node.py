@@ -11,7 +11,8 @@ from sensor_msgs.msg import Image
 
 from robot_phm.io import topics
 from robot_phm.io.config_file import config_path
-from robot_phm.io.messages import (covariance_of, mono_image, pose_stamped, pose_to_matrix,
+from robot_phm.io.images import encode_image
+from robot_phm.io.messages import (covariance_of, pose_stamped, pose_to_matrix,
                                    stamp_to_seconds)
 from robot_phm.nodes.stereo_camera import StereoCameraNode
 from robot_phm.sensing.render import StereoRenderer, random_target_poses
@@ -113,11 +114,11 @@ def test_topics_backend_pairs_images_and_rejects_bad_ones(ros, scene):
                                                                 topics.RIGHT_IMAGE)]
     assert ros.spin_until(lambda: all(p.get_subscription_count() > 0 for p in pubs)
                           and camera.pose_pub.get_subscription_count() > 0)
-    pubs[0].publish(mono_image(left, 5.0, "left"))
-    pubs[1].publish(mono_image(right, 5.0004, "right"))
+    pubs[0].publish(encode_image(left, "mono8", "left", 5.0))
+    pubs[1].publish(encode_image(right, "mono8", "right", 5.0004))
     assert ros.spin_until(lambda: len(probe.poses) == 1, timeout=10.0)
     assert stamp_to_seconds(probe.poses[0].header.stamp) == pytest.approx(5.0002, abs=1e-6)
-    odd = mono_image(left, 6.0, "left")
+    odd = encode_image(left, "mono8", "left", 6.0)
     odd.encoding = "yuv422"
     pubs[0].publish(odd)
     assert ros.spin_until(lambda: camera.monitor.bad_inputs[
@@ -139,7 +140,7 @@ def test_image_qos_follows_ros_2s_qos_overrides(ros, scene):
             for t in (topics.LEFT_IMAGE, topics.RIGHT_IMAGE)]
     assert ros.spin_until(lambda: all(p.get_subscription_count() > 0 for p in pubs))
     for pub, image in zip(pubs, (left, right)):
-        pub.publish(mono_image(image, 8.0, "stereo"))
+        pub.publish(encode_image(image, "mono8", "stereo", 8.0))
     assert ros.spin_until(lambda: len(probe.poses) == 1, timeout=10.0)
 
 
@@ -226,7 +227,7 @@ def test_a_camera_too_slow_for_its_driver_drops_whole_pairs_and_counts_them(ros,
     assert ros.spin_until(lambda: all(p.get_subscription_count() > 0 for p in pubs))
     for k in range(20):
         for pub, image in zip(pubs, (left, right)):
-            pub.publish(mono_image(image, 10.0 + 0.05 * k, "stereo"))
+            pub.publish(encode_image(image, "mono8", "stereo", 10.0 + 0.05 * k))
         ros.spin_until(lambda: False, 0.05)
     assert ros.spin_until(lambda: camera.counts["pairs_formed"] == 20)
     assert ros.spin_until(lambda: not camera.pairs and camera.counts["pairs_measured"]
@@ -238,7 +239,7 @@ def test_a_camera_too_slow_for_its_driver_drops_whole_pairs_and_counts_them(ros,
 def test_compressed_bayer_pairs_and_a_drivers_camera_info(ros, scene):
     from sensor_msgs.msg import CameraInfo, CompressedImage
 
-    from robot_phm.io.images import camera_info, compressed_image, encode_image, mosaic
+    from robot_phm.io.images import camera_info, compressed_image, mosaic
 
     rig, target, poses = scene
     left, right = StereoRenderer(rig, target).render(poses[1], seed=4)

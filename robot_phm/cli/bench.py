@@ -86,7 +86,8 @@ def register(sub) -> None:
                    help="detection: the stand-in noise (20 um / 50\" per pose, default) or the "
                         "chain's (the sample run's windows times its fit's factors)")
     p.add_argument("--bag", help="residuals: a recording of the simulated cell with every topic")
-    p.add_argument("--truth", help="residuals: the sim truth the recording was made with (default "
-                                   "config/sim_truth.yaml; `robot-phm demo --loops N` writes its "
-                                   "faster-wearing one to OUT/demo/sim_truth.yaml)")
+    p.add_argument("--truth", help="residuals: the sim truth the recording was made with "
+                                   "(default config/sim_truth.yaml; `robot-phm demo --loops N` "
+                                   "writes the one that ages between loops to "
+                                   "OUT/demo/sim_truth.yaml)")
     p.set_defaults(func=_cmd_bench)

@@ -22,13 +22,10 @@ BAYER = {"bayer_rggb8": cv2.COLOR_BayerBG2GRAY, "bayer_bggr8": cv2.COLOR_BayerRG
          "bayer_gbrg8": cv2.COLOR_BayerGR2GRAY, "bayer_grbg8": cv2.COLOR_BayerGB2GRAY}
 CHANNELS = {"mono8": 1, "8UC1": 1, "mono16": 2, "rgb8": 3, "bgr8": 3, **{b: 1 for b in BAYER}}
 ENCODINGS = tuple(CHANNELS)
+SUPPORTED = ", ".join(ENCODINGS)
 # Where each colour of a Bayer pattern sits in the 2 x 2 cell: (row, column) of R, G, G, B.
 _MOSAIC = {"bayer_rggb8": "RGGB", "bayer_bggr8": "BGGR", "bayer_gbrg8": "GBRG",
            "bayer_grbg8": "GRBG"}
-
-
-def _supported() -> str:
-    return ", ".join(ENCODINGS)
 
 
 def _grey(pixels: np.ndarray, encoding: str, big_endian: bool = False) -> np.ndarray:
@@ -49,7 +46,7 @@ def image_to_grey(msg: Image) -> np.ndarray:
     """Return (H, W) uint8 from an Image in any of ENCODINGS; ValueError naming what is wrong."""
     channels = CHANNELS.get(msg.encoding)
     if channels is None:
-        raise ValueError(f"image encoding {msg.encoding!r} is not supported ({_supported()})")
+        raise ValueError(f"image encoding {msg.encoding!r} is not supported ({SUPPORTED})")
     data = np.frombuffer(msg.data, dtype=np.uint8)
     if msg.step < msg.width * channels or data.size < msg.step * msg.height:
         raise ValueError(f"image data is {data.size} bytes, expected {msg.step * msg.height}")
@@ -70,7 +67,7 @@ def compressed_to_grey(msg: CompressedImage) -> np.ndarray:
         encoding = "bgr8"
     if encoding not in CHANNELS:
         raise ValueError(f"compressed image encoding {encoding!r} (format {msg.format!r}) is not "
-                         f"supported ({_supported()})")
+                         f"supported ({SUPPORTED})")
     pixels = cv2.imdecode(np.frombuffer(msg.data, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
     if pixels is None:
         raise ValueError(f"compressed image ({msg.format!r}, {len(msg.data)} bytes) does not "
@@ -98,20 +95,19 @@ def mosaic(bgr: np.ndarray, encoding: str) -> np.ndarray:
 
 
 def _pixels_in(grey: np.ndarray, encoding: str) -> np.ndarray:
-    """Return the grey image's pixels as a camera sending `encoding` would (a grey scene)."""
+    """Return the grey image's pixels as a camera sending `encoding` would (a grey scene: every
+    colour of a Bayer mosaic records the same value, so the mosaic is the grey image)."""
     if encoding == "mono16":
         return grey.astype("<u2") << 8
     if CHANNELS[encoding] == 3:
         return np.repeat(grey[:, :, None], 3, axis=2)
-    if encoding in BAYER:
-        return mosaic(np.repeat(grey[:, :, None], 3, axis=2), encoding)
     return grey
 
 
 def encode_image(grey: np.ndarray, encoding: str, frame_id: str = "", stamp: float = 0.0) -> Image:
     """Return an Image of a grey (H, W) uint8 scene in `encoding` (any of ENCODINGS)."""
     if encoding not in CHANNELS:
-        raise ValueError(f"image encoding {encoding!r} is not supported ({_supported()})")
+        raise ValueError(f"image encoding {encoding!r} is not supported ({SUPPORTED})")
     pixels = np.ascontiguousarray(_pixels_in(grey, encoding))
     msg = Image()
     msg.header.stamp = seconds_to_stamp(stamp)

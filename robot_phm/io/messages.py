@@ -7,7 +7,6 @@ import numpy as np
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Pose, PoseStamped, PoseWithCovarianceStamped
-from sensor_msgs.msg import Image
 
 from ..kinematics.se3 import pose_from_xyz_quat, quat_from_rotation
 
@@ -71,18 +70,6 @@ def pose_with_covariance(transform: np.ndarray, covariance: np.ndarray, stamp: f
 
 def covariance_of(msg: PoseWithCovarianceStamped) -> np.ndarray:
     return np.array(msg.pose.covariance, dtype=float).reshape(6, 6)
-
-
-def mono_image(image: np.ndarray, stamp: float, frame_id: str) -> Image:
-    """Return a mono8 sensor_msgs/Image of a (H, W) uint8 array."""
-    msg = Image()
-    msg.header.stamp = seconds_to_stamp(stamp)
-    msg.header.frame_id = frame_id
-    msg.height, msg.width = image.shape
-    msg.encoding = "mono8"
-    msg.step = image.shape[1]
-    msg.data = np.ascontiguousarray(image, dtype=np.uint8).tobytes()
-    return msg
 
 
 def level_of(status: DiagnosticStatus) -> int:

@@ -23,8 +23,8 @@ from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 
 from ..io import topics
 from ..io.config_file import config_path
-from ..io.images import camera_info_topic, compressed_to_grey, image_to_grey
-from ..io.messages import (diagnostic_status, mono_image, pose_to_matrix, pose_with_covariance,
+from ..io.images import camera_info_topic, compressed_to_grey, encode_image, image_to_grey
+from ..io.messages import (diagnostic_status, pose_to_matrix, pose_with_covariance,
                            stamp_to_seconds)
 from ..io.sync import PairSync
 from ..sensing.monitor import MeasurementMonitor, MonitorThresholds
@@ -247,7 +247,7 @@ class StereoCameraNode(GraphNode):
                                                        self.frame_id))
         if self.publish_images:
             for pub, image, stamp in zip(self.image_pubs, (left, right), (stamp_left, stamp_right)):
-                pub.publish(mono_image(image, stamp + exposure / 2, self.frame_id))
+                pub.publish(encode_image(image, "mono8", self.frame_id, stamp + exposure / 2))
 
     def _bad_input(self, reason: str) -> None:
         with self.lock:
