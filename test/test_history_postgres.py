@@ -258,9 +258,15 @@ def test_a_server_restart_while_writers_run_loses_nothing(postgres, tmp_path):
     History(url).close()
     procs = _writers(postgres, url, 8, 50, pace=0.05, outbox_root=tmp_path)
     try:
+        # The restart comes while every writer runs: each has stored, 80 in all. (Waiting for 80
+        # alone let the server stop before a writer slowed by a busy machine had connected; the
+        # estimator retries an open that fails, this script does not.)
         deadline = time.monotonic() + 60
-        while (postgres.sql("SELECT count(*) FROM assessments", url.rsplit("/", 1)[1])[0][0]
-               < 80 and time.monotonic() < deadline):
+        while time.monotonic() < deadline:
+            rows, robots = postgres.sql("SELECT count(*), count(DISTINCT robot_id) FROM "
+                                        "assessments", url.rsplit("/", 1)[1])[0]
+            if rows >= 80 and robots == 8:
+                break
             time.sleep(0.05)
         postgres.stop()                                   # fast: every session is ended
         time.sleep(1.0)
