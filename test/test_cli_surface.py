@@ -12,7 +12,8 @@ ROOT = Path(__file__).resolve().parents[1]
 COMMANDS = {
     "demo": "--offline --out --loop --poses --time-scale --loops --fleet --record-inputs-only",
     "launch": "config --record --allow-unknown-parameters",
-    "replay": "bag --json --robot --robot-id --history --min-poses --record --namespace",
+    "replay": "bag --json --robot --robot-id --history --min-poses --rig --target --record "
+              "--namespace",
     "history": "--db --robot-id --fleet --threshold",
     "baseline": "action id --db",
     "db": "action --db --writer --robot-id --reader",
@@ -24,9 +25,10 @@ COMMANDS = {
     "plan": "--robot --cell --config --out --show --plot --poses --order --speed --table-height",
     "opcua-user": "users_file name --password-stdin",
     "measure": "left right --rig --target --stamp-left --stamp-right --exposure",
-    "calibrate-rig": "images --target --out --free-k3",
+    "calibrate-rig": "images --target --board --out --free-k3 --distance --extent "
+                     "--max-systematic",
     "bench": "what --robot --poses --time-scale --loops --total --repeats --baseline-loops "
-             "--fits --pairs --chain --noise --bag --truth",
+             "--fits --user-rig --pairs --chain --noise --bag --truth",
 }
 BENCHES = ["kinematics", "estimator", "stereo", "graph", "soak", "detection", "history",
            "coverage", "residuals"]

@@ -19,6 +19,10 @@ def _cmd_bench(args) -> int:
                 options["loops"] = args.loops
             getattr(graph, args.what)(robot_name=args.robot, **{
                 k: v for k, v in options.items() if v is not None})
+        elif args.what == "stereo" and args.user_rig:
+            from ..bench.user_rig import user_rig
+
+            user_rig(calibrations=args.fits if args.fits != 200 else 6)
         elif args.what == "stereo":
             from ..bench.stereo import stereo
 
@@ -77,7 +81,11 @@ def register(sub) -> None:
                    help="detection: loops pooled into each baseline (default 3, as the "
                         "estimator's baseline_loops)")
     p.add_argument("--fits", type=at_least_one, default=200,
-                   help="coverage: synthetic loops per noise setting (default 200)")
+                   help="coverage: synthetic loops per noise setting (default 200); stereo "
+                        "--user-rig: calibrations per setup (default 6)")
+    p.add_argument("--user-rig", action="store_true",
+                   help="stereo: the rig as a user calibrates it (calibrate-rig from rendered "
+                        "views) against the perfect one, at the loop and through the estimator")
     p.add_argument("--pairs", type=at_least_one, default=100,
                    help="coverage: change-test pairs per noise setting (default 100)")
     p.add_argument("--chain", type=int, default=0, metavar="LOOPS",

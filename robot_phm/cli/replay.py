@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import sys
 
+from ..io.config_file import config_path
 from .common import HISTORY_WHERE
 
 
@@ -19,12 +20,19 @@ def _cmd_replay(args) -> int:
         raise ValueError(f"--record {args.record}: that is the bag being replayed; give "
                          "another file")
     # Opened (and checked writable) before the replay, not found unwritable at its end.
+    systematic = None
+    if args.rig:
+        from ..sensing.rig_error import rig_systematic
+
+        systematic, message = rig_systematic(args.rig, args.target)
+        print(message, file=sys.stderr if systematic is None else sys.stdout)
     history = History(args.history) if args.history else None
     recording = HealthRecording(args.record) if args.record else None
     try:
         records, counts = replay_bag(args.bag, load_robot(args.robot), robot_id=args.robot_id,
                                      history=history, min_poses=args.min_poses,
-                                     namespace=args.namespace, recording=recording)
+                                     namespace=args.namespace, recording=recording,
+                                     systematic=systematic)
     finally:
         if recording is not None:
             recording.close()
@@ -55,6 +63,10 @@ def register(sub) -> None:
     p.add_argument("--robot-id", help="the arm's id (default: the one recorded in the bag)")
     p.add_argument("--history", help="also store the assessments in this history: " + HISTORY_WHERE)
     p.add_argument("--min-poses", type=int, default=20)
+    p.add_argument("--rig", help="the camera's rig YAML: with the calibration calibrate-rig "
+                                 "writes into it, the figures include the rig's share")
+    p.add_argument("--target", default=str(config_path("charuco_target.yaml")),
+                   help="target YAML (with --rig)")
     p.add_argument("--record", metavar="OUT.mcap", help="also write the inputs and what the "
                    "estimator publishes (/diagnostics, /phm/assessment, /phm/joint_health) "
                    "at their log times, for Foxglove")

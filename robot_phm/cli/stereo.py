@@ -31,30 +31,53 @@ def _cmd_measure(args) -> int:
 
 
 def _cmd_calibrate_rig(args) -> int:
+    import numpy as np
+
     from ..io.config_file import dump_yaml
     from ..sensing.calibration import calibrate_rig, image_pairs, read_grey
+    from ..sensing.rig_error import systematic_error
     from ..sensing.rig import rig_to_dict
     from ..sensing.target import load_target
     from ..storage.files import write_text_atomic
 
+    for name in ("distance", "extent", "max_systematic"):
+        if not getattr(args, name) > 0:
+            raise ValueError(f"--{name.replace('_', '-')} must be positive, got "
+                             f"{getattr(args, name)}")
     files = image_pairs(args.images)
     if not files:
         raise ValueError(f"{args.images}: no image pairs (left/ and right/ folders with the same "
                          "names, or NAME_left.png with NAME_right.png)")
     pairs = [(read_grey(left), read_grey(right)) for left, right in files]
-    cal = calibrate_rig(pairs, load_target(args.target), names=[p[0].name for p in files],
-                        fix_k3=not args.free_k3)
+    cal = calibrate_rig(pairs, load_target(args.board or args.target),
+                        names=[p[0].name for p in files], fix_k3=not args.free_k3)
+    worth = systematic_error(cal.rig, cal.uncertainty, load_target(args.target),
+                             distance=args.distance, extent=args.extent)
     header = (f"# Calibrated by robot-phm calibrate-rig from {len(files)} pairs in {args.images}:\n"
               f"# reprojection RMS left {cal.rms_left:.3f} px ({cal.views_left} views), right "
               f"{cal.rms_right:.3f} px ({cal.views_right}), stereo {cal.rms_stereo:.3f} px "
-              f"({cal.views_stereo})\n")
-    write_text_atomic(args.out, header + dump_yaml(rig_to_dict(cal.rig)))
+              f"({cal.views_stereo}); joint bundle {cal.bundle.rms_px:.3f} px\n"
+              f"# {worth.summary()}\n")
+    doc = rig_to_dict(cal.rig)
+    doc["calibration"] = {**cal.uncertainty.to_dict(), "systematic": worth.to_dict()}
+    write_text_atomic(args.out, header + dump_yaml(doc))
     print(header.replace("# ", "").rstrip())
-    print(f"baseline {cal.rig.baseline * 1e3:.2f} mm; focal lengths left "
-          f"{cal.rig.left.focal_length:.1f} px, right {cal.rig.right.focal_length:.1f} px")
+    sd = dict(zip(cal.uncertainty.parameters.names, np.sqrt(np.diag(cal.bundle.covariance))))
+    print(f"baseline {cal.rig.baseline * 1e3:.3f} mm; focal lengths left "
+          f"{cal.rig.left.focal_length:.2f} +- {sd['left.fx']:.2f} px, right "
+          f"{cal.rig.right.focal_length:.2f} +- {sd['right.fx']:.2f} px (1 sd)")
     for line in cal.skipped:
         print(f"skipped {line}")
-    for line in cal.warnings():
+    warnings = cal.warnings()
+    if worth.after_alignment_rms_m > args.max_systematic:
+        warnings.append(
+            f"the calibration leaves {worth.after_alignment_rms_m * 1e6:.1f} um over the loop, "
+            f"more than --max-systematic {args.max_systematic * 1e6:.0f} um: the accuracy "
+            "figures will be limited by the rig (their intervals include it when the estimator "
+            "is given this rig file). To lower it: a larger board that fills a third of the "
+            "image or more (any ChArUco board file, --board), views spread over the whole "
+            "field and over the loop's depth, tilts up to 30-45 deg, more views")
+    for line in warnings:
         print(f"warning: {line}", file=sys.stderr)
     print(f"wrote {args.out}")
     return 0
@@ -73,7 +96,17 @@ def register(sub) -> None:
     p.set_defaults(func=_cmd_measure)
     p = sub.add_parser("calibrate-rig", help="intrinsics and extrinsics from board image pairs")
     p.add_argument("images", help="folder: left/ and right/ with equal names, or *_left/*_right")
-    p.add_argument("--target", default=str(config_path("charuco_target.yaml")))
+    p.add_argument("--target", default=str(config_path("charuco_target.yaml")),
+                   help="the measured target (and the board in the images unless --board)")
+    p.add_argument("--board", help="target YAML of the board in the images, when it is not the "
+                                   "measured target (a larger calibration board)")
     p.add_argument("--out", required=True, help="rig YAML to write")
     p.add_argument("--free-k3", action="store_true", help="also estimate k3 (default fixed at 0)")
+    p.add_argument("--distance", type=float, default=1.1,
+                   help="where the loop measures: the target's distance from the rig (m)")
+    p.add_argument("--extent", type=float, default=0.5,
+                   help="the loop's extent: side of the cube its target positions fill (m)")
+    p.add_argument("--max-systematic", type=float, default=20e-6,
+                   help="warn when the calibration leaves more than this over the loop after "
+                        "the best rigid alignment (m, 1 sd RMS)")
     p.set_defaults(func=_cmd_calibrate_rig)

@@ -23,6 +23,11 @@ class Measurements:
     joints: (N, 6) rad; measured: (N, 4, 4) camera_from_target or (N, 3) points (m);
     joint_covariance: (N, 6, 6) rad^2; measurement_covariance: (N, m, m) in the order
     (x, y, z, rx, ry, rz), camera frame (m^2, rad^2); stamps: (N,) s.
+
+    systematic: (k, N, m) errors every reading shares (e.g. the rig calibration's): k
+    independent modes at 1 sd, each moving all readings at once (same units and order as
+    measurement_covariance). The fit does not weight by them (they do not average out); its
+    result states the parameters' share of them (EstimationResult.systematic_covariance).
     """
 
     joints: np.ndarray
@@ -30,6 +35,7 @@ class Measurements:
     joint_covariance: np.ndarray
     measurement_covariance: np.ndarray
     stamps: np.ndarray | None = None
+    systematic: np.ndarray | None = None
 
     def __post_init__(self):
         kind = measurement_kind(self.measured)
@@ -44,6 +50,10 @@ class Measurements:
                                  f"got {np.shape(cov)}")
             if not np.all(np.linalg.eigvalsh(0.5 * (cov + np.swapaxes(cov, 1, 2))) > 0):
                 raise ValueError(f"{name} must be positive definite for every pose")
+        if self.systematic is not None and (np.ndim(self.systematic) != 3 or np.shape(
+                self.systematic)[1:] != (n, m) or not np.all(np.isfinite(self.systematic))):
+            raise ValueError(f"systematic must be finite modes of shape (k, {n}, {m}), got "
+                             f"{np.shape(self.systematic)}")
 
     @property
     def kind(self) -> str:
@@ -78,12 +88,14 @@ class Measurements:
         d = np.array([factors.get("positions", 1.0)] * 3 + [factors.get("rotations", 1.0)] * 3)
         d = d[:self.size]
         return Measurements(self.joints, self.measured, self.joint_covariance * f_q ** 2,
-                            self.measurement_covariance * np.outer(d, d), self.stamps)
+                            self.measurement_covariance * np.outer(d, d), self.stamps,
+                            self.systematic)
 
     def subset(self, mask) -> "Measurements":
         return Measurements(self.joints[mask], self.measured[mask], self.joint_covariance[mask],
                             self.measurement_covariance[mask],
-                            None if self.stamps is None else self.stamps[mask])
+                            None if self.stamps is None else self.stamps[mask],
+                            None if self.systematic is None else self.systematic[:, mask])
 
 
 def group_slices(m: int) -> dict[str, slice]:

@@ -108,6 +108,18 @@ def solve(model, meas: Measurements, free, prior, max_iterations, omega, v_q=Non
             "numerator": group_numerators(meas, v_q, v_m, omega)}
 
 
+def systematic_covariance(lin, covariance: np.ndarray, modes: np.ndarray) -> np.ndarray:
+    """Return the free parameters' covariance (P_free, P_free) from errors all readings share.
+
+    Schmidt's consider covariance: a mode's shift dy of the readings moves the misclosure by
+    B_m dy and the converged estimate by -N^-1 A' omega W B_m dy (N^-1 = `covariance`, the
+    fit's); the modes are independent at 1 sd, so their shares add.
+    """
+    dw = np.einsum("nij,knj->kni", lin.b_m, modes)
+    moved = np.einsum("nip,nij,knj->kp", lin.a, lin.weighted, dw) @ covariance
+    return moved.T @ moved
+
+
 def cramer_rao_covariance(model: JointErrorModel, meas: Measurements, free) -> np.ndarray:
     """Return the Cramer-Rao bound (len(free), len(free)) on the free parameters at `model`.
 

@@ -57,8 +57,11 @@ class HealthMonitor:
 
     def __init__(self, robot: RobotModel, *, order: int = 2, journal: LoopJournal | None = None,
                  min_poses: int = 20, min_frames: int = 2, sync_wait_s: float = 5.0,
-                 clock=time.monotonic):
-        """sync_wait_s: how long (s of `clock`) a camera frame waits for its joint states."""
+                 clock=time.monotonic, systematic=None):
+        """sync_wait_s: how long (s of `clock`) a camera frame waits for its joint states.
+        systematic: the instrument's shared error at a loop's measured poses, a function of
+        camera_from_target (N, 4, 4) returning modes (k, N, 6) (Measurements.systematic; e.g.
+        the rig calibration's, rig_error.systematic_modes), or None."""
         if not sync_wait_s > 0:
             raise ValueError(f"sync_wait_s must be positive, got {sync_wait_s}")
         self.robot = robot
@@ -68,6 +71,7 @@ class HealthMonitor:
         self.min_frames = min_frames
         self.sync_wait = sync_wait_s
         self.clock = clock
+        self.systematic = systematic
         self.joints = JointBuffer()
         self.waiting: deque[WaitingFrame] = deque()
         self._handed: set[str] = set()         # loops returned by take_ready()
@@ -343,11 +347,12 @@ class HealthMonitor:
         if len(poses) < max(self.min_poses, 1):
             raise ValueError(f"loop {loop_id}: {len(poses)} usable poses (< {self.min_poses}); "
                              + ("; ".join(skipped[:3]) or f"{len(data.windows)} windows"))
-        meas = Measurements(np.array([p.joints for p in poses]),
-                            np.array([p.camera_from_target for p in poses]),
+        measured = np.array([p.camera_from_target for p in poses])
+        meas = Measurements(np.array([p.joints for p in poses]), measured,
                             np.array([p.joint_covariance for p in poses]),
                             np.array([p.covariance for p in poses]),
-                            np.array([p.stamp for p in poses]))
+                            np.array([p.stamp for p in poses]),
+                            None if self.systematic is None else self.systematic(measured))
         info = {"windows": len(data.windows), "poses": len(poses), "skipped": skipped,
                 "frames": int(sum(p.frames for p in poses)),
                 "frame_outliers": int(sum(p.outliers for p in poses)),

@@ -96,7 +96,7 @@ class HealthRecording:
 def replay_bag(path, robot: RobotModel, *, robot_id: str | None = None, history=None,
                order: int = 2, min_poses: int = 20, prefix: str = "",
                namespace: str = "", recording: HealthRecording | None = None,
-               measurements: dict | None = None) -> tuple[list[dict], dict]:
+               measurements: dict | None = None, systematic=None) -> tuple[list[dict], dict]:
     """Return (assessment records of the bag's completed loops, input counts).
 
     robot_id: the arm's id in the records (default: the one the bag's loop events name, else
@@ -104,14 +104,16 @@ def replay_bag(path, robot: RobotModel, *, robot_id: str | None = None, history=
     namespace: the cell's, for a recording of several cells ("/cell_a": its topics are
     /cell_a/joint_states, ...). recording: also write the inputs and what the estimator would
     have published (the caller closes it). measurements: a dict that gets each assessed loop's
-    Measurements (the windows as the estimator formed them), by loop id.
+    Measurements (the windows as the estimator formed them), by loop id. systematic: the
+    rig calibration's modes at a loop's poses (HealthMonitor's; rig_error.rig_systematic).
     """
     namespace = "/" + namespace.strip("/") if namespace.strip("/") else ""
     recorded_as = {namespace + topic: topic for topic in INPUTS}     # bag topic -> input
     # The monitor's clock is the recording's log time: frames wait for their joints as they did
     # when they were recorded, however fast the replay runs.
     now = [0.0]
-    monitor = HealthMonitor(robot, order=order, min_poses=min_poses, clock=lambda: now[0])
+    monitor = HealthMonitor(robot, order=order, min_poses=min_poses, clock=lambda: now[0],
+                            systematic=systematic)
     records, seen = [], dict.fromkeys(sorted(INPUTS), 0)
 
     recorded_ids: dict[str, str] = {}
@@ -225,6 +227,9 @@ def format_record(record: dict) -> list[str]:
              f"{accuracy_text(p)}; orientation mean {o['mean'] * 1e3:.3f} mrad, max "
              f"{o['max'] * 1e3:.3f} mrad",
              f"largest error: {record['verdict']}"]
+    if "random_only" in acc:
+        lines.insert(3, f"  (the intervals include the rig calibration's share; the readings' "
+                        f"noise alone: {accuracy_text(acc['random_only'])})")
     for row in sorted(record["joints"], key=lambda r: r["joint"]):
         lines.append(f"  joint {row['joint']}: {row['mean_m'] * 1e3:.3f} mm mean, "
                      f"{row['max_m'] * 1e3:.3f} mm max, share {100 * row['share']:.0f}%, "

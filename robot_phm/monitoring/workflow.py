@@ -50,7 +50,10 @@ def calibrate(robot: RobotModel, measurements: Measurements, order: int, *,
         summary["joint_compliance_rad_per_Nm"] = [
             {"value": float(v), "sigma": float(e)} for v, e in zip(result.model.joint_compliance,
                                                                     sd)]
-    stored = StoredModel(result.model, measurements.kind, result.covariance, summary)
+    if result.systematic_covariance is not None:
+        summary["systematic_modes"] = int(len(measurements.systematic))
+    stored = StoredModel(result.model, measurements.kind, result.covariance, summary,
+                         result.systematic_covariance)
     return stored, result, summary
 
 
@@ -76,9 +79,14 @@ def assess(stored: StoredModel, *, q=None, functions=None,
     """
     model = stored.model
     q = evaluation_joints(model) if q is None else q
-    accuracy = accuracy_over_volume(model, stored.covariance, q)
+    # The figures' intervals hold the rig calibration's share when the readings stated it.
+    accuracy = accuracy_over_volume(model, stored.total_covariance, q)
+    if stored.systematic_covariance is not None:
+        accuracy["systematic_included"] = True
+        accuracy["random_only"] = accuracy_over_volume(model, stored.covariance, q)[
+            "position_3d"]
     if functions is None:
-        functions = joint_error_functions(model, stored.covariance)
+        functions = joint_error_functions(model, stored.total_covariance)
     ranking = root_cause(model, q)
     worst = ranking[0]
     out = {
@@ -110,7 +118,7 @@ def write_assessment(stored: StoredModel, out_dir) -> dict:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     q = evaluation_joints(stored.model)
-    functions = joint_error_functions(stored.model, stored.covariance)
+    functions = joint_error_functions(stored.model, stored.total_covariance)
     report = assess(stored, q=q, functions=functions)
     write_json_atomic(out / "assessment.json", report)
     plot_error_distribution(stored.model, q, out / "error_distribution.png")

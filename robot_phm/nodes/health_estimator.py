@@ -33,6 +33,7 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String
 from std_srvs.srv import Trigger
 
 from ..io import topics
+from ..io.config_file import config_path
 from ..io.messages import (covariance_of, diagnostic_status, joint_order, pose_to_matrix,
                            stamp_to_seconds)
 from ..kinematics import load_robot
@@ -66,12 +67,17 @@ class HealthEstimatorNode(GraphNode):
             warn_hours_to_threshold=declare(self, "warn_hours_to_threshold", 500.0, "RUL WARN (h)"),
             input_timeout_s=declare(self, "input_timeout_s", 5.0, "inputs STALE after (s)"))
         self.robot = load_robot(robot)
+        rig_file = declare(self, "rig_file", "", "the camera's rig YAML: with the calibration "
+                           "calibrate-rig writes into it, the figures include the rig's share")
+        target_file = declare(self, "target_file", str(config_path("charuco_target.yaml")),
+                              "target YAML (with rig_file)")
         self.monitor = HealthMonitor(
             self.robot, order=declare(self, "order", 2, "Chebyshev K"),
             journal=LoopJournal(data / "journal"),
             min_poses=declare(self, "min_poses", 20, "poses to assess"),
             sync_wait_s=declare(self, "sync_wait_s", 10.0, "a camera frame waits this long (s, "
-                                "wall) for the joint states of its stamp"))
+                                "wall) for the joint states of its stamp"),
+            systematic=self._rig_systematic(rig_file, target_file))
         self.change = ChangeSettings(
             alpha=declare(self, "change_alpha", 0.01, "false alarms per change test"),
             practical_m=declare(self, "change_practical_m", 10e-6, "an arm change below this "
@@ -304,6 +310,16 @@ class HealthEstimatorNode(GraphNode):
         msg.data = values
         self.figures_pub.publish(msg)
         self.get_logger().info(f"assessed {loop_id}: {record['verdict']}")
+
+    def _rig_systematic(self, rig_file: str, target_file: str):
+        """Return the rig calibration's modes at a loop's poses as a function, or None."""
+        if not rig_file:
+            return None
+        from ..sensing.rig_error import rig_systematic
+
+        systematic, message = rig_systematic(rig_file, target_file)
+        (self.get_logger().info if systematic else self.get_logger().warning)(message)
+        return systematic
 
     def _statuses(self):
         now = time.monotonic()

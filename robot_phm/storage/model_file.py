@@ -26,8 +26,18 @@ class StoredModel:
 
     model: JointErrorModel
     kind: str                                   # 'pose' or 'point'
-    covariance: np.ndarray                      # (P, P)
+    covariance: np.ndarray                      # (P, P) from the readings' random noise
     fit: dict = field(default_factory=dict)
+    # (P, P) the share of errors all the loop's readings had in common (the rig calibration's),
+    # None when the readings stated none; change tests leave it out (the same rig cancels)
+    systematic_covariance: np.ndarray | None = None
+
+    @property
+    def total_covariance(self) -> np.ndarray:
+        """Return what the model's figures are uncertain by: random plus systematic."""
+        if self.systematic_covariance is None:
+            return self.covariance
+        return self.covariance + self.systematic_covariance
 
 
 def _transform(t: np.ndarray) -> dict:
@@ -61,6 +71,8 @@ def model_to_dict(stored: StoredModel) -> dict:
         "parameters": {"names": layout.names(), "units": layout.units(),
                        "sigma": sigma.tolist()},
         "covariance": stored.covariance.tolist(),
+        **({"systematic_covariance": stored.systematic_covariance.tolist()}
+           if stored.systematic_covariance is not None else {}),
         "fit": stored.fit,
         **({"joint_compliance": {
             "rad_per_Nm": model.joint_compliance.tolist(),
@@ -113,7 +125,14 @@ def model_from_dict(data, where: str = "model") -> StoredModel:
         if cov.shape != (layout.n_parameters, layout.n_parameters):
             raise ValueError(f"covariance must be {layout.n_parameters} x {layout.n_parameters}")
         _check_numbers(coeffs, cov, data, layout)
-        return StoredModel(model, data["measurement"], cov, data.get("fit", {}))
+        systematic = data.get("systematic_covariance")
+        if systematic is not None:
+            systematic = np.asarray(systematic, dtype=float)
+            if systematic.shape != cov.shape:
+                raise ValueError(f"systematic_covariance must be {layout.n_parameters} x "
+                                 f"{layout.n_parameters}")
+            _check_covariance(systematic, layout.names(), "systematic_covariance")
+        return StoredModel(model, data["measurement"], cov, data.get("fit", {}), systematic)
     except (KeyError, TypeError, ValueError) as exc:
         raise ValueError(f"{path}: malformed model file: {exc}") from None
 
@@ -130,18 +149,21 @@ def _check_numbers(coeffs, cov, data, layout) -> None:
         matrix = np.asarray(data[key]["matrix"], dtype=float)
         if matrix.shape != (4, 4) or not np.all(np.isfinite(matrix)):
             raise ValueError(f"{key}.matrix: not a finite 4 x 4 transform")
-    names = layout.names()
+    _check_covariance(cov, layout.names(), "covariance")
+
+
+def _check_covariance(cov, names, key: str) -> None:
     bad = np.argwhere(~np.isfinite(cov))
     if bad.size:
         i, k = bad[0]
-        raise ValueError(f"covariance[{i}][{k}] ({names[i]}, {names[k]}): {cov[i, k]} is not a "
+        raise ValueError(f"{key}[{i}][{k}] ({names[i]}, {names[k]}): {cov[i, k]} is not a "
                          "finite number")
     if not np.allclose(cov, cov.T, rtol=1e-6, atol=1e-18):
-        raise ValueError("covariance: not symmetric")
+        raise ValueError(f"{key}: not symmetric")
     negative = np.nonzero(np.diag(cov) < 0)[0]
     if negative.size:
-        raise ValueError(f"covariance[{negative[0]}][{negative[0]}] ({names[negative[0]]}): "
+        raise ValueError(f"{key}[{negative[0]}][{negative[0]}] ({names[negative[0]]}): "
                          f"variance {cov[negative[0], negative[0]]:g} is negative")
     smallest = np.linalg.eigvalsh(cov).min() if cov.size else 0.0
     if smallest < -1e-9 * max(np.abs(np.diag(cov)).max(initial=0.0), 1e-300):
-        raise ValueError(f"covariance: not positive semi-definite (eigenvalue {smallest:g})")
+        raise ValueError(f"{key}: not positive semi-definite (eigenvalue {smallest:g})")
