@@ -23,7 +23,10 @@ nodes:
     parameters: {loop_file: /etc/robot_phm/my_loop.yaml, period_s: 86400.0, min_frames: 6}
   - name: health_estimator
     executable: health_estimator
-    parameters: {data_dir: /var/lib/robot_phm, robot_id: ur3-SERIAL}
+    # The rig file calibrate-rig wrote (the camera's): the figures include its calibration's share.
+    parameters: {data_dir: /var/lib/robot_phm, robot_id: ur3-SERIAL,
+                 rig_file: /etc/robot_phm/stereo_rig.yaml,
+                 target_file: /etc/robot_phm/charuco_target.yaml}
   - name: opcua_server
     executable: opcua_server
     parameters: {endpoint: "opc.tcp://0.0.0.0:4840/robot_phm/",

@@ -2,8 +2,9 @@ import numpy as np
 import pytest
 
 from robot_phm.assessment.change import Fit, change_test
-from robot_phm.assessment.health import (accuracy_over_volume, compensate,
-                                         iso9283_pose, joint_error_functions, root_cause)
+from robot_phm.assessment.compensation import compensate
+from robot_phm.assessment.health import (accuracy_over_volume, iso9283_pose,
+                                         joint_error_functions, root_cause)
 from robot_phm.estimation import estimate
 from robot_phm.kinematics import forward, load_robot
 from robot_phm.model import ERROR_COMPONENTS
@@ -60,9 +61,10 @@ def test_compensation_restores_the_commanded_poses(worn):
     result, _ = worn
     q = spread_joints(ROBOT, 50, seed=5, half_range=2.5)
     commanded = forward(ROBOT, q)
-    q_comp, gap = compensate(result.model, commanded, q)
-    assert gap.max() < 1e-9
-    assert np.abs(q_comp - q).max() > 1e-5          # it did move the joints
+    comp = compensate(result.model, commanded, nominal=q, allow_extrapolation=True)
+    gap = np.maximum(comp.residual_position_m, comp.residual_rotation_rad)
+    assert gap[comp.ok].max() < 1e-9 and comp.ok.mean() > 0.9
+    assert np.abs(comp.joints[comp.ok] - q[comp.ok]).max() > 1e-5     # it did move the joints
 
 
 def test_baseline_comparison_sees_wear_and_not_noise():

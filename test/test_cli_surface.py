@@ -21,6 +21,8 @@ COMMANDS = {
     "calibrate": "measurements --robot --order --out --sigma-joint --sigma-pos --sigma-rot "
                  "--compliance --prior-sigma",
     "predict": "model joints --out",
+    "compensate": "model targets --out --robot --tool --near --allow-extrapolation",
+    "export-kinematics": "model --format --out --robot",
     "assess": "model --out",
     "plan": "--robot --cell --config --out --show --plot --poses --order --speed --table-height",
     "opcua-user": "users_file name --password-stdin",

@@ -13,8 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..kinematics import forward, jacobian
-from ..kinematics.se3 import invert, pose_gap, so3_log
+from ..kinematics import forward
+from ..kinematics.se3 import invert, so3_log
 from ..model import ERROR_COMPONENTS, JointErrorModel, loop_residual
 from ..model.chebyshev import basis, normalise
 from .accuracy import EXCLUDED, Alignment, align_deviation, deviation_statistics, pose_deviation
@@ -175,24 +175,6 @@ def root_cause(model: JointErrorModel, q) -> list[dict]:
     for r in rows:
         r["share"] = r["mean_m"] / total
     return sorted(rows, key=lambda r: -r["mean_m"])
-
-
-def compensate(model: JointErrorModel, commanded, q_start, *, iterations: int = 5):
-    """Return joint commands (N, 6) that make the model attain the commanded flange poses.
-
-    commanded: (N, 4, 4) base_from_flange; q_start: (N, 6), e.g. nominal IK of the commanded
-    poses. Gauss-Newton with the nominal Jacobian (the errors are small). Also returns the
-    remaining gap (N,) as the largest entry of (position m, rotation rad).
-    """
-    flange = flange_model(model)
-    q = np.array(q_start, dtype=float)
-    for _ in range(iterations):
-        attained = flange.base_from_flange(q)
-        gaps = pose_gap(commanded, attained)
-        q = q + np.linalg.solve(jacobian(model.robot, q), gaps[..., None])[..., 0]
-    attained = flange.base_from_flange(q)
-    gaps = pose_gap(commanded, attained)
-    return q, np.abs(gaps).max(axis=1)
 
 
 def iso9283_pose(model: JointErrorModel, joints, measured, *, decimals: int = 4) -> dict:

@@ -66,6 +66,13 @@ def _cmd_calibrate_rig(args) -> int:
     print(f"baseline {cal.rig.baseline * 1e3:.3f} mm; focal lengths left "
           f"{cal.rig.left.focal_length:.2f} +- {sd['left.fx']:.2f} px, right "
           f"{cal.rig.right.focal_length:.2f} +- {sd['right.fx']:.2f} px (1 sd)")
+    sd_baseline = np.sqrt(sum(sd[f"right_from_left.{k}"] ** 2 for k in "xyz"))
+    sd_turn = np.sqrt(sum(sd[f"right_from_left.r{k}"] ** 2 for k in "xyz"))
+    print(f"1 sd: principal points +- {sd['left.cx']:.2f} / {sd['right.cx']:.2f} px, k1 +- "
+          f"{sd['left.k1']:.5f} / {sd['right.k1']:.5f}, right_from_left +- "
+          f"{sd_baseline * 1e6:.0f} um, {np.degrees(sd_turn) * 3600:.1f}\"; over the loop before "
+          f"the rigid alignment (camera_from_base absorbs it) {worth.position_sd_m * 1e6:.0f} "
+          f"um, {np.degrees(worth.rotation_sd_rad) * 3600:.1f}\" RMS")
     for line in cal.skipped:
         print(f"skipped {line}")
     warnings = cal.warnings()

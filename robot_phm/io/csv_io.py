@@ -170,6 +170,60 @@ def read_joints_csv(path, robot=None) -> np.ndarray:
     return joints
 
 
+def read_targets_csv(path, robot=None) -> tuple[str, np.ndarray, list[int]]:
+    """Return (kind, targets, line numbers) of a compensation target CSV: columns q1..q6 (the
+    nominal arm's joints, rad; kind "joints", (N, 6)) or x,y,z,qx,qy,qz,qw (a flange pose in the
+    base frame, m; kind "poses", (N, 4, 4)). Quaternions must be unit (to 1e-3)."""
+    path = Path(path)
+    header, rows = _read_rows(path, ())
+    if all(c in header for c in JOINT_COLUMNS):
+        joints = _numbers(path, header, rows, JOINT_COLUMNS)
+        if robot is not None:
+            _check_limits(path, rows, joints, robot)
+        return "joints", joints, [r[0] for r in rows]
+    wanted = POINT_COLUMNS + QUAT_COLUMNS
+    if not any(c in header for c in wanted):
+        raise CsvError(f"{path}:1: expected columns q1..q6 (joints) or x,y,z,qx,qy,qz,qw (flange "
+                       f"poses); the header has {','.join(header)}")
+    missing = [c for c in wanted if c not in header]
+    if missing:
+        raise CsvError(f"{path}:1: missing column(s) {', '.join(missing)} of a flange pose "
+                       "x,y,z,qx,qy,qz,qw")
+    xyz = _numbers(path, header, rows, POINT_COLUMNS)
+    quat = _numbers(path, header, rows, QUAT_COLUMNS)
+    norm = np.linalg.norm(quat, axis=1)
+    bad = np.nonzero(np.abs(norm - 1) > 1e-3)[0]
+    if bad.size:
+        raise CsvError(f"{path}:{rows[bad[0]][0]}: columns qx,qy,qz,qw: norm {norm[bad[0]]:.6g}, "
+                       "expected a unit quaternion")
+    if np.median(np.linalg.norm(xyz, axis=1)) > MAX_POSITION_M:
+        raise CsvError(f"{path}: columns x,y,z: these look like millimetres; positions must be "
+                       "in metres")
+    return "poses", pose_from_xyz_quat(xyz, quat / norm[:, None]), [r[0] for r in rows]
+
+
+def compensation_to_csv(path, lines, result) -> Path:
+    """Write one row per target: its input line, the command q1..q6 (rad, empty where none), the
+    largest change from the nominal joints, the model's predicted residual, its uncertainty,
+    whether inside the fitted ranges, and the status ("ok" or why not)."""
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(["row", *JOINT_COLUMNS, "correction_max_rad", "residual_position_m",
+                     "residual_rotation_rad", "uncertainty_m", "in_range", "status"])
+
+    def number(v):
+        return "" if not math.isfinite(v) else repr(float(v))
+
+    for i, line in enumerate(lines):
+        q = result.joints[i]
+        writer.writerow([line, *(number(v) for v in q),
+                         number(float(np.abs(q - result.nominal[i]).max())),
+                         number(result.residual_position_m[i]),
+                         number(result.residual_rotation_rad[i]), number(result.uncertainty_m[i]),
+                         int(bool(result.in_range[i])), result.status[i]])
+    return write_text_atomic(path, buf.getvalue())
+
+
 def _measurement_columns(measured) -> tuple[list[str], np.ndarray]:
     """Return the x,y,z[,qx,qy,qz,qw] header and values (N, 3 or 7) of poses or points."""
     measured = np.asarray(measured, dtype=float)

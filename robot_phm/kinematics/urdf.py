@@ -71,11 +71,22 @@ def _link(name: str, mass: float, segments: list[tuple[np.ndarray, np.ndarray]],
     return "".join(body)
 
 
-def robot_to_urdf(robot: RobotModel, *, joint_effort: float = 150.0) -> str:
+def dh_origins(robot: RobotModel) -> np.ndarray:
+    """Return the joints' origins (n + 1, 4, 4): joint j's from the previous link (the constant
+    bracket of A_(j-1); identity for joint 1), then tool0's from the last link."""
+    out = [np.eye(4)] + [_constant_part(robot, j) for j in range(robot.n_joints)]
+    return np.array(out)
+
+
+def robot_to_urdf(robot: RobotModel, *, joint_effort: float = 150.0,
+                  origins: np.ndarray | None = None) -> str:
     """Return a URDF document (str) for `robot`: links, revolute joints, collision cylinders.
 
-    tool0 is the flange; its FK equals `forward(robot, q)` for every q.
+    tool0 is the flange; its FK equals `forward(robot, q)` for every q. origins: the joints'
+    and tool0's origins (n + 1, 4, 4) in place of the DH ones (`dh_origins`), e.g. with
+    identified constant errors; the collision geometry stays nominal.
     """
+    origins = dh_origins(robot) if origins is None else np.asarray(origins, dtype=float)
     radius = robot.link_radius
     parts = [f'<?xml version="1.0"?>\n<robot name={quoteattr(robot.name)}>\n']
     # Base: a pedestal cylinder below the shoulder, ending under joint 1's housing.
@@ -92,14 +103,14 @@ def robot_to_urdf(robot: RobotModel, *, joint_effort: float = 150.0) -> str:
                            radius * (0.8 if j >= 3 else 1.0)))
     parts.append(_link(FLANGE_LINK, 1e-3, [], 0.01))
     for j in range(robot.n_joints):
-        parent_const = np.eye(4) if j == 0 else _constant_part(robot, j - 1)
+        parent_const = origins[j]
         parts.append(
             f"  <joint name={quoteattr(robot.joint_names[j])} type=\"revolute\">"
             f"<parent link={quoteattr(LINK_NAMES[j])}/><child link={quoteattr(LINK_NAMES[j + 1])}/>"
             f"{_origin(parent_const[:3, 3], _rpy_from_rotation(parent_const[:3, :3]))}"
             f'<axis xyz="0 0 1"/><limit lower="{robot.lower[j]:.17g}" upper="{robot.upper[j]:.17g}" '
             f'effort="{joint_effort:g}" velocity="{robot.max_speed[j]:.6g}"/></joint>\n')
-    last = _constant_part(robot, robot.n_joints - 1)
+    last = origins[-1]
     parts.append(
         f'  <joint name="flange_fixed" type="fixed"><parent link={quoteattr(LINK_NAMES[-1])}/>'
         f"<child link={quoteattr(FLANGE_LINK)}/>"

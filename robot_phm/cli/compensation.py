@@ -1,0 +1,115 @@
+"""`robot-phm compensate / export-kinematics`: the remedy: joint commands that make the identified
+arm reach its targets, and the model's constant part for ur_description and URDF readers."""
+
+from __future__ import annotations
+
+import sys
+
+
+def _check_robot(stored, robot: str | None) -> None:
+    if robot is not None and robot != stored.model.robot.name:
+        raise ValueError(f"the model is of a {stored.model.robot.name}, not a {robot} "
+                         "(--robot): it cannot compensate another arm")
+
+
+def _cmd_compensate(args) -> int:
+    import time
+
+    import numpy as np
+    from threadpoolctl import threadpool_limits
+
+    from ..assessment.compensation import compensate, nominal_targets
+    from ..io.csv_io import compensation_to_csv, read_targets_csv
+    from ..kinematics.se3 import invert, pose_from_xyz_quat
+    from ..storage.model_file import load_model
+
+    stored = load_model(args.model)
+    _check_robot(stored, args.robot)
+    model = stored.model
+    kind, targets, lines = read_targets_csv(args.targets, robot=model.robot)
+    started = time.perf_counter()
+    with threadpool_limits(limits=1):
+        if kind == "joints":
+            result = compensate(model, nominal_targets(model, targets), nominal=targets,
+                                covariance=stored.total_covariance,
+                                allow_extrapolation=args.allow_extrapolation)
+        else:
+            if args.tool is not None:        # TCP targets: the flange pose that puts it there
+                tool = pose_from_xyz_quat(np.array(args.tool[:3]), np.array(args.tool[3:]))
+                targets = targets @ invert(tool)
+            result = compensate(model, targets, near=args.near,
+                                covariance=stored.total_covariance,
+                                allow_extrapolation=args.allow_extrapolation)
+    seconds = time.perf_counter() - started
+    compensation_to_csv(args.out, lines, result)
+    ok = result.ok
+    print(f"{args.targets}: {len(lines)} {kind} targets compensated in {seconds:.2f} s; "
+          f"{int(ok.sum())} ok")
+    if ok.any():
+        change = np.abs(result.joints[ok] - result.nominal[ok]).max(axis=1)
+        print(f"joint corrections up to {np.degrees(change.max()) * 3600:.0f}\" (median "
+              f"{np.degrees(np.median(change)) * 3600:.0f}\"); the model's uncertainty at the "
+              f"commands {np.nanmean(result.uncertainty_m[ok]) * 1e6:.1f} um mean (1 sd)")
+    bad = [(line, s) for line, s in zip(lines, result.status) if s != "ok"]
+    for line, status in bad[:10]:
+        print(f"{args.targets}:{line}: {status}", file=sys.stderr)
+    if len(bad) > 10:
+        print(f"... and {len(bad) - 10} more rows that are not ok (see {args.out})",
+              file=sys.stderr)
+    print(f"wrote {args.out}")
+    return 1 if bad else 0
+
+
+def _cmd_export(args) -> int:
+    from ..assessment.compensation import compensation_figures
+    from ..assessment.export import model_urdf, ur_description_calibration
+    from ..io.config_file import dump_yaml
+    from ..monitoring.workflow import evaluation_joints
+    from ..storage.files import write_text_atomic
+    from ..storage.model_file import load_model
+
+    stored = load_model(args.model)
+    _check_robot(stored, args.robot)
+    if args.format == "ur_description":
+        text = ("# The constant part of a robot_phm model, as ur_calibration writes a robot's "
+                "calibration\n# (ur_description's kinematics_params); the angle-dependent part "
+                "is applied by `robot-phm compensate`.\n"
+                + dump_yaml(ur_description_calibration(stored.model)))
+    else:
+        text = model_urdf(stored.model)
+    write_text_atomic(args.out, text)
+    figures = compensation_figures(stored, evaluation_joints(stored.model))
+    print(f"identified TCP position error over the fitted volume: {figures['before_m'] * 1e3:.3f} "
+          f"mm mean, {figures['before_max_m'] * 1e3:.3f} mm max (base and tool aligned)")
+    print(f"with this file's constant part: {figures['constant_m'] * 1e3:.3f} mm mean "
+          f"({100 * figures['constant_removes']:.0f} % removed); with the angle-dependent "
+          f"compensation as well (robot-phm compensate): the model's uncertainty, "
+          f"{figures['full_m'] * 1e3:.3f} mm mean (1 sd)")
+    print(f"wrote {args.out}")
+    return 0
+
+
+def register(sub) -> None:
+    p = sub.add_parser("compensate", help="joint commands that make the identified arm reach "
+                                          "the targets")
+    p.add_argument("model")
+    p.add_argument("targets", help="CSV: q1..q6 (where the nominal arm would be, rad) or "
+                                   "x,y,z,qx,qy,qz,qw (flange, or TCP with --tool, in the base "
+                                   "frame, m)")
+    p.add_argument("--out", required=True, help="CSV to write: the commands per row")
+    p.add_argument("--robot", help="refuse a model of another robot")
+    p.add_argument("--tool", type=float, nargs=7, metavar=("X", "Y", "Z", "QX", "QY", "QZ", "QW"),
+                   help="flange_from_tcp (m, quaternion xyzw): pose targets are TCP poses")
+    p.add_argument("--near", type=float, nargs=6, metavar="Q",
+                   help="pose targets: the inverse kinematics branch nearest these joints (rad; "
+                        "default the middle of the fitted ranges)")
+    p.add_argument("--allow-extrapolation", action="store_true",
+                   help="accept commands outside the model's fitted joint ranges (flagged)")
+    p.set_defaults(func=_cmd_compensate)
+    p = sub.add_parser("export-kinematics", help="the model's constant part as ur_description's "
+                                                 "calibration file or a URDF")
+    p.add_argument("model")
+    p.add_argument("--format", choices=["ur_description", "urdf"], default="ur_description")
+    p.add_argument("--out", required=True)
+    p.add_argument("--robot", help="refuse a model of another robot")
+    p.set_defaults(func=_cmd_export)
