@@ -25,6 +25,7 @@ setup(
             "robot-phm = robot_phm.cli:main",
             "stereo_camera = robot_phm.nodes.stereo_camera:main",
             "sim_camera_driver = robot_phm.nodes.sim_camera_driver:main",
+            "compensator = robot_phm.nodes.compensator:main",
             "joint_state_bridge = robot_phm.nodes.joint_state_bridge:main",
             "loop_executor = robot_phm.nodes.loop_executor:main",
             "health_estimator = robot_phm.nodes.health_estimator:main",

@@ -61,10 +61,10 @@ def _bridge(tmp_path, home, name="bridge", **extra):
                                               "home": list(home), **extra}, tmp_path, name)
 
 
-def _executor(tmp_path, loop_file):
+def _executor(tmp_path, loop_file, **extra):
     # No camera runs in these tests: windows close after their dwell.
     return NodeProcess("loop_executor", {"loop_file": str(loop_file), "use_sim_time": True,
-                                         "min_frames": 0}, tmp_path, "executor")
+                                         "min_frames": 0, **extra}, tmp_path, "executor")
 
 
 def test_bridge_and_executor_run_a_short_loop(ros, tmp_path, short_loop):
@@ -161,3 +161,40 @@ def test_periodic_runs_and_resume_from_a_chosen_pose(ros, short_loop):
     assert result.success, result.message
     assert ros.spin_until(lambda: done(runs + 1) and len(probe.windows) >= before + 2, 30.0)
     assert [w["pose_index"] for w in probe.windows[before:]] == [3, 4]
+
+
+def test_a_compensated_loop_commands_what_the_published_model_asks(ros, tmp_path, short_loop):
+    from robot_phm.assessment.compensation import compensate_joints
+    from robot_phm.kinematics import load_robot
+    from robot_phm.model import layout_from_data
+    from robot_phm.nodes.common import LATCHED
+    from robot_phm.sim.synthetic import realistic_truth
+    from robot_phm.storage.model_file import StoredModel, model_to_dict
+
+    loop, loop_file = short_loop
+    model = realistic_truth(load_robot("ur3"), layout_from_data(loop.joints, 2), seed=3)
+    expected, _ = compensate_joints(model, loop.joints)
+    assert np.abs(expected - loop.joints).max() > 1e-5
+    probe = GraphProbe(ros)
+    model_pub = probe.node.create_publisher(String, topics.MODEL, LATCHED)
+    model_pub.publish(String(data=json.dumps(model_to_dict(StoredModel(
+        model, "pose", np.eye(model.layout.n_parameters) * 1e-12)))))
+    procs = [_bridge(tmp_path, loop.poses[0].joints),
+             _executor(tmp_path, loop_file, compensated=True)]
+    try:
+        assert ros.spin_until(lambda: probe.joints and model_pub.get_subscription_count(),
+                              30.0), procs[1].tail()
+        ros.spin_until(lambda: False, 1.0)                # the latched model reaches it
+        result = probe.call(ros, "/loop_executor/run")
+        assert result.success, result.message + procs[1].tail()
+        assert ros.spin_until(lambda: probe.event("complete") or probe.event("aborted"), 60.0), \
+            procs[1].tail()
+        assert probe.event("complete"), probe.events
+        compensation = probe.event("started")["compensation"]
+        assert compensation["applied"] and compensation["compensated"] == len(loop.poses)
+        np.testing.assert_allclose([w["joints"] for w in probe.windows], expected, atol=1e-12)
+        np.testing.assert_allclose([w["nominal_joints"] for w in probe.windows], loop.joints,
+                                   atol=1e-12)
+    finally:
+        for proc in procs:
+            proc.stop()

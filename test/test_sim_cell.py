@@ -166,6 +166,25 @@ def test_executor_windows_and_completion(executor):
     assert actions[-1].info["event"] == "complete" and executor.state == "done"
 
 
+def test_a_compensated_loop_commands_and_reports_its_commands(executor):
+    loop = executor.loop
+    commands = loop.joints + 1e-4 * np.arange(1, 7)           # what a model asked for
+    driver = Driver(executor)
+    driver.q = loop.poses[0].joints
+    actions = driver.run(executor.start(0.0, "L1", commands=commands,
+                                        compensation={"applied": True, "model": "m1"}))
+    started = actions[0].info
+    assert started["event"] == "started" and started["compensation"]["model"] == "m1"
+    sent = [a.points[-1] for a in actions if a.kind == "command"]
+    np.testing.assert_array_equal(np.array(sent), commands)
+    windows = [a.info for a in actions if a.kind == "window"]
+    np.testing.assert_array_equal([w["joints"] for w in windows], commands)
+    np.testing.assert_array_equal([w["nominal_joints"] for w in windows], loop.joints)
+    assert actions[-1].info["event"] == "complete"
+    with pytest.raises(ValueError, match="compensated commands must be finite"):
+        executor.start(0.0, "L2", commands=commands[:2])
+
+
 def _waiting_for_frames(cell, poses: int):
     """An executor on the first poses of the default loop, waiting for 6 frames per window."""
     loop = load_loop(config_path("ur3_loop.yaml"))

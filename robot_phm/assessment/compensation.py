@@ -180,7 +180,8 @@ def _uncertainty(model: JointErrorModel, q: np.ndarray, covariance) -> np.ndarra
     if fine.any():
         n_c = model.layout.n_coefficients
         _, jac = position_error_jacobian(model, q[fine])
-        out[fine] = np.sqrt(np.einsum("nic,cd,nid->n", jac, covariance[:n_c, :n_c], jac))
+        # (J S) . J row by row: a matrix product, not einsum's loop over three indices
+        out[fine] = np.sqrt(np.einsum("nic,nic->n", jac @ covariance[:n_c, :n_c], jac))
     return out
 
 
@@ -189,25 +190,54 @@ def nominal_targets(model: JointErrorModel, joints) -> np.ndarray:
     return forward(model.robot, np.asarray(joints, dtype=float))
 
 
-def compensation_figures(stored, q) -> dict:
-    """Return what compensating a stored model (model.json's) removes of its identified flange
-    position error over joints q (N, 6) (base and tool aligned, as the accuracy figures): the
-    error, what the constant part alone leaves, and what the full compensation leaves (the
-    model's own 1-sd uncertainty)."""
+def compensation_errors(stored, q) -> dict:
+    """Return what compensating a stored model (model.json's) leaves of its identified flange
+    position error at joints q (N, 6) (base and tool aligned, as the accuracy figures), per
+    pose (m): "before", with the constant part alone ("constant"), and with the full
+    compensation ("full": the model's own 1-sd uncertainty)."""
     from .accuracy import align_deviation
 
     model = stored.model
     arm = arm_model(model)
     commanded = nominal_targets(model, q)
     before = np.linalg.norm(align_deviation(commanded, arm.base_from_flange(q)).position, axis=1)
-    constant = compensate(constant_part(model), commanded, nominal=q,
-                          allow_extrapolation=True)
+    constant = compensate(constant_part(model), commanded, nominal=q, allow_extrapolation=True)
     fine = constant.ok
     left = np.linalg.norm(align_deviation(commanded[fine], arm.base_from_flange(
         constant.joints[fine])).position, axis=1)
-    full = _uncertainty(model, q, stored.total_covariance)
-    return {"poses": int(len(q)), "before_m": float(before.mean()),
-            "before_max_m": float(before.max()), "constant_m": float(left.mean()),
-            "constant_max_m": float(left.max()),
-            "constant_removes": float(1 - left.mean() / before[fine].mean()),
-            "full_m": float(np.nanmean(full)), "full_max_m": float(np.nanmax(full))}
+    return {"before": before, "constant": left, "constant_of": before[fine],
+            "full": _uncertainty(model, q, stored.total_covariance)}
+
+
+def compensation_figures(stored, q) -> dict:
+    """Return the summary of compensation_errors: means and maxima (m), the share the constant
+    part removes."""
+    e = compensation_errors(stored, q)
+    return {"poses": int(len(q)), "before_m": float(e["before"].mean()),
+            "before_max_m": float(e["before"].max()), "constant_m": float(e["constant"].mean()),
+            "constant_max_m": float(e["constant"].max()),
+            "constant_removes": float(1 - e["constant"].mean() / e["constant_of"].mean()),
+            "full_m": float(np.nanmean(e["full"])), "full_max_m": float(np.nanmax(e["full"]))}
+
+
+def model_digest(model: JointErrorModel) -> str:
+    """Return a short id of a model's joint errors (which model compensated a loop)."""
+    import hashlib
+
+    return hashlib.sha1(np.ascontiguousarray(model.joint_error_coefficients).tobytes()
+                        ).hexdigest()[:12]
+
+
+def compensate_joints(model: JointErrorModel, joints) -> tuple[np.ndarray, dict]:
+    """Return the commands (N, 6) for joint targets and what was done: each target the nominal
+    arm reaches at `joints` is commanded compensated where the model is inside its fitted range
+    and converged, nominal (as given) where not; the dict says how many and how much."""
+    joints = np.asarray(joints, dtype=float)
+    result = compensate(model, nominal_targets(model, joints), nominal=joints)
+    ok = result.ok
+    commands = np.where(ok[:, None], result.joints, joints)
+    change = np.abs(commands - joints).max(axis=1)
+    return commands, {"applied": bool(ok.any()), "model": model_digest(model),
+                      "compensated": int(ok.sum()), "nominal": int((~ok).sum()),
+                      "not_compensated": {str(i): result.status[i] for i in np.nonzero(~ok)[0]},
+                      "largest_correction_rad": float(change.max(initial=0.0))}

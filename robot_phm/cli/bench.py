@@ -51,6 +51,11 @@ def _cmd_bench(args) -> int:
                 raise SystemExit("robot-phm bench residuals: needs --bag, a recording of the "
                                  "simulated cell with every topic (robot-phm demo)")
             residuals(args.bag, truth_file=args.truth)
+        elif args.what == "compensation":
+            from ..bench.compensation import compensation
+
+            compensation(**({} if args.fits == 200 else {"fits": args.fits}),
+                         cell=args.chain > 0)
         elif args.what == "kinematics":
             from ..bench.kinematics import kinematics
 
@@ -65,7 +70,8 @@ def _cmd_bench(args) -> int:
 def register(sub) -> None:
     p = sub.add_parser("bench", help="print throughput and accuracy figures")
     p.add_argument("what", choices=["kinematics", "estimator", "stereo", "graph", "soak",
-                                    "detection", "history", "coverage", "residuals"])
+                                    "detection", "history", "coverage", "residuals",
+                                    "compensation"])
     p.add_argument("--robot", default="ur3")
     p.add_argument("--poses", type=int, help="graph, soak: poses of the short loop (default 30); "
                                              "stereo: rendered poses (default 200)")
@@ -82,14 +88,16 @@ def register(sub) -> None:
                         "estimator's baseline_loops)")
     p.add_argument("--fits", type=at_least_one, default=200,
                    help="coverage: synthetic loops per noise setting (default 200); stereo "
-                        "--user-rig: calibrations per setup (default 6)")
+                        "--user-rig: calibrations per setup (default 6); compensation: fits "
+                        "(default 5)")
     p.add_argument("--user-rig", action="store_true",
                    help="stereo: the rig as a user calibrates it (calibrate-rig from rendered "
                         "views) against the perfect one, at the loop and through the estimator")
     p.add_argument("--pairs", type=at_least_one, default=100,
                    help="coverage: change-test pairs per noise setting (default 100)")
     p.add_argument("--chain", type=int, default=0, metavar="LOOPS",
-                   help="coverage: also LOOPS loops through the full simulated chain (e.g. 10)")
+                   help="coverage: also LOOPS loops through the full simulated chain (e.g. 10); "
+                        "compensation: any LOOPS > 0 adds the simulated cell run compensated")
     p.add_argument("--noise", choices=["stand-in", "chain"], default="stand-in",
                    help="detection: the stand-in noise (20 um / 50\" per pose, default) or the "
                         "chain's (the sample run's windows times its fit's factors)")

@@ -8,7 +8,9 @@ from pathlib import Path
 
 from ..assessment.accuracy import ACCURACY_MEANING, accuracy_text, covers
 from ..assessment.health import joint_error_functions
-from ..assessment.plots import plot_error_distribution, plot_joint_errors, plot_trend
+from ..assessment.compensation import compensation_errors
+from ..assessment.plots import (plot_compensation, plot_error_distribution, plot_joint_errors,
+                                plot_trend)
 from ..monitoring.assess import describe_change
 from ..monitoring.workflow import evaluation_joints
 from ..storage.files import write_json_atomic, write_text_atomic
@@ -24,8 +26,9 @@ def write_report(out_dir, record: dict, stored, history_rows: list[dict], trend:
     write_json_atomic(out / "assessment.json", {**record, "truth": truth, "trend": trend})
     q = evaluation_joints(stored.model)
     plot_error_distribution(stored.model, q, out / "error_distribution.png")
-    plot_joint_errors(joint_error_functions(stored.model, stored.covariance),
+    plot_joint_errors(joint_error_functions(stored.model, stored.total_covariance),
                       out / "joint_errors.png")
+    plot_compensation(compensation_errors(stored, q), out / "compensation.png")
     rows_with = [r for r in history_rows if r["mean_error_m"] is not None]
     if rows_with:
         base = next((i for i, r in enumerate(rows_with) if r["baseline"]), 0)
@@ -54,6 +57,13 @@ def write_report(out_dir, record: dict, stored, history_rows: list[dict], trend:
         truth_line = (f"<p>Simulation truth over the same volume, aligned the same way: mean "
                       f"{mm(truth['mean_m'])} mm ({covers(acc['position_3d'], truth['mean_m'])}), "
                       f"max {mm(truth['max_m'])} mm; worst joint {truth['root_cause_joint']}.</p>")
+    comp = record.get("compensation")
+    compensation = "" if not comp else (
+        f"<p>Identified flange error {mm(comp['before_m'])} mm mean; compensating the constant "
+        f"part alone (<code>robot-phm export-kinematics</code>: ur_description's calibration "
+        f"file) leaves {mm(comp['constant_m'])} mm ({100 * comp['constant_removes']:.0f} % "
+        f"removed); the full compensation (<code>robot-phm compensate</code>, the compensator "
+        f"node) leaves the model's uncertainty, {mm(comp['full_m'])} mm mean (1 sd).</p>")
     rate = trend.get("rate_per_hour")
     life = trend.get("remaining_life") or {}
     change = "".join(f"<li>{html.escape(line)}</li>" for line in describe_change(
@@ -72,6 +82,8 @@ Fit chi2/dof {record['fit']['chi2_per_dof']:.2f}.</p>
 <h2>Joints</h2><table><tr><th>joint</th><th>mean (mm)</th><th>max (mm)</th>
 <th>orientation max (mrad)</th><th>share</th><th>mostly</th></tr>{rows}</table>
 <img src="joint_errors.png" alt="joint error functions with 95% bands">
+<h2>What compensation would leave</h2>{compensation}
+<img src="compensation.png" alt="identified error, with the constant part and fully compensated">
 <h2>ISO 9283 pose accuracy (measured poses of the loop)</h2>
 <table><tr><th>poses</th><th>AP<sub>P</sub> mean (mm)</th><th>AP<sub>P</sub> max (mm)</th>
 <th>RP<sub>l</sub> max (mm)</th></tr><tr><td>{iso.get('poses', '-')}</td><td>{mm(iso.get('AP_P_mean_m'))}</td>

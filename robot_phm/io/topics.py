@@ -20,6 +20,9 @@ UR_DRIVER_JOINT_STATES = "/joint_states"            # what the official UR drive
 UR_DRIVER_COMMAND = "/scaled_joint_trajectory_controller/joint_trajectory"
 ASSESSMENT = "/phm/assessment"                      # std_msgs/String, JSON summary of each one
 JOINT_HEALTH = "/phm/joint_health"                  # std_msgs/Float64MultiArray, labelled
+MODEL = "/phm/model"                                # std_msgs/String, model.json (latched)
+COMPENSATE_REQUEST = "/phm/compensate/request"      # trajectory_msgs/JointTrajectory, nominal
+COMPENSATE_RESULT = "/phm/compensate/result"        # trajectory_msgs/JointTrajectory, commands
 
 # Shared by every cell of a graph: one /diagnostics for the plant (statuses carry the robot id as
 # hardware_id). Every other topic belongs to a cell.

@@ -18,6 +18,7 @@ from pathlib import Path
 MODULES = {"joint_state_bridge": "joint_state_bridge", "stereo_camera": "stereo_camera",
            "loop_executor": "loop_executor", "health_estimator": "health_estimator",
            "bag_recorder": "recorder", "sim_camera_driver": "sim_camera_driver",
+           "compensator": "compensator",
            # Nodes that share a module: (module, the classes whose declarations are theirs).
            "opcua_server": ("dashboards", ("_DashboardNode", "OpcUaServerNode")),
            "metrics_exporter": ("dashboards", ("_DashboardNode", "MetricsExporterNode")),

@@ -35,7 +35,7 @@ from .check import check_parameters
 LAUNCH_FORMAT = "robot_phm.launch"
 EXECUTABLES = ("joint_state_bridge", "stereo_camera", "loop_executor", "health_estimator",
                "bag_recorder", "opcua_server", "metrics_exporter", "foxglove_bridge",
-               "sim_camera_driver")
+               "sim_camera_driver", "compensator")
 
 
 # The nodes that measure: without one of them no assessment can be made, so the graph stops.

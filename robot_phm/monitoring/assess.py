@@ -161,6 +161,7 @@ def assess_loop(monitor: HealthMonitor, loop_id: str, *, robot_id: str, history=
         "accuracy": report["accuracy"], "root_cause": report["root_cause"],
         "joints": joints, "joint_errors": report["joint_errors"], "verdict": report["verdict"],
         "after_compensation_3d_m": report["after_compensation_3d_m"],
+        "compensation": report["compensation"],
     }
     record["iso9283"] = iso9283_pose(stored.model, meas.joints, meas.measured)["summary"]
     # Gauge-invariant: what the camera would see at the loop's commanded poses. Raw coefficients

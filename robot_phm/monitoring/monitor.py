@@ -343,7 +343,8 @@ class HealthMonitor:
                 skipped.append(why)
             else:
                 poses.append(pose)
-                commanded[pose.pose_index] = window.get("joints")
+                # the loop's own joints: a compensated loop commands others, by arc-seconds
+                commanded[pose.pose_index] = window.get("nominal_joints", window.get("joints"))
         if len(poses) < max(self.min_poses, 1):
             raise ValueError(f"loop {loop_id}: {len(poses)} usable poses (< {self.min_poses}); "
                              + ("; ".join(skipped[:3]) or f"{len(data.windows)} windows"))

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..assessment.compensation import compensation_errors, compensation_figures
 from ..assessment.health import accuracy_over_volume, joint_error_functions, root_cause
 from ..assessment.volume import cartesian_grid
 from ..estimation import Measurements, estimate
@@ -99,6 +100,7 @@ def assess(stored: StoredModel, *, q=None, functions=None,
         "root_cause": ranking,
         # Compensating with the model removes its estimate; what remains is its uncertainty.
         "after_compensation_3d_m": accuracy["model_uncertainty_3d"],
+        "compensation": compensation_figures(stored, q),
         "verdict": (f"joint {worst['joint']} ({worst['name']}) dominates: "
                     f"{worst['mean_m'] * 1e3:.3f} mm mean TCP deviation, mostly "
                     f"{worst['dominant_component']}"),
@@ -113,7 +115,7 @@ def assess(stored: StoredModel, *, q=None, functions=None,
 
 def write_assessment(stored: StoredModel, out_dir) -> dict:
     """Write assessment.json, error_distribution.png and joint_errors.png; return the report."""
-    from ..assessment.plots import plot_error_distribution, plot_joint_errors
+    from ..assessment.plots import plot_compensation, plot_error_distribution, plot_joint_errors
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -123,4 +125,5 @@ def write_assessment(stored: StoredModel, out_dir) -> dict:
     write_json_atomic(out / "assessment.json", report)
     plot_error_distribution(stored.model, q, out / "error_distribution.png")
     plot_joint_errors(functions, out / "joint_errors.png")
+    plot_compensation(compensation_errors(stored, q), out / "compensation.png")
     return report

@@ -44,8 +44,8 @@ from ..monitoring.monitor import HealthMonitor
 from ..storage.history import History, HistoryError, Outbox, check_location
 from ..storage.model_file import model_to_dict
 from ..io.topics import local
-from .common import (CAMERA_POSES, JOINT_STREAM, LATCHED_LISTENER, DiagnosticsPublisher,
-                     GraphNode, declare, node_label, run)
+from .common import (CAMERA_POSES, JOINT_STREAM, LATCHED, LATCHED_LISTENER,
+                     DiagnosticsPublisher, GraphNode, declare, node_label, run)
 
 
 class HealthEstimatorNode(GraphNode):
@@ -113,6 +113,8 @@ class HealthEstimatorNode(GraphNode):
         self.joint_seen, self.camera_seen = None, None
         self.assess_pub = self.create_publisher(String, local(topics.ASSESSMENT), 10)
         self.figures_pub = self.create_publisher(Float64MultiArray, local(topics.JOINT_HEALTH), 10)
+        # The latest model, for the compensator and a compensated loop (model.json, latched).
+        self.model_pub = self.create_publisher(String, local(topics.MODEL), LATCHED)
         self.create_subscription(JointState, local(topics.JOINT_STATES), self._on_joints,
                                  JOINT_STREAM)
         self.create_subscription(PoseWithCovarianceStamped, local(topics.TARGET_POSE),
@@ -237,7 +239,8 @@ class HealthEstimatorNode(GraphNode):
         try:
             rows = self.history.rows(self.robot_id)
             if rows:
-                record = self.history.record(rows[-1]["id"])[0]
+                record, model = self.history.record(rows[-1]["id"])
+                self.model_pub.publish(String(data=json.dumps(model)))
                 trend = self.history.trend(self.robot_id, threshold=self.threshold, rows=rows)
                 self.record, self.trend = record, trend
         except HistoryError as exc:
@@ -302,6 +305,8 @@ class HealthEstimatorNode(GraphNode):
                 self.trend = self.history.trend(self.robot_id, threshold=self.threshold)
             except HistoryError as exc:
                 self._history_failed(exc)
+        # The model first: who hears the assessment may start a compensated loop with it.
+        self.model_pub.publish(String(data=json.dumps(model_to_dict(stored))))
         self.assess_pub.publish(String(data=json.dumps(record)))
         labels, values = joint_figures(record)
         msg = Float64MultiArray()

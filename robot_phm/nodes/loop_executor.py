@@ -31,8 +31,8 @@ from ..planning import load_loop
 from ..planning.executor import ExecutionLimits, LoopExecutor
 from ..planning.segments import Motion
 from ..io.topics import local
-from .common import (CAMERA_POSES, LATCHED, DiagnosticsPublisher, GraphNode, declare, node_label,
-                     now_seconds, run)
+from .common import (CAMERA_POSES, LATCHED, LATCHED_LISTENER, DiagnosticsPublisher, GraphNode,
+                     declare, node_label, now_seconds, run)
 
 
 class LoopExecutorNode(GraphNode):
@@ -64,6 +64,10 @@ class LoopExecutorNode(GraphNode):
                 "stopped); may be set while running", read_only=False)
         self.loop = load_loop(loop_file)
         self.loop_name = declare(self, "loop_name", self.loop.source.stem, "loop id prefix")
+        self.compensated = declare(self, "compensated", False, "command each pose compensated "
+                                   "by the latest model the estimator published (/phm/model)")
+        self.model = None               # the latest model heard, with compensated
+        self.model_note = "no model heard yet"
         self.robot = load_robot(self.loop.robot)
         self.runner = LoopExecutor(self.loop, self.robot,
                                      Motion(self.robot.max_speed * speed), limits)
@@ -78,6 +82,9 @@ class LoopExecutorNode(GraphNode):
         self.frames_heard = 0
         self.create_subscription(PoseWithCovarianceStamped, local(topics.TARGET_POSE),
                                  self._on_frame, CAMERA_POSES)
+        if self.compensated:
+            self.create_subscription(String, local(topics.MODEL), self._on_model,
+                                     LATCHED_LISTENER)
         self.create_service(Trigger, "~/run", lambda req, res: self._start(res, 0))
         self.create_service(Trigger, "~/resume", self._on_resume)
         self.create_service(Trigger, "~/abort", self._on_abort)
@@ -106,14 +113,36 @@ class LoopExecutorNode(GraphNode):
         except (ValueError, TypeError):
             self._bad("robot state: not JSON")
 
+    def _on_model(self, msg: String) -> None:
+        from ..storage.model_file import model_from_dict
+
+        try:
+            model = model_from_dict(json.loads(msg.data), topics.MODEL).model
+        except (ValueError, TypeError) as exc:
+            self._bad(f"model: {exc}"[:120])
+            return
+        if model.robot.name != self.robot.name:
+            self._bad(f"model: of a {model.robot.name}, this loop is for a {self.robot.name}")
+            return
+        self.model, self.model_note = model, "model heard"
+
     def _bad(self, reason: str) -> None:
         self.bad_inputs[reason] = self.bad_inputs.get(reason, 0) + 1
 
     def _start(self, response, from_index: int):
         now = now_seconds(self)
         loop_id = f"{self.loop_name}-{self.runs + 1:04d}-{now:.1f}"
+        commands, compensation = None, None
+        if self.compensated:
+            if self.model is None:
+                compensation = {"applied": False, "reason": self.model_note}
+            else:
+                from ..assessment.compensation import compensate_joints
+
+                commands, compensation = compensate_joints(self.model, self.loop.joints)
         try:
-            actions = self.runner.start(now, loop_id, from_index, time.monotonic())
+            actions = self.runner.start(now, loop_id, from_index, time.monotonic(),
+                                        commands=commands, compensation=compensation)
         except ValueError as exc:
             response.success, response.message = False, str(exc)
             return response
@@ -187,6 +216,7 @@ class LoopExecutorNode(GraphNode):
                   "status listeners": self.status_pub.get_subscription_count(),
                   # Windows count camera poses: 0 means the camera is not heard (yet).
                   "camera poses heard": self.frames_heard,
+                  **({"compensated": self.model_note} if self.compensated else {}),
                   **{f"bad input {k}": v for k, v in self.bad_inputs.items()}}
         yield diagnostic_status(f"{node_label(self)}: loop", level, message, self.hardware_id,
                                 values)

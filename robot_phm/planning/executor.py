@@ -85,14 +85,23 @@ class LoopExecutor:
         self._recent: deque = deque(maxlen=64)     # stamps of the frames heard lately
         self._heard_at: float | None = None         # steady time the last frame was heard
         self._complete: Action | None = None
+        self.commands: np.ndarray | None = None     # (N, 6) compensated joints, or nominal
+
+    def joints(self, index: int) -> np.ndarray:
+        """Return what pose `index` is commanded at: the loop's joints, or their compensation."""
+        return self.loop.poses[index].joints if self.commands is None else self.commands[index]
 
     @property
     def progress(self) -> str:
         return f"{min(self.index, len(self.loop.poses))}/{len(self.loop.poses)}"
 
     def start(self, now: float, loop_id: str, from_index: int = 0,
-              steady: float | None = None) -> list[Action]:
-        """Begin (or resume) the loop at pose `from_index`; returns the first actions."""
+              steady: float | None = None, commands: np.ndarray | None = None,
+              compensation: dict | None = None) -> list[Action]:
+        """Begin (or resume) the loop at pose `from_index`; returns the first actions.
+
+        commands: (N, 6) the joints to command at each pose instead of the loop's (a
+        compensated loop); compensation: what made them, on record in the started event."""
         if self.state in ("moving", "settling", "dwelling", "finishing"):
             raise ValueError(f"a loop is already running ({self.loop_id}, pose {self.progress})")
         if not 0 <= from_index < len(self.loop.poses):
@@ -105,12 +114,21 @@ class LoopExecutor:
         problem = self._robot_problem()
         if problem:
             raise ValueError(f"robot not ready: {problem}")
+        if commands is not None:
+            commands = np.asarray(commands, dtype=float)
+            if commands.shape != self.loop.joints.shape or not np.all(np.isfinite(commands)):
+                raise ValueError(f"compensated commands must be finite, shape "
+                                 f"{self.loop.joints.shape}")
+            if not np.all(self.robot.within_limits(commands, 1e-9)):
+                raise ValueError("a compensated command is outside the joint limits")
+        self.commands = commands
         self.loop_id, self.index, self.last_error = loop_id, from_index, ""
         self.window_frames, self._spans, self._complete = {}, [], None
         # The robot model goes on record: a recording replayed with another model is refused.
         started = Action("loop", info={"event": "started", "loop_id": loop_id,
                                        "from_index": from_index, "poses": len(self.loop.poses),
-                                       "robot": self.robot.name, "stamp": now})
+                                       "robot": self.robot.name, "stamp": now,
+                                       "compensation": compensation})
         return [started, *self._move(now, first=True)]
 
     def on_joints(self, stamp: float, q: np.ndarray, qd: np.ndarray,
@@ -173,7 +191,7 @@ class LoopExecutor:
         problem = self._robot_problem()
         if problem:
             return self.abort(now, f"{problem} at pose {self.index}")
-        target = self.loop.poses[self.index].joints
+        target = self.joints(self.index)
         there = np.max(np.abs(self.q - target)) <= lim.position_tolerance
         still = np.max(np.abs(self.qd)) <= lim.rest_speed
         self._started_moving = self._started_moving or not still
@@ -208,8 +226,10 @@ class LoopExecutor:
             if elapsed >= pose.dwell and (frames >= lim.min_frames or elapsed >= cap * pose.dwell):
                 window = Action("window", info={
                     "loop_id": self.loop_id, "pose_index": self.index, "pose_name": pose.name,
-                    "start": self._since, "end": now, "joints": [float(v) for v in pose.joints],
-                    "frames": frames})
+                    "start": self._since, "end": now,
+                    "joints": [float(v) for v in self.joints(self.index)], "frames": frames,
+                    **({} if self.commands is None else {
+                        "nominal_joints": [float(v) for v in pose.joints]})})
                 self.window_frames[self.index] = frames
                 self._spans.append((self.index, self._since, now))
                 self.index += 1
@@ -237,18 +257,19 @@ class LoopExecutor:
 
     def _move(self, now: float, first: bool = False) -> list[Action]:
         pose = self.loop.poses[self.index]
-        start = self.q if first else self.loop.poses[self.index - 1].joints
+        goal = self.joints(self.index)
+        start = self.q if first else self.joints(self.index - 1)
         if pose.motion == "linear" and not first:
             path, length = linear_path(self.robot, start, pose.base_from_flange)
             if path is None:
                 # Only reached from the dwelling state (first moves are joint moves), so the
                 # run is active and abort() applies.
                 return self.abort(now, f"straight line to {pose.name}: {length}")
-            path[-1] = pose.joints
+            path[-1] = goal            # the line is nominal; the pose itself is compensated
             points, times = path[1:], path_times(path, length, self.motion)
         else:
-            points = pose.joints[None]
-            times = np.array([self.motion.joint_move_time(start, pose.joints)])
+            points = goal[None]
+            times = np.array([self.motion.joint_move_time(start, goal)])
         self.state, self._since = "moving", now
         self._deadline = now + self.limits.timeout_factor * times[-1] + self.limits.timeout_margin
         self._refused_at_command = self.robot_state.get("commands_refused", 0)

@@ -1,0 +1,111 @@
+"""Compensator: a cell program's joint trajectory in, the identified arm's commands out.
+
+Subscribes to the estimator's latest model (/phm/model, std_msgs/String model.json, latched) and
+to trajectory_msgs/JointTrajectory on /phm/compensate/request: each point's positions are joints
+the nominal arm would be commanded to; the same trajectory comes back on
+/phm/compensate/result with each point's positions compensated (velocities, accelerations and
+times as they came: the corrections are arc-seconds). A trajectory that cannot be compensated
+whole (no model yet, joint names that are not the arm's, a point outside the model's fitted
+range or at a singularity) comes back with no points and the reason in the diagnostics: the
+program must not move on an uncompensated trajectory it believes compensated.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+from std_msgs.msg import String
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+from ..io import topics
+from ..io.messages import diagnostic_status, joint_order
+from ..io.topics import local
+from ..kinematics import load_robot
+from .common import (LATCHED_LISTENER, DiagnosticsPublisher, GraphNode, declare, node_label, run)
+
+
+class CompensatorNode(GraphNode):
+    def __init__(self, **kwargs):
+        super().__init__("compensator", **kwargs)
+        self.robot = load_robot(declare(self, "robot", "ur3", "robot model"))
+        self.prefix = declare(self, "joint_prefix", "", "prefix of the joint names")
+        self.hardware_id = declare(self, "hardware_id", "ur3-sim", "diagnostics hardware_id")
+        self.allow_extrapolation = declare(self, "allow_extrapolation", False,
+                                           "compensate points outside the fitted ranges too")
+        self.model = None
+        self.model_id = ""
+        self.counts = {"requests": 0, "compensated": 0, "refused": 0, "bad models": 0}
+        self.last_refusal = ""
+        self.result_pub = self.create_publisher(JointTrajectory, local(topics.COMPENSATE_RESULT),
+                                                10)
+        self.create_subscription(String, local(topics.MODEL), self._on_model, LATCHED_LISTENER)
+        self.create_subscription(JointTrajectory, local(topics.COMPENSATE_REQUEST),
+                                 self._on_request, 10)
+        self.diagnostics = DiagnosticsPublisher(self, self._statuses)
+
+    def _on_model(self, msg: String) -> None:
+        from ..assessment.compensation import model_digest
+        from ..storage.model_file import model_from_dict
+
+        try:
+            model = model_from_dict(json.loads(msg.data), topics.MODEL).model
+            if model.robot.name != self.robot.name:
+                raise ValueError(f"a model of a {model.robot.name}, this arm is a "
+                                 f"{self.robot.name}")
+        except (ValueError, TypeError) as exc:
+            self.counts["bad models"] += 1
+            self.last_refusal = f"model refused: {exc}"[:200]
+            return
+        self.model, self.model_id = model, model_digest(model)
+
+    def _refuse(self, msg: JointTrajectory, why: str) -> None:
+        self.counts["refused"] += 1
+        self.last_refusal = why
+        self.result_pub.publish(JointTrajectory(header=msg.header, joint_names=msg.joint_names))
+
+    def _on_request(self, msg: JointTrajectory) -> None:
+        from ..assessment.compensation import compensate, nominal_targets
+
+        self.counts["requests"] += 1
+        if self.model is None:
+            return self._refuse(msg, "no model yet (the estimator publishes one per loop)")
+        try:
+            order = joint_order(list(msg.joint_names), self.robot.joint_names, self.prefix)
+            q = np.array([np.asarray(p.positions, dtype=float)[order] for p in msg.points])
+        except (ValueError, IndexError) as exc:
+            return self._refuse(msg, f"joint names or positions: {exc}")
+        if q.size == 0 or not np.all(np.isfinite(q)):
+            return self._refuse(msg, "no points, or positions that are not finite numbers")
+        result = compensate(self.model, nominal_targets(self.model, q), nominal=q,
+                            allow_extrapolation=self.allow_extrapolation)
+        if not result.ok.all():
+            i = int(np.argmin(result.ok))
+            return self._refuse(msg, f"point {i}: {result.status[i]}")
+        out = JointTrajectory(header=msg.header, joint_names=msg.joint_names)
+        for point, joints in zip(msg.points, result.joints):
+            positions = np.array(point.positions, dtype=float)   # other joints (a gripper) kept
+            positions[order] = joints
+            out.points.append(JointTrajectoryPoint(
+                positions=[float(v) for v in positions], velocities=point.velocities,
+                accelerations=point.accelerations, effort=point.effort,
+                time_from_start=point.time_from_start))
+        self.counts["compensated"] += 1
+        self.result_pub.publish(out)
+
+    def _statuses(self):
+        level = "OK" if self.model is not None else "STALE"
+        message = (f"model {self.model_id}" if self.model is not None else "no model yet")
+        if self.last_refusal:
+            level = "WARN" if level == "OK" else level
+            message += f"; last refusal: {self.last_refusal}"
+        yield diagnostic_status(f"{node_label(self)}: compensation", level, message,
+                                self.hardware_id, dict(self.counts))
+
+
+def main(args=None) -> None:
+    run(CompensatorNode, args)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,81 @@
+"""The compensator node (issue 25): a program's joint trajectory in, the identified arm's commands
+out, over DDS with standard message types; bad models and trajectories refused, the node lives."""
+
+import json
+
+import numpy as np
+from builtin_interfaces.msg import Duration
+from diagnostic_msgs.msg import DiagnosticArray
+from std_msgs.msg import String
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+from robot_phm.assessment.compensation import compensate, nominal_targets
+from robot_phm.io import topics
+from robot_phm.kinematics import UR_JOINT_NAMES, load_robot
+from robot_phm.model import ParameterLayout
+from robot_phm.nodes.common import LATCHED
+from robot_phm.sim.synthetic import realistic_truth
+from robot_phm.storage.model_file import StoredModel, model_to_dict
+
+from ros_helpers import NodeProcess
+
+RANGE = np.radians([170, 150, 150, 170, 150, 170])
+
+
+def _trajectory(names, points):
+    msg = JointTrajectory(joint_names=list(names))
+    for i, q in enumerate(points):
+        msg.points.append(JointTrajectoryPoint(positions=[float(v) for v in q],
+                                               time_from_start=Duration(sec=i + 1)))
+    return msg
+
+
+def test_the_compensator_answers_with_the_models_commands(ros, tmp_path):
+    model = realistic_truth(load_robot("ur3"), ParameterLayout.from_range(2, -RANGE, RANGE),
+                            seed=4)
+    doc = model_to_dict(StoredModel(model, "pose", np.eye(model.layout.n_parameters) * 1e-12))
+    proc = NodeProcess("compensator", {}, tmp_path)
+    try:
+        probe = ros.node("compensator_probe")
+        model_pub = probe.create_publisher(String, topics.MODEL, LATCHED)
+        request = probe.create_publisher(JointTrajectory, topics.COMPENSATE_REQUEST, 10)
+        results, statuses = [], {}
+        probe.create_subscription(JointTrajectory, topics.COMPENSATE_RESULT, results.append, 10)
+
+        def on_diagnostics(msg):
+            for s in msg.status:
+                if s.name.endswith("compensation"):
+                    statuses.update({"message": s.message,
+                                     **{v.key: v.value for v in s.values}})
+        probe.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diagnostics, 10)
+        assert ros.spin_until(lambda: request.get_subscription_count() > 0, 30.0), proc.tail()
+
+        def ask(msg):
+            count = len(results)
+            request.publish(msg)
+            assert ros.spin_until(lambda: len(results) > count, 10.0), proc.tail()
+            return results[-1]
+
+        q = np.radians([[10, -80, 70, -60, 45, 20], [-30, -100, 40, -20, 60, -50]])
+        names = [UR_JOINT_NAMES[i] for i in (2, 0, 1, 5, 4, 3)] + ["gripper"]
+        points = [np.r_[p[[2, 0, 1, 5, 4, 3]], 0.04] for p in q]
+        assert len(ask(_trajectory(names, points)).points) == 0      # no model yet: refused
+        model_pub.publish(String(data="{not json"))
+        model_pub.publish(String(data=json.dumps(doc)))
+        assert ros.spin_until(lambda: statuses.get("message", "").startswith("model"), 15.0)
+        got = ask(_trajectory(names, points))
+        expected = compensate(model, nominal_targets(model, q), nominal=q).joints
+        positions = np.array([p.positions for p in got.points])
+        np.testing.assert_allclose(positions[:, [1, 2, 0, 5, 4, 3]], expected, atol=1e-12)
+        assert np.all(positions[:, 6] == 0.04)                      # the gripper passes through
+        assert [p.time_from_start.sec for p in got.points] == [1, 2]
+        assert np.abs(positions[:, :6] - np.array(points)[:, :6]).max() > 1e-6
+        outside = [np.r_[np.radians([175, -80, 70, -60, 45, 20])[[2, 0, 1, 5, 4, 3]], 0.0]]
+        assert len(ask(_trajectory(names, outside)).points) == 0
+        assert len(ask(_trajectory(["a", "b"], [[0.0, 0.0]])).points) == 0
+        assert ros.spin_until(lambda: statuses.get("refused") == "3"
+                              and "joints missing" in statuses.get("message", ""), 10.0), statuses
+        assert statuses["bad models"] == "1" and statuses["compensated"] == "1"
+        assert proc.alive()
+    finally:
+        proc.stop()
