@@ -60,7 +60,7 @@ def _context():
             chain.truth.camera_from_target(chain.joints))
 
 
-def _fit(chain, rig, true_rig, target, poses, seed, modes=None):
+def _fit(chain, rig, true_rig, target, poses, seed, modes=None, **options):
     """Return the volume position figures of a fit to readings measured with `rig`."""
     from ..assessment.health import accuracy_over_volume
     from ..estimation import Measurements
@@ -74,10 +74,12 @@ def _fit(chain, rig, true_rig, target, poses, seed, modes=None):
     moved = np.array([m.camera_from_target @ np.linalg.inv(p) for m, p in zip(found, poses)])
     meas = Measurements(drawn.joints, moved @ drawn.measured, drawn.joint_covariance,
                         drawn.measurement_covariance, systematic=modes)
-    stored, _, summary = calibrate(chain.truth.robot, meas, 2)
+    stored, _, summary = calibrate(chain.truth.robot, meas, 2, **options)
     q = evaluation_joints(chain.truth)
     figures = accuracy_over_volume(stored.model, stored.total_covariance, q)["position_3d"]
-    return figures["mean"], figures["mean_interval"], summary["chi2_per_dof"]
+    # What the rig's 1-sd error adds to chi2/dof that no parameter absorbs: the loop sees it.
+    seen = summary["systematic_chi2_visible"] / summary["dof"] if modes is not None else None
+    return figures["mean"], figures["mean_interval"], summary["chi2_per_dof"], seen
 
 
 def _case(case: _Case) -> dict:
@@ -115,8 +117,12 @@ def _case(case: _Case) -> dict:
         worth = systematic_error(cal.rig, cal.uncertainty, target, poses=poses)
         out["predicted_m"] = worth.after_alignment_rms_m
         out["depth_scale_sd"] = worth.depth_scale_sd
-        out["carried"] = _fit(chain, cal.rig, rig, target, poses, case.seed,
-                              systematic_modes(cal.uncertainty, cal.rig, target, poses))
+        modes = systematic_modes(cal.uncertainty, cal.rig, target, poses)
+        out["carried"] = _fit(chain, cal.rig, rig, target, poses, case.seed, modes)
+        # How plainly this loop sees the rig's 1-sd error at the chain's stated noise (no
+        # variance factors): the chi2/dof it adds that no parameter absorbs.
+        out["seen"] = _fit(chain, rig, rig, target, poses, case.seed, modes, robust=False,
+                           variance_components=False)[3]
     return out
 
 
@@ -160,7 +166,8 @@ def user_rig(console: Console | None = None, calibrations: int = 6) -> dict:
                         "same noise")
     for col in ("calibration", "chi2/dof (median)", "|mean - perfect| median um",
                 "inside the perfect rig's 95 %", "perfect inside the user's 95 %",
-                "... with the rig's share carried", "half-width um: user, carried"):
+                "... with the rig's share carried", "half-width um: user, carried",
+                "chi2/dof the rig's 1-sd error adds (at the stated noise)"):
         table.add_column(col, justify="right")
     for setup in SETUPS:
         mine = [r for r in rows if r["setup"] == setup]
@@ -178,14 +185,16 @@ def user_rig(console: Console | None = None, calibrations: int = 6) -> dict:
                 r["perfect"][1][0] <= r["user"][0] <= r["perfect"][1][1] for r in mine])),
             "inside": inside("user"), "inside_carried": inside("carried") if carried else None,
             "half_width_m": half("user"), "half_width_carried_m": half("carried")
-            if carried else None})
+            if carried else None,
+            "seen": float(np.median([r["seen"] for r in mine])) if carried else None})
         table.add_row(setup, f"{out[setup]['chi2_per_dof']:.2f}",
                       f"{out[setup]['mean_gap_m'] * 1e6:.1f}",
                       f"{100 * out[setup]['in_perfect_interval']:.0f} %",
                       f"{100 * out[setup]['inside']:.0f} %",
                       f"{100 * out[setup]['inside_carried']:.0f} %" if carried else "-",
                       f"{half('user') * 1e6:.1f}, "
-                      + (f"{half('carried') * 1e6:.1f}" if carried else "-"))
+                      + (f"{half('carried') * 1e6:.1f}" if carried else "-"),
+                      f"{np.median([r['seen'] for r in mine]):.1f}" if carried else "-")
     console.print(table)
     perfect = rows[0]["perfect"]
     console.print(f"perfect rig: mean {perfect[0] * 1e3:.4f} mm (95 % {perfect[1][0] * 1e3:.4f}-"

@@ -44,7 +44,7 @@ from .observability import observability_indices
 from .robust import (outlier_reasons, robust_limits, robust_warnings, robust_weights,
                      standardised, weights_settled)
 from .solver import (PRIOR_SIGMA, cramer_rao_covariance, prior_diagonal, solve,
-                     systematic_covariance, whitened_jacobian_blocks)
+                     systematic_covariance, systematic_visibility, whitened_jacobian_blocks)
 from .variance import redundancy, variance_factor_sd, variance_factors
 
 __all__ = ["DEFAULT_SIGMA_JOINT", "DEFAULT_SIGMA_POSITION", "DEFAULT_SIGMA_ROTATION", "GROUPS",
@@ -87,6 +87,8 @@ class EstimationResult:
     # (P, P) the parameters' share of the readings' systematic modes (None without them); the
     # covariance above is the random part alone
     systematic_covariance: np.ndarray | None = None
+    # (chi2 the modes add that the parameters cannot absorb, their whole chi2), at 1 sd each
+    systematic_visibility: tuple[float, float] | None = None
 
     @property
     def chi2_per_dof(self) -> float:
@@ -251,11 +253,12 @@ def _result(rounds: _Rounds, meas: Measurements, start, free, fixed_reasons, pri
     s = standardised(fit["statistic"], red["pose"], meas.size)
     covariance = np.zeros((layout.n_parameters, layout.n_parameters))
     covariance[np.ix_(free, free)] = fit["covariance"]
-    systematic = None
+    systematic, visibility = None, None
     if meas.systematic is not None:
         systematic = np.zeros_like(covariance)
         systematic[np.ix_(free, free)] = systematic_covariance(fit["lin"], fit["covariance"],
                                                                meas.systematic)
+        visibility = systematic_visibility(fit["lin"], fit["covariance"], meas.systematic)
     groups = list(rounds.factors)
     kept = rounds.kept if variance_components else set(rounds.factors)
     factor_sd = variance_factor_sd(red, rounds.factors, kept)
@@ -281,4 +284,5 @@ def _result(rounds: _Rounds, meas: Measurements, start, free, fixed_reasons, pri
         correlated_pairs=correlated_pairs(fit["covariance"], [names[i] for i in free]),
         variance_factors=variance, pose_weights=omega,
         weak=weak_parameters(prior, fit["covariance"], names, free),
-        warnings=robust_warnings(omega), systematic_covariance=systematic)
+        warnings=robust_warnings(omega), systematic_covariance=systematic,
+        systematic_visibility=visibility)

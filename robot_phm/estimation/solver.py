@@ -115,9 +115,24 @@ def systematic_covariance(lin, covariance: np.ndarray, modes: np.ndarray) -> np.
     B_m dy and the converged estimate by -N^-1 A' omega W B_m dy (N^-1 = `covariance`, the
     fit's); the modes are independent at 1 sd, so their shares add.
     """
-    dw = np.einsum("nij,knj->kni", lin.b_m, modes)
-    moved = np.einsum("nip,nij,knj->kp", lin.a, lin.weighted, dw) @ covariance
+    gradient, _ = _mode_gradients(lin, modes)
+    moved = gradient @ covariance
     return moved.T @ moved
+
+
+def _mode_gradients(lin, modes: np.ndarray):
+    dw = np.einsum("nij,knj->kni", lin.b_m, modes)
+    return np.einsum("nip,nij,knj->kp", lin.a, lin.weighted, dw), dw
+
+
+def systematic_visibility(lin, covariance: np.ndarray, modes: np.ndarray) -> tuple[float, float]:
+    """Return (what the modes add to chi2 that the parameters cannot absorb, their whole chi2),
+    summed over the modes at 1 sd: how much of a shared error this loop sees in its residuals
+    (so could estimate) rather than takes into the parameters."""
+    gradient, dw = _mode_gradients(lin, modes)
+    total = float(np.einsum("kni,nij,knj->", dw, lin.weighted, dw))
+    absorbed = float(np.einsum("kp,pq,kq->", gradient, covariance, gradient))
+    return total - absorbed, total
 
 
 def cramer_rao_covariance(model: JointErrorModel, meas: Measurements, free) -> np.ndarray:

@@ -52,7 +52,12 @@ def calibrate(robot: RobotModel, measurements: Measurements, order: int, *,
             {"value": float(v), "sigma": float(e)} for v, e in zip(result.model.joint_compliance,
                                                                     sd)]
     if result.systematic_covariance is not None:
+        visible, total = result.systematic_visibility
         summary["systematic_modes"] = int(len(measurements.systematic))
+        # How much of the shared error the loop sees in its residuals (could estimate), in
+        # chi2 at 1 sd, against all of it; the rest the parameters take (the figures' share).
+        summary["systematic_chi2_visible"] = visible
+        summary["systematic_chi2_total"] = total
     stored = StoredModel(result.model, measurements.kind, result.covariance, summary,
                          result.systematic_covariance)
     return stored, result, summary

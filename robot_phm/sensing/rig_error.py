@@ -81,10 +81,6 @@ class SystematicError:
     frame_noise_m: float             # one frame's random position error (RMS over the poses)
     sigma_px: float                  # the corner noise that frame noise is for
 
-    @property
-    def exceeds_noise(self) -> bool:
-        return self.after_alignment_rms_m > self.frame_noise_m
-
     def to_dict(self) -> dict:
         return {"distance_m": self.distance_m, "extent_m": self.extent_m, "poses": self.poses,
                 "after_alignment_rms_m": self.after_alignment_rms_m,
@@ -110,7 +106,7 @@ def loop_poses(rig: StereoRig, target: CharucoTarget, distance: float, extent: f
 
 
 def measured_poses(rig: StereoRig, true_rig: StereoRig, target: CharucoTarget,
-                   poses: np.ndarray) -> tuple[np.ndarray, list]:
+                   poses: np.ndarray) -> tuple[np.ndarray, np.ndarray, list]:
     """Return (centres (n, 3), rotation errors (n, 3), measurements): the board centre and
     orientation that `rig` measures from the noise-free corners `true_rig` sees at `poses`."""
     estimator = StereoPoseEstimator(rig, target)
@@ -164,10 +160,15 @@ def systematic_modes(uncertainty: RigUncertainty, rig: StereoRig, target: Charuc
     return np.einsum("nik,km->mni", d_pose, root)
 
 
+def _rigid_motions(points: np.ndarray) -> np.ndarray:
+    """Return how a small rigid motion (translation, rotation vector) moves points (3 n, 6)."""
+    return np.concatenate([np.broadcast_to(np.eye(3), (len(points), 3, 3)), -hat(points)],
+                          axis=2).reshape(-1, 6)
+
+
 def rigid_residual(errors: np.ndarray, points: np.ndarray) -> np.ndarray:
     """Return position errors (n, 3) less the small rigid motion that fits them best."""
-    g = np.concatenate([np.broadcast_to(np.eye(3), (len(points), 3, 3)), -hat(points)], axis=2)
-    g = g.reshape(-1, 6)
+    g = _rigid_motions(points)
     e = errors.reshape(-1)
     return (e - g @ np.linalg.lstsq(g, e, rcond=None)[0]).reshape(-1, 3)
 
@@ -191,7 +192,7 @@ def systematic_error(rig: StereoRig, uncertainty: RigUncertainty, target: Charuc
     cov_c = d_c @ covariance @ d_c.T
     n = len(poses)
     centred = base_c - base_c.mean(axis=0)
-    g = np.concatenate([np.broadcast_to(np.eye(3), (n, 3, 3)), -hat(base_c)], axis=2).reshape(-1, 6)
+    g = _rigid_motions(base_c)
     residual = np.eye(3 * n) - g @ np.linalg.pinv(g)
     after = residual @ cov_c @ residual.T
 
