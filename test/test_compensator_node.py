@@ -2,6 +2,7 @@
 out, over DDS with standard message types; bad models and trajectories refused, the node lives."""
 
 import json
+from dataclasses import replace
 
 import numpy as np
 from builtin_interfaces.msg import Duration
@@ -67,6 +68,11 @@ def test_the_compensator_answers_with_the_models_commands(ros, tmp_path):
         expected = compensate(model, nominal_targets(model, q), nominal=q).joints
         positions = np.array([p.positions for p in got.points])
         np.testing.assert_allclose(positions[:, [1, 2, 0, 5, 4, 3]], expected, atol=1e-12)
+        c = model.joint_error_coefficients.copy()
+        c[1, 2, 1] *= -1                                       # a wrong model: one sign flipped
+        wrong = compensate(replace(model, joint_error_coefficients=c),
+                           nominal_targets(model, q), nominal=q).joints
+        assert np.abs(positions[:, [1, 2, 0, 5, 4, 3]] - wrong).max() > 1e-6
         assert np.all(positions[:, 6] == 0.04)                      # the gripper passes through
         assert [p.time_from_start.sec for p in got.points] == [1, 2]
         assert np.abs(positions[:, :6] - np.array(points)[:, :6]).max() > 1e-6
