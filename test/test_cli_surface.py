@@ -26,6 +26,7 @@ COMMANDS = {
     "assess": "model --out",
     "plan": "--robot --cell --config --out --show --plot --poses --order --speed --table-height",
     "opcua-user": "users_file name --password-stdin",
+    "opcua-trust": "pki certificate --list --revoke",
     "measure": "left right --rig --target --stamp-left --stamp-right --exposure",
     "calibrate-rig": "images --target --board --out --free-k3 --distance --extent "
                      "--max-systematic",

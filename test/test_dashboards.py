@@ -134,24 +134,57 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+CLIENT_URI = "urn:robot_phm:test:client"
+
+
+def _client_certificate(folder: Path, name: str, *, uri: str = CLIENT_URI, days=(-1, 365)):
+    """Write a client application certificate (DER) and key (PEM) valid from days[0] to days[1]
+    from now; return the security string of an asyncua client using them."""
+    import datetime
+
+    from cryptography import x509
+    from cryptography.hazmat.primitives import hashes, serialization
+    from cryptography.hazmat.primitives.asymmetric import rsa
+    from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
+
+    key = rsa.generate_private_key(public_exponent=65537, key_size=2048)
+    now = datetime.datetime.now(datetime.timezone.utc)
+    subject = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, name)])
+    cert = (x509.CertificateBuilder().subject_name(subject).issuer_name(subject)
+            .public_key(key.public_key()).serial_number(x509.random_serial_number())
+            .not_valid_before(now + datetime.timedelta(days=days[0]))
+            .not_valid_after(now + datetime.timedelta(days=days[1]))
+            .add_extension(x509.SubjectAlternativeName([x509.UniformResourceIdentifier(uri),
+                                                        x509.DNSName("localhost")]), False)
+            .add_extension(x509.KeyUsage(True, True, True, True, False, False, False, False,
+                                         False), True)
+            .add_extension(x509.ExtendedKeyUsage([ExtendedKeyUsageOID.CLIENT_AUTH]), False)
+            .add_extension(x509.BasicConstraints(ca=False, path_length=None), True)
+            .sign(key, hashes.SHA256()))
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / f"{name}.der").write_bytes(cert.public_bytes(serialization.Encoding.DER))
+    (folder / f"{name}.pem").write_bytes(key.private_bytes(
+        serialization.Encoding.PEM, serialization.PrivateFormat.TraditionalOpenSSL,
+        serialization.NoEncryption()))
+    return f"Basic256Sha256,SignAndEncrypt,{folder / f'{name}.der'},{folder / f'{name}.pem'}"
+
+
 def _opcua_node(ros, tmp_path, users: Path):
     """Start an OPC UA server node on a free port with this users file; return it, the
-    endpoint and the client's security string (a client certificate of its own)."""
-    from asyncua.crypto.cert_gen import setup_self_signed_certificate
-    from cryptography.x509.oid import ExtendedKeyUsageOID
-
+    endpoint and the client's security string (a client certificate of its own, which the
+    server's trust list holds)."""
     from robot_phm.nodes.dashboards import OpcUaServerNode
+    from robot_phm.servers.opcua_trust import TrustList
 
     endpoint = f"opc.tcp://127.0.0.1:{_free_port()}/robot_phm/"
     node = ros.add(OpcUaServerNode(context=ros.context, parameter_overrides=[
         Parameter("endpoint", value=endpoint), Parameter("users_file", value=str(users)),
         Parameter("certificate", value=str(tmp_path / "pki" / "server.der")),
         Parameter("private_key", value=str(tmp_path / "pki" / "server.pem")),
+        Parameter("pki_dir", value=str(tmp_path / "trust")),
         Parameter("publish_period_s", value=0.2)]))
-    asyncio.run(setup_self_signed_certificate(
-        tmp_path / "client.pem", tmp_path / "client.der", "urn:robot_phm:test:client",
-        socket.gethostname(), [ExtendedKeyUsageOID.CLIENT_AUTH], {"commonName": "test"}))
-    security = f"Basic256Sha256,SignAndEncrypt,{tmp_path / 'client.der'},{tmp_path / 'client.pem'}"
+    security = _client_certificate(tmp_path / "clients", "test")
+    TrustList(tmp_path / "trust").trust(str(tmp_path / "clients" / "test.der"))
     return node, endpoint, security
 
 
@@ -211,7 +244,7 @@ async def _session(opcua, user="plant", password="s3cret-pass", secure=True):
     from asyncua import Client
 
     client = Client(opcua["endpoint"], timeout=10)
-    client.application_uri = "urn:robot_phm:test:client"
+    client.application_uri = CLIENT_URI
     if user is not None:
         client.set_user(user)
         client.set_password(password)
@@ -301,6 +334,76 @@ def test_opcua_refuses_unknown_users_wrong_passwords_and_plain_connections(
 
     with pytest.raises(Exception, match=refusal):
         asyncio.run(attempt())
+
+
+def test_opcua_trusts_only_the_client_applications_in_its_trust_list(opcua, tmp_path, capsys):
+    """A client whose certificate signs correctly but is not trusted is refused with the right
+    password and its certificate kept for review; trusted with `opcua-trust`, it is accepted;
+    revoked, refused again. Expired, not yet valid and wrong-URI certificates are refused even
+    when trusted, each with its reason."""
+    from robot_phm.cli import main
+
+    pki = tmp_path / "trust"
+    node = opcua["node"]
+
+    def attempt(security):
+        async def run():
+            async with await _session({**opcua, "security": security}) as client:
+                return await (await _node(client, "Health", "Level")).read_value()
+        return asyncio.run(run())
+
+    level = attempt(opcua["security"])                    # the trusted client reads
+    stranger = _client_certificate(tmp_path / "clients", "stranger")
+    with pytest.raises(Exception, match="BadCertificateUntrusted"):
+        attempt(stranger)
+    rejected = list((pki / "rejected" / "certs").iterdir())
+    assert len(rejected) == 1 and rejected[0].name.startswith("stranger")
+    assert "not trusted" in node.server.server.trust.refused[-1]
+    assert "wait in" in node.problem() and "for review" in node.problem()
+    assert main(["opcua-trust", str(pki), str(rejected[0])]) == 0
+    assert attempt(stranger) == level
+    assert not list((pki / "rejected" / "certs").iterdir()) and node.problem() == ""
+    assert main(["opcua-trust", str(pki), "--revoke", str(tmp_path / "clients" /
+                                                         "stranger.der")]) == 0
+    with pytest.raises(Exception, match="BadCertificateRevoked"):
+        attempt(stranger)
+    for name, kwargs, refusal, reason in (
+            ("expired", {"days": (-400, -1)}, "BadCertificateTimeInvalid", "expired on"),
+            ("early", {"days": (10, 400)}, "BadCertificateTimeInvalid", "not valid before"),
+            ("elsewhere", {"uri": "urn:somebody:else"}, "BadCertificateUriInvalid",
+             "the client says it is")):
+        security = _client_certificate(tmp_path / "clients", name, **kwargs)
+        assert main(["opcua-trust", str(pki), str(tmp_path / "clients" / f"{name}.der")]) == 0
+        with pytest.raises(Exception, match=refusal):
+            attempt(security)
+        assert reason in node.server.server.trust.refused[-1], name
+    capsys.readouterr()
+    assert main(["opcua-trust", str(pki), "--list"]) == 0
+    listing = capsys.readouterr().out
+    assert "revoked  stranger" in listing and "trusted  test" in listing
+    assert attempt(opcua["security"]) == level                      # the trusted one still
+
+
+def test_the_servers_certificate_is_renewed_within_30_days_of_its_end(tmp_path):
+    import datetime
+
+    from robot_phm.servers.opcua import OpcUaSettings, OpcUaThread
+    from robot_phm.servers.opcua_trust import load_certificate, needs_renewal
+
+    _client_certificate(tmp_path, "server", uri="urn:robot_phm:health:server", days=(-300, 10))
+    cert, key = tmp_path / "server.der", tmp_path / "server.pem"
+    assert needs_renewal(cert)
+    server = OpcUaThread(OpcUaSettings(endpoint=f"opc.tcp://127.0.0.1:{_free_port()}/x/",
+                                       certificate=str(cert), private_key=str(key)))
+    try:
+        left = load_certificate(cert).not_valid_after_utc - datetime.datetime.now(
+            datetime.timezone.utc)
+        assert left.days >= 360 and not needs_renewal(cert)
+        assert (tmp_path / "server.der.old").exists()           # the old one kept aside
+        expires = load_certificate(cert).not_valid_after_utc
+        assert server.server.certificate_expires == f"{expires:%Y-%m-%d}"
+    finally:
+        server.stop()
 
 
 def test_opcua_refuses_a_session_on_an_unencrypted_channel(opcua):

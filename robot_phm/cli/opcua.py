@@ -1,4 +1,5 @@
-"""`robot-phm opcua-user`: the OPC UA server's users."""
+"""`robot-phm opcua-user / opcua-trust`: the OPC UA server's users and trusted client
+applications."""
 
 from __future__ import annotations
 
@@ -21,6 +22,29 @@ def _cmd_opcua_user(args) -> int:
     return 0
 
 
+def _cmd_opcua_trust(args) -> int:
+    from ..servers.opcua_trust import TrustList
+
+    trust = TrustList(args.pki)
+    if args.revoke:
+        print(f"revoked: {trust.revoke(args.revoke)} (sessions of that client are refused from "
+              "now on)")
+    if args.certificate:
+        print(f"trusted: {trust.trust(args.certificate)} (its next session is accepted)")
+    if args.list or not (args.revoke or args.certificate):
+        entries = trust.entries()
+        if not entries:
+            print(f"{trust.folder}: no certificates yet (a refused client's lands in "
+                  "rejected/certs)")
+        for e in entries:
+            if "problem" in e:
+                print(f"{e['folder']:8} {e['file']}: {e['problem']}")
+                continue
+            print(f"{e['folder']:8} {e['subject']} [{e['thumbprint']}] valid {e['not_before']} "
+                  f"to {e['not_after']}, {', '.join(e['uris']) or 'no application URI'}")
+    return 0
+
+
 def register(sub) -> None:
     p = sub.add_parser("opcua-user", help="add a user to the OPC UA server's users file")
     p.add_argument("users_file", help="robot_phm.opcua_users YAML (created if missing)")
@@ -28,3 +52,14 @@ def register(sub) -> None:
     p.add_argument("--password-stdin", action="store_true",
                    help="read the password from stdin (scripts) instead of asking twice")
     p.set_defaults(func=_cmd_opcua_user)
+    p = sub.add_parser("opcua-trust", help="trust, list or revoke the OPC UA server's client "
+                                           "applications (its PKI folder)")
+    p.add_argument("pki", help="the server's PKI folder (default: pki beside its certificate, "
+                               "e.g. out/opcua/pki)")
+    p.add_argument("certificate", nargs="?",
+                   help="a client certificate (a file, e.g. from rejected/certs, or a "
+                        "thumbprint of 8 or more hex digits) to trust")
+    p.add_argument("--list", action="store_true", help="list trusted, rejected and revoked ones")
+    p.add_argument("--revoke", metavar="CERT", help="revoke a trusted certificate (file or "
+                                                    "thumbprint)")
+    p.set_defaults(func=_cmd_opcua_trust)

@@ -303,6 +303,9 @@ def run(console: Console | None = None, *, out_dir="out", n_poses: int | None = 
         if "opcua_server" in dashboards:
             console.print(f"  OPC UA login: user demo, password in {data / 'opcua' / 'password'}"
                           " (Basic256Sha256 Sign & Encrypt)")
+            console.print(f"  a client application must be trusted first: robot-phm "
+                          f"opcua-trust {data / 'opcua' / 'pki'} CERT (a refused client's "
+                          f"certificate waits in {data / 'opcua' / 'pki' / 'rejected' / 'certs'})")
         for k in range(loops):
             _one_loop(console, sim, loop, k, loops, time.monotonic(), timeout)
             if loops > 1:

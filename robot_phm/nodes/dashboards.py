@@ -69,10 +69,14 @@ class _DashboardNode(GraphNode):
         """Say what keeps the server from serving its users ("" when nothing does)."""
         return ""
 
+    def extra_values(self) -> dict:
+        """Return more diagnostics values of this server."""
+        return {}
+
     def _statuses(self):
         robots = sorted(self.board.snapshot())
         values = {"endpoint": self.endpoint(), "robots": ", ".join(robots),
-                  "updates_served": self.served,
+                  "updates_served": self.served, **self.extra_values(),
                   **{f"bad input {k}": v for k, v in sorted(self.bad.items())}}
         problem = self.problem()
         level = "WARN" if self.bad or problem else "OK"
@@ -104,7 +108,10 @@ class OpcUaServerNode(_DashboardNode):
             users_file=declare(self, "users_file", "", "robot_phm.opcua_users YAML: user "
                                "names and PBKDF2 hashes (robot-phm opcua-user)"),
             allow_anonymous=declare(self, "allow_anonymous", False,
-                                    "also accept anonymous sessions (still encrypted)"))
+                                    "also accept anonymous sessions (still encrypted)"),
+            pki_dir=declare(self, "pki_dir", "", "the trust list of client applications (a PKI "
+                            "folder: trusted/, rejected/, revoked/); empty: pki beside the "
+                            "certificate"))
         self.server = OpcUaThread(self.settings)
         self.get_logger().info(f"ready: OPC UA at {self.settings.endpoint} (Basic256Sha256 "
                                f"Sign & Encrypt, anonymous "
@@ -112,6 +119,17 @@ class OpcUaServerNode(_DashboardNode):
         problem = self.problem()
         if problem:
             self.get_logger().warning(problem)
+        self.get_logger().info(f"client applications are trusted in {self.settings.pki}: add "
+                               f"one with `robot-phm opcua-trust {self.settings.pki} CERT`; the "
+                               f"server certificate expires on "
+                               f"{self.server.server.certificate_expires} (renewed at a start "
+                               "within 30 days of that)")
+
+    def extra_values(self) -> dict:
+        trust = self.server.server.trust
+        return {"pki": str(trust.folder), "clients_refused": len(trust.refused),
+                "last_refusal": trust.refused[-1] if trust.refused else "",
+                "certificate_expires": self.server.server.certificate_expires}
 
     def serve(self, robots) -> None:
         self.server.publish(robots)

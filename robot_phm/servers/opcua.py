@@ -6,10 +6,13 @@ RemainingLife, Inputs}; numbers are Double (nan when not known yet) with Enginee
 A dashboard subscribes to data changes; values change when the estimator's diagnostics do.
 
 Security: only Basic256Sha256 with Sign & Encrypt; the server's certificate and key are created
-on first start (self-signed, one year) at the configured paths; user names with PBKDF2 password
-hashes come from a users file (`robot-phm opcua-user` writes one; read again when it changes,
-and a server whose file does not exist yet runs and refuses every login); anonymous access only
-when the configuration turns it on. Every variable is read-only for clients.
+on first start (self-signed, one year) at the configured paths, and a new certificate is made at
+a start within 30 days of the old one's end; a client application is accepted only when its
+certificate is in the trust list (opcua_trust.py: a PKI folder, refused ones kept for review);
+user names with PBKDF2 password hashes come from a users file (`robot-phm opcua-user` writes
+one; read again when it changes, and a server whose file does not exist yet runs and refuses
+every login); anonymous access only when the configuration turns it on. Every variable is
+read-only for clients.
 
 The server runs its asyncio loop in a thread of its own (OpcUaThread), so that a ROS node (or
 anything else) hands it snapshots of the HealthBoard without knowing about asyncio.
@@ -20,6 +23,7 @@ from __future__ import annotations
 import asyncio
 import hashlib
 import hmac
+import logging
 import math
 import os
 import secrets
@@ -30,6 +34,9 @@ from pathlib import Path
 
 from ..io.config_file import ConfigError, load_yaml
 from .health_view import ACCURACY, CHANGE, INPUTS, JOINT, JOINTS, LEVELS, LIFE, RobotHealth
+from .opcua_trust import Refusal, TrustList, load_certificate, needs_renewal, remove_for_renewal
+
+_log = logging.getLogger("robot_phm.opcua")
 
 USERS_FORMAT = "robot_phm.opcua_users"
 NAMESPACE = "urn:robot_phm:health"                 # the figures' namespace (look its index up)
@@ -97,6 +104,11 @@ class OpcUaSettings:
     private_key: str = "out/opcua/server_key.pem"
     users_file: str = ""                  # empty: no user can log in (only anonymous, if on)
     allow_anonymous: bool = False
+    pki_dir: str = ""                     # the trust list; empty: `pki` beside the certificate
+
+    @property
+    def pki(self) -> Path:
+        return Path(self.pki_dir) if self.pki_dir else Path(self.certificate).parent / "pki"
 
 
 class UsersFile:
@@ -170,6 +182,8 @@ class HealthServer:
     def __init__(self, settings: OpcUaSettings):
         self.settings = settings
         self.users = UsersFile(settings.users_file)
+        self.trust = TrustList(settings.pki)
+        self.certificate_expires = ""
         self.server = None
         self.index = None
         self.nodes: dict[str, dict] = {}        # robot id -> {path: node}
@@ -193,6 +207,8 @@ class HealthServer:
         cert, key = Path(s.certificate), Path(s.private_key)
         cert.parent.mkdir(parents=True, exist_ok=True)
         key.parent.mkdir(parents=True, exist_ok=True)
+        if cert.exists() and needs_renewal(cert):      # within RENEW_DAYS of its end: a new one
+            remove_for_renewal(cert)
         await setup_self_signed_certificate(
             key, cert, APPLICATION_URI, socket.gethostname(), [ExtendedKeyUsageOID.SERVER_AUTH],
             {"countryName": "XX", "organizationName": "robot_phm",
@@ -200,10 +216,33 @@ class HealthServer:
         os.chmod(key, 0o600)
         await server.load_certificate(str(cert))
         await server.load_private_key(str(key))
+        self.certificate_expires = f"{load_certificate(cert).not_valid_after_utc:%Y-%m-%d}"
+        server.set_certificate_validator(self._validate)
         self.index = await server.register_namespace(NAMESPACE)
         self.root = await server.nodes.objects.add_folder(self.index, "RobotPHM")
         await server.start()
         self.server = server
+
+    async def _validate(self, cert, description) -> None:
+        """asyncua's check of a client's certificate at CreateSession: the trust list's."""
+        from asyncua import ua
+        from asyncua.common.utils import ServiceError
+
+        try:
+            self.trust.check(cert, description.ApplicationUri or "")
+        except Refusal as refusal:
+            self.trust.note_refusal(refusal)
+            _log.warning("OPC UA client refused: %s", refusal)
+            raise ServiceError(getattr(ua.StatusCodes, refusal.code)) from None
+
+    def trust_problem(self) -> str:
+        """Say which refused clients wait for an operator's review ("" when none)."""
+        waiting = [e for e in self.trust.entries() if e["folder"] == "rejected"]
+        if not waiting:
+            return ""
+        return (f"{len(waiting)} refused client certificate(s) wait in "
+                f"{self.trust.folder / 'rejected/certs'} for review (`robot-phm opcua-trust "
+                f"{self.trust.folder} --list`)")
 
     def access_problem(self) -> str:
         """Say why no client can log in now ("" when one can)."""
@@ -322,8 +361,10 @@ class OpcUaThread:
         self._call(self.server.publish(robots), timeout)
 
     def access_problem(self) -> str:
-        """Say why no client can log in now, or why the users file is not what it was."""
-        return self.server.access_problem() or self.server.users.problem
+        """Say why no client can log in now, or why the users file is not what it was, or
+        which refused clients wait for review."""
+        return "; ".join(p for p in (self.server.access_problem() or self.server.users.problem,
+                                     self.server.trust_problem()) if p)
 
     def stop(self) -> None:
         try:
