@@ -508,6 +508,54 @@ def test_prometheus_exporter_serves_the_figures(ros):
             socket.create_connection((address, port), timeout=2).close()
 
 
+def test_prometheus_over_tls_with_client_certificates(tmp_path):
+    """TLS on the scrape endpoint: plain HTTP to it, a scraper without a client certificate and
+    one whose certificate another CA signed are refused; the plant's scraper reads."""
+    import ssl
+
+    from robot_phm.servers.prometheus import HealthMetrics, serve
+    from tls_helpers import TestCA
+
+    ca, other = TestCA(tmp_path / "ca"), TestCA(tmp_path / "other", "another CA")
+    cert, key = ca.issue("metrics", server=True)
+    client = ca.issue("scraper", server=False)
+    stranger = other.issue("stranger", server=False)
+    metrics = HealthMetrics()
+    http, _ = serve(metrics, 0, "127.0.0.1", certfile=str(cert), keyfile=str(key),
+                    client_cafile=str(ca.cert_path))
+    url = f"https://127.0.0.1:{http.server_port}/metrics"
+
+    def scrape(chain=None):
+        context = ssl.create_default_context(cafile=str(ca.cert_path))
+        if chain:
+            context.load_cert_chain(*map(str, chain))
+        return urllib.request.urlopen(url, timeout=10, context=context).read().decode()
+
+    try:
+        assert "# TYPE robot_phm_health_level gauge" in scrape(client)
+        for chain in (None, stranger):
+            with pytest.raises((ssl.SSLError, OSError)):
+                scrape(chain)
+        with pytest.raises(Exception):                           # plain HTTP to the TLS port
+            urllib.request.urlopen(f"http://127.0.0.1:{http.server_port}/metrics",
+                                   timeout=10).read()
+    finally:
+        http.shutdown()
+    with pytest.raises(ValueError, match="needs both certfile and keyfile"):
+        serve(metrics, 0, certfile=str(cert))
+    with pytest.raises(ValueError, match="client_cafile .* needs TLS"):
+        serve(metrics, 0, client_cafile=str(ca.cert_path))
+
+
+def test_foxglove_refuses_a_remote_address_unless_asked(ros):
+    from robot_phm.nodes.dashboards import FoxgloveBridgeNode
+
+    with pytest.raises(ValueError, match="no authentication; binding other than loopback needs "
+                                         "allow_remote"):
+        FoxgloveBridgeNode(context=ros.context, parameter_overrides=[
+            Parameter("address", value="0.0.0.0"), Parameter("port", value=0)])
+
+
 def test_foxglove_bridge_serves_the_health_topics_live(ros):
     import websockets.sync.client
 

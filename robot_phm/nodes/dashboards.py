@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import time
 from collections import Counter
+from pathlib import Path
 
 from diagnostic_msgs.msg import DiagnosticArray
 from std_msgs.msg import Float64MultiArray, String
@@ -21,6 +22,15 @@ from ..io.messages import diagnostic_status, level_of
 from ..servers.health_view import HealthBoard
 from ..io.topics import local
 from .common import DiagnosticsPublisher, GraphNode, declare, node_label, run
+
+
+def _loopback(address: str) -> bool:
+    import ipaddress
+
+    try:
+        return ipaddress.ip_address(address).is_loopback
+    except ValueError:
+        return address == "localhost"
 
 
 class _DashboardNode(GraphNode):
@@ -154,16 +164,27 @@ class MetricsExporterNode(_DashboardNode):
 
         self.address = declare(self, "address", "127.0.0.1", "address the HTTP endpoint binds")
         port = declare(self, "port", 9464, "HTTP port (0: any free one)")
+        tls = {key: declare(self, key, "", help_) for key, help_ in (
+            ("certfile", "TLS server certificate (PEM): HTTPS only"),
+            ("keyfile", "TLS server key (PEM)"),
+            ("client_cafile", "CA (PEM) whose client certificates a scraper must present"))}
+        self.scheme = "https" if tls["certfile"] else "http"
         self.metrics = HealthMetrics()
-        self.http, self.thread = serve(self.metrics, port, self.address)
+        self.http, self.thread = serve(self.metrics, port, self.address, **tls)
         self.port = self.http.server_port
-        self.get_logger().info(f"ready: Prometheus metrics at {self.endpoint()}")
+        self.get_logger().info(f"ready: Prometheus metrics at {self.endpoint()}"
+                               + (", client certificates required" if tls["client_cafile"]
+                                  else ""))
+        if self.scheme == "http" and not _loopback(self.address):
+            self.get_logger().warning(f"metrics served in plain HTTP on {self.address}: anyone "
+                                      "on that network reads them; set certfile and keyfile "
+                                      "(and client_cafile) for TLS")
 
     def serve(self, robots) -> None:
         self.metrics.update(robots)
 
     def endpoint(self) -> str:
-        return f"http://{self.address}:{self.port}/metrics"
+        return f"{self.scheme}://{self.address}:{self.port}/metrics"
 
     def destroy_node(self):
         self.http.shutdown()
@@ -178,8 +199,27 @@ class FoxgloveBridgeNode(_DashboardNode):
         from ..servers.foxglove_live import FoxgloveLive
 
         self.host = declare(self, "address", "127.0.0.1", "address the WebSocket server binds")
+        allow_remote = declare(self, "allow_remote", False, "bind an address other than "
+                               "loopback: the WebSocket has no authentication")
+        cert, key = (declare(self, name, "", text) for name, text in (
+            ("tls_cert", "TLS certificate (PEM): wss:// only"),
+            ("tls_key", "TLS private key (PEM, PKCS#8)")))
+        if not _loopback(self.host) and not allow_remote:
+            raise ValueError(f"address {self.host}: the Foxglove WebSocket has no "
+                             "authentication; binding other than loopback needs allow_remote: "
+                             "true (and tls_cert, tls_key for wss://)")
+        if bool(cert) != bool(key):
+            raise ValueError("tls_cert and tls_key go together")
+        self.scheme = "wss" if cert else "ws"
         self.live = FoxgloveLive(self.host, declare(self, "port", 8765,
-                                                    "WebSocket port (0: any free one)"))
+                                                    "WebSocket port (0: any free one)"),
+                                 tls_cert=Path(cert).read_bytes() if cert else None,
+                                 tls_key=Path(key).read_bytes() if key else None)
+        if not _loopback(self.host):
+            self.get_logger().warning(
+                f"Foxglove WebSocket on {self.host}: no authentication, whoever reaches "
+                f"{self.endpoint()} reads the health topics"
+                + ("" if cert else ", and in clear text (set tls_cert and tls_key for wss://)"))
         self.create_subscription(Float64MultiArray, local(topics.JOINT_HEALTH),
                                  self._relay_figures, 10)
         self.create_subscription(String, local(topics.ASSESSMENT), self._relay_assessment, 10)
@@ -212,7 +252,7 @@ class FoxgloveBridgeNode(_DashboardNode):
         pass                                  # relayed as messages arrive
 
     def endpoint(self) -> str:
-        return f"ws://{self.host}:{self.live.port}"
+        return f"{self.scheme}://{self.host}:{self.live.port}"
 
     def destroy_node(self):
         self.live.stop()

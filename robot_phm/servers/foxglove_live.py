@@ -34,10 +34,14 @@ _SCHEMAS = {
 class FoxgloveLive:
     """A foxglove-sdk WebSocket server with one JSON channel per health topic."""
 
-    def __init__(self, host: str = "127.0.0.1", port: int = 8765, name: str = "robot_phm"):
+    def __init__(self, host: str = "127.0.0.1", port: int = 8765, name: str = "robot_phm", *,
+                 tls_cert: bytes | None = None, tls_key: bytes | None = None):
+        """tls_cert, tls_key (PEM; the key PKCS#8): wss:// only (encrypted; the SDK has no
+        client authentication: whoever reaches the port reads the topics)."""
         self.context = foxglove.Context()
         self.server = foxglove.start_server(name=name, host=host, port=port,
-                                            context=self.context)
+                                            context=self.context, tls_cert=tls_cert,
+                                            tls_key=tls_key)
         self.channels = {
             topic: foxglove.Channel(topic, message_encoding="json", context=self.context,
                                     schema=foxglove.Schema(name=topic.strip("/").replace("/", "_"),

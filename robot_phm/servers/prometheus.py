@@ -9,6 +9,7 @@ such (Grafana shows a gap).
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 from prometheus_client import CollectorRegistry, Gauge, start_http_server
 
@@ -75,6 +76,26 @@ class HealthMetrics:
             self.dropped.labels(rid).set(h.inputs["bad_inputs"])
 
 
-def serve(metrics: HealthMetrics, port: int, address: str = "127.0.0.1"):
-    """Start the HTTP endpoint in a thread; return (server, thread); port 0 picks a free one."""
-    return start_http_server(port, addr=address, registry=metrics.registry)
+def serve(metrics: HealthMetrics, port: int, address: str = "127.0.0.1", *,
+          certfile: str = "", keyfile: str = "", client_cafile: str = ""):
+    """Start the endpoint in a thread; return (server, thread); port 0 picks a free one.
+
+    With certfile and keyfile it speaks HTTPS only (TLS 1.2 or later); with client_cafile too,
+    a scraper must present a certificate that CA signed (mutual TLS)."""
+    import ssl
+
+    if bool(certfile) != bool(keyfile):
+        raise ValueError("TLS needs both certfile and keyfile (PEM)")
+    if client_cafile and not certfile:
+        raise ValueError("client_cafile (client certificates) needs TLS: set certfile and "
+                         "keyfile")
+    tls = {}
+    if certfile:
+        for name, path in (("certfile", certfile), ("keyfile", keyfile),
+                           ("client_cafile", client_cafile)):
+            if path and not Path(path).is_file():
+                raise ValueError(f"{name} {path}: no such file")
+        tls = {"certfile": certfile, "keyfile": keyfile, "client_cafile": client_cafile or None,
+               "client_auth_required": bool(client_cafile),
+               "tls_min_version": ssl.TLSVersion.TLSv1_2}
+    return start_http_server(port, addr=address, registry=metrics.registry, **tls)
