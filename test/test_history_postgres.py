@@ -316,3 +316,42 @@ def test_a_recording_of_two_cells_replays_per_cell_into_one_history(postgres, tm
     rows = History(url, writable=False).rows()
     assert sorted(r["robot_id"] for r in rows) == ["ur3-cell_a", "ur3-cell_b"]
     assert rows[0]["mean_error_m"] == pytest.approx(rows[1]["mean_error_m"], rel=1e-9)
+
+
+def test_the_history_over_verified_tls_and_what_is_refused(tmp_path, monkeypatch):
+    """A server with TLS only: sslmode=verify-full against the plant's CA stores and reads; a
+    server certificate of another CA is refused by the client; a connection without TLS is
+    refused by the server; a URL to another host without verify-full gets a warning."""
+    from robot_phm.storage.backends import tls_warning
+    from robot_phm.storage.local_postgres import LocalPostgres, ServerMissing
+    from tls_helpers import TestCA
+
+    ca, other = TestCA(tmp_path / "ca"), TestCA(tmp_path / "other", "another CA")
+    try:
+        server = LocalPostgres(tls=ca.issue("postgres", server=True))
+    except ServerMissing as exc:
+        pytest.skip(str(exc))
+    try:
+        monkeypatch.setenv("PGPASSFILE", str(server.passfile))
+        url = server.database("tls")
+        verified = f"{url}?sslmode=verify-full&sslrootcert={ca.cert_path}"
+        history = History(verified)
+        history.add(_record("cell_a", 1), {"i": 1})
+        assert [r["loop_id"] for r in history.rows("cell_a")] == ["loop1"]
+        assert history.tls_warning == ""
+        history.close()
+        with pytest.raises(HistoryError, match="certificate verify failed"):
+            History(f"{url}?sslmode=verify-full&sslrootcert={other.cert_path}")
+        with pytest.raises(HistoryError, match="no encryption|pg_hba.conf rejects"):
+            History(f"{url}?sslmode=disable")
+    finally:
+        server.close()
+    for url, warned in (("postgresql://w@db.plant:5432/phm?sslmode=disable", True),
+                        ("postgresql://w@10.0.0.5/phm", True),
+                        ("postgresql://w@db.plant/phm?sslmode=verify-full&sslrootcert=ca.crt",
+                         False),
+                        ("postgresql://w@127.0.0.1:5432/phm?sslmode=disable", False),
+                        (str(tmp_path / "history.sqlite"), False)):
+        assert bool(tls_warning(url)) == warned, url
+    assert "sslmode=disable to db.plant" in tls_warning(
+        "postgresql://w@db.plant:5432/phm?sslmode=disable")

@@ -103,6 +103,10 @@ class HealthEstimatorNode(GraphNode):
         self.history_retry_s = declare(self, "history_retry_s", 10.0, "while the history cannot "
                                        "be reached, try again this often (s)")
         check_location(self.history_location)      # a password in it: refuse to start
+        from ..storage.backends import tls_warning
+
+        if tls_warning(self.history_location):
+            self.get_logger().warning(tls_warning(self.history_location))
         self.outbox = Outbox(data / "outbox")
         self.history: History | None = None
         self.history_error = ""

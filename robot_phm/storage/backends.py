@@ -128,6 +128,30 @@ def check_location(location) -> None:
                          "on a command line or in a launch file")
 
 
+def tls_warning(location) -> str:
+    """Say why a PostgreSQL history URL to another host is not protected by verified TLS ("":
+    a SQLite file, loopback, or sslmode=verify-full / verify-ca)."""
+    import ipaddress
+
+    text = str(location)
+    if not is_url(text):
+        return ""
+    parts = urlsplit(text)
+    host = (parts.hostname or "").lower()
+    try:
+        local = not host or host == "localhost" or ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        local = host.startswith("/")                      # a Unix socket folder
+    if local:
+        return ""
+    mode = dict(parse_qsl(parts.query)).get("sslmode", "prefer")
+    if mode in ("verify-full", "verify-ca"):
+        return ""
+    return (f"{redacted(text)}: sslmode={mode} to {host}: the connection may go unencrypted or "
+            "to an impostor; use sslmode=verify-full with sslrootcert=CA.crt (libpq's "
+            "settings, in the URL or PGSSLMODE / PGSSLROOTCERT)")
+
+
 def check_file(path: Path) -> None:
     """Raise StoreError for a SQLite history path that is a folder."""
     if path.is_dir():

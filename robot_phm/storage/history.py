@@ -12,6 +12,7 @@ server restarts) waits there, on disk, and is sent with the next one.
 from __future__ import annotations
 
 import json
+import logging
 import os
 import sqlite3
 import time
@@ -176,6 +177,10 @@ class History:
     def __init__(self, location, *, create: bool = True, writable: bool = True, outbox=None):
         self.location = str(location)
         self.outbox = None if outbox is None else Outbox(outbox)
+        # A database across the plant's network without verified TLS: said, not refused.
+        self.tls_warning = backends.tls_warning(location)
+        if self.tls_warning:
+            logging.getLogger("robot_phm.history").warning(self.tls_warning)
         try:
             self.store = open_store(location, create=create)
         except StoreError as exc:

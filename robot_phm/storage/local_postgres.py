@@ -47,7 +47,10 @@ class LocalPostgres:
 
     Use as a context manager, or call close(): the server is stopped and its folder deleted."""
 
-    def __init__(self):
+    def __init__(self, *, tls: tuple | None = None):
+        """tls: (certificate, key) PEM files: the server then speaks TLS only (ssl = on; a
+        connection without TLS is rejected by pg_hba)."""
+        self.tls = tls
         self.bin = _server_binaries()
         self.running = False
         self.root = Path(tempfile.mkdtemp(prefix="robot_phm_pg_"))
@@ -93,6 +96,20 @@ class LocalPostgres:
             conf.write(f"listen_addresses = '127.0.0.1'\nport = {self.port}\n"
                        f"unix_socket_directories = '{self.root}'\nfsync = on\n"
                        "max_connections = 60\nshared_buffers = 16MB\n")
+            if self.tls:
+                conf.write("ssl = on\nssl_cert_file = 'server.crt'\nssl_key_file = "
+                           "'server.key'\nssl_min_protocol_version = 'TLSv1.2'\n")
+        if self.tls:
+            for source, name in zip(self.tls, ("server.crt", "server.key")):
+                target = self.data / name
+                shutil.copyfile(source, target)
+                if self.as_user:
+                    os.chown(target, *self.owner)
+                target.chmod(0o600)
+            (self.data / "pg_hba.conf").write_text(
+                "local all all scram-sha-256\n"
+                "hostnossl all all 0.0.0.0/0 reject\n"
+                "hostssl all all 127.0.0.1/32 scram-sha-256\n")
         self._write_passfile()
         self.start()
 
