@@ -3,6 +3,7 @@
 import asyncio
 import json
 import math
+import os
 import socket
 import threading
 import time
@@ -406,6 +407,35 @@ def test_the_servers_certificate_is_renewed_within_30_days_of_its_end(tmp_path):
         server.stop()
 
 
+def test_opcua_attack_list_writes_oversized_messages_and_connection_floods(opcua):
+    """A logged-in client cannot write a figure; a message that claims to be huge and 200
+    connections opened and dropped at once leave the server serving."""
+    from asyncua import ua
+
+    async def write():
+        async with await _session(opcua) as client:
+            await (await _node(client, "Health", "Level")).write_value(
+                ua.DataValue(ua.Variant(0, ua.VariantType.Int32)))
+
+    with pytest.raises(Exception, match="BadUserAccessDenied|BadNotWritable"):
+        asyncio.run(write())
+    host, port = opcua["endpoint"].split("//")[1].split("/")[0].split(":")
+    for claim in (b"HELF" + (2 ** 31 - 1).to_bytes(4, "little"),
+                  b"MSGF" + (100_000_000).to_bytes(4, "little") + b"\0" * 16):
+        with socket.create_connection((host, int(port)), timeout=5) as raw:
+            raw.sendall(claim + os.urandom(4096))
+    flood = [socket.create_connection((host, int(port)), timeout=5) for _ in range(200)]
+    for raw in flood:
+        raw.close()
+
+    async def read():
+        async with await _session(opcua) as client:
+            return await (await _node(client, "Health", "Level")).read_value()
+
+    assert asyncio.run(read()) in (0, 1, 2, 3)
+    assert opcua["node"].bad == {}
+
+
 def test_opcua_refuses_a_session_on_an_unencrypted_channel(opcua):
     """Bypass the client's own endpoint check: a channel with security None, then a session."""
     import os
@@ -539,6 +569,11 @@ def test_prometheus_over_tls_with_client_certificates(tmp_path):
         with pytest.raises(Exception):                           # plain HTTP to the TLS port
             urllib.request.urlopen(f"http://127.0.0.1:{http.server_port}/metrics",
                                    timeout=10).read()
+        flood = [socket.create_connection(("127.0.0.1", http.server_port), timeout=5)
+                 for _ in range(200)]
+        for raw in flood:                                        # opened and dropped
+            raw.close()
+        assert "# TYPE robot_phm_health_level gauge" in scrape(client)
     finally:
         http.shutdown()
     with pytest.raises(ValueError, match="needs both certfile and keyfile"):

@@ -355,3 +355,19 @@ def test_the_history_over_verified_tls_and_what_is_refused(tmp_path, monkeypatch
         assert bool(tls_warning(url)) == warned, url
     assert "sslmode=disable to db.plant" in tls_warning(
         "postgresql://w@db.plant:5432/phm?sslmode=disable")
+
+
+@pytest.mark.parametrize("store", ["sqlite", "postgresql"])
+def test_sql_in_a_robot_id_is_only_a_name(postgres, tmp_path, store):
+    location = str(tmp_path / "h.sqlite") if store == "sqlite" else _database(postgres)
+    history = History(location)
+    history.add(_record("cell_a", 1), {})
+    evil = "x'); DROP TABLE assessments; --"
+    history.add(_record(evil, 2), {})
+    assert [r["robot_id"] for r in history.rows(evil)] == [evil]
+    assert [r["robot_id"] for r in history.rows("x' OR '1'='1")] == []
+    assert {r["robot_id"] for r in history.rows()} == {"cell_a", evil}
+    history.close()
+    again = History(location, create=False)               # the table is still there
+    assert len(again.rows()) == 2
+    again.close()

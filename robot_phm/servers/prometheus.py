@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from prometheus_client import CollectorRegistry, Gauge, start_http_server
+from prometheus_client import CollectorRegistry, Gauge
 
 from .health_view import RobotHealth
 
@@ -76,26 +76,81 @@ class HealthMetrics:
             self.dropped.labels(rid).set(h.inputs["bad_inputs"])
 
 
+# A connection that says nothing for this long is dropped and its thread freed.
+IDLE_TIMEOUT_S = 10.0
+
+
+def _tls_server_classes():
+    from prometheus_client.exposition import ThreadingWSGIServer, _SilentHandler
+
+    class Server(ThreadingWSGIServer):
+        """prometheus-client's server, but the TLS handshake happens in the connection's own
+        thread: prometheus-client wraps the listening socket, so accept() itself shakes hands
+        and one client that connects and says nothing stalls the endpoint for every scraper
+        (measured: 200 silent connections, the next scrape timed out)."""
+
+        request_queue_size = 64
+        tls = None
+
+        def get_request(self):
+            sock, address = self.socket.accept()
+            if self.tls is not None:
+                sock = self.tls.wrap_socket(sock, server_side=True,
+                                            do_handshake_on_connect=False)
+            return sock, address
+
+        def handle_error(self, request, client_address):
+            pass            # a refused handshake or a dropped scraper: nothing to report
+
+    class Handler(_SilentHandler):
+        timeout = IDLE_TIMEOUT_S
+
+        def setup(self):
+            self.request.settimeout(self.timeout)
+            if hasattr(self.request, "do_handshake"):
+                self.request.do_handshake()
+            super().setup()
+
+    return Server, Handler
+
+
 def serve(metrics: HealthMetrics, port: int, address: str = "127.0.0.1", *,
           certfile: str = "", keyfile: str = "", client_cafile: str = ""):
     """Start the endpoint in a thread; return (server, thread); port 0 picks a free one.
 
     With certfile and keyfile it speaks HTTPS only (TLS 1.2 or later); with client_cafile too,
-    a scraper must present a certificate that CA signed (mutual TLS)."""
+    a scraper must present a certificate that CA signed (mutual TLS). Each connection has its
+    own thread and is dropped after IDLE_TIMEOUT_S of silence."""
     import ssl
+    import threading
+    from wsgiref.simple_server import make_server
+
+    from prometheus_client import make_wsgi_app
 
     if bool(certfile) != bool(keyfile):
         raise ValueError("TLS needs both certfile and keyfile (PEM)")
     if client_cafile and not certfile:
         raise ValueError("client_cafile (client certificates) needs TLS: set certfile and "
                          "keyfile")
-    tls = {}
+    for name, path in (("certfile", certfile), ("keyfile", keyfile),
+                       ("client_cafile", client_cafile)):
+        if path and not Path(path).is_file():
+            raise ValueError(f"{name} {path}: no such file")
+    server_class, handler = _tls_server_classes()
+    if ":" in address:
+        import socket
+
+        server_class.address_family = socket.AF_INET6
+    httpd = make_server(address, port, make_wsgi_app(metrics.registry), server_class,
+                        handler_class=handler)
     if certfile:
-        for name, path in (("certfile", certfile), ("keyfile", keyfile),
-                           ("client_cafile", client_cafile)):
-            if path and not Path(path).is_file():
-                raise ValueError(f"{name} {path}: no such file")
-        tls = {"certfile": certfile, "keyfile": keyfile, "client_cafile": client_cafile or None,
-               "client_auth_required": bool(client_cafile),
-               "tls_min_version": ssl.TLSVersion.TLSv1_2}
-    return start_http_server(port, addr=address, registry=metrics.registry, **tls)
+        context = ssl.SSLContext(ssl.PROTOCOL_TLS_SERVER)
+        context.minimum_version = ssl.TLSVersion.TLSv1_2
+        context.load_cert_chain(certfile, keyfile)
+        if client_cafile:
+            context.load_verify_locations(cafile=client_cafile)
+            context.verify_mode = ssl.CERT_REQUIRED
+        httpd.tls = context
+    thread = threading.Thread(target=httpd.serve_forever, name="metrics", daemon=True)
+    thread.start()
+    return httpd, thread
