@@ -32,7 +32,10 @@ nodes:
     parameters: {endpoint: "opc.tcp://0.0.0.0:4840/robot_phm/",
                  users_file: /etc/robot_phm/opcua_users.yaml,
                  certificate: /var/lib/robot_phm/opcua/server_cert.der,
-                 private_key: /var/lib/robot_phm/opcua/server_key.pem}
+                 private_key: /var/lib/robot_phm/opcua/server_key.pem,
+                 pki_dir: /var/lib/robot_phm/opcua/pki}
   - name: metrics_exporter
     executable: metrics_exporter
-    parameters: {address: 0.0.0.0, port: 9464}
+    # Across the plant network: HTTPS with client certificates (the scrape job presents one).
+    parameters: {address: 0.0.0.0, port: 9464, certfile: /etc/robot_phm/metrics.crt,
+                 keyfile: /etc/robot_phm/metrics.key, client_cafile: /etc/robot_phm/plant-ca.crt}
