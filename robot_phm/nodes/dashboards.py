@@ -164,10 +164,12 @@ class MetricsExporterNode(_DashboardNode):
 
         self.address = declare(self, "address", "127.0.0.1", "address the HTTP endpoint binds")
         port = declare(self, "port", 9464, "HTTP port (0: any free one)")
-        tls = {key: declare(self, key, "", help_) for key, help_ in (
-            ("certfile", "TLS server certificate (PEM): HTTPS only"),
-            ("keyfile", "TLS server key (PEM)"),
-            ("client_cafile", "CA (PEM) whose client certificates a scraper must present"))}
+        # Named one by one: the launcher's parameter check reads these calls.
+        tls = {"certfile": declare(self, "certfile", "", "TLS server certificate (PEM): HTTPS "
+                                   "only"),
+               "keyfile": declare(self, "keyfile", "", "TLS server key (PEM)"),
+               "client_cafile": declare(self, "client_cafile", "", "CA (PEM) whose client "
+                                        "certificates a scraper must present")}
         self.scheme = "https" if tls["certfile"] else "http"
         self.metrics = HealthMetrics()
         self.http, self.thread = serve(self.metrics, port, self.address, **tls)
@@ -201,9 +203,8 @@ class FoxgloveBridgeNode(_DashboardNode):
         self.host = declare(self, "address", "127.0.0.1", "address the WebSocket server binds")
         allow_remote = declare(self, "allow_remote", False, "bind an address other than "
                                "loopback: the WebSocket has no authentication")
-        cert, key = (declare(self, name, "", text) for name, text in (
-            ("tls_cert", "TLS certificate (PEM): wss:// only"),
-            ("tls_key", "TLS private key (PEM, PKCS#8)")))
+        cert = declare(self, "tls_cert", "", "TLS certificate (PEM): wss:// only")
+        key = declare(self, "tls_key", "", "TLS private key (PEM, PKCS#8)")
         if not _loopback(self.host) and not allow_remote:
             raise ValueError(f"address {self.host}: the Foxglove WebSocket has no "
                              "authentication; binding other than loopback needs allow_remote: "
