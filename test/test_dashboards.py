@@ -631,3 +631,45 @@ def test_foxglove_bridge_serves_the_health_topics_live(ros):
         reader.join(5)
     assert got and got[0]["loop_id"] == record["loop_id"]
     assert got[0]["accuracy"]["orientation"]["max"] is None
+
+
+def test_a_trust_list_of_a_ca_trusts_what_it_issues_until_its_crl_revokes_it(tmp_path):
+    import datetime
+
+    from cryptography import x509
+    from cryptography.hazmat.primitives import hashes, serialization
+
+    from robot_phm.servers.opcua_trust import Refusal, TrustList, load_certificate
+    from tls_helpers import TestCA, _key
+
+    ca = TestCA(tmp_path / "ca", "plant CA")
+    trust = TrustList(tmp_path / "pki")
+    issued = load_certificate(ca.issue("hmi", server=False)[0])
+    with pytest.raises(Refusal, match="BadCertificateUriInvalid"):      # no application URI
+        trust.check(issued, CLIENT_URI)
+    # A CA-issued application certificate with its URI (what a plant's CA hands out).
+    key = _key()
+    now = datetime.datetime.now(datetime.timezone.utc)
+    app = (x509.CertificateBuilder()
+           .subject_name(x509.Name([x509.NameAttribute(x509.NameOID.COMMON_NAME, "hmi")]))
+           .issuer_name(ca.cert.subject).public_key(key.public_key())
+           .serial_number(x509.random_serial_number())
+           .not_valid_before(now - datetime.timedelta(days=1))
+           .not_valid_after(now + datetime.timedelta(days=30))
+           .add_extension(x509.SubjectAlternativeName([x509.UniformResourceIdentifier(
+               CLIENT_URI)]), False)
+           .sign(ca.key, hashes.SHA256()))
+    with pytest.raises(Refusal, match="BadCertificateUntrusted"):
+        trust.check(app, CLIENT_URI)
+    (tmp_path / "pki" / "trusted" / "certs" / "ca.crt").write_bytes(ca.cert_path.read_bytes())
+    trust.check(app, CLIENT_URI)                                       # issued by a trusted CA
+    crl = (x509.CertificateRevocationListBuilder().issuer_name(ca.cert.subject)
+           .last_update(now).next_update(now + datetime.timedelta(days=7))
+           .add_revoked_certificate(x509.RevokedCertificateBuilder()
+                                    .serial_number(app.serial_number).revocation_date(now)
+                                    .build())
+           .sign(ca.key, hashes.SHA256()))
+    (tmp_path / "pki" / "trusted" / "crl" / "ca.crl").write_bytes(
+        crl.public_bytes(serialization.Encoding.DER))
+    with pytest.raises(Refusal, match="revoked by ca.crl"):
+        trust.check(app, CLIENT_URI)
