@@ -23,8 +23,13 @@ def _cmd_opcua_user(args) -> int:
 
 
 def _cmd_opcua_trust(args) -> int:
+    from pathlib import Path
+
     from ..servers.opcua_trust import TrustList
 
+    if not args.certificate and not Path(args.pki).is_dir():
+        raise ValueError(f"{args.pki}: no such PKI folder (the server makes it at its first "
+                         "start, beside its certificate unless pki_dir says otherwise)")
     trust = TrustList(args.pki)
     if args.revoke:
         print(f"revoked: {trust.revoke(args.revoke)} (sessions of that client are refused from "
