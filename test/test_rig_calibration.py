@@ -61,7 +61,7 @@ def test_a_user_calibration_leaves_little_and_says_how_much(rig, target):
     rigid alignment over a 0.2 m loop at 1 m is <= 20 um, and the calibration's covariance
     predicts its size (per-camera intrinsics with the extrinsics fitted after them, as
     calibrate-rig did before the joint bundle, left 8-15 um here and stated nothing)."""
-    poses = loop_poses(rig, target, 1.0, 0.2)
+    poses = loop_poses(rig, target, 1.0, 0.2, n=15)
     actual, predicted = [], []
     for seed in (2, 3, 4):
         cal = calibrate_rig(_views(rig, target, seed), target)
