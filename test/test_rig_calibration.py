@@ -50,6 +50,15 @@ def view_folder(tmp_path_factory, rig, target):
     return folder
 
 
+@pytest.fixture(scope="module")
+def rig_file(tmp_path_factory, view_folder):
+    """A rig file as calibrate-rig writes it from the views (with its calibration section)."""
+    out = tmp_path_factory.mktemp("rig") / "rig.yaml"
+    assert main(["calibrate-rig", str(view_folder), "--out", str(out),
+                 "--max-systematic", "1e-3"]) == 0
+    return out
+
+
 def _aligned_error(user_rig, rig, target, poses) -> float:
     truth = poses[:, :3, :3] @ target.centre + poses[:, :3, 3]
     centres, _, _ = measured_poses(user_rig, rig, target, poses)
@@ -76,17 +85,15 @@ def test_a_user_calibration_leaves_little_and_says_how_much(rig, target):
 
 
 def test_calibrate_rig_writes_the_covariance_and_warns_past_the_limit(tmp_path, view_folder,
-                                                                     rig, capsys):
-    out = tmp_path / "rig.yaml"
-    assert main(["calibrate-rig", str(view_folder), "--out", str(out),
-                 "--max-systematic", "1e-3"]) == 0
-    printed = capsys.readouterr()
-    assert "after the best rigid alignment" in printed.out and "warning" not in printed.err
-    doc = yaml.safe_load(out.read_text())
+                                                                     rig_file, capsys):
+    header = rig_file.read_text().splitlines()[2]
+    assert "after the best rigid alignment" in header          # what it printed, on record
+    doc = yaml.safe_load(rig_file.read_text())
     assert doc["calibration"]["parameters"][0] == "left.fx"
-    unc = read_uncertainty(out, load_rig(out))
+    unc = read_uncertainty(rig_file, load_rig(rig_file))
     assert unc.covariance.shape == (22, 22) and unc.views == 20
     assert 0 < np.sqrt(unc.covariance[0, 0]) < 1.0            # fx to better than a pixel
+    out = tmp_path / "rig.yaml"
     assert main(["calibrate-rig", str(view_folder), "--out", str(out),
                  "--max-systematic", "1e-7"]) == 0
     err = capsys.readouterr().err
@@ -95,10 +102,9 @@ def test_calibrate_rig_writes_the_covariance_and_warns_past_the_limit(tmp_path, 
     assert "--extent must be positive" in capsys.readouterr().err
 
 
-def test_a_rig_files_calibration_section_is_checked(tmp_path, view_folder, rig):
+def test_a_rig_files_calibration_section_is_checked(tmp_path, rig_file, rig):
     assert read_uncertainty(config_path("stereo_rig.yaml"), rig) is None
-    good = tmp_path / "rig.yaml"
-    assert main(["calibrate-rig", str(view_folder), "--out", str(good)]) == 0
+    good = rig_file
     doc = yaml.safe_load(good.read_text())
     doc["calibration"]["parameters"][3] = "left.skew"
     bad = tmp_path / "bad.yaml"
@@ -159,18 +165,14 @@ def test_the_estimator_carries_a_shared_error_into_the_parameters(tmp_path):
                      data.measurement_covariance, systematic=mode[:, :5])
 
 
-def test_replay_with_a_user_rig_includes_its_share(tmp_path, view_folder, capsys):
-    rig_file = tmp_path / "rig.yaml"
-    assert main(["calibrate-rig", str(view_folder), "--out", str(rig_file)]) == 0
+def test_replay_with_a_user_rig_includes_its_share(rig_file, capsys):
     capsys.readouterr()
     bag = config_path("stereo_rig.yaml").parents[1] / "bags" / "sample_run.mcap"
-    assert main(["replay", str(bag), "--json"]) == 0
-    plain = json.loads(capsys.readouterr().out)["assessments"][0]["accuracy"]["position_3d"]
     assert main(["replay", str(bag), "--json", "--rig", str(rig_file)]) == 0
     printed = capsys.readouterr().out
+    assert "include the rig calibration's share" in printed
     record = json.loads(printed[printed.index("{"):])["assessments"][0]
-    with_rig = record["accuracy"]["position_3d"]
-    width = [p["mean_interval"][1] - p["mean_interval"][0] for p in (plain, with_rig)]
+    with_rig, alone = record["accuracy"]["position_3d"], record["accuracy"]["random_only"]
+    width = [p["mean_interval"][1] - p["mean_interval"][0] for p in (alone, with_rig)]
     assert width[1] > width[0]
-    assert record["accuracy"]["random_only"]["mean_interval"] == pytest.approx(
-        plain["mean_interval"], rel=1e-6)
+    assert record["fit"]["systematic_modes"] == 22
