@@ -91,3 +91,21 @@ def postgres():
             os.environ.pop("PGPASSFILE", None)
         else:
             os.environ["PGPASSFILE"] = before
+
+
+@pytest.fixture(scope="session")
+def rig():
+    """The shipped stereo rig."""
+    from robot_phm.io.config_file import config_path
+    from robot_phm.sensing.rig import load_rig
+
+    return load_rig(config_path("stereo_rig.yaml"))
+
+
+@pytest.fixture(scope="session")
+def target():
+    """The shipped ChArUco target."""
+    from robot_phm.io.config_file import config_path
+    from robot_phm.sensing.target import load_target
+
+    return load_target(config_path("charuco_target.yaml"))

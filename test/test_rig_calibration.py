@@ -19,19 +19,8 @@ from robot_phm.sensing.render import StereoRenderer, random_target_poses
 from robot_phm.sensing.rig import load_rig
 from robot_phm.sensing.rig_error import (loop_poses, measured_poses, read_uncertainty,
                                          rigid_residual, systematic_error)
-from robot_phm.sensing.target import load_target
 from robot_phm.sim.synthetic import make_measurements, realistic_truth, spread_joints
 from robot_phm.storage.model_file import load_model, save_model
-
-
-@pytest.fixture(scope="module")
-def rig():
-    return load_rig(config_path("stereo_rig.yaml"))
-
-
-@pytest.fixture(scope="module")
-def target():
-    return load_target(config_path("charuco_target.yaml"))
 
 
 def _views(rig, target, seed, n=20):

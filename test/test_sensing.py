@@ -22,16 +22,6 @@ from robot_phm.sensing.xcorner import pixel_edge
 
 
 @pytest.fixture(scope="module")
-def rig():
-    return load_rig(config_path("stereo_rig.yaml"))
-
-
-@pytest.fixture(scope="module")
-def target():
-    return load_target(config_path("charuco_target.yaml"))
-
-
-@pytest.fixture(scope="module")
 def renderer(rig, target):
     return StereoRenderer(rig, target)
 
