@@ -105,7 +105,7 @@ def solve_joints(model: JointErrorModel, targets: np.ndarray, start: np.ndarray,
         left = (np.abs(gaps[open_, :3]).max(axis=1) > tolerance_m) | (
             np.abs(gaps[open_, 3:]).max(axis=1) > tolerance_rad)
         open_ = open_[left]
-        if not len(open_):
+        if not len(open_) or step == iterations:     # the gaps stay those of the q returned
             break
         jac = (jacobian(model.robot, q[open_]) if step < NOMINAL_STEPS
                else _model_jacobian(arm, q[open_]))
