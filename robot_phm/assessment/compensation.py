@@ -190,7 +190,7 @@ def nominal_targets(model: JointErrorModel, joints) -> np.ndarray:
     return forward(model.robot, np.asarray(joints, dtype=float))
 
 
-def compensation_errors(stored, q) -> dict:
+def compensation_errors(stored, q, *, uncertainty: bool = True) -> dict:
     """Return what compensating a stored model (model.json's) leaves of its identified flange
     position error at joints q (N, 6) (base and tool aligned, as the accuracy figures), per
     pose (m): "before", with the constant part alone ("constant"), and with the full
@@ -206,18 +206,21 @@ def compensation_errors(stored, q) -> dict:
     left = np.linalg.norm(align_deviation(commanded[fine], arm.base_from_flange(
         constant.joints[fine])).position, axis=1)
     return {"before": before, "constant": left, "constant_of": before[fine],
-            "full": _uncertainty(model, q, stored.total_covariance)}
+            "full": _uncertainty(model, q, stored.total_covariance) if uncertainty else None}
 
 
-def compensation_figures(stored, q) -> dict:
+def compensation_figures(stored, q, model_uncertainty: dict | None = None) -> dict:
     """Return the summary of compensation_errors: means and maxima (m), the share the constant
-    part removes."""
-    e = compensation_errors(stored, q)
+    part removes. model_uncertainty: the accuracy figures' {"mean", "max"} of the model's 1-sd
+    flange uncertainty at q, when the caller has them (what full compensation leaves)."""
+    e = compensation_errors(stored, q, uncertainty=model_uncertainty is None)
+    full = ({"mean": float(np.nanmean(e["full"])), "max": float(np.nanmax(e["full"]))}
+            if model_uncertainty is None else model_uncertainty)
     return {"poses": int(len(q)), "before_m": float(e["before"].mean()),
             "before_max_m": float(e["before"].max()), "constant_m": float(e["constant"].mean()),
             "constant_max_m": float(e["constant"].max()),
             "constant_removes": float(1 - e["constant"].mean() / e["constant_of"].mean()),
-            "full_m": float(np.nanmean(e["full"])), "full_max_m": float(np.nanmax(e["full"]))}
+            "full_m": float(full["mean"]), "full_max_m": float(full["max"])}
 
 
 def model_digest(model: JointErrorModel) -> str:

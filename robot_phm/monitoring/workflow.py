@@ -105,7 +105,7 @@ def assess(stored: StoredModel, *, q=None, functions=None,
         "root_cause": ranking,
         # Compensating with the model removes its estimate; what remains is its uncertainty.
         "after_compensation_3d_m": accuracy["model_uncertainty_3d"],
-        "compensation": compensation_figures(stored, q),
+        "compensation": compensation_figures(stored, q, accuracy["model_uncertainty_3d"]),
         "verdict": (f"joint {worst['joint']} ({worst['name']}) dominates: "
                     f"{worst['mean_m'] * 1e3:.3f} mm mean TCP deviation, mostly "
                     f"{worst['dominant_component']}"),
