@@ -149,18 +149,18 @@ def test_periodic_runs_and_resume_from_a_chosen_pose(ros, short_loop):
     assert executor.runs >= 2
     executor.period = 0.0
     executor.set_parameters([Parameter("resume_from", value=3)])
-    assert ros.spin_until(lambda: executor.runner.state == "done", 20.0)
-    # More periodic runs may have started before the period was set to 0, and the probe hears
-    # the executor's events later than they happen (the more so on a busy machine): wait until
-    # it has heard every run's five windows and its end, so that what follows is the resume's.
-    runs = executor.runs
-    assert ros.spin_until(lambda: done(runs) and len(probe.windows) >= 5 * runs, 20.0), (
-        runs, probe.events)
-    before = len(probe.windows)
+    # A periodic run may still be going; on a busy machine it may also end aborted (joint states
+    # stale for half a second in this one process): either way it ends, and then the resume.
+    assert ros.spin_until(lambda: executor.runner.state in ("done", "aborted"), 20.0)
     result = probe.call(ros, "/loop_executor/resume")
     assert result.success, result.message
-    assert ros.spin_until(lambda: done(runs + 1) and len(probe.windows) >= before + 2, 30.0)
-    assert [w["pose_index"] for w in probe.windows[before:]] == [3, 4]
+    loop_id = result.message.split(":")[0]
+    # The probe hears windows and events on two topics, in no fixed order: go by loop id.
+    assert ros.spin_until(lambda: any(e["event"] == "complete" and e["loop_id"] == loop_id
+                                      for e in probe.events)
+                          and sum(w["loop_id"] == loop_id for w in probe.windows) >= 2, 30.0), (
+        loop_id, probe.events)
+    assert [w["pose_index"] for w in probe.windows if w["loop_id"] == loop_id] == [3, 4]
 
 
 def test_a_compensated_loop_commands_what_the_published_model_asks(ros, tmp_path, short_loop):
