@@ -39,6 +39,9 @@ class RigCalibration:
         from .rig_error import RigUncertainty
 
         b = self.bundle
+        if b is None:
+            raise ValueError("a calibration without the joint bundle (joint=False) states no "
+                             "covariance")
         return RigUncertainty(b.parameters, b.covariance, b.sigma_px, b.views)
 
     def warnings(self) -> list[str]:
@@ -90,7 +93,7 @@ def calibrate_rig(pairs: list[tuple[np.ndarray, np.ndarray]], target: CharucoTar
 
     joint=False stops at OpenCV's per-camera intrinsics and the stereo extrinsics with them
     fixed (no bundle, no covariance): what calibrate-rig did before the joint bundle; measured
-    by `bench stereo --user-rig` it leaves 3-5 x the joint bundle's error."""
+    by `bench stereo --user-rig` it leaves 2-4 x the joint bundle's error."""
     if not pairs:
         raise ValueError("no image pairs to calibrate from")
     names = names or [f"pair {i}" for i in range(len(pairs))]

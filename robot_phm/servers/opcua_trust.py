@@ -127,11 +127,11 @@ class TrustList:
             raise Refusal("BadCertificateUriInvalid",
                           f"{who} is for {', '.join(uris) or 'no application URI'}, the client "
                           f"says it is {application_uri!r}")
-        print_ = thumbprint(cert)
-        if any(thumbprint(c) == print_ for _, c in self._certificates("revoked/certs")):
+        mine = thumbprint(cert)
+        if any(thumbprint(c) == mine for _, c in self._certificates("revoked/certs")):
             raise Refusal("BadCertificateRevoked", f"{who} was revoked (in revoked/certs)")
         trusted = self._certificates("trusted/certs")
-        if any(thumbprint(c) == print_ for _, c in trusted):
+        if any(thumbprint(c) == mine for _, c in trusted):
             return
         issuers = [c for _, c in trusted if c.subject == cert.issuer and _signed_by(cert, c)]
         if issuers:
