@@ -121,6 +121,7 @@ def systematic_covariance(lin, covariance: np.ndarray, modes: np.ndarray) -> np.
 
 
 def _mode_gradients(lin, modes: np.ndarray):
+    """Return each mode's A' omega W dw (k, P_free) and its misclosure change dw (k, N, m)."""
     dw = np.einsum("nij,knj->kni", lin.b_m, modes)
     return np.einsum("nip,nij,knj->kp", lin.a, lin.weighted, dw), dw
 
