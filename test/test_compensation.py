@@ -8,11 +8,10 @@ import pytest
 import yaml
 from scipy.spatial.transform import Rotation
 
-from robot_phm.assessment.compensation import (arm_model, compensate, constant_part,
-                                               nominal_targets)
+from robot_phm.assessment.compensation import arm_model, compensate, constant_part
 from robot_phm.cli import main
 from robot_phm.kinematics import load_robot
-from robot_phm.kinematics.forward import jacobian
+from robot_phm.kinematics.forward import forward, jacobian
 from robot_phm.kinematics.se3 import pose_gap
 from robot_phm.model import ParameterLayout
 from robot_phm.sim.synthetic import realistic_truth
@@ -101,7 +100,7 @@ def test_the_exported_kinematics_are_the_models_constant_part(tmp_path, truth):
 
 def test_compensated_commands_reach_the_targets_on_the_arm(truth):
     q = _joints(500, seed=2)
-    targets = nominal_targets(truth, q)
+    targets = forward(truth.robot, q)
     for kind in ("joints", "poses"):
         result = compensate(truth, targets, nominal=q if kind == "joints" else None,
                             near=q if kind == "poses" else None,
@@ -136,7 +135,7 @@ def test_compensate_cli_rows_and_bad_input(tmp_path, truth, capsys):
     assert main(["compensate", str(model), str(targets), "--out", str(out)]) == 0
     rows = out.read_text().splitlines()
     assert rows[0].startswith("row,q1,q2") and len(rows) == 6 and rows[1].endswith(",1,ok")
-    pose = nominal_targets(truth, q[:1])[0]
+    pose = forward(truth.robot, q[:1])[0]
     quat = Rotation.from_matrix(pose[:3, :3]).as_quat()
     far = [2.0, 0.0, 0.3, *quat]
     poses = _csv(tmp_path / "p.csv", "x,y,z,qx,qy,qz,qw", [[*pose[:3, 3], *quat], far])

@@ -10,9 +10,9 @@ from diagnostic_msgs.msg import DiagnosticArray
 from std_msgs.msg import String
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from robot_phm.assessment.compensation import compensate, nominal_targets
+from robot_phm.assessment.compensation import compensate
 from robot_phm.io import topics
-from robot_phm.kinematics import UR_JOINT_NAMES, load_robot
+from robot_phm.kinematics import UR_JOINT_NAMES, forward, load_robot
 from robot_phm.model import ParameterLayout
 from robot_phm.nodes.common import LATCHED
 from robot_phm.sim.synthetic import realistic_truth
@@ -65,13 +65,13 @@ def test_the_compensator_answers_with_the_models_commands(ros, tmp_path):
         model_pub.publish(String(data=json.dumps(doc)))
         assert ros.spin_until(lambda: statuses.get("message", "").startswith("model"), 15.0)
         got = ask(_trajectory(names, points))
-        expected = compensate(model, nominal_targets(model, q), nominal=q).joints
+        expected = compensate(model, forward(model.robot, q), nominal=q).joints
         positions = np.array([p.positions for p in got.points])
         np.testing.assert_allclose(positions[:, [1, 2, 0, 5, 4, 3]], expected, atol=1e-12)
         c = model.joint_error_coefficients.copy()
         c[1, 2, 1] *= -1                                       # a wrong model: one sign flipped
         wrong = compensate(replace(model, joint_error_coefficients=c),
-                           nominal_targets(model, q), nominal=q).joints
+                           forward(model.robot, q), nominal=q).joints
         assert np.abs(positions[:, [1, 2, 0, 5, 4, 3]] - wrong).max() > 1e-6
         assert np.all(positions[:, 6] == 0.04)                      # the gripper passes through
         assert [p.time_from_start.sec for p in got.points] == [1, 2]

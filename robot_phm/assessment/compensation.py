@@ -185,11 +185,6 @@ def _uncertainty(model: JointErrorModel, q: np.ndarray, covariance) -> np.ndarra
     return out
 
 
-def nominal_targets(model: JointErrorModel, joints) -> np.ndarray:
-    """Return where the nominal arm's flange is at joints (N, 6): a joint target's pose."""
-    return forward(model.robot, np.asarray(joints, dtype=float))
-
-
 def compensation_errors(stored, q, *, uncertainty: bool = True) -> dict:
     """Return what compensating a stored model (model.json's) leaves of its identified flange
     position error at joints q (N, 6) (base and tool aligned, as the accuracy figures), per
@@ -199,7 +194,7 @@ def compensation_errors(stored, q, *, uncertainty: bool = True) -> dict:
 
     model = stored.model
     arm = arm_model(model)
-    commanded = nominal_targets(model, q)
+    commanded = forward(model.robot, q)
     before = np.linalg.norm(align_deviation(commanded, arm.base_from_flange(q)).position, axis=1)
     constant = compensate(constant_part(model), commanded, nominal=q, allow_extrapolation=True)
     fine = constant.ok
@@ -236,7 +231,7 @@ def compensate_joints(model: JointErrorModel, joints) -> tuple[np.ndarray, dict]
     arm reaches at `joints` is commanded compensated where the model is inside its fitted range
     and converged, nominal (as given) where not; the dict says how many and how much."""
     joints = np.asarray(joints, dtype=float)
-    result = compensate(model, nominal_targets(model, joints), nominal=joints)
+    result = compensate(model, forward(model.robot, joints), nominal=joints)
     ok = result.ok
     commands = np.where(ok[:, None], result.joints, joints)
     change = np.abs(commands - joints).max(axis=1)

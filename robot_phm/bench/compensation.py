@@ -46,7 +46,8 @@ def _errors(truth, targets, joints) -> np.ndarray:
 
 
 def synthetic(console: Console, fits: int, n_targets: int = 1000) -> dict:
-    from ..assessment.compensation import compensate, constant_part, nominal_targets
+    from ..assessment.compensation import compensate, constant_part
+    from ..kinematics import forward
     from ..monitoring.workflow import calibrate
     from .coverage import _draw, chain_noise
 
@@ -57,7 +58,7 @@ def synthetic(console: Console, fits: int, n_targets: int = 1000) -> dict:
                                        2)
         model = stored.model
         q, singular = _targets(model, n_targets, seed)
-        targets = nominal_targets(model, q)
+        targets = forward(model.robot, q)
         full = compensate(model, targets, nominal=q, covariance=stored.total_covariance)
         const = compensate(constant_part(model), targets, nominal=q)
         ok = full.ok & const.ok
@@ -89,7 +90,8 @@ def synthetic(console: Console, fits: int, n_targets: int = 1000) -> dict:
 
 
 def throughput(console: Console, n: int = 10_000) -> float:
-    from ..assessment.compensation import compensate, nominal_targets
+    from ..assessment.compensation import compensate
+    from ..kinematics import forward
     from ..monitoring.workflow import calibrate
     from .coverage import _draw, chain_noise
 
@@ -101,7 +103,7 @@ def throughput(console: Console, n: int = 10_000) -> float:
     best = np.inf
     for _ in range(3):
         started = time.perf_counter()
-        result = compensate(stored.model, nominal_targets(stored.model, q), nominal=q,
+        result = compensate(stored.model, forward(stored.model.robot, q), nominal=q,
                             covariance=stored.total_covariance)
         best = min(best, time.perf_counter() - started)
     console.print(f"{n:,} joint targets compensated in {best:.2f} s on one core (best of 3; "
@@ -113,11 +115,11 @@ def throughput(console: Console, n: int = 10_000) -> float:
 def _loop_error(truth, windows) -> np.ndarray:
     """Return the true arm's flange position error (N,) at a loop's windows: where it went at
     the commanded joints against where the nominal arm is at the loop's joints, aligned."""
-    from ..assessment.compensation import nominal_targets
+    from ..kinematics import forward
 
     commanded = np.array([w["joints"] for w in windows])
     nominal = np.array([w.get("nominal_joints", w["joints"]) for w in windows])
-    return _errors(truth, nominal_targets(truth, nominal), commanded)
+    return _errors(truth, forward(truth.robot, nominal), commanded)
 
 
 def cell_path(console: Console, out_dir, time_scale: float = 4.0) -> dict:

@@ -18,7 +18,8 @@ def _cmd_compensate(args) -> int:
     import numpy as np
     from threadpoolctl import threadpool_limits
 
-    from ..assessment.compensation import compensate, nominal_targets
+    from ..assessment.compensation import compensate
+    from ..kinematics import forward
     from ..io.csv_io import compensation_to_csv, read_targets_csv
     from ..kinematics.se3 import invert, pose_from_xyz_quat
     from ..storage.model_file import load_model
@@ -30,7 +31,7 @@ def _cmd_compensate(args) -> int:
     started = time.perf_counter()
     with threadpool_limits(limits=1):
         if kind == "joints":
-            result = compensate(model, nominal_targets(model, targets), nominal=targets,
+            result = compensate(model, forward(model.robot, targets), nominal=targets,
                                 covariance=stored.total_covariance,
                                 allow_extrapolation=args.allow_extrapolation)
         else:

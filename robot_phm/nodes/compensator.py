@@ -12,8 +12,6 @@ program must not move on an uncompensated trajectory it believes compensated.
 
 from __future__ import annotations
 
-import json
-
 import numpy as np
 from std_msgs.msg import String
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
@@ -46,13 +44,10 @@ class CompensatorNode(GraphNode):
 
     def _on_model(self, msg: String) -> None:
         from ..assessment.compensation import model_digest
-        from ..storage.model_file import model_from_dict
+        from ..storage.model_file import model_of_robot
 
         try:
-            model = model_from_dict(json.loads(msg.data), topics.MODEL).model
-            if model.robot.name != self.robot.name:
-                raise ValueError(f"a model of a {model.robot.name}, this arm is a "
-                                 f"{self.robot.name}")
+            model = model_of_robot(msg.data, self.robot.name, topics.MODEL)
         except (ValueError, TypeError) as exc:
             self.counts["bad models"] += 1
             self.last_refusal = f"model refused: {exc}"[:200]
@@ -65,7 +60,8 @@ class CompensatorNode(GraphNode):
         self.result_pub.publish(JointTrajectory(header=msg.header, joint_names=msg.joint_names))
 
     def _on_request(self, msg: JointTrajectory) -> None:
-        from ..assessment.compensation import compensate, nominal_targets
+        from ..assessment.compensation import compensate
+        from ..kinematics import forward
 
         self.counts["requests"] += 1
         if self.model is None:
@@ -77,7 +73,7 @@ class CompensatorNode(GraphNode):
             return self._refuse(msg, f"joint names or positions: {exc}")
         if q.size == 0 or not np.all(np.isfinite(q)):
             return self._refuse(msg, "no points, or positions that are not finite numbers")
-        result = compensate(self.model, nominal_targets(self.model, q), nominal=q,
+        result = compensate(self.model, forward(self.model.robot, q), nominal=q,
                             allow_extrapolation=self.allow_extrapolation)
         if not result.ok.all():
             i = int(np.argmin(result.ok))

@@ -20,17 +20,9 @@ from std_msgs.msg import Float64MultiArray, String
 from ..io import topics
 from ..io.messages import diagnostic_status, level_of
 from ..servers.health_view import HealthBoard
+from ..storage.backends import is_loopback
 from ..io.topics import local
 from .common import DiagnosticsPublisher, GraphNode, declare, node_label, run
-
-
-def _loopback(address: str) -> bool:
-    import ipaddress
-
-    try:
-        return ipaddress.ip_address(address).is_loopback
-    except ValueError:
-        return address == "localhost"
 
 
 class _DashboardNode(GraphNode):
@@ -177,7 +169,7 @@ class MetricsExporterNode(_DashboardNode):
         self.get_logger().info(f"ready: Prometheus metrics at {self.endpoint()}"
                                + (", client certificates required" if tls["client_cafile"]
                                   else ""))
-        if self.scheme == "http" and not _loopback(self.address):
+        if self.scheme == "http" and not is_loopback(self.address):
             self.get_logger().warning(f"metrics served in plain HTTP on {self.address}: anyone "
                                       "on that network reads them; set certfile and keyfile "
                                       "(and client_cafile) for TLS")
@@ -205,7 +197,7 @@ class FoxgloveBridgeNode(_DashboardNode):
                                "loopback: the WebSocket has no authentication")
         cert = declare(self, "tls_cert", "", "TLS certificate (PEM): wss:// only")
         key = declare(self, "tls_key", "", "TLS private key (PEM, PKCS#8)")
-        if not _loopback(self.host) and not allow_remote:
+        if not is_loopback(self.host) and not allow_remote:
             raise ValueError(f"address {self.host}: the Foxglove WebSocket has no "
                              "authentication; binding other than loopback needs allow_remote: "
                              "true (and tls_cert, tls_key for wss://)")
@@ -216,7 +208,7 @@ class FoxgloveBridgeNode(_DashboardNode):
                                                     "WebSocket port (0: any free one)"),
                                  tls_cert=Path(cert).read_bytes() if cert else None,
                                  tls_key=Path(key).read_bytes() if key else None)
-        if not _loopback(self.host):
+        if not is_loopback(self.host):
             self.get_logger().warning(
                 f"Foxglove WebSocket on {self.host}: no authentication, whoever reaches "
                 f"{self.endpoint()} reads the health topics"

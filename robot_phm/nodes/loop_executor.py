@@ -114,17 +114,14 @@ class LoopExecutorNode(GraphNode):
             self._bad("robot state: not JSON")
 
     def _on_model(self, msg: String) -> None:
-        from ..storage.model_file import model_from_dict
+        from ..storage.model_file import model_of_robot
 
         try:
-            model = model_from_dict(json.loads(msg.data), topics.MODEL).model
+            self.model = model_of_robot(msg.data, self.robot.name, topics.MODEL)
         except (ValueError, TypeError) as exc:
             self._bad(f"model: {exc}"[:120])
             return
-        if model.robot.name != self.robot.name:
-            self._bad(f"model: of a {model.robot.name}, this loop is for a {self.robot.name}")
-            return
-        self.model, self.model_note = model, "model heard"
+        self.model_note = "model heard"
 
     def _bad(self, reason: str) -> None:
         self.bad_inputs[reason] = self.bad_inputs.get(reason, 0) + 1

@@ -33,6 +33,11 @@ class RigUncertainty:
     sigma_px: float                 # the calibration's corner noise
     views: int
 
+    @property
+    def sd(self) -> np.ndarray:
+        """Return each parameter's standard deviation (p,)."""
+        return np.sqrt(np.clip(np.diag(self.covariance), 0.0, None))
+
     def to_dict(self) -> dict:
         return {"views": self.views, "sigma_px": self.sigma_px,
                 "parameters": list(self.parameters.names),
@@ -128,11 +133,11 @@ def measured_poses(rig: StereoRig, true_rig: StereoRig, target: CharucoTarget,
 
 
 def sensitivity(rig: StereoRig, parameters: RigParameters, target: CharucoTarget,
-                poses: np.ndarray, steps: np.ndarray) -> tuple[np.ndarray, np.ndarray, list]:
+                poses: np.ndarray, steps: np.ndarray):
     """Return d measured pose / d rig parameter at `poses` as (n, 6, p) in the estimator's
     measurement order (target origin x y z, rotation vector on the left, left optical frame),
-    the board centres' (3 n, p), and the measurements at the rig itself. Finite differences of
-    `steps` (p,) (the parameters' sd: the error is linear over it)."""
+    the board centres' (3 n, p), the centres (n, 3) and the measurements at the rig itself.
+    Finite differences of `steps` (p,) (the parameters' sd: the error is linear over it)."""
     base_c, base_r, found = measured_poses(rig, rig, target, poses)
     base_t = np.array([m.camera_from_target[:3, 3] for m in found])
     x0 = parameters.vector(rig)
@@ -146,15 +151,14 @@ def sensitivity(rig: StereoRig, parameters: RigParameters, target: CharucoTarget
         t = np.array([m.camera_from_target[:3, 3] for m in moved])
         d_pose[:, :3, k], d_pose[:, 3:, k] = (t - base_t) / step, (r - base_r) / step
         d_centre[:, k] = (c - base_c).reshape(-1) / step
-    return d_pose, d_centre, found
+    return d_pose, d_centre, base_c, found
 
 
 def systematic_modes(uncertainty: RigUncertainty, rig: StereoRig, target: CharucoTarget,
                      poses: np.ndarray) -> np.ndarray:
     """Return the rig calibration's error at `poses` as independent 1-sd modes (p, n, 6): every
     reading shares them (the estimator carries them as a systematic term)."""
-    sd = np.sqrt(np.clip(np.diag(uncertainty.covariance), 0.0, None))
-    d_pose, _, _ = sensitivity(rig, uncertainty.parameters, target, poses, sd)
+    d_pose, _, _, _ = sensitivity(rig, uncertainty.parameters, target, poses, uncertainty.sd)
     vals, vecs = np.linalg.eigh(uncertainty.covariance)
     root = vecs * np.sqrt(np.clip(vals, 0.0, None))           # covariance = root root'
     return np.einsum("nik,km->mni", d_pose, root)
@@ -182,13 +186,11 @@ def systematic_error(rig: StereoRig, uncertainty: RigUncertainty, target: Charuc
     if poses is None:
         poses = loop_poses(rig, target, distance, extent)
     covariance = uncertainty.covariance
-    sd = np.sqrt(np.clip(np.diag(covariance), 0.0, None))
-    d_pose, d_c, found = sensitivity(rig, uncertainty.parameters, target, poses, sd)
-    base_c = np.array([m.camera_from_target[:3, :3] @ target.centre + m.camera_from_target[:3, 3]
-                       for m in found])
+    d_pose, d_c, base_c, found = sensitivity(rig, uncertainty.parameters, target, poses,
+                                             uncertainty.sd)
     distance = float(np.median(np.linalg.norm(base_c, axis=1)))
     extent = float(np.ptp(base_c, axis=0).max())
-    d_r = d_pose[:, 3:, :].reshape(-1, sd.size)
+    d_r = d_pose[:, 3:, :].reshape(-1, covariance.shape[0])
     cov_c = d_c @ covariance @ d_c.T
     n = len(poses)
     centred = base_c - base_c.mean(axis=0)

@@ -166,28 +166,24 @@ class TrustList:
                     return file
         raise ValueError(f"{what}: no such certificate file, nor a thumbprint in {self.folder}")
 
-    def trust(self, what: str) -> Path:
-        """Put a certificate into trusted/certs (moved out of rejected/ or revoked/)."""
-        source = self.find(what)
-        cert = load_certificate(source)
-        target = self.folder / "trusted/certs" / _file_name(cert)
+    def _move(self, what: str, to: str, out_of: tuple[str, ...]) -> Path:
+        """Put a certificate (file or thumbprint) into folder `to`, out of the `out_of` ones."""
+        cert = load_certificate(self.find(what))
+        target = self.folder / to / _file_name(cert)
         target.write_bytes(cert.public_bytes(Encoding.DER))
-        for sub in ("rejected/certs", "revoked/certs"):
+        for sub in out_of:
             for file, other in self._certificates(sub):
                 if thumbprint(other) == thumbprint(cert):
                     file.unlink()
         return target
 
+    def trust(self, what: str) -> Path:
+        """Put a certificate into trusted/certs (moved out of rejected/ or revoked/)."""
+        return self._move(what, "trusted/certs", ("rejected/certs", "revoked/certs"))
+
     def revoke(self, what: str) -> Path:
         """Move a certificate out of trusted/certs into revoked/certs: refused from now on."""
-        source = self.find(what)
-        cert = load_certificate(source)
-        target = self.folder / "revoked/certs" / _file_name(cert)
-        target.write_bytes(cert.public_bytes(Encoding.DER))
-        for file, other in self._certificates("trusted/certs"):
-            if thumbprint(other) == thumbprint(cert):
-                file.unlink()
-        return target
+        return self._move(what, "revoked/certs", ("trusted/certs",))
 
     def entries(self) -> list[dict]:
         """Return every certificate of the folder: where, who, thumbprint, validity, URIs."""

@@ -9,9 +9,14 @@ such (Grafana shows a gap).
 from __future__ import annotations
 
 import math
+import socket
+import ssl
+import threading
 from pathlib import Path
+from wsgiref.simple_server import make_server
 
-from prometheus_client import CollectorRegistry, Gauge
+from prometheus_client import CollectorRegistry, Gauge, make_wsgi_app
+from prometheus_client.exposition import ThreadingWSGIServer, _SilentHandler
 
 from .health_view import RobotHealth
 
@@ -80,38 +85,37 @@ class HealthMetrics:
 IDLE_TIMEOUT_S = 10.0
 
 
-def _tls_server_classes():
-    from prometheus_client.exposition import ThreadingWSGIServer, _SilentHandler
+class _Server(ThreadingWSGIServer):
+    """prometheus-client's server, but the TLS handshake happens in the connection's own
+    thread: prometheus-client wraps the listening socket, so accept() itself shakes hands and
+    one client that connects and says nothing stalls the endpoint for every scraper (measured:
+    200 silent connections, the next scrape timed out)."""
 
-    class Server(ThreadingWSGIServer):
-        """prometheus-client's server, but the TLS handshake happens in the connection's own
-        thread: prometheus-client wraps the listening socket, so accept() itself shakes hands
-        and one client that connects and says nothing stalls the endpoint for every scraper
-        (measured: 200 silent connections, the next scrape timed out)."""
+    request_queue_size = 64
+    tls = None                          # an ssl.SSLContext for HTTPS
 
-        request_queue_size = 64
-        tls = None
+    def get_request(self):
+        sock, address = self.socket.accept()
+        if self.tls is not None:
+            sock = self.tls.wrap_socket(sock, server_side=True, do_handshake_on_connect=False)
+        return sock, address
 
-        def get_request(self):
-            sock, address = self.socket.accept()
-            if self.tls is not None:
-                sock = self.tls.wrap_socket(sock, server_side=True,
-                                            do_handshake_on_connect=False)
-            return sock, address
+    def handle_error(self, request, client_address):
+        pass                # a refused handshake or a dropped scraper: nothing to report
 
-        def handle_error(self, request, client_address):
-            pass            # a refused handshake or a dropped scraper: nothing to report
 
-    class Handler(_SilentHandler):
-        timeout = IDLE_TIMEOUT_S
+class _Server6(_Server):
+    address_family = socket.AF_INET6
 
-        def setup(self):
-            self.request.settimeout(self.timeout)
-            if hasattr(self.request, "do_handshake"):
-                self.request.do_handshake()
-            super().setup()
 
-    return Server, Handler
+class _Handler(_SilentHandler):
+    timeout = IDLE_TIMEOUT_S
+
+    def setup(self):
+        self.request.settimeout(self.timeout)
+        if hasattr(self.request, "do_handshake"):
+            self.request.do_handshake()
+        super().setup()
 
 
 def serve(metrics: HealthMetrics, port: int, address: str = "127.0.0.1", *,
@@ -121,12 +125,6 @@ def serve(metrics: HealthMetrics, port: int, address: str = "127.0.0.1", *,
     With certfile and keyfile it speaks HTTPS only (TLS 1.2 or later); with client_cafile too,
     a scraper must present a certificate that CA signed (mutual TLS). Each connection has its
     own thread and is dropped after IDLE_TIMEOUT_S of silence."""
-    import ssl
-    import threading
-    from wsgiref.simple_server import make_server
-
-    from prometheus_client import make_wsgi_app
-
     if bool(certfile) != bool(keyfile):
         raise ValueError("TLS needs both certfile and keyfile (PEM)")
     if client_cafile and not certfile:
@@ -136,13 +134,8 @@ def serve(metrics: HealthMetrics, port: int, address: str = "127.0.0.1", *,
                        ("client_cafile", client_cafile)):
         if path and not Path(path).is_file():
             raise ValueError(f"{name} {path}: no such file")
-    server_class, handler = _tls_server_classes()
-    if ":" in address:
-        import socket
-
-        server_class.address_family = socket.AF_INET6
-    httpd = make_server(address, port, make_wsgi_app(metrics.registry), server_class,
-                        handler_class=handler)
+    httpd = make_server(address, port, make_wsgi_app(metrics.registry),
+                        _Server6 if ":" in address else _Server, handler_class=_Handler)
     if certfile:
         context = ssl.SSLContext(ssl.PROTOCOL_TLS_SERVER)
         context.minimum_version = ssl.TLSVersion.TLSv1_2

@@ -12,6 +12,7 @@ would sit in a launch file, a process list and the shell history.
 
 from __future__ import annotations
 
+import ipaddress
 import re
 import sqlite3
 import threading
@@ -128,21 +129,27 @@ def check_location(location) -> None:
                          "on a command line or in a launch file")
 
 
+def is_loopback(host: str) -> bool:
+    """Return whether a host name or address reaches this machine only: localhost or a loopback
+    address ("" is not: a server binding "" listens on every interface)."""
+    host = (host or "").strip("[]").lower()
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
 def tls_warning(location) -> str:
     """Say why a PostgreSQL history URL to another host is not protected by verified TLS ("":
     a SQLite file, loopback, or sslmode=verify-full / verify-ca)."""
-    import ipaddress
-
     text = str(location)
     if not is_url(text):
         return ""
     parts = urlsplit(text)
     host = (parts.hostname or "").lower()
-    try:
-        local = not host or host == "localhost" or ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        local = host.startswith("/")                      # a Unix socket folder
-    if local:
+    if not host or host.startswith("/") or is_loopback(host):   # libpq: a Unix socket
         return ""
     mode = dict(parse_qsl(parts.query)).get("sslmode", "prefer")
     if mode in ("verify-full", "verify-ca"):

@@ -98,6 +98,19 @@ def load_model(path) -> StoredModel:
     return model_from_dict(data, str(path))
 
 
+def model_of_robot(text: str, robot_name: str, where: str) -> JointErrorModel:
+    """Return the model in a model.json text (a message's) if it is of `robot_name`; a
+    ValueError names what is wrong (not JSON, malformed, another robot's)."""
+    try:
+        data = json.loads(text)
+    except ValueError as exc:
+        raise ValueError(f"{where}: not JSON ({exc})") from None
+    model = model_from_dict(data, where).model
+    if model.robot.name != robot_name:
+        raise ValueError(f"{where}: a model of a {model.robot.name}, this arm is a {robot_name}")
+    return model
+
+
 def model_from_dict(data, where: str = "model") -> StoredModel:
     """Return the StoredModel of model.json content; errors name `where` (a file, a row)."""
     path = where
