@@ -73,6 +73,10 @@ def test_killed_estimator_restarts_from_its_journal(ros, tmp_path):
         t = 0.5
         for i in range(15):
             t = send_window(i, t)
+        # Killed once the last window is on disk too: a message the node never got cannot be
+        # kept (under load the kill 0.05 s after it came first, and its 4 frames went unused).
+        assert ros.spin_until(lambda: journal.read_text().count('"kind": "window"') == 15,
+                              10.0), first.tail()
         taken = frames_on_disk()
         first.process.send_signal(signal.SIGKILL)
         first.process.wait(timeout=10)
