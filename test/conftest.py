@@ -18,6 +18,18 @@ def ur3():
     return load_robot("ur3")
 
 
+@pytest.fixture(scope="session")
+def iiwa():
+    """The shipped 7-joint arm (config/robots/kuka_iiwa14.urdf)."""
+    return load_robot("kuka_iiwa14.urdf")
+
+
+@pytest.fixture(scope="session")
+def kr6():
+    """The shipped 6-joint industrial arm with an offset wrist (config/robots/kuka_kr6_r900.urdf)."""
+    return load_robot("kuka_kr6_r900.urdf")
+
+
 @pytest.fixture
 def rng():
     return np.random.default_rng(12345)

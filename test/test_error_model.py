@@ -3,8 +3,8 @@ import pytest
 
 from robot_phm.kinematics import forward, load_robot
 from robot_phm.kinematics.se3 import se3_exp, so3_exp
-from robot_phm.model import (ERROR_COMPONENTS, JointErrorModel, ParameterLayout,
-                             gauge_null_directions, loop_residual)
+from robot_phm.model import (ERROR_COMPONENTS, JointErrorModel, ParameterLayout, gauge_indices,
+                             gauge_null_directions, loop_residual, structural_gauge)
 
 
 @pytest.fixture
@@ -89,9 +89,45 @@ def test_gauge_has_exactly_18_null_directions_and_they_are_the_documented_ones(u
     s = np.linalg.svd(jac, compute_uv=False)
     assert (s < 1e-10 * s[0]).sum() == 18
     assert np.abs(jac @ gauge_null_directions(model).T).max() < 1e-12
-    keep = np.setdiff1d(np.arange(layout.n_parameters), layout.gauge_indices())
+    keep = np.setdiff1d(np.arange(layout.n_parameters), gauge_indices(ur3, layout))
     assert len(keep) == 30 + 36 * layout.order
     assert np.linalg.matrix_rank(jac[:, keep], tol=1e-10 * s[0]) == len(keep)
+
+
+# METHOD.md's table of a UR arm's gauge, by hand: per axis a slide and a turn along it (the constant
+# dz, ez of E_1..E_5, the camera's z and rz for joint 1), and E_6's constant as the target's.
+UR_GAUGE_TABLE = ([f"joint{j}.{c}.T0" for j in range(1, 6) for c in ("dz", "ez")]
+                  + [f"joint6.{c}.T0" for c in ("dx", "dy", "dz", "ex", "ey", "ez")]
+                  + ["camera_from_base.z", "camera_from_base.rz"])
+
+
+def test_the_gauge_found_from_the_jacobian_is_the_tables_for_a_ur_arm(ur3, layout):
+    gauge = structural_gauge(ur3, layout)
+    names = layout.names()
+    assert sorted(names[i] for i in gauge.indices) == sorted(UR_GAUGE_TABLE)
+    assert gauge.null_dimension == len(gauge.indices) == 18
+    assert set(gauge.reasons) == set(gauge.indices)
+    # The same span: the closed-form null directions are the Jacobian's whole null space, and
+    # none of them leaves the fixed parameters alone (fixing them removes every one).
+    null = gauge_null_directions(JointErrorModel.nominal(ur3, layout))
+    assert np.linalg.matrix_rank(null) == 18
+    assert np.linalg.matrix_rank(null[:, gauge.indices]) == 18
+    reason = gauge.reasons[names.index("joint6.dx.T0")]
+    assert "flange_from_target" in reason
+
+
+def test_a_seven_joint_arms_gauge_is_found_the_same_way(iiwa):
+    layout = ParameterLayout.from_range(2, 0.5 * iiwa.lower, 0.5 * iiwa.upper)
+    gauge = structural_gauge(iiwa, layout)
+    assert gauge.null_dimension == len(gauge.indices) == 2 * 7 + 6
+    model = JointErrorModel.nominal(iiwa, layout)
+    q = 0.5 * np.random.default_rng(3).uniform(iiwa.lower, iiwa.upper, (200, 7))
+    jac = loop_residual(model, q, model.camera_from_target(q)).d_parameters.reshape(
+        -1, layout.n_parameters)
+    assert np.abs(jac @ gauge_null_directions(model).T).max() < 1e-12
+    keep = np.setdiff1d(np.arange(layout.n_parameters), gauge.indices)
+    s = np.linalg.svd(jac[:, keep] / np.linalg.norm(jac[:, keep], axis=0), compute_uv=False)
+    assert s[-1] > 1e-6 * s[0]
 
 
 def test_position_only_loops_have_a_larger_null_space(ur3, layout, rng):
@@ -114,7 +150,6 @@ def test_layout_names_split_join_and_errors(layout):
     v = np.arange(layout.n_parameters, dtype=float)
     c, x, z = layout.split(v)
     np.testing.assert_array_equal(layout.join(c, x, z), v)
-    assert len(layout.gauge_reasons()) == 18
     with pytest.raises(ValueError, match="entries"):
         layout.split(np.zeros(3))
     with pytest.raises(ValueError, match="order"):

@@ -134,7 +134,8 @@ def test_position_only_fit_uses_the_same_path_with_a_larger_null_space():
     result = estimate(data.measurements, robot=ROBOT, layout=layout)
     assert result.success
     assert len(result.free) == 93
-    assert any("not identifiable" in why for why in result.fixed_reasons.values())
+    # All 27 are structural (no 3-D loop sees them), named as such by the gauge search.
+    assert sum("point measurement" in why for why in result.fixed_reasons.values()) == 27
     pred = result.model.camera_from_target(Q_HELD)[:, :3, 3]
     rms = np.sqrt(np.mean(np.sum((pred - truth.camera_from_target(Q_HELD)[:, :3, 3]) ** 2, 1)))
     assert rms < 3e-5

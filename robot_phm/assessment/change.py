@@ -41,7 +41,7 @@ from scipy import stats
 
 from ..kinematics.se3 import invert, se3_log
 from ..model import ERROR_COMPONENTS, JointErrorModel, loop_residual
-from ..model.gauge import gauge_null_directions
+from ..model.gauge import gauge_indices, gauge_null_directions
 
 DEFAULT_ALPHA = 0.01
 KEEP_FRACTION = 0.5          # of the median non-null eigenvalue of the whitened covariance
@@ -88,11 +88,11 @@ def pooled(fits: list[Fit]) -> Fit:
         return fits[0]
     ref = fits[0].model
     layout = ref.layout
-    # Each fit holds the camera's z and rz (the gauge along joint 1's axis) at its own starting
-    # value; slid along those null directions to the first fit's, the fits share one gauge (the
-    # other held constants, E_1..E_5's dz and ez and all of E_6's, are zero in every fit).
-    base = layout.camera_from_base_slice.start
-    slide = gauge_null_directions(ref)[:2]            # camera dz, ez and their E_1 partners
+    # Each fit holds its gauge constants (the camera's along joint 1's axis at its own starting
+    # value, the joints' at zero); slid along the null directions until those agree with the
+    # first fit's, the fits share one gauge.
+    gauge = gauge_indices(ref.robot, layout)
+    nulls = gauge_null_directions(ref)
     free = np.all([np.diag(f.covariance) > 0 for f in fits], axis=0)
     information = np.zeros((free.sum(), free.sum()))
     weighted = np.zeros(free.sum())
@@ -105,7 +105,7 @@ def pooled(fits: list[Fit]) -> Fit:
                             se3_log(invert(ref.flange_from_target) @ m.flange_from_target))
         if layout.n_compliances:
             delta[layout.compliance_slice] = m.joint_compliance - ref.joint_compliance
-        delta -= delta[base + 2] * slide[0] + delta[base + 5] * slide[1]
+        delta -= np.linalg.lstsq(nulls[:, gauge].T, delta[gauge], rcond=None)[0] @ nulls
         h = np.linalg.inv(fit.covariance[np.ix_(free, free)])
         information += h
         weighted += h @ delta[free]
@@ -220,11 +220,12 @@ def _check(before: Fit, after: Fit, q) -> np.ndarray:
     return q
 
 
-def _free_arm_indices(layout) -> np.ndarray:
+def _free_arm_indices(model: JointErrorModel) -> np.ndarray:
     """Return the arm's identifiable parameters: neither the rig's nor the gauge's."""
+    layout = model.layout
     out = np.ones(layout.n_parameters, bool)
     out[_rig_indices(layout)] = False
-    out[layout.gauge_indices()] = False
+    out[gauge_indices(model.robot, layout)] = False
     return np.flatnonzero(out)
 
 
@@ -296,7 +297,7 @@ def change_test(before: Fit, after: Fit, q, *, sigma_position: float = 2e-5,
     if arm["changed"]:
         # What the rig explains of a changed arm's gap is partly the arm's own change (the
         # directions are not orthogonal): test the rig on what no arm change explains.
-        away = _orthonormal(w @ ja[:, _free_arm_indices(layout)])
+        away = _orthonormal(w @ ja[:, _free_arm_indices(before.model)])
         model, f_c, jac_c = _align_rig(before.model, q, t_after, w, away)
         y0p = y0 - away @ (away.T @ y0)
         rest, rank = _projector_residual(np.c_[away, w @ jac_c[:, rig]], w @ f_c.reshape(-1))

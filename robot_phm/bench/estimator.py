@@ -60,6 +60,7 @@ def estimator(console: Console | None = None, robot_name: str = "ur3") -> dict:
     from ..estimation import estimate, initial_transforms
     from ..kinematics import load_robot
     from ..model import JointErrorModel, ParameterLayout, layout_from_data
+    from ..model.gauge import gauge_indices
     from ..monitoring.workflow import prediction_rms
     from ..sim.synthetic import make_measurements, realistic_truth, spread_joints
 
@@ -90,7 +91,7 @@ def estimator(console: Console | None = None, robot_name: str = "ur3") -> dict:
                  0.0)]
         layout0 = ParameterLayout(0, layout.joint_mid, layout.joint_half)
         started = time.perf_counter()
-        free0 = np.setdiff1d(np.arange(layout0.n_parameters), layout0.gauge_indices())
+        free0 = np.setdiff1d(np.arange(layout0.n_parameters), gauge_indices(robot, layout0))
         const = _output_error_fit(robot, layout0, meas, free0, x0, z0, numeric=False)
         rows.append(("(b) constant errors, LS", const, time.perf_counter() - started))
         started = time.perf_counter()

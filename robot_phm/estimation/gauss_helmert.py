@@ -36,6 +36,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..model.error_model import JointErrorModel
+from ..model.gauge import structural_gauge
 from .identifiability import check_spread, correlated_pairs, identifiable, weak_parameters
 from .initial import initial_transforms
 from .measurements import (DEFAULT_SIGMA_JOINT, DEFAULT_SIGMA_POSITION, DEFAULT_SIGMA_ROTATION,
@@ -158,10 +159,9 @@ def _free_parameters(model, meas: Measurements, rank_tolerance: float):
     names = layout.names()
     fixed_reasons: dict[str, str] = {}
     candidates = np.arange(layout.n_parameters)
-    if meas.kind == "pose":
-        gauge = layout.gauge_indices()
-        fixed_reasons.update({names[i]: why for i, why in layout.gauge_reasons().items()})
-        candidates = np.setdiff1d(candidates, gauge)
+    gauge = structural_gauge(model.robot, layout, meas.kind)
+    fixed_reasons.update({names[i]: why for i, why in gauge.reasons.items()})
+    candidates = np.setdiff1d(candidates, gauge.indices)
     check_spread(meas, layout)
     if len(meas) * meas.size < len(candidates):
         raise ValueError(f"{len(meas)} poses give {len(meas) * meas.size} equations, fewer than "

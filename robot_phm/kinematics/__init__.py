@@ -1,11 +1,13 @@
-"""Pure-numpy kinematics of UR arms: models, batch FK, geometric Jacobian, analytic IK, URDF."""
+"""Pure-numpy kinematics of serial arms: models (UR shorthands, any URDF), batch FK, geometric
+Jacobian, analytic (UR) and numerical IK, URDF export."""
 
-from .forward import dh_transforms, forward, forward_tool, jacobian, joint_frames
-from .inverse import IKSolutions, inverse, inverse_many, wrap_to_pi
-from .robots import ROBOT_NAMES, UR_JOINT_NAMES, RobotModel, load_robot
+from .forward import forward, forward_tool, jacobian, joint_frames, joint_transforms
+from .inverse import (IKSolutions, inverse, inverse_analytic, inverse_many, inverse_numeric,
+                      wrap_to_pi)
+from .robots import ROBOT_NAMES, UR_JOINT_NAMES, RobotModel, is_urdf_spec, load_robot
 
 __all__ = [
-    "IKSolutions", "ROBOT_NAMES", "RobotModel", "UR_JOINT_NAMES", "dh_transforms", "forward",
-    "forward_tool", "inverse", "inverse_many", "jacobian", "joint_frames", "load_robot",
-    "wrap_to_pi",
+    "IKSolutions", "ROBOT_NAMES", "RobotModel", "UR_JOINT_NAMES", "forward", "forward_tool",
+    "inverse", "inverse_analytic", "inverse_many", "inverse_numeric", "is_urdf_spec", "jacobian",
+    "joint_frames", "joint_transforms", "load_robot", "wrap_to_pi",
 ]

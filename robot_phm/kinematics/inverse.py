@@ -1,4 +1,12 @@
-"""Analytic inverse kinematics of UR-type arms (standard DH, three parallel middle axes).
+"""Inverse kinematics: analytic for UR-type arms (standard DH, three parallel middle axes),
+numerical (damped Newton from several seeds) for every other arm; `inverse_many` picks.
+
+Numerical: seeds are the reference posture (the middle of the limits unless given) and a fixed
+scrambled Sobol set over the limits; each seed is iterated with damped least squares to 1e-10 m
+and rad and kept when reached, inside the limits (after whole turns), and not a root already
+found (within 1e-6 rad). Redundancy rule (7 joints): of each root's self-motion, the
+configuration nearest the reference posture, reached by the null-space gradient of
+||q - reference||^2 while the pose is held; so a redundant arm's solution is reproducible.
 
 Branches are labelled by three signs: shoulder (+1: q1 = phi + asin(d4/r), -1: the other root),
 wrist (sign of sin q5) and elbow (sign of q3). Branch index = 4*(shoulder<0) + 2*(wrist<0) +
@@ -20,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .forward import dh_transforms, forward, jacobian
+from .forward import joint_transforms, forward, jacobian
 from .robots import RobotModel
 from .se3 import invert, pose_gap
 
@@ -70,8 +78,117 @@ def branch_index(shoulder, wrist, elbow) -> np.ndarray:
 _SIGNS = np.array([[s, w, e] for s in (1, -1) for w in (1, -1) for e in (1, -1)], dtype=float)
 
 
-def inverse_many(robot: RobotModel, poses, q6_reference=0.0, *, reach_slack: float = 1e-10):
-    """Return the 8 analytic branches for many base_from_flange poses.
+NUMERIC_SEEDS = 12
+_NUMERIC_REACHED = 1e-10
+_NUMERIC_SAME = 1e-6
+
+
+def numeric_seeds(robot: RobotModel, reference=None, n: int = NUMERIC_SEEDS) -> np.ndarray:
+    """Return the seeds (n, n_joints) of the numerical inverse: the reference posture first (the
+    middle of the limits, wrapped into one turn, unless given), then a fixed Sobol set."""
+    from scipy.stats import qmc
+
+    lo, hi = np.maximum(robot.lower, -np.pi), np.minimum(robot.upper, np.pi)
+    ref = 0.5 * (lo + hi) if reference is None else np.asarray(reference, dtype=float)
+    unit = qmc.Sobol(robot.n_joints, scramble=True, seed=12345).random_base2(
+        int(np.ceil(np.log2(max(n, 2)))))[: n - 1]
+    return np.vstack([ref, lo + unit * (hi - lo)])
+
+
+def _null_space_pull(robot: RobotModel, target, q, reference, steps: int = 40):
+    """Move q (M, n) along its self-motion towards `reference` (n,), holding the pose: the
+    redundancy rule (the projected gradient of ||q - reference||^2, pose kept by Newton).
+    Returns the moved q."""
+    active = np.ones(len(q), dtype=bool)
+    for _ in range(steps):
+        a = np.nonzero(active)[0]
+        if not a.size:
+            break
+        jac = jacobian(robot, q[a])                                 # (M, 6, n)
+        jt = np.swapaxes(jac, 1, 2)
+        jjt = jac @ jt + 1e-12 * np.eye(6)
+        pull = (reference - q[a])[..., None]
+        null = pull - jt @ np.linalg.solve(jjt, jac @ pull)
+        gap = pose_gap(target[a], forward(robot, q[a]))[..., None]
+        step = (jt @ np.linalg.solve(jjt, gap) + null)[..., 0]
+        step *= np.minimum(1.0, 0.2 / np.maximum(np.abs(step).max(axis=1), 1e-300))[:, None]
+        q[a] += step
+        active[a] = np.abs(step).max(axis=1) > 1e-9
+    return q
+
+
+def inverse_numeric(robot: RobotModel, poses, *, reference=None, n_seeds: int = NUMERIC_SEEDS,
+                    max_iterations: int = 60):
+    """Return (joints (N, S, n) rad, valid (N, S)) for base_from_flange poses (N, 4, 4): the
+    distinct roots reached from S seeds (see the module's rule), inside the joint limits, the
+    rest NaN and invalid."""
+    poses = np.asarray(poses, dtype=float)
+    if poses.ndim != 3 or poses.shape[1:] != (4, 4):
+        raise ValueError(f"poses must have shape (N, 4, 4), got {poses.shape}")
+    seeds = numeric_seeds(robot, reference, n_seeds)
+    n, s, nj = len(poses), len(seeds), robot.n_joints
+    q = np.broadcast_to(seeds, (n, s, nj)).reshape(-1, nj).copy()
+    target = np.repeat(poses, s, axis=0)
+    damping = np.full(len(q), 1e-3)
+    gap = pose_gap(target, forward(robot, q))
+    err = np.abs(gap).max(axis=1)
+    active = np.ones(len(q), dtype=bool)
+    for _ in range(max_iterations):
+        active &= err >= _NUMERIC_REACHED
+        if not active.any():
+            break
+        a = np.nonzero(active)[0]
+        jac = jacobian(robot, q[a])
+        jjt = jac @ np.swapaxes(jac, 1, 2) + (damping[a] ** 2)[:, None, None] * np.eye(6)
+        step = (np.swapaxes(jac, 1, 2) @ np.linalg.solve(jjt, gap[a][..., None]))[..., 0]
+        step *= np.minimum(1.0, 0.5 / np.maximum(np.abs(step).max(axis=1), 1e-300))[:, None]
+        trial = q[a] + step
+        trial_gap = pose_gap(target[a], forward(robot, trial))
+        trial_err = np.abs(trial_gap).max(axis=1)
+        better = trial_err < err[a]
+        take = a[better]
+        q[take], gap[take], err[take] = trial[better], trial_gap[better], trial_err[better]
+        damping[take] = np.maximum(damping[take] * 0.3, 1e-9)
+        damping[a[~better]] *= 10.0
+        active[a[~better & (damping[a] > 1e3)]] = False      # stuck: out of reach
+    reached = err < _NUMERIC_REACHED
+    if nj > 6 and reached.any():
+        ref = seeds[0]
+        r = np.nonzero(reached)[0]
+        moved = _null_space_pull(robot, target[r], q[r].copy(), ref)
+        still = np.abs(pose_gap(target[r], forward(robot, moved))).max(axis=1) < _NUMERIC_REACHED
+        q[r[still]] = moved[still]
+    q = wrap_to_pi(q)
+    for _ in range(2):                       # whole turns into the limits where they allow
+        q = np.where(q > robot.upper, q - 2 * np.pi, q)
+        q = np.where(q < robot.lower, q + 2 * np.pi, q)
+    valid = reached & robot.within_limits(q, LIMIT_SLACK)
+    joints = q.reshape(n, s, nj)
+    valid = valid.reshape(n, s)
+    for k in range(1, s):                    # a root found from an earlier seed is not repeated
+        same = np.zeros(n, dtype=bool)
+        for m in range(k):
+            same |= valid[:, m] & (np.abs(wrap_to_pi(joints[:, k] - joints[:, m])).max(axis=1)
+                                   < _NUMERIC_SAME)
+        valid[:, k] &= ~same
+    joints[~valid] = np.nan
+    return joints, valid
+
+
+def inverse_many(robot: RobotModel, poses, q6_reference=0.0, *, reach_slack: float = 1e-10,
+                 reference=None):
+    """Return the inverse's branches for many base_from_flange poses (N, 4, 4): for a UR-type
+    arm the 8 analytic branches, else the numerical roots (`inverse_numeric`, from the
+    `reference` posture and fixed seeds; q6_reference and reach_slack are the analytic one's).
+    """
+    if not robot.is_ur:
+        return inverse_numeric(robot, poses, reference=reference)
+    return inverse_analytic(robot, poses, q6_reference, reach_slack=reach_slack)
+
+
+def inverse_analytic(robot: RobotModel, poses, q6_reference=0.0, *,
+                     reach_slack: float = 1e-10):
+    """Return the 8 analytic branches of a UR-type arm for many base_from_flange poses.
 
     poses: (N, 4, 4). Returns (joints (N, 8, 6) rad wrapped to (-pi, pi], valid (N, 8) bool);
     invalid branches (out of reach) hold NaN. Limits are not applied here. `q6_reference` (scalar or
@@ -109,7 +226,7 @@ def inverse_many(robot: RobotModel, poses, q6_reference=0.0, *, reach_slack: flo
 
     q_partial = np.zeros((n, 8, 6))
     q_partial[..., 0], q_partial[..., 4], q_partial[..., 5] = q1, q5, q6
-    a_all = dh_transforms(robot, q_partial)
+    a_all = joint_transforms(robot, q_partial)
     t14 = (invert(a_all[..., 0, :, :]) @ poses[:, None] @ invert(a_all[..., 5, :, :])
            @ invert(a_all[..., 4, :, :]))
     # Frame 3's origin sits d4 below frame 4's along the shared z of frames 1..3.
@@ -168,9 +285,15 @@ def inverse(robot: RobotModel, pose, q6_reference: float = 0.0) -> IKSolutions:
     pose = np.asarray(pose, dtype=float)
     if pose.shape != (4, 4):
         raise ValueError(f"pose must be a 4x4 transform, got shape {pose.shape}")
+    if not robot.is_ur:              # numerical roots carry no branch signs (0)
+        roots, valid = inverse_numeric(robot, pose[None])
+        rows = [combo for root in roots[0][valid[0]]
+                for combo in itertools.product(*_representations(robot, root))]
+        zeros = np.zeros(len(rows))
+        return IKSolutions(np.array(rows).reshape(-1, robot.n_joints), zeros, zeros, zeros)
     # Seeds with a generous reach test, then a Newton polish: near a singularity the closed form
     # loses digits (q4 - q6 to eps / sin q5, q3 to sqrt(eps)) that a step or two restores.
-    seeds, valid = inverse_many(robot, pose[None], q6_reference, reach_slack=1e-3)
+    seeds, valid = inverse_analytic(robot, pose[None], q6_reference, reach_slack=1e-3)
     rows, signs, kept = [], [], []
     for b in np.nonzero(valid[0])[0]:
         root, gap = _polish(robot, pose, seeds[0, b])

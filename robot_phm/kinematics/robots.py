@@ -1,8 +1,10 @@
-"""Robot models as data: the one place for DH tables, joint names, limits and link sizes.
+"""Robot models as data: a serial chain of revolute joints, its names, limits and link sizes.
 
-All values are Universal Robots' published standard-DH parameters (m, rad). The base frame is the
-DH base (UR's `base`, which is rotated 180 deg about z from ROS' `base_link`); the flange frame is
-UR's `tool0`.
+Every arm is a chain of constant transforms and turns about z (`RobotModel.origins`): the UR
+shorthands (`ur3`, `ur3e`, `ur5`, `ur10`) are written from Universal Robots' published
+standard-DH parameters (m, rad), any other arm is read from its URDF (kinematics/from_urdf.py).
+For the UR shorthands the base frame is the DH base (UR's `base`, which is rotated 180 deg about z
+from ROS' `base_link`) and the flange frame is UR's `tool0`.
 """
 
 from __future__ import annotations
@@ -45,18 +47,30 @@ _UR_MAX_SPEED = {
 ROBOT_NAMES = tuple(_UR_TABLE)
 
 
+def dh_constant(d: float, a: float, alpha: float) -> np.ndarray:
+    """Return Tz(d) Tx(a) Rx(alpha) (4, 4): the part of a standard-DH link after its joint's turn."""
+    ca, sa = np.cos(alpha), np.sin(alpha)
+    return np.array([[1, 0, 0, a], [0, ca, -sa, 0], [0, sa, ca, d], [0, 0, 0, 1.0]])
+
+
 @dataclass(frozen=True)
 class RobotModel:
-    """A serial arm in standard DH: A_j(q) = Rz(q) Tz(d_j) Tx(a_j) Rx(alpha_j).
+    """A serial arm of n revolute joints, each turning about the z axis of its own frame.
 
-    Arrays are (6,). Limits and speeds in rad and rad/s. `flange_from_tool` is the TCP offset
-    (4, 4); identity means the TCP is the flange.
+    base_from_flange(q) = origins[0] Rz(q_1) origins[1] Rz(q_2) ... Rz(q_n) origins[n]:
+    origins (n + 1, 4, 4) holds joint 1's frame in the base, then each next joint's frame in the
+    previous one's (the last: the flange in joint n's frame). For a standard-DH arm origins[0] is
+    the identity and origins[j] = Tz(d_j) Tx(a_j) Rx(alpha_j); `d`, `a`, `alpha` (n,) are then kept
+    (the UR analytic inverse and ur_description's calibration format need them), else None.
+    Arrays are (n,). Limits and speeds in rad and rad/s. `flange_from_tool` is the TCP offset
+    (4, 4); identity means the TCP is the flange. `source` is what the model was loaded from (a
+    shorthand or a URDF path), `urdf` the URDF text of a model read from one (its geometry and
+    masses drive collisions, the simulated cell and gravity torques), `base_link` and `tip_link`
+    the chain's ends in it.
     """
 
     name: str
-    d: np.ndarray
-    a: np.ndarray
-    alpha: np.ndarray
+    origins: np.ndarray
     joint_names: tuple[str, ...]
     lower: np.ndarray
     upper: np.ndarray
@@ -64,10 +78,44 @@ class RobotModel:
     link_radius: float
     link_masses: tuple[float, ...]
     flange_from_tool: np.ndarray = field(default_factory=lambda: np.eye(4))
+    d: np.ndarray | None = None
+    a: np.ndarray | None = None
+    alpha: np.ndarray | None = None
+    source: str = ""
+    urdf: str | None = None
+    base_link: str = "base_link"
+    tip_link: str = "tool0"
 
     @property
     def n_joints(self) -> int:
-        return len(self.d)
+        return len(self.origins) - 1
+
+    @property
+    def is_ur(self) -> bool:
+        """True for a UR-type standard-DH arm (three parallel middle axes): the analytic inverse
+        applies."""
+        return (self.d is not None and self.n_joints == 6
+                and np.allclose(self.alpha, (np.pi / 2, 0, 0, np.pi / 2, -np.pi / 2, 0))
+                and np.allclose(self.a[[0, 3, 4, 5]], 0) and np.allclose(self.d[[1, 2]], 0))
+
+    @property
+    def chain_digest(self) -> str:
+        """Return a short digest of the kinematic chain (origins and joint names, to 1e-9): a
+        model fitted on one chain is refused for another."""
+        import hashlib
+
+        h = hashlib.sha1(np.round(self.origins, 9).astype("<f8").tobytes())
+        h.update("\0".join(self.joint_names).encode())
+        return h.hexdigest()[:16]
+
+    def shoulder(self) -> np.ndarray:
+        """Return joint 2's origin in the base frame at zero joints (3,), m: the shoulder."""
+        return (self.origins[0] @ self.origins[1])[:3, 3]
+
+    def reach(self) -> float:
+        """Return an upper bound (m) of the flange's distance from the shoulder: the lengths of
+        the links from joint 2 on."""
+        return float(np.linalg.norm(self.origins[2:, :3, 3], axis=1).sum())
 
     def with_limits(self, lower, upper) -> "RobotModel":
         """Return a copy with other joint limits (rad), checked for shape and order."""
@@ -85,21 +133,36 @@ class RobotModel:
         return np.all((q >= self.lower - tolerance) & (q <= self.upper + tolerance), axis=-1)
 
 
+def is_urdf_spec(name: str) -> bool:
+    """True when a robot name is a URDF file (`FILE.urdf`, optionally `:tip` or `:base:tip`)."""
+    return ".urdf" in str(name).lower()
+
+
 def load_robot(name: str = "ur3", *, prefix: str = "") -> RobotModel:
-    """Return the robot model called `name` ('ur3', 'ur3e', 'ur5', 'ur10').
+    """Return the robot model `name`: a shorthand ('ur3', 'ur3e', 'ur5', 'ur10') or a URDF file,
+    `FILE.urdf` (the chain from the root link to the only leaf), `FILE.urdf:tip_link` or
+    `FILE.urdf:base_link:tip_link`.
 
     `prefix` is prepended to the joint names, as the UR ROS 2 driver's tf_prefix does.
     """
+    if is_urdf_spec(name):
+        from .from_urdf import load_urdf_spec
+
+        return load_urdf_spec(str(name), prefix=prefix)
     key = str(name).strip().lower()
     if key not in _UR_TABLE:
-        raise ValueError(f"unknown robot {name!r}; known robots: {', '.join(ROBOT_NAMES)}")
+        raise ValueError(f"unknown robot {name!r}; known robots: {', '.join(ROBOT_NAMES)}, "
+                         "or a URDF file (FILE.urdf[:base_link]:tip_link)")
     (d1, a2, a3, d4, d5, d6), radius, masses = _UR_TABLE[key]
     two_pi = np.full(6, 2 * np.pi)
+    d = np.array([d1, 0.0, 0.0, d4, d5, d6])
+    a = np.array([0.0, a2, a3, 0.0, 0.0, 0.0])
+    alpha = np.array(_UR_ALPHA)
+    origins = np.array([np.eye(4)] + [dh_constant(*row) for row in zip(d, a, alpha)])
     return RobotModel(
         name=key,
-        d=np.array([d1, 0.0, 0.0, d4, d5, d6]),
-        a=np.array([0.0, a2, a3, 0.0, 0.0, 0.0]),
-        alpha=np.array(_UR_ALPHA),
+        origins=origins,
+        d=d, a=a, alpha=alpha, source=key,
         joint_names=tuple(prefix + n for n in UR_JOINT_NAMES),
         lower=-two_pi,
         upper=two_pi.copy(),

@@ -1,9 +1,9 @@
 """URDF export of a robot model with simple cylinder collision geometry.
 
-Each DH transform A_j = Rz(q_j) [Tz(d_j) Tx(a_j) Rx(alpha_j)] is split so that joint j+1's origin is
-the constant bracket of A_j: the URDF's FK at tool0 is then `forward` exactly. Link names follow UR's
-description (base_link_inertia is folded into base_link; base_link is the DH base here, i.e. UR's
-`base` frame).
+Each joint transform A_j = Rz(q_j) origins[j] is split so that joint j+1's origin is the constant
+origins[j] (for a DH arm Tz(d_j) Tx(a_j) Rx(alpha_j)): the URDF's FK at tool0 is then `forward`
+exactly. For the UR shorthands link names follow UR's description (base_link_inertia is folded into
+base_link; base_link is the DH base here, i.e. UR's `base` frame); other arms get link_0 .. link_n.
 """
 
 from __future__ import annotations
@@ -32,11 +32,11 @@ def _origin(xyz, rpy=(0.0, 0.0, 0.0)) -> str:
             f'rpy="{rpy[0]:.17g} {rpy[1]:.17g} {rpy[2]:.17g}"/>')
 
 
-def _constant_part(robot: RobotModel, j: int) -> np.ndarray:
-    """Return Tz(d_j) Tx(a_j) Rx(alpha_j), the part of A_j after the joint rotation."""
-    ca, sa = np.cos(robot.alpha[j]), np.sin(robot.alpha[j])
-    return np.array([[1, 0, 0, robot.a[j]], [0, ca, -sa, 0], [0, sa, ca, robot.d[j]],
-                     [0, 0, 0, 1.0]])
+def link_names(robot: RobotModel) -> tuple[str, ...]:
+    """Return the n + 1 link names robot_to_urdf writes (base first), then the flange's."""
+    if robot.is_ur:
+        return LINK_NAMES
+    return tuple(f"link_{j}" for j in range(robot.n_joints + 1))
 
 
 def _cylinder_between(start: np.ndarray, end: np.ndarray, radius: float) -> str:
@@ -71,48 +71,41 @@ def _link(name: str, mass: float, segments: list[tuple[np.ndarray, np.ndarray]],
     return "".join(body)
 
 
-def dh_origins(robot: RobotModel) -> np.ndarray:
-    """Return the joints' origins (n + 1, 4, 4): joint j's from the previous link (the constant
-    bracket of A_(j-1); identity for joint 1), then tool0's from the last link."""
-    out = [np.eye(4)] + [_constant_part(robot, j) for j in range(robot.n_joints)]
-    return np.array(out)
-
-
 def robot_to_urdf(robot: RobotModel, *, joint_effort: float = 150.0,
                   origins: np.ndarray | None = None) -> str:
     """Return a URDF document (str) for `robot`: links, revolute joints, collision cylinders.
 
     tool0 is the flange; its FK equals `forward(robot, q)` for every q. origins: the joints'
-    and tool0's origins (n + 1, 4, 4) in place of the DH ones (`dh_origins`), e.g. with
+    and tool0's origins (n + 1, 4, 4) in place of the robot's (`RobotModel.origins`), e.g. with
     identified constant errors; the collision geometry stays nominal.
     """
-    origins = dh_origins(robot) if origins is None else np.asarray(origins, dtype=float)
+    origins = robot.origins if origins is None else np.asarray(origins, dtype=float)
     radius = robot.link_radius
+    names = link_names(robot)
+    masses = list(robot.link_masses) + [1.0] * robot.n_joints
     parts = [f'<?xml version="1.0"?>\n<robot name={quoteattr(robot.name)}>\n']
     # Base: a pedestal cylinder below the shoulder, ending under joint 1's housing.
-    parts.append(_link(LINK_NAMES[0], 2.0, [(np.zeros(3), np.array([0, 0, 0.05]))], radius * 1.2))
+    parts.append(_link(names[0], 2.0, [(np.zeros(3), np.array([0, 0, 0.05]))], radius * 1.2))
     for j in range(robot.n_joints):
-        const = _constant_part(robot, j)
-        # The link after joint j carries the segment along d_j (z) and then along a_j (x).
-        knee = np.array([0.0, 0.0, robot.d[j]])
-        end = const[:3, 3]
-        segments = [(np.zeros(3), knee), (knee, end)]
-        if j == 0:
-            segments = [(np.array([0, 0, 0.05]), knee), (knee, end)]
-        parts.append(_link(LINK_NAMES[j + 1], robot.link_masses[j], segments,
-                           radius * (0.8 if j >= 3 else 1.0)))
+        # The link after joint j carries the segment along its z and then to the next joint.
+        end = robot.origins[j + 1][:3, 3]
+        knee = np.array([0.0, 0.0, end[2]])
+        start = np.array([0, 0, 0.05]) if j == 0 and robot.is_ur else np.zeros(3)
+        segments = [(start, knee), (knee, end)]
+        parts.append(_link(names[j + 1], masses[j], segments,
+                           radius * (0.8 if j >= robot.n_joints // 2 else 1.0)))
     parts.append(_link(FLANGE_LINK, 1e-3, [], 0.01))
     for j in range(robot.n_joints):
         parent_const = origins[j]
         parts.append(
             f"  <joint name={quoteattr(robot.joint_names[j])} type=\"revolute\">"
-            f"<parent link={quoteattr(LINK_NAMES[j])}/><child link={quoteattr(LINK_NAMES[j + 1])}/>"
+            f"<parent link={quoteattr(names[j])}/><child link={quoteattr(names[j + 1])}/>"
             f"{_origin(parent_const[:3, 3], _rpy_from_rotation(parent_const[:3, :3]))}"
             f'<axis xyz="0 0 1"/><limit lower="{robot.lower[j]:.17g}" upper="{robot.upper[j]:.17g}" '
             f'effort="{joint_effort:g}" velocity="{robot.max_speed[j]:.6g}"/></joint>\n')
     last = origins[-1]
     parts.append(
-        f'  <joint name="flange_fixed" type="fixed"><parent link={quoteattr(LINK_NAMES[-1])}/>'
+        f'  <joint name="flange_fixed" type="fixed"><parent link={quoteattr(names[-1])}/>'
         f"<child link={quoteattr(FLANGE_LINK)}/>"
         f"{_origin(last[:3, 3], _rpy_from_rotation(last[:3, :3]))}</joint>\n")
     parts.append("</robot>\n")

@@ -1,7 +1,9 @@
 """The joint-error model, its forward kinematics and the loop residual with analytic Jacobians.
 
-Loop (METHOD.md section 2): camera_from_target = camera_from_base * prod_j [A_j(q_j) E_j(q_j)] *
-flange_from_target, with E_j = exp(xi_j(q_j)^) and xi_j = sum_k c_jk T_k(u_j).
+Loop (METHOD.md section 2): camera_from_target = camera_from_base * origins_0 * prod_j [A_j(q_j)
+E_j(q_j)] * flange_from_target, with A_j = Rz(q_j) origins_j (kinematics.RobotModel; a DH arm's
+origins_0 is the identity), E_j = exp(xi_j(q_j)^) and xi_j = sum_k c_jk T_k(u_j). E_j sits in the
+frame after A_j, whose z is joint j+1's axis (the last: the flange frame).
 
 With a compliance term (layout.compliance) q_j is the link's angle, not the encoder's: the link
 deflects under the gravity torque tau_j(q) by kappa_j tau_j (kappa, rad/Nm, one per joint), so
@@ -21,7 +23,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from ..kinematics.forward import dh_transforms
+from ..kinematics.forward import joint_transforms
 from ..kinematics.robots import RobotModel
 from ..kinematics.se3 import adjoint, invert, se3_exp, se3_left_jacobian, se3_log, se3_right_jacobian
 from .chebyshev import basis, basis_derivative, normalise
@@ -103,8 +105,8 @@ class JointErrorModel:
     def base_from_flange(self, q) -> np.ndarray:
         """Return the attained base_from_flange poses (..., 4, 4) at joint readings q (..., 6)."""
         q = self.link_angles(q)
-        g = dh_transforms(self.robot, q) @ se3_exp(self.joint_errors(q))
-        out = g[..., 0, :, :]
+        g = joint_transforms(self.robot, q) @ se3_exp(self.joint_errors(q))
+        out = self.robot.origins[0] @ g[..., 0, :, :]
         for j in range(1, self.robot.n_joints):
             out = out @ g[..., j, :, :]
         return out
@@ -150,7 +152,7 @@ class LoopResidual:
 def _chain(model: JointErrorModel, q):
     """Return per-pose (xi (N,6,6), suffix (N,7,4,4)): suffix[:, j] = G_{j+1} .. G_6 Z."""
     xi = model.joint_errors(q)
-    g = dh_transforms(model.robot, q) @ se3_exp(xi)
+    g = joint_transforms(model.robot, q) @ se3_exp(xi)
     n_j = model.robot.n_joints
     suffix = np.empty(q.shape[:-1] + (n_j + 1, 4, 4))
     suffix[..., n_j, :, :] = model.flange_from_target
@@ -184,7 +186,8 @@ def loop_residual(model: JointErrorModel, q, measured, *, jacobians: bool = True
     torques = model.gravity_torques(q)
     q = model.link_angles(q, torques)
     xi, suffix = _chain(model, q)
-    predicted = model.camera_from_base @ suffix[:, 0]
+    base_from_target = model.robot.origins[0] @ suffix[:, 0]
+    predicted = model.camera_from_base @ base_from_target
     if kind == "pose":
         f = se3_log(invert(measured) @ predicted)
     else:
@@ -205,7 +208,7 @@ def loop_residual(model: JointErrorModel, q, measured, *, jacobians: bool = True
     d_q = (ad_suffix_inv[:, :-1, :, 5]
            + np.einsum("njam,njm->nja", per_joint, dxi_dq))            # (N, 6 joints, 6)
     d_q = np.swapaxes(d_q, 1, 2)
-    parts = [d_coeff, ad_suffix_inv[:, 0], np.broadcast_to(np.eye(6), (n, 6, 6))]
+    parts = [d_coeff, adjoint(invert(base_from_target)), np.broadcast_to(np.eye(6), (n, 6, 6))]
     if torques is not None:
         parts.append(d_q * torques[:, None, :])                        # d / d kappa_j
     d_end = np.concatenate(parts, axis=2)

@@ -1,48 +1,168 @@
-"""The gauge of the joint-error model: the 18 directions that no 6-D loop measurement can see."""
+"""The gauge of the joint-error model: the directions that no loop measurement can see, for any
+chain, found from the structure of the loop's whitened Jacobian rather than listed by hand.
+
+`structural_gauge` evaluates the Jacobian of the nominal model at generic poses spread over the
+layout's joint ranges (a fixed quasi-random set, far more equations than parameters; generic
+instrument and target transforms), scales every column to unit length (metres and radians weigh
+alike) and walks the columns in a fixed order of preference, keeping each that adds a direction
+and fixing each that lies (to 1e-8) in the span of those kept. What is fixed is then exactly the
+structural null space: no set of poses can identify it. The order of preference keeps the target
+transform, the angle-dependent terms and the compliances, then the joints' constants from the last
+joint to the first, then the camera transform; for a UR arm this fixes the 18 constants of
+METHOD.md's table (per axis a slide and a turn along it, the last joint's constant as the target's):
+tested. Data-dependent rank loss is not here: the estimator's pivoted QR finds it per fit.
+"""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from functools import lru_cache
+
 import numpy as np
 
-from ..kinematics.se3 import adjoint, invert
-from .error_model import JointErrorModel
-from .layout import ERROR_COMPONENTS
+from ..kinematics.robots import RobotModel
+from ..kinematics.se3 import adjoint, invert, se3_exp
+from .error_model import JointErrorModel, loop_residual
+from .layout import ERROR_COMPONENTS, ParameterLayout
 
 _SCREW = {"dz": np.array([0, 0, 1.0, 0, 0, 0]), "ez": np.array([0, 0, 0, 0, 0, 1.0])}
+DEPENDENT = 1e-8                 # a unit column this close to the kept span adds nothing
+# Generic instrument and target transforms: a target on the tool axis would hide more.
+_GENERIC_CAMERA = se3_exp(np.array([0.3, -0.2, 1.1, 0.4, -0.3, 0.2]))
+_GENERIC_TARGET = se3_exp(np.array([0.03, -0.04, 0.08, 0.3, 0.2, -0.1]))
 
 
-def _dh_constant(robot, j: int) -> np.ndarray:
-    """Return Tz(d_j) Tx(a_j) Rx(alpha_j), the part of A_j that does not turn with joint j."""
-    ca, sa = np.cos(robot.alpha[j]), np.sin(robot.alpha[j])
-    return np.array([[1, 0, 0, robot.a[j]], [0, ca, -sa, 0], [0, sa, ca, robot.d[j]],
-                     [0, 0, 0, 1.0]])
+@dataclass(frozen=True)
+class Gauge:
+    """The fixed parameters: flat indices (sorted), why each, and the Jacobian's null dimension."""
+
+    indices: np.ndarray
+    reasons: dict
+    null_dimension: int
+
+
+def preference_order(layout: ParameterLayout) -> np.ndarray:
+    """Return the flat indices in the order the gauge search keeps them (see module)."""
+    coeff = np.arange(layout.n_coefficients).reshape(layout.coefficient_shape)
+    order = [np.arange(layout.flange_from_target_slice.start, layout.flange_from_target_slice.stop),
+             coeff[:, :, 1:].reshape(-1),
+             np.arange(layout.compliance_slice.start, layout.compliance_slice.stop)]
+    order += [coeff[j, :, 0] for j in range(layout.n_joints - 1, -1, -1)]
+    order.append(np.arange(layout.camera_from_base_slice.start, layout.camera_from_base_slice.stop))
+    return np.concatenate(order).astype(int)
+
+
+def generic_poses(robot: RobotModel, layout: ParameterLayout, n: int) -> np.ndarray:
+    """Return n joint vectors (n, n_joints) spread over the layout's ranges (fixed Sobol set)."""
+    from scipy.stats import qmc
+
+    unit = qmc.Sobol(layout.n_joints, scramble=True, seed=2024).random_base2(
+        int(np.ceil(np.log2(n))))[:n]
+    return layout.joint_lower + unit * (layout.joint_upper - layout.joint_lower)
+
+
+def structural_gauge(robot: RobotModel, layout: ParameterLayout, kind: str = "pose") -> Gauge:
+    """Return the gauge of `layout` on `robot` for 'pose' (6-D) or 'point' (3-D) loops."""
+    return _structural_gauge(robot.chain_digest, _Key(robot), layout.order,
+                             layout.joint_mid.tobytes(), layout.joint_half.tobytes(),
+                             layout.compliance, kind)
+
+
+class _Key:
+    """Carries the robot into the cache without taking part in its key (the digest does)."""
+
+    def __init__(self, robot):
+        self.robot = robot
+
+    def __hash__(self):
+        return 0
+
+    def __eq__(self, other):
+        return isinstance(other, _Key)
+
+
+@lru_cache(maxsize=64)
+def _structural_gauge(_digest, key: _Key, order, mid, half, compliance, kind) -> Gauge:
+    robot = key.robot
+    layout = ParameterLayout(order, np.frombuffer(mid), np.frombuffer(half), compliance)
+    if layout.n_joints != robot.n_joints:
+        raise ValueError(f"the layout has {layout.n_joints} joints, the {robot.name} "
+                         f"{robot.n_joints}")
+    model = JointErrorModel.nominal(robot, layout, _GENERIC_CAMERA, _GENERIC_TARGET)
+    if compliance:
+        model = model.retract(np.concatenate([np.zeros(layout.n_parameters - layout.n_joints),
+                                              np.full(layout.n_joints, 1e-4)]))
+    m = 6 if kind == "pose" else 3
+    q = generic_poses(robot, layout, max(64, 3 * layout.n_parameters // m))
+    predicted = model.camera_from_target(q)
+    measured = predicted if kind == "pose" else predicted[:, :3, 3]
+    jac = loop_residual(model, q, measured).d_parameters.reshape(-1, layout.n_parameters)
+    norms = np.linalg.norm(jac, axis=0)
+    cols = jac / np.where(norms > 0, norms, 1.0)
+    names = layout.names()
+    basis = np.zeros((len(jac), 0))
+    kept, fixed = [], []
+    for i in preference_order(layout):
+        v = cols[:, i] - basis @ (basis.T @ cols[:, i]) if norms[i] > 0 else cols[:, i]
+        v = v - basis @ (basis.T @ v)                  # twice: Gram-Schmidt keeps its digits
+        size = np.linalg.norm(v)
+        if norms[i] > 0 and size > DEPENDENT:
+            basis = np.column_stack([basis, v / size])
+            kept.append(i)
+        else:
+            fixed.append(i)
+    reasons = {}
+    kept_cols = cols[:, kept]
+    for i in fixed:
+        if norms[i] == 0:
+            reasons[i] = f"{names[i]}: moves no {kind} measurement at any joint angle"
+            continue
+        weights = np.linalg.lstsq(kept_cols, cols[:, i], rcond=None)[0]
+        top = np.argsort(-np.abs(weights))
+        big = [kept[t] for t in top if abs(weights[t]) > 1e-3 * abs(weights[top[0]])]
+        partners = ", ".join(names[k] for k in big[:3]) + (
+            f" (and {len(big) - 3} more)" if len(big) > 3 else "")
+        reasons[i] = (f"{names[i]}: what it does to every {kind} measurement, {partners} "
+                      "does too (no loop can tell them apart)")
+    singular = np.linalg.svd(cols, compute_uv=False)
+    null = int(np.sum(singular < DEPENDENT * 1e2 * singular[0]))
+    return Gauge(np.array(sorted(fixed), dtype=int), reasons, null)
+
+
+def gauge_indices(robot: RobotModel, layout: ParameterLayout, kind: str = "pose") -> np.ndarray:
+    """Return the flat indices of the parameters no `kind` loop can identify (see module)."""
+    return structural_gauge(robot, layout, kind).indices
 
 
 def gauge_null_directions(model: JointErrorModel) -> np.ndarray:
-    """Return the 18 null directions (18, P) of the loop Jacobian at zero joint errors.
+    """Return the 2n + 6 null directions (2n + 6, P) of a 6-D loop's Jacobian at zero joint
+    errors, written out: the closed form of what `structural_gauge` finds.
 
     Each row moves one gauge constant by 1 and its neighbour by the amount that leaves every
     predicted measurement unchanged to first order: a screw about joint j+1's axis commutes with
-    Rz(q_{j+1}) and reappears as a constant twist of E_{j+1}; E_6's constant reappears in
-    flange_from_target. With non-zero errors these hold to first order in the errors.
+    Rz(q_{j+1}) and reappears as a constant twist of E_{j+1} (moved through origins_{j+1}); the
+    camera's screw about joint 1's axis is one in the base frame moved through origins_0; the last
+    joint's constant reappears in flange_from_target. With non-zero errors these hold to first
+    order in the errors.
     """
     layout, robot = model.layout, model.robot
     rows = []
     base = layout.camera_from_base_slice.start
+    ad_base = adjoint(robot.origins[0])
     for j in range(-1, robot.n_joints - 1):          # -1: camera_from_base, before joint 1
         for comp in ("dz", "ez"):
             v = np.zeros(layout.n_parameters)
             if j < 0:
-                v[base + ERROR_COMPONENTS.index(comp)] = 1.0
+                v[base:base + 6] = ad_base @ _SCREW[comp]
             else:
                 v[layout.coefficient_index(j, comp, 0)] = 1.0
-            moved = adjoint(invert(_dh_constant(robot, j + 1))) @ _SCREW[comp]
+            moved = adjoint(invert(robot.origins[j + 2])) @ _SCREW[comp]
             for m, value in enumerate(moved):
                 v[layout.coefficient_index(j + 1, m, 0)] -= value
             rows.append(v)
     last = robot.n_joints - 1
     ad_z_inv = adjoint(invert(model.flange_from_target))
-    for m in range(6):
+    for m in range(len(ERROR_COMPONENTS)):
         v = np.zeros(layout.n_parameters)
         v[layout.coefficient_index(last, m, 0)] = 1.0
         v[layout.flange_from_target_slice] = -ad_z_inv[:, m]

@@ -1,8 +1,8 @@
-"""Parameter layout of the joint-error model: names, flat vector <-> structured arrays, gauge.
+"""Parameter layout of the joint-error model: names, flat vector <-> structured arrays.
 
-The flat parameter vector p (P,) = [joint_error_coefficients (6 * 6 * (K+1)), camera_from_base
+The flat parameter vector p (P,) = [joint_error_coefficients (n * 6 * (K+1)), camera_from_base
 increment (6), flange_from_target increment (6), and with `compliance` one joint compliance per
-joint (6, rad/Nm: the link deflects by compliance x the gravity torque at the joint)]. Coefficients are ordered joint-major, then
+joint (n, rad/Nm: the link deflects by compliance x the gravity torque at the joint)]. Coefficients are ordered joint-major, then
 component (dx, dy, dz, ex, ey, ez), then Chebyshev order k. The two transform increments are twists
 (x, y, z, rx, ry, rz) applied on the right: camera_from_base <- camera_from_base exp(dX^), which
 acts in the base frame, and flange_from_target <- flange_from_target exp(dZ^), in the target frame.
@@ -146,37 +146,6 @@ class ParameterLayout:
                                np.zeros(6) if camera_twist is None else camera_twist,
                                np.zeros(6) if target_twist is None else target_twist,
                                np.zeros(self.n_compliances)])
-
-    def gauge_indices(self) -> np.ndarray:
-        """Return the 18 flat indices of constants that are not identifiable from 6-D loops.
-
-        Per revolute axis a rotation about it and a translation along it slide between neighbours:
-        the constant dz, ez of E_1..E_5 (the next joint's axis is their frame's z) and the
-        camera_from_base z, rz (joint 1's axis is the base z). E_6's constant duplicates
-        flange_from_target entirely.
-        """
-        idx = [self.coefficient_index(j, c, 0) for j in range(self.n_joints - 1)
-               for c in ("dz", "ez")]
-        idx += [self.coefficient_index(self.n_joints - 1, c, 0) for c in ERROR_COMPONENTS]
-        base = self.camera_from_base_slice.start
-        idx += [base + 2, base + 5]
-        return np.array(sorted(idx))
-
-    def gauge_reasons(self) -> dict[int, str]:
-        """Return, per gauge index, why it cannot be identified."""
-        names = self.names()
-        reasons = {}
-        for i in self.gauge_indices():
-            name = names[i]
-            if name.startswith("camera_from_base"):
-                reasons[i] = f"{name}: screw along joint 1's axis, same as joint 1's constant"
-            elif name.startswith(f"joint{self.n_joints}."):
-                reasons[i] = f"{name}: constant of the last joint duplicates flange_from_target"
-            else:
-                j = int(name[5:name.index(".")])
-                reasons[i] = (f"{name}: screw along joint {j + 1}'s axis, same as joint "
-                              f"{j + 1}'s constant")
-        return reasons
 
 
 def layout_from_data(joints: np.ndarray, order: int, margin: float = 0.01,

@@ -15,6 +15,7 @@ from ..estimation import (
 )
 from ..kinematics import forward
 from ..model import JointErrorModel, ParameterLayout, layout_from_data
+from ..model.gauge import gauge_indices
 from .cell import Cell
 
 BIN = np.radians(10.0)
@@ -74,13 +75,13 @@ def pose_information(cell: Cell, joints: np.ndarray, layout: ParameterLayout, *,
                      sigma_rotation: float = DEFAULT_SIGMA_ROTATION) -> np.ndarray:
     """Return each pose's whitened Jacobian block (N, 6, P_free) over the identifiable columns.
 
-    Evaluated at the nominal model with measurements equal to its predictions; the 18 gauge
-    columns are left out.
+    Evaluated at the nominal model with measurements equal to its predictions; the gauge's
+    columns (model.gauge) are left out.
     """
     model = nominal_model(cell, layout)
     meas = Measurements.isotropic(joints, model.camera_from_target(joints), sigma_joint=sigma_joint,
                                   sigma_position=sigma_position, sigma_rotation=sigma_rotation)
-    free = np.setdiff1d(np.arange(layout.n_parameters), layout.gauge_indices())
+    free = np.setdiff1d(np.arange(layout.n_parameters), gauge_indices(cell.robot, layout))
     return whitened_jacobian_blocks(model, meas, free)
 
 

@@ -10,6 +10,7 @@ from ..estimation.measurements import Measurements
 from ..kinematics import RobotModel
 from ..kinematics.se3 import invert, make_transform, so3_exp
 from ..model import ERROR_COMPONENTS, JointErrorModel, ParameterLayout
+from ..model.gauge import gauge_indices
 
 # A camera 1 m in front of the UR3 at shoulder height, optical axis (z) towards the robot,
 # image x along base y, image y down.
@@ -36,10 +37,10 @@ def realistic_truth(robot: RobotModel, layout: ParameterLayout, *, seed: int = 0
     rng = np.random.default_rng(seed)
     c = np.zeros(layout.coefficient_shape)
     lin = np.array([ERROR_COMPONENTS.index(k) for k in ("dx", "dy", "dz")])
-    c[:, lin, :] = rng.normal(scale=5e-5, size=(6, 3, layout.n_terms))
-    c[:, 3:, :] = rng.normal(scale=1e-4, size=(6, 3, layout.n_terms))
+    c[:, lin, :] = rng.normal(scale=5e-5, size=(layout.n_joints, 3, layout.n_terms))
+    c[:, 3:, :] = rng.normal(scale=1e-4, size=(layout.n_joints, 3, layout.n_terms))
     c[:, :, 1:] *= 0.5 ** np.arange(1, layout.n_terms)      # higher orders are smaller
-    gauge = layout.gauge_indices()
+    gauge = gauge_indices(robot, layout)
     flat = c.reshape(-1)
     flat[gauge[gauge < layout.n_coefficients]] = 0.0
     return JointErrorModel(robot, layout, scale * flat.reshape(c.shape),
