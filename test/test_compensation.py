@@ -149,7 +149,7 @@ def test_compensate_cli_rows_and_bad_input(tmp_path, truth, capsys):
     assert main(["compensate", str(model), str(targets), "--out", str(out),
                  "--allow-extrapolation"]) == 0
     for header, row, message in (
-            ("q1,q2,q3,q4,q5", q[0][:5], "expected columns q1..q6"),
+            ("q1,q2,q3,q4,q5", q[0][:5], "missing column q6: the ur3 has 6 joints"),
             ("x,y,z,qx,qy,qz", [0.3, 0.1, 0.2, 0, 0, 0], "missing column(s) qw"),
             ("q1,q2,q3,q4,q5,q6", [0.1, "nan", 0, 0, 0, 0], "2: column 'q2'"),
             ("x,y,z,qx,qy,qz,qw", [0.3, 0.1, 0.2, 0, 0, 0, 2.0], "2: columns qx,qy,qz,qw: norm")):

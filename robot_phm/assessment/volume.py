@@ -11,7 +11,10 @@ TOOL_DOWN = np.array([[1.0, 0, 0], [0, -1.0, 0], [0, 0, -1.0]])
 
 
 def reach(robot: RobotModel) -> float:
-    """Return the largest distance (m) from the shoulder to the wrist centre."""
+    """Return the largest distance (m) from the shoulder to the wrist centre (a UR arm's), or
+    for any other arm an upper bound of the flange's (RobotModel.reach)."""
+    if not robot.is_ur:
+        return robot.reach()
     return float(abs(robot.a[1]) + abs(robot.a[2]))
 
 
@@ -24,7 +27,7 @@ def cartesian_grid(robot: RobotModel, *, spacing: float = 0.05, min_height: floa
     joint limits; the first valid branch (lowest index, see kinematics.inverse) is used.
     Returns (poses (N, 4, 4), joints (N, 6)).
     """
-    shoulder = np.array([0.0, 0.0, robot.d[0]])
+    shoulder = robot.shoulder()
     r = reach(robot)
     axis = np.arange(-r, r + 1e-9, spacing)
     xyz = np.stack(np.meshgrid(axis, axis, axis + shoulder[2], indexing="ij"), -1).reshape(-1, 3)

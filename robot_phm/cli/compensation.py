@@ -7,9 +7,19 @@ import sys
 
 
 def _check_robot(stored, robot: str | None) -> None:
-    if robot is not None and robot != stored.model.robot.name:
-        raise ValueError(f"the model is of a {stored.model.robot.name}, not a {robot} "
-                         "(--robot): it cannot compensate another arm")
+    if robot is None:
+        return
+    from ..kinematics import load_robot
+
+    arm = load_robot(robot)
+    fitted = stored.model.robot
+    if arm.name != fitted.name:
+        raise ValueError(f"the model is of a {fitted.name}, not a {arm.name} (--robot): it "
+                         "cannot compensate another arm")
+    if arm.chain_digest != fitted.chain_digest:
+        raise ValueError(f"the model is of another {fitted.name} chain (digest "
+                         f"{fitted.chain_digest}, --robot {robot}'s {arm.chain_digest}): it "
+                         "cannot compensate another arm")
 
 
 def _cmd_compensate(args) -> int:

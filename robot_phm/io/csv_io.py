@@ -1,4 +1,7 @@
-"""Measurement CSV: `stamp,q1..q6,x,y,z[,qx,qy,qz,qw]`, SI units, one row per pose.
+"""Measurement CSV: `stamp,q1..qn,x,y,z[,qx,qy,qz,qw]`, SI units, one row per pose.
+
+One joint column per joint of the arm (q1..q6 for a UR arm, q1..q7 for a 7-joint one); given the
+robot, the columns must be exactly its joints'.
 
 Joints in rad; x, y, z the measured target point (m) in the instrument frame; with the quaternion
 (xyzw) the row is a 6-D camera_from_target pose, without it a 3-D point. Extra columns are
@@ -19,7 +22,30 @@ import numpy as np
 from ..kinematics.se3 import pose_from_xyz_quat, quat_from_rotation
 from ..storage.files import write_text_atomic
 
-JOINT_COLUMNS = ("q1", "q2", "q3", "q4", "q5", "q6")
+
+
+def joint_columns(n: int) -> tuple[str, ...]:
+    """Return the joint columns of an n-joint arm: q1..qn."""
+    return tuple(f"q{j + 1}" for j in range(n))
+
+
+def _joints_in(path, header, robot) -> tuple[str, ...]:
+    """Return the joint columns a header carries (q1..qk without a gap), checked against the
+    robot's joint count when given."""
+    k = 0
+    while f"q{k + 1}" in header:
+        k += 1
+    if robot is not None:
+        if k < robot.n_joints:
+            raise CsvError(f"{path}:1: missing column q{k + 1}: the {robot.name} has "
+                           f"{robot.n_joints} joints (q1..q{robot.n_joints})")
+        if k > robot.n_joints:
+            raise CsvError(f"{path}:1: column q{k}: the {robot.name} has {robot.n_joints} joints "
+                           f"(q1..q{robot.n_joints}), the file {k}")
+    elif k < 6:                 # the arms robot_phm models have 6 or 7 joints
+        raise CsvError(f"{path}:1: missing column(s) {', '.join(joint_columns(6)[k:])} (joints, "
+                       f"rad: q1..qn for an n-joint arm); the header has {','.join(header)}")
+    return joint_columns(k)
 POINT_COLUMNS = ("x", "y", "z")
 QUAT_COLUMNS = ("qx", "qy", "qz", "qw")
 
@@ -94,7 +120,7 @@ def _check_limits(path, rows, joints, robot) -> None:
     outside = ~((joints >= robot.lower) & (joints <= robot.upper))
     if outside.any():
         i, j = (int(v[0]) for v in np.nonzero(outside))
-        col = JOINT_COLUMNS[j]
+        col = f"q{j + 1}"
         hint = ""
         largest = np.abs(joints[:, j]).max()
         if 2 * np.pi < largest <= 400 and np.mean(np.abs(joints) > 2 * np.pi) > 0.05:
@@ -131,19 +157,20 @@ def _check_readings(path, rows, stamps, joints, xyz, robot) -> None:
 
 
 def read_measurement_csv(path, robot=None):
-    """Return (stamps (N,) s, joints (N, 6) rad, measured (N, 4, 4) poses or (N, 3) points).
+    """Return (stamps (N,) s, joints (N, n) rad, measured (N, 4, 4) poses or (N, 3) points).
 
     robot: check the joints against its limits and the units (see the module's docstring).
     """
     path = Path(path)
-    header, rows = _read_rows(path, ("stamp",) + JOINT_COLUMNS + POINT_COLUMNS)
+    header, rows = _read_rows(path, ("stamp",) + POINT_COLUMNS)
+    columns = _joints_in(path, header, robot)
     has_quat = [c in header for c in QUAT_COLUMNS]
     if any(has_quat) and not all(has_quat):
         absent = [c for c, h in zip(QUAT_COLUMNS, has_quat) if not h]
         raise CsvError(f"{path}:1: a quaternion needs all of qx,qy,qz,qw; missing "
                        f"{', '.join(absent)}")
     stamps = _numbers(path, header, rows, ("stamp",))[:, 0]
-    joints = _numbers(path, header, rows, JOINT_COLUMNS)
+    joints = _numbers(path, header, rows, columns)
     xyz = _numbers(path, header, rows, POINT_COLUMNS)
     if robot is not None:
         _check_readings(path, rows, stamps, joints, xyz, robot)
@@ -160,30 +187,30 @@ def read_measurement_csv(path, robot=None):
 
 
 def read_joints_csv(path, robot=None) -> np.ndarray:
-    """Return the joints (N, 6) rad of a CSV with columns q1..q6 (others ignored); with a robot,
+    """Return the joints (N, n) rad of a CSV with columns q1..qn (others ignored); with a robot,
     every joint is checked against its limits."""
     path = Path(path)
-    header, rows = _read_rows(path, JOINT_COLUMNS)
-    joints = _numbers(path, header, rows, JOINT_COLUMNS)
+    header, rows = _read_rows(path, ())
+    joints = _numbers(path, header, rows, _joints_in(path, header, robot))
     if robot is not None:
         _check_limits(path, rows, joints, robot)
     return joints
 
 
 def read_targets_csv(path, robot=None) -> tuple[str, np.ndarray, list[int]]:
-    """Return (kind, targets, line numbers) of a compensation target CSV: columns q1..q6 (the
-    nominal arm's joints, rad; kind "joints", (N, 6)) or x,y,z,qx,qy,qz,qw (a flange pose in the
+    """Return (kind, targets, line numbers) of a compensation target CSV: columns q1..qn (the
+    nominal arm's joints, rad; kind "joints", (N, n)) or x,y,z,qx,qy,qz,qw (a flange pose in the
     base frame, m; kind "poses", (N, 4, 4)). Quaternions must be unit (to 1e-3)."""
     path = Path(path)
     header, rows = _read_rows(path, ())
-    if all(c in header for c in JOINT_COLUMNS):
-        joints = _numbers(path, header, rows, JOINT_COLUMNS)
+    if "q1" in header:
+        joints = _numbers(path, header, rows, _joints_in(path, header, robot))
         if robot is not None:
             _check_limits(path, rows, joints, robot)
         return "joints", joints, [r[0] for r in rows]
     wanted = POINT_COLUMNS + QUAT_COLUMNS
     if not any(c in header for c in wanted):
-        raise CsvError(f"{path}:1: expected columns q1..q6 (joints) or x,y,z,qx,qy,qz,qw (flange "
+        raise CsvError(f"{path}:1: expected columns q1..qn (joints) or x,y,z,qx,qy,qz,qw (flange "
                        f"poses); the header has {','.join(header)}")
     missing = [c for c in wanted if c not in header]
     if missing:
@@ -203,12 +230,12 @@ def read_targets_csv(path, robot=None) -> tuple[str, np.ndarray, list[int]]:
 
 
 def compensation_to_csv(path, lines, result) -> Path:
-    """Write one row per target: its input line, the command q1..q6 (rad, empty where none), the
+    """Write one row per target: its input line, the command q1..qn (rad, empty where none), the
     largest change from the nominal joints, the model's predicted residual, its uncertainty,
     whether inside the fitted ranges, and the status ("ok" or why not)."""
     buf = io.StringIO()
     writer = csv.writer(buf, lineterminator="\n")
-    writer.writerow(["row", *JOINT_COLUMNS, "correction_max_rad", "residual_position_m",
+    writer.writerow(["row", *joint_columns(result.joints.shape[1]), "correction_max_rad", "residual_position_m",
                      "residual_rotation_rad", "uncertainty_m", "in_range", "status"])
 
     def number(v):
@@ -245,7 +272,8 @@ def measurements_to_csv(path, stamps, joints, measured) -> Path:
     """Write a measurement CSV (atomically); measured (N, 4, 4) poses or (N, 3) points."""
     cols, values = _measurement_columns(measured)
     table = np.column_stack([np.asarray(stamps, dtype=float), joints, values])
-    return _write_table(path, ["stamp", *JOINT_COLUMNS, *cols], table)
+    joints = np.asarray(joints, dtype=float)
+    return _write_table(path, ["stamp", *joint_columns(joints.shape[1]), *cols], table)
 
 
 def predictions_to_csv(path, measured) -> Path:

@@ -183,7 +183,7 @@ def robot_from_urdf(text: str, *, base_link: str | None = None, tip_link: str | 
         joint_names=tuple(prefix + n for n, _ in chain),
         lower=np.array(lower), upper=np.array(upper), max_speed=np.array(speed),
         link_radius=0.05, link_masses=tuple(masses), source=source or where, urdf=text,
-        base_link=base_link, tip_link=tip_link)
+        base_link=base_link, tip_link=tip_link, root_from_base=base_frame.placement.homogeneous)
 
 
 def load_urdf_spec(spec: str, *, prefix: str = "") -> RobotModel:

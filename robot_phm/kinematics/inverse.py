@@ -79,7 +79,7 @@ _SIGNS = np.array([[s, w, e] for s in (1, -1) for w in (1, -1) for e in (1, -1)]
 
 
 NUMERIC_SEEDS = 12
-_NUMERIC_REACHED = 1e-10
+_NUMERIC_REACHED = 1e-10          # m and rad: a numerical root reaches its pose
 _NUMERIC_SAME = 1e-6
 
 
@@ -117,18 +117,10 @@ def _null_space_pull(robot: RobotModel, target, q, reference, steps: int = 40):
     return q
 
 
-def inverse_numeric(robot: RobotModel, poses, *, reference=None, n_seeds: int = NUMERIC_SEEDS,
-                    max_iterations: int = 60):
-    """Return (joints (N, S, n) rad, valid (N, S)) for base_from_flange poses (N, 4, 4): the
-    distinct roots reached from S seeds (see the module's rule), inside the joint limits, the
-    rest NaN and invalid."""
-    poses = np.asarray(poses, dtype=float)
-    if poses.ndim != 3 or poses.shape[1:] != (4, 4):
-        raise ValueError(f"poses must have shape (N, 4, 4), got {poses.shape}")
-    seeds = numeric_seeds(robot, reference, n_seeds)
-    n, s, nj = len(poses), len(seeds), robot.n_joints
-    q = np.broadcast_to(seeds, (n, s, nj)).reshape(-1, nj).copy()
-    target = np.repeat(poses, s, axis=0)
+def newton(robot: RobotModel, target, q, max_iterations: int = 60):
+    """Return (q (M, n), the pose gap's largest entry (M,)): damped least squares from q (M, n)
+    towards base_from_flange targets (M, 4, 4), each until 1e-10 m and rad or stuck."""
+    q = np.array(q, dtype=float)
     damping = np.full(len(q), 1e-3)
     gap = pose_gap(target, forward(robot, q))
     err = np.abs(gap).max(axis=1)
@@ -151,6 +143,22 @@ def inverse_numeric(robot: RobotModel, poses, *, reference=None, n_seeds: int = 
         damping[take] = np.maximum(damping[take] * 0.3, 1e-9)
         damping[a[~better]] *= 10.0
         active[a[~better & (damping[a] > 1e3)]] = False      # stuck: out of reach
+    return q, err
+
+
+def inverse_numeric(robot: RobotModel, poses, *, reference=None, n_seeds: int = NUMERIC_SEEDS,
+                    max_iterations: int = 60):
+    """Return (joints (N, S, n) rad, valid (N, S)) for base_from_flange poses (N, 4, 4): the
+    distinct roots reached from S seeds (see the module's rule), inside the joint limits, the
+    rest NaN and invalid."""
+    poses = np.asarray(poses, dtype=float)
+    if poses.ndim != 3 or poses.shape[1:] != (4, 4):
+        raise ValueError(f"poses must have shape (N, 4, 4), got {poses.shape}")
+    seeds = numeric_seeds(robot, reference, n_seeds)
+    n, s, nj = len(poses), len(seeds), robot.n_joints
+    q = np.broadcast_to(seeds, (n, s, nj)).reshape(-1, nj).copy()
+    target = np.repeat(poses, s, axis=0)
+    q, err = newton(robot, target, q, max_iterations)
     reached = err < _NUMERIC_REACHED
     if nj > 6 and reached.any():
         ref = seeds[0]

@@ -66,7 +66,7 @@ class RobotModel:
     (4, 4); identity means the TCP is the flange. `source` is what the model was loaded from (a
     shorthand or a URDF path), `urdf` the URDF text of a model read from one (its geometry and
     masses drive collisions, the simulated cell and gravity torques), `base_link` and `tip_link`
-    the chain's ends in it.
+    the chain's ends in it, `root_from_base` the base link's pose in the URDF's root link.
     """
 
     name: str
@@ -85,6 +85,7 @@ class RobotModel:
     urdf: str | None = None
     base_link: str = "base_link"
     tip_link: str = "tool0"
+    root_from_base: np.ndarray = field(default_factory=lambda: np.eye(4))
 
     @property
     def n_joints(self) -> int:

@@ -47,7 +47,7 @@ class CompensatorNode(GraphNode):
         from ..storage.model_file import model_of_robot
 
         try:
-            model = model_of_robot(msg.data, self.robot.name, topics.MODEL)
+            model = model_of_robot(msg.data, self.robot, topics.MODEL)
         except (ValueError, TypeError) as exc:
             self.counts["bad models"] += 1
             self.last_refusal = f"model refused: {exc}"[:200]

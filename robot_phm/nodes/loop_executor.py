@@ -117,7 +117,7 @@ class LoopExecutorNode(GraphNode):
         from ..storage.model_file import model_of_robot
 
         try:
-            self.model = model_of_robot(msg.data, self.robot.name, topics.MODEL)
+            self.model = model_of_robot(msg.data, self.robot, topics.MODEL)
         except (ValueError, TypeError) as exc:
             self._bad(f"model: {exc}"[:120])
             return

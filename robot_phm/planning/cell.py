@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from ..io.config_file import ConfigError, Section, config_path, load_yaml, read_transform, resolve
-from ..kinematics import ROBOT_NAMES, RobotModel, load_robot
+from ..kinematics import ROBOT_NAMES, RobotModel, is_urdf_spec, load_robot
 from ..kinematics.se3 import invert
 from ..sensing.rig import StereoRig, load_rig, look_at
 from ..sensing.target import CharucoTarget, load_target
@@ -29,7 +29,7 @@ class Box:
 class Cell:
     """Everything the planner and the simulated cell need to know about the work cell.
 
-    Frames: base is the robot's DH base; the rig's reference frame is the left camera's optical
+    Frames: base is the robot's base (a UR shorthand's DH base, a URDF's base link); the rig's reference frame is the left camera's optical
     frame, placed at base_from_rig. The table top is the plane z = table_height in the base frame.
     """
 
@@ -46,9 +46,10 @@ class Cell:
     files: dict = field(default_factory=dict)
 
     def __post_init__(self):
-        if self.table_height >= self.robot.d[0]:
+        shoulder = float(self.robot.shoulder()[2])
+        if self.table_height >= shoulder:
             raise ConfigError(f"cell: the table top ({self.table_height:g} m) must be below the "
-                              f"shoulder axis ({self.robot.d[0]:g} m above the base)")
+                              f"shoulder axis ({shoulder:g} m above the base)")
 
     @property
     def camera_from_base(self) -> np.ndarray:
@@ -70,16 +71,31 @@ def _rig_pose(section: Section) -> np.ndarray:
     return read_transform(section)
 
 
+def robot_spec(file, spec: str, where: str) -> str:
+    """Return a robot named in a file: a shorthand as it is, a URDF (`X.urdf[:base]:tip`)
+    relative to the file that names it; a clear error for neither."""
+    if not is_urdf_spec(spec):
+        if spec not in ROBOT_NAMES:
+            raise ConfigError(f"{where}: {spec!r} is not one of {', '.join(ROBOT_NAMES)} nor a "
+                              "URDF file (X.urdf[:base_link]:tip_link)")
+        return spec
+    cut = spec.lower().rindex(".urdf") + len(".urdf")
+    urdf = Path(spec[:cut])
+    if not urdf.is_absolute() and (Path(file).parent / urdf).is_file():
+        return str(Path(file).parent / urdf) + spec[cut:]
+    return spec
+
+
 def load_cell(path) -> Cell:
     """Return the cell described by a robot_phm.cell YAML file (rig and target files relative)."""
     path = Path(path)
     doc = load_yaml(path, CELL_FORMAT)
-    name = doc.text("robot", choices=ROBOT_NAMES)
+    name = robot_spec(path, doc.text("robot"), f"{doc.where}.robot")
     robot = load_robot(name)
     if doc.has("joint_limits_deg"):
         limits = doc.section("joint_limits_deg")
-        lower = np.radians(limits.array("lower", (6,)))
-        upper = np.radians(limits.array("upper", (6,)))
+        lower = np.radians(limits.array("lower", (robot.n_joints,)))
+        upper = np.radians(limits.array("upper", (robot.n_joints,)))
         if np.any(lower >= upper) or np.any(lower < robot.lower - 1e-9) or np.any(upper > robot.upper + 1e-9):
             raise ConfigError(f"{limits.where}: need lower < upper inside the {name} limits "
                               f"(+-{np.degrees(robot.upper[0]):.0f} deg)")
@@ -87,9 +103,9 @@ def load_cell(path) -> Cell:
     rig_file, target_file = resolve(path, doc.text("rig")), resolve(path, doc.text("target"))
     table = doc.section("table", {})
     height = table.number("height", 0.0)
-    if height >= robot.d[0]:
+    if height >= robot.shoulder()[2]:
         raise ConfigError(f"{table.where}.height: the table top ({height:g} m) must be below the "
-                          f"shoulder axis ({robot.d[0]:g} m above the base)")
+                          f"shoulder axis ({robot.shoulder()[2]:g} m above the base)")
     obstacles = []
     if doc.has("obstacles"):
         for item in doc.sections("obstacles"):

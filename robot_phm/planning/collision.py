@@ -1,6 +1,7 @@
 """Collision and line-of-sight checks of a cell in PyBullet (DIRECT mode, no GUI).
 
-The robot comes from the exported URDF (kinematics/urdf.py, cylinders per link); the target plate,
+The robot comes from its own URDF, or for a UR shorthand from the exported one (kinematics/urdf.py,
+cylinders per link); the target plate,
 the table and the obstacles are boxes. Link pairs that touch in every configuration (neighbours
 along the chain) are not checked against each other.
 """
@@ -20,7 +21,7 @@ with quiet_output():               # PyBullet prints its build time on import
 
 from ..kinematics import forward
 from ..kinematics.se3 import quat_from_rotation
-from ..kinematics.urdf import LINK_NAMES, robot_to_urdf
+from ..kinematics.urdf import robot_to_urdf
 from .cell import Cell
 
 BASE = -1                      # PyBullet's index of the root link (base_link)
@@ -29,18 +30,30 @@ BASE = -1                      # PyBullet's index of the root link (base_link)
 class CollisionWorld:
     """A PyBullet scene of the cell that answers `collision(q)` and `occluded(q)`.
 
-    Link indices follow PyBullet: -1 base_link, 0 shoulder ... 5 wrist_3, 6 tool0.
+    Link indices follow PyBullet (-1 the URDF's root link; for a UR shorthand 0 shoulder ...
+    5 wrist_3, 6 tool0); the robot's joints are found by name.
     """
 
     def __init__(self, cell: Cell):
         self.cell = cell
+        robot = cell.robot
         with quiet_output():           # and "argv[0]=" on connect
             self.client = BulletClient(connection_mode=pybullet.DIRECT)
         with tempfile.TemporaryDirectory() as tmp:
-            urdf = Path(tmp) / f"{cell.robot.name}.urdf"
-            urdf.write_text(robot_to_urdf(cell.robot))
-            self.robot_id = self.client.loadURDF(str(urdf), useFixedBase=True)
-        self.joint_indices = list(range(cell.robot.n_joints))
+            urdf = Path(tmp) / "robot.urdf"
+            urdf.write_text(robot.urdf or robot_to_urdf(robot))
+            # The URDF's root sits where the chain's base link is the cell's base frame.
+            root = np.linalg.inv(robot.root_from_base)
+            self.robot_id = self.client.loadURDF(
+                str(urdf), basePosition=root[:3, 3].tolist(),
+                baseOrientation=quat_from_rotation(root[:3, :3]).tolist(), useFixedBase=True)
+        info = [self.client.getJointInfo(self.robot_id, i)
+                for i in range(self.client.getNumJoints(self.robot_id))]
+        by_name = {row[1].decode(): row[0] for row in info}
+        missing = [n for n in robot.joint_names if n not in by_name]
+        if missing:
+            raise ValueError(f"PyBullet finds no joint {missing[0]!r} in the {robot.name}'s URDF")
+        self.joint_indices = [by_name[n] for n in robot.joint_names]
         w, h = cell.target.size
         margin, thick = cell.target.plate_margin, cell.target.plate_thickness
         self._plate_half = np.array([w / 2 + margin, h / 2 + margin, max(thick, 1e-3) / 2])
@@ -48,12 +61,22 @@ class CollisionWorld:
         self.table_id = self._box(np.array([2.0, 2.0, 0.05]),
                                   np.array([0.0, 0.0, cell.table_height - 0.05]))
         self.obstacle_ids = {box.name: self._box(box.size / 2, box.centre) for box in cell.obstacles}
-        self.names = {BASE: LINK_NAMES[0], **{j: LINK_NAMES[j + 1] for j in range(6)}, 6: "tool0"}
-        # Neighbours touch by construction; base and shoulder also touch the table they stand on.
-        self.self_pairs = [(a, b) for a in range(BASE, 6) for b in range(a + 2, 6)]
-        self.table_links = list(range(1, 6))
-        self.obstacle_links = list(range(BASE, 6))
-        self.plate_links = list(range(BASE, 4))
+        base_name = self.client.getBodyInfo(self.robot_id)[0].decode()
+        self.names = {BASE: base_name, **{row[0]: row[12].decode() for row in info}}
+        # How many of the chain's joints move each link (a link on a fixed joint moves with its
+        # parent): neighbours along the chain touch by construction, the base and the first
+        # link stand on the table, the last two carry the plate.
+        chain = set(self.joint_indices)
+        moved = {BASE: 0}
+        for row in info:                  # PyBullet lists parents before children
+            moved[row[0]] = moved[row[16]] + (row[0] in chain)
+        links = sorted(moved)
+        n = robot.n_joints
+        self.self_pairs = [(a, b) for a in links for b in links
+                           if a < b and abs(moved[a] - moved[b]) >= 2]
+        self.table_links = [k for k in links if moved[k] >= 2]
+        self.obstacle_links = links
+        self.plate_links = [k for k in links if moved[k] <= n - 2]
 
     def close(self) -> None:
         if self.client is not None:

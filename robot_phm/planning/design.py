@@ -71,7 +71,7 @@ class PlanSettings:
         if self.shell_inner >= reach:
             raise ConfigError(f"plan settings: shell_inner {self.shell_inner:g} m is beyond the "
                               f"{cell.robot.name}'s reach (~{reach:.2f} m from the shoulder)")
-        if cell.table_height + self.min_height >= cell.robot.d[0] + self.shell_outer:
+        if cell.table_height + self.min_height >= cell.robot.shoulder()[2] + self.shell_outer:
             raise ConfigError(f"plan settings: nothing of the shell lies {self.min_height:g} m "
                               f"above the table")
         if self.n_poses < 1 or self.order < 0:
@@ -122,13 +122,15 @@ def settings_from_section(section: Section, base: PlanSettings | None = None) ->
 def approximate_reach(cell: Cell) -> float:
     """Return an upper bound (m) of the target centre's distance from the shoulder joint."""
     robot = cell.robot
+    if not robot.is_ur:
+        return robot.reach() + float(np.linalg.norm(cell.target.centre_in_flange))
     return float(abs(robot.a[1]) + abs(robot.a[2]) + np.hypot(robot.d[3], robot.d[4])
                  + robot.d[5] + np.linalg.norm(cell.target.centre_in_flange))
 
 
 def candidate_positions(cell: Cell, settings: PlanSettings) -> np.ndarray:
     """Return grid positions (M, 3) m of the target centre inside the shell, above the table."""
-    shoulder = np.array([0.0, 0.0, cell.robot.d[0]])
+    shoulder = cell.robot.shoulder()
     half = np.arange(0.0, settings.shell_outer + 1e-9, settings.grid_spacing)
     axis = np.concatenate([-half[:0:-1], half])
     grid = np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), axis=-1).reshape(-1, 3) + shoulder
@@ -273,7 +275,7 @@ def greedy_selection(info: np.ndarray, cand: Candidates, positions: np.ndarray, 
     g = lc / prior                                            # L_c M with M = I / prior
     bins = joint_bins(cand.joints)
     bins -= bins.min(axis=0)
-    bin_counts = np.zeros((6, bins.max() + 1))
+    bin_counts = np.zeros((bins.shape[1], bins.max() + 1))
     voxels = np.floor(positions / (2 * settings.grid_spacing)).astype(int)
     voxel_id = np.unique(voxels, axis=0, return_inverse=True)[1].reshape(-1)
     voxel_counts = np.zeros(voxel_id.max() + 1)
@@ -282,7 +284,7 @@ def greedy_selection(info: np.ndarray, cand: Candidates, positions: np.ndarray, 
     eye6 = np.eye(6)
     while len(chosen) < n and available.any():
         gain = np.linalg.slogdet(eye6 + g @ lc_t)[1]
-        even = (1.0 / (1.0 + bin_counts[np.arange(6), bins])).mean(axis=1)
+        even = (1.0 / (1.0 + bin_counts[np.arange(bins.shape[1]), bins])).mean(axis=1)
         spread = 1.0 / (1.0 + voxel_counts[voxel_id])
         score = gain / max(gain[available].max(), 1e-12) + settings.evenness_weight * (
             0.7 * even + 0.3 * spread)
@@ -298,7 +300,7 @@ def greedy_selection(info: np.ndarray, cand: Candidates, positions: np.ndarray, 
         if best is None:
             break
         chosen.append(best)
-        bin_counts[np.arange(6), bins[best]] += 1
+        bin_counts[np.arange(bins.shape[1]), bins[best]] += 1
         voxel_counts[voxel_id[best]] += 1
         s = eye6 + g[best] @ lc_t[best]
         g = g - (g @ lc_t[best]) @ np.linalg.solve(s, g[best])
@@ -337,7 +339,7 @@ def plan_loop(cell: Cell, settings: PlanSettings | None = None, *, log=None) -> 
     scores = loop_scores(cell, np.array([p.joints for p in poses]),
                          np.array([p.move_time for p in poses]), np.array([p.dwell for p in poses]),
                          [p.motion for p in poses], settings.order)
-    loop = Loop(robot=robot.name, joint_names=list(robot.joint_names), poses=poses,
+    loop = Loop(robot=robot.source or robot.name, joint_names=list(robot.joint_names), poses=poses,
                 cell=str(cell.source) if cell.source else None, settings=settings.to_dict(),
                 scores=scores, verified=True)
     return PlanResult(loop, cand.counts, skipped, time.perf_counter() - started)

@@ -14,8 +14,9 @@ import numpy as np
 
 from ..io.config_file import (ConfigError, dump_yaml, load_yaml, read_transform, resolve,
                               transform_to_dict)
-from ..kinematics import ROBOT_NAMES, load_robot
+from ..kinematics import load_robot
 from ..storage.files import write_text_atomic
+from .cell import robot_spec
 
 LOOP_FORMAT = "robot_phm.fixed_loop"
 LOOP_VERSION = 1
@@ -24,7 +25,7 @@ MOTIONS = ("joint", "linear")
 
 @dataclass
 class LoopPose:
-    """One stop of the loop: joints (6,) rad, base_from_tool0 (4, 4), how it is reached."""
+    """One stop of the loop: joints (n,) rad, base_from_tool0 (4, 4), how it is reached."""
 
     name: str
     joints: np.ndarray
@@ -49,7 +50,7 @@ class Loop:
 
     @property
     def joints(self) -> np.ndarray:
-        """Return all poses' joints (N, 6) rad."""
+        """Return all poses' joints (N, n) rad."""
         return np.array([p.joints for p in self.poses])
 
     def cell_path(self) -> Path | None:
@@ -108,7 +109,7 @@ def load_loop(path) -> Loop:
     if doc.integer("version") > LOOP_VERSION:
         raise ConfigError(f"{path}: version {doc.data['version']} is newer than this reader "
                           f"({LOOP_VERSION})")
-    name = doc.text("robot", choices=ROBOT_NAMES)
+    name = robot_spec(path, doc.text("robot"), f"{path}: robot")
     robot = load_robot(name)
     names = doc.data.get("joint_names")
     if names != list(robot.joint_names):
@@ -116,7 +117,7 @@ def load_loop(path) -> Loop:
                           f"{list(robot.joint_names)!r}")
     poses = []
     for item in doc.sections("poses"):
-        q = item.array("joints", (6,))
+        q = item.array("joints", (robot.n_joints,))
         if not robot.within_limits(q, tolerance=1e-9):
             raise ConfigError(f"{item.where}.joints: outside the {name}'s joint limits")
         poses.append(LoopPose(item.text("name"), q, read_transform(item.section("tcp")),

@@ -1,7 +1,7 @@
 """Motions between loop poses: straight TCP lines and joint-space moves, checked and timed.
 
-A straight line is followed by analytic IK at sample spacing, tracking the branch continuously
-from the start; it must stay away from singularities, inside the limits and collision-free. A joint
+A straight line is followed by IK at sample spacing (a UR arm's analytic branches, any other arm's
+Newton from the sample before), tracking the branch continuously from the start; it must stay away from singularities, inside the limits and collision-free. A joint
 move interpolates linearly in joint space (what moveJ does) and is checked for collisions.
 """
 
@@ -12,7 +12,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
-from ..kinematics import RobotModel, forward, inverse_many
+from ..kinematics import RobotModel, forward, inverse_many, jacobian
+from ..kinematics.inverse import newton
 from .collision import CollisionWorld
 
 LINEAR_STEP = 0.01            # m between samples of a straight line
@@ -24,11 +25,13 @@ AMBIGUOUS_ROTATION = np.radians(5.0)   # straight lines must turn the tool less 
 
 @dataclass(frozen=True)
 class Singularity:
-    """Margins from the UR arm's three singularities (METHOD.md section 5)."""
+    """Margins from singularities (METHOD.md section 5): a UR arm's three by name; any other
+    arm's by the condition number of its Jacobian (positions in units of its reach)."""
 
     wrist: float = np.radians(10.0)      # |sin q5| >= sin(wrist)
     elbow: float = np.radians(10.0)      # |sin q3| >= sin(elbow)
     shoulder: float = 0.05               # wrist centre this far (m) from joint 1's axis plane
+    condition: float = 60.0              # other arms: cond(J) below this
 
     @staticmethod
     def shoulder_gap_sq(robot: RobotModel, q: np.ndarray) -> np.ndarray:
@@ -38,15 +41,30 @@ class Singularity:
         p5 = pose[:, :3, 3] - robot.d[5] * pose[:, :3, 2]
         return p5[:, 0] ** 2 + p5[:, 1] ** 2 - robot.d[3] ** 2
 
+    @staticmethod
+    def jacobian_condition(robot: RobotModel, q: np.ndarray) -> np.ndarray:
+        """Return cond(J) (N,) of the flange Jacobian with its position rows over the reach."""
+        jac = jacobian(robot, np.atleast_2d(q))
+        jac[:, :3] /= max(robot.reach(), 1e-3)
+        sv = np.linalg.svd(jac, compute_uv=False)
+        return sv[:, 0] / np.maximum(sv[:, -1], 1e-300)
+
     def clear(self, robot: RobotModel, q: np.ndarray) -> np.ndarray:
-        """Return (N,) bool: configurations q (N, 6) that keep all three margins."""
+        """Return (N,) bool: configurations q (N, n) that keep all margins."""
         q = np.atleast_2d(q)
+        if not robot.is_ur:
+            return self.jacobian_condition(robot, q) < self.condition
         return ((np.abs(np.sin(q[:, 4])) >= np.sin(self.wrist))
                 & (np.abs(np.sin(q[:, 2])) >= np.sin(self.elbow))
                 & (self.shoulder_gap_sq(robot, q) >= self.shoulder ** 2))
 
     def reason(self, robot: RobotModel, q: np.ndarray) -> str | None:
-        """Return None if q (6,) keeps the margins, else which singularity is near."""
+        """Return None if q (n,) keeps the margins, else which singularity is near."""
+        if not robot.is_ur:
+            cond = float(self.jacobian_condition(robot, q)[0])
+            if cond >= self.condition:
+                return f"near a singularity (Jacobian condition {cond:.0f})"
+            return None
         if abs(np.sin(q[4])) < np.sin(self.wrist):
             return f"wrist singularity (q5 = {np.degrees(q[4]):.1f} deg)"
         if abs(np.sin(q[2])) < np.sin(self.elbow):
@@ -151,6 +169,8 @@ def linear_path(robot: RobotModel, q_start: np.ndarray, base_from_flange_end: np
     poses = np.tile(np.eye(4), (n, 1, 1))
     poses[:, :3, :3] = Slerp([0.0, 1.0], rotations)(s).as_matrix()
     poses[:, :3, 3] = (1 - s)[:, None] * start[:3, 3] + s[:, None] * base_from_flange_end[:3, 3]
+    if not robot.is_ur:
+        return _tracked_path(robot, poses, q_start, s, length)
     solutions, _ = inverse_many(robot, poses, q6_reference=q_start[5])
     path = np.empty((n, 6))
     path[0] = q_start
@@ -161,6 +181,24 @@ def linear_path(robot: RobotModel, q_start: np.ndarray, base_from_flange_end: np
         if jump > MAX_TRACKING_JUMP:
             return None, (f"IK not continuous {100 * s[i]:.0f}% of the way (a joint would jump "
                           f"{np.degrees(jump):.0f} deg: branch flip)")
+    return path, length
+
+
+def _tracked_path(robot: RobotModel, poses: np.ndarray, q_start: np.ndarray, s: np.ndarray,
+                  length: float):
+    """A numerical arm's straight line: each sample by Newton from the one before (the
+    least-norm step, so a redundant arm's self-motion stays still)."""
+    path = np.empty((len(poses), robot.n_joints))
+    path[0] = q_start
+    for i in range(1, len(poses)):
+        q, err = newton(robot, poses[i:i + 1], path[i - 1:i], 30)
+        if err[0] >= 1e-9:
+            return None, f"straight line leaves the reach {100 * s[i]:.0f}% of the way"
+        jump = float(np.abs(q[0] - path[i - 1]).max())
+        if jump > MAX_TRACKING_JUMP:
+            return None, (f"IK not continuous {100 * s[i]:.0f}% of the way (a joint would jump "
+                          f"{np.degrees(jump):.0f} deg)")
+        path[i] = q[0]
     return path, length
 
 

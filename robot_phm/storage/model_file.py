@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..kinematics import load_robot
+from ..kinematics import RobotModel, is_urdf_spec, load_robot
 from ..kinematics.se3 import quat_from_rotation
 from ..model import ERROR_COMPONENTS, JointErrorModel, ParameterLayout
 from .files import write_json_atomic
@@ -55,10 +55,7 @@ def model_to_dict(stored: StoredModel) -> dict:
     return {
         "format": FORMAT, "version": VERSION,
         "units": "SI: m, rad; twists and covariances ordered x y z rx ry rz",
-        "robot": {"name": robot.name, "joint_names": list(robot.joint_names),
-                  "dh": {"d": robot.d.tolist(), "a": robot.a.tolist(),
-                         "alpha": robot.alpha.tolist()},
-                  "convention": "A_j(q) = Rz(q) Tz(d_j) Tx(a_j) Rx(alpha_j); E_j after A_j"},
+        "robot": robot_to_dict(robot),
         "measurement": stored.kind,
         "chebyshev": {"order": layout.order,
                       "joint_range": np.stack([layout.joint_lower, layout.joint_upper],
@@ -82,6 +79,58 @@ def model_to_dict(stored: StoredModel) -> dict:
     }
 
 
+def robot_to_dict(robot: RobotModel) -> dict:
+    """Return the kinematic chain a model is fitted on, as model.json stores it."""
+    out = {"name": robot.name, "source": robot.source or robot.name,
+           "joint_names": list(robot.joint_names),
+           "chain": {"origins": np.round(robot.origins, 15).tolist(),
+                     "digest": robot.chain_digest, "base_link": robot.base_link,
+                     "tip_link": robot.tip_link,
+                     "lower": robot.lower.tolist(), "upper": robot.upper.tolist(),
+                     "max_speed": robot.max_speed.tolist(),
+                     "link_masses": list(robot.link_masses)},
+           "convention": "base_from_flange = origins_0 prod_j [Rz(q_j) origins_j E_j(q_j)]; E_j "
+                         "after joint j's transform, in the frame whose z is joint j+1's axis"}
+    if robot.d is not None:
+        out["dh"] = {"d": robot.d.tolist(), "a": robot.a.tolist(), "alpha": robot.alpha.tolist(),
+                     "convention": "origins_0 = I, origins_j = Tz(d_j) Tx(a_j) Rx(alpha_j)"}
+    return out
+
+
+def robot_from_dict(data: dict) -> RobotModel:
+    """Return the chain a model.json was fitted on: a UR shorthand's, or a URDF's (from the file
+    when it is still there and the same chain, for its geometry and masses; else as stored).
+    Raises when the stored chain is not what its name or file now give."""
+    chain = data.get("chain")
+    source = data.get("source", data["name"])
+    if chain is None:                           # written before chains were stored: a UR name
+        return load_robot(data["name"])
+    origins = np.asarray(chain["origins"], dtype=float)
+    if origins.ndim != 3 or origins.shape[1:] != (4, 4) or not np.all(np.isfinite(origins)):
+        raise ValueError("robot.chain.origins: not a list of finite 4 x 4 transforms")
+    stored = RobotModel(name=data["name"], origins=origins,
+                        joint_names=tuple(data["joint_names"]),
+                        lower=np.asarray(chain["lower"], float),
+                        upper=np.asarray(chain["upper"], float),
+                        max_speed=np.asarray(chain["max_speed"], float), link_radius=0.05,
+                        link_masses=tuple(chain["link_masses"]), source=source,
+                        base_link=chain["base_link"], tip_link=chain["tip_link"])
+    if stored.chain_digest != chain["digest"]:
+        raise ValueError("robot.chain: its origins and joint names do not give its digest "
+                         f"{chain['digest']} (edited?)")
+    try:
+        current = load_robot(source)
+    except ValueError:
+        if not is_urdf_spec(source):
+            raise
+        return stored                           # the URDF is elsewhere now: the stored chain
+    if current.chain_digest != stored.chain_digest:
+        raise ValueError(f"robot: fitted on another chain than {source!r} gives now (digest "
+                         f"{stored.chain_digest}, now {current.chain_digest}); a model belongs "
+                         "to the chain it was fitted on")
+    return current
+
+
 def save_model(path, stored: StoredModel) -> Path:
     return write_json_atomic(path, model_to_dict(stored))
 
@@ -98,16 +147,19 @@ def load_model(path) -> StoredModel:
     return model_from_dict(data, str(path))
 
 
-def model_of_robot(text: str, robot_name: str, where: str) -> JointErrorModel:
-    """Return the model in a model.json text (a message's) if it is of `robot_name`; a
+def model_of_robot(text: str, robot: RobotModel, where: str) -> JointErrorModel:
+    """Return the model in a model.json text (a message's) if it is of `robot`'s chain; a
     ValueError names what is wrong (not JSON, malformed, another robot's)."""
     try:
         data = json.loads(text)
     except ValueError as exc:
         raise ValueError(f"{where}: not JSON ({exc})") from None
     model = model_from_dict(data, where).model
-    if model.robot.name != robot_name:
-        raise ValueError(f"{where}: a model of a {model.robot.name}, this arm is a {robot_name}")
+    if model.robot.name != robot.name:
+        raise ValueError(f"{where}: a model of a {model.robot.name}, this arm is a {robot.name}")
+    if model.robot.chain_digest != robot.chain_digest:
+        raise ValueError(f"{where}: a model of another {robot.name} chain (digest "
+                         f"{model.robot.chain_digest}, this arm's {robot.chain_digest})")
     return model
 
 
@@ -120,7 +172,7 @@ def model_from_dict(data, where: str = "model") -> StoredModel:
         raise ValueError(f"{path}: model file version {data.get('version')} is not supported "
                          f"(this robot_phm reads version {VERSION})")
     try:
-        robot = load_robot(data["robot"]["name"])
+        robot = robot_from_dict(data["robot"])
         rng = np.asarray(data["chebyshev"]["joint_range"], dtype=float)
         compliance = data.get("joint_compliance")
         layout = ParameterLayout.from_range(int(data["chebyshev"]["order"]), rng[:, 0], rng[:, 1],
