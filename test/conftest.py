@@ -26,7 +26,7 @@ def iiwa():
 
 @pytest.fixture(scope="session")
 def kr6():
-    """The shipped 6-joint industrial arm with an offset wrist (config/robots/kuka_kr6_r900.urdf)."""
+    """The shipped 6-joint industrial arm, wrist offset (config/robots/kuka_kr6_r900.urdf)."""
     return load_robot("kuka_kr6_r900.urdf")
 
 

@@ -60,24 +60,32 @@ def estimator(console: Console | None = None, robot_name: str = "ur3") -> dict:
     from ..estimation import estimate, initial_transforms
     from ..kinematics import load_robot
     from ..model import JointErrorModel, ParameterLayout, layout_from_data
-    from ..model.gauge import gauge_indices
+    from ..model.gauge import gauge_indices, structural_gauge
     from ..monitoring.workflow import prediction_rms
     from ..sim.synthetic import make_measurements, realistic_truth, spread_joints
 
     console = console or Console()
     robot = load_robot(robot_name)
-    q_fit = spread_joints(robot, 120, seed=1)
+    # Joints spread over +-pi, or the arm's limits where they are narrower.
+    centre = np.clip(0.0, robot.lower, robot.upper)
+    half = np.minimum(np.pi, np.minimum(robot.upper - centre, centre - robot.lower))
+    q_fit = centre + spread_joints(robot, 120, seed=1, half_range=half)
     layout = layout_from_data(q_fit, 2)
     truth = realistic_truth(robot, layout, seed=3)
-    q_held = layout.joint_lower + np.random.default_rng(7).uniform(size=(1000, 6)) * (
-        layout.joint_upper - layout.joint_lower)
+    q_held = layout.joint_lower + np.random.default_rng(7).uniform(
+        size=(1000, robot.n_joints)) * (layout.joint_upper - layout.joint_lower)
+    for kind in ("pose", "point"):
+        gauge = structural_gauge(robot, layout, kind)
+        console.print(f"{robot.name} ({robot.n_joints} joints), {kind} loops: "
+                      f"{len(gauge.indices)} parameters no loop can see, found from the "
+                      f"Jacobian (its null space: {gauge.null_dimension} dimensions)")
     true_points = truth.camera_from_target(q_held)[:, :3, 3]
     results = {}
     for sigma_joint in (2e-5, 2e-4):
         data = make_measurements(truth, q_fit, sigma_joint=sigma_joint, sigma_position=2e-5,
                                  sigma_rotation=5e-5, seed=11)
         meas = data.measurements
-        table = Table(title=f"Estimator benchmark: UR3, K=2, 120 6-D poses, S_theta = "
+        table = Table(title=f"Estimator benchmark: {robot.name}, K=2, 120 6-D poses, S_theta = "
                             f"{sigma_joint:g} rad, camera 20 um / 50 urad; 1,000 held-out poses")
         for col in ("method", "RMS (um)", "/ CRB", "fit time (s)"):
             table.add_column(col, justify="right")
@@ -113,17 +121,40 @@ def estimator(console: Console | None = None, robot_name: str = "ur3") -> dict:
                       f"{t_ours:.3f} s (target 0.5 s).")
         results[sigma_joint] = figures
 
-    q_pts = spread_joints(robot, 1000, seed=2)
+    q_pts = centre + spread_joints(robot, 1000, seed=2, half_range=half)
     layout_p = layout_from_data(q_pts, 2)
     truth_p = realistic_truth(robot, layout_p, seed=3)
     pts = make_measurements(truth_p, q_pts, sigma_joint=2e-5, sigma_position=2e-5,
                             sigma_rotation=None, kind="point", seed=5)
     fit = estimate(pts.measurements, robot=robot, layout=layout_p)
     t_pts = best_of(lambda: estimate(pts.measurements, robot=robot, layout=layout_p))
-    console.print(f"Position-only, 1,000 poses: fit {t_pts:.3f} s (target <= 1 s), "
-                  f"{fit.iterations} iterations, chi2/dof {fit.chi2_per_dof:.3f}, "
-                  f"{len(fit.free)} identifiable parameters.")
+    q_held_p = layout_p.joint_lower + np.random.default_rng(8).uniform(
+        size=(1000, robot.n_joints)) * (layout_p.joint_upper - layout_p.joint_lower)
+    true_p = truth_p.camera_from_target(q_held_p)[:, :3, 3]
+    crb_p = _crb_prediction_rms(truth_p, pts.measurements, fit.free, q_held_p)
+    # One noise draw's RMS scatters about the bound by ~10 %: the ratio over 5 draws.
+    squares = [prediction_rms(fit.model, q_held_p, true_p) ** 2]
+    for seed in range(6, 10):
+        again = make_measurements(truth_p, q_pts, sigma_joint=2e-5, sigma_position=2e-5,
+                                  sigma_rotation=None, kind="point", seed=seed)
+        squares.append(prediction_rms(estimate(again.measurements, robot=robot,
+                                               layout=layout_p).model, q_held_p, true_p) ** 2)
+    rms_p = float(np.sqrt(np.mean(squares)))
+    draws = ", ".join(f"{np.sqrt(s) / crb_p:.2f}" for s in squares)
+    console.print(f"Position-only (laser-tracker-like), 1,000 3-D poses: held-out RMS "
+                  f"{rms_p * 1e6:.1f} um over 5 noise draws, {rms_p / crb_p:.2f}x the CRB "
+                  f"(target 1.1x; per draw {draws}), fit {t_pts:.3f} s (target <= 1 s), "
+                  f"{fit.status} in {fit.iterations} iterations, chi2/dof "
+                  f"{fit.chi2_per_dof:.3f}, {len(fit.free)} identifiable parameters.")
     results["points_fit_s"] = t_pts
+    results["points"] = {"rms_m": rms_p, "ratio_crb": rms_p / crb_p, "status": fit.status,
+                         "free": len(fit.free)}
+    results["gauge"] = {kind: len(structural_gauge(robot, layout, kind).indices)
+                        for kind in ("pose", "point")}
+    if not robot.is_ur:
+        console.print("The UR5 laser-tracker case, joint compliance and the sample bag's replay "
+                      "are UR3/UR5 cases: left out for this arm.")
+        return results
     results["realistic"] = realistic_case(console)
     results["compliance"] = compliance_case(console, robot, q_fit, layout, truth, q_held)
     results["replay"] = replay_case(console)

@@ -21,6 +21,7 @@ def _cmd_plan(args) -> int:
 
     import numpy as np
 
+    from ..kinematics import load_robot
     from ..planning import default_cell_path, load_cell, load_loop, plan_loop, save_loop
     from ..planning.collision import CollisionWorld
     from ..planning.report import plot_loop, score_lines
@@ -53,7 +54,7 @@ def _cmd_plan(args) -> int:
     if not args.cell and not cell_file.exists():
         raise ValueError(f"no default cell for {args.robot} ({cell_file}); give --cell CELL.yaml")
     cell = load_cell(cell_file)
-    if cell.robot.name != args.robot and not args.cell:
+    if not args.cell and cell.robot.chain_digest != load_robot(args.robot).chain_digest:
         raise ValueError(f"{cell_file} is a {cell.robot.name} cell, not {args.robot}")
     if args.table_height is not None:
         cell = replace(cell, table_height=args.table_height)
@@ -73,7 +74,7 @@ def _cmd_plan(args) -> int:
 
 def register(sub) -> None:
     p = sub.add_parser("plan", help="design a fixed loop (or --show one): scores, YAML, plot")
-    p.add_argument("--robot", default="ur3", help="robot of the default cell (config/ROBOT_cell.yaml)")
+    p.add_argument("--robot", default="ur3", help="robot of the default cell (config/ROBOT_cell.yaml; a URDF: config/STEM_cell.yaml)")
     p.add_argument("--cell", help="cell YAML (robot, table, obstacles, rig, target)")
     p.add_argument("--config", help="plan settings YAML (keys as in the README)")
     p.add_argument("--out", help="loop YAML to write")

@@ -47,7 +47,7 @@ def check_spread(meas: Measurements, layout) -> None:
     need = 2 * layout.order + 2
     if layout.order == 0:
         return
-    for j in range(6):
+    for j in range(meas.joints.shape[1]):
         distinct = len(np.unique(np.round(meas.joints[:, j], 3)))
         if distinct < need:
             raise ValueError(f"joint {j + 1} is measured at {distinct} distinct angles; order "

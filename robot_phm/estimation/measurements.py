@@ -20,7 +20,7 @@ DEFAULT_SIGMA_ROTATION = 1e-4   # rad
 class Measurements:
     """One loop's readings with their covariances.
 
-    joints: (N, 6) rad; measured: (N, 4, 4) camera_from_target or (N, 3) points (m);
+    joints: (N, n) rad; measured: (N, 4, 4) camera_from_target or (N, 3) points (m);
     joint_covariance: (N, 6, 6) rad^2; measurement_covariance: (N, m, m) in the order
     (x, y, z, rx, ry, rz), camera frame (m^2, rad^2); stamps: (N,) s.
 
@@ -40,10 +40,11 @@ class Measurements:
     def __post_init__(self):
         kind = measurement_kind(self.measured)
         n, m = len(self.joints), (6 if kind == "pose" else 3)
-        if np.shape(self.joints) != (n, 6) or len(self.measured) != n:
-            raise ValueError(f"need (N, 6) joints and N measurements, got {np.shape(self.joints)}"
-                             f" and {np.shape(self.measured)}")
-        for name, cov, size in (("joint_covariance", self.joint_covariance, 6),
+        if np.ndim(self.joints) != 2 or len(self.measured) != n:
+            raise ValueError(f"need (N, n_joints) joints and N measurements, got "
+                             f"{np.shape(self.joints)} and {np.shape(self.measured)}")
+        nj = np.shape(self.joints)[1]
+        for name, cov, size in (("joint_covariance", self.joint_covariance, nj),
                                 ("measurement_covariance", self.measurement_covariance, m)):
             if np.shape(cov) != (n, size, size):
                 raise ValueError(f"{name} must have shape ({n}, {size}, {size}), "
@@ -79,7 +80,8 @@ class Measurements:
             if sigma_rotation is None:
                 raise ValueError("6-D poses need sigma_rotation")
             diag += [sigma_rotation] * 3
-        return cls(joints, measured, np.tile(np.eye(6) * sigma_joint ** 2, (n, 1, 1)),
+        joint_cov = np.eye(joints.shape[-1]) * sigma_joint ** 2
+        return cls(joints, measured, np.tile(joint_cov, (n, 1, 1)),
                    np.tile(np.diag(np.square(diag)), (n, 1, 1)), stamps)
 
     def scaled(self, factors: dict[str, float]) -> "Measurements":
@@ -98,9 +100,9 @@ class Measurements:
                             None if self.systematic is None else self.systematic[:, mask])
 
 
-def group_slices(m: int) -> dict[str, slice]:
-    """Where each group's readings sit in a pose's readings (6 joints, then the measurement)."""
-    out = {"joints": slice(0, 6), "positions": slice(6, 9)}
+def group_slices(m: int, n_joints: int = 6) -> dict[str, slice]:
+    """Where each group's readings sit in a pose's readings (the joints, then the measurement)."""
+    out = {"joints": slice(0, n_joints), "positions": slice(n_joints, n_joints + 3)}
     if m == 6:
-        out["rotations"] = slice(9, 12)
+        out["rotations"] = slice(n_joints + 3, n_joints + 6)
     return out

@@ -53,7 +53,7 @@ def solve(model, meas: Measurements, free, prior, max_iterations, omega, v_q=Non
         out[is_coeff] = mod.joint_error_coefficients.reshape(-1)[free[is_coeff]]
         return out
 
-    v_q = np.zeros((n, 6)) if v_q is None else v_q
+    v_q = np.zeros(meas.joints.shape) if v_q is None else v_q
     v_m = np.zeros((n, m)) if v_m is None else v_m
     lin = linearise(model, meas, v_q, v_m, free, prior_inv, prior_offset(model), omega)
     status, message, it = "max_iterations", "iteration limit reached", 0

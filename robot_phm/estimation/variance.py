@@ -22,17 +22,18 @@ def redundancy(lin: Linearisation, meas: Measurements, covariance: np.ndarray) -
     redundancy m. T is exact without forming R (N x N blocks): the cross terms go through C.
     """
     n, m = lin.w.shape
-    b = np.concatenate([lin.b_q, lin.b_m], axis=2)                  # (N, m, 6 + m)
-    cov = np.zeros((n, 6 + m, 6 + m))
-    cov[:, :6, :6] = meas.joint_covariance
-    cov[:, 6:, 6:] = meas.measurement_covariance
-    sbw = cov @ np.swapaxes(b, 1, 2) @ lin.weight                   # S B' W   (N, 6 + m, m)
+    nj = lin.b_q.shape[2]
+    b = np.concatenate([lin.b_q, lin.b_m], axis=2)                  # (N, m, n_j + m)
+    cov = np.zeros((n, nj + m, nj + m))
+    cov[:, :nj, :nj] = meas.joint_covariance
+    cov[:, nj:, nj:] = meas.measurement_covariance
+    sbw = cov @ np.swapaxes(b, 1, 2) @ lin.weight                   # S B' W   (N, n_j + m, m)
     g_blocks = sbw @ b                                              # G_i
     u = sbw @ lin.a                                                 # U_i (N, 6 + m, P)
     v = lin.omega[:, None, None] * np.swapaxes(lin.a, 1, 2) @ lin.weight @ b   # V_i (N, P, 6+m)
     diag = g_blocks - (u @ covariance) @ v                          # R_ii
     kept = lin.omega > 0
-    slices = group_slices(m)
+    slices = group_slices(m, nj)
     out = {"pose": np.trace(diag, axis1=1, axis2=2)}
     for g, sl in slices.items():
         out[g] = float(np.trace(diag[kept][:, sl, sl], axis1=1, axis2=2).sum())

@@ -235,8 +235,9 @@ def compensation_to_csv(path, lines, result) -> Path:
     whether inside the fitted ranges, and the status ("ok" or why not)."""
     buf = io.StringIO()
     writer = csv.writer(buf, lineterminator="\n")
-    writer.writerow(["row", *joint_columns(result.joints.shape[1]), "correction_max_rad", "residual_position_m",
-                     "residual_rotation_rad", "uncertainty_m", "in_range", "status"])
+    writer.writerow(["row", *joint_columns(result.joints.shape[1]), "correction_max_rad",
+                     "residual_position_m", "residual_rotation_rad", "uncertainty_m", "in_range",
+                     "status"])
 
     def number(v):
         return "" if not math.isfinite(v) else repr(float(v))

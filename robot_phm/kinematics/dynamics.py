@@ -1,8 +1,9 @@
 """Gravity torques of an arm at rest, from its mass model: pinocchio's RNEA on its URDF.
 
 The mass model is the URDF's, or for a UR shorthand the one `robot_to_urdf` writes: each link's
-mass (robots.py, UR's published figures) at the middle of its DH segments. Good to a few per cent of the torque, which is what a
-compliance term needs: its stiffness is identified, the torque only gives the shape.
+mass (robots.py, UR's published figures) at the middle of its DH segments. Good to a few per cent
+of the torque, which is what a compliance term needs: its stiffness is identified, the torque only
+gives the shape.
 """
 
 from __future__ import annotations

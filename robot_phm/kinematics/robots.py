@@ -48,7 +48,7 @@ ROBOT_NAMES = tuple(_UR_TABLE)
 
 
 def dh_constant(d: float, a: float, alpha: float) -> np.ndarray:
-    """Return Tz(d) Tx(a) Rx(alpha) (4, 4): the part of a standard-DH link after its joint's turn."""
+    """Return Tz(d) Tx(a) Rx(alpha) (4, 4): a standard-DH link's part after its joint's turn."""
     ca, sa = np.cos(alpha), np.sin(alpha)
     return np.array([[1, 0, 0, a], [0, ca, -sa, 0], [0, sa, ca, d], [0, 0, 0, 1.0]])
 

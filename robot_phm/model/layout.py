@@ -2,8 +2,9 @@
 
 The flat parameter vector p (P,) = [joint_error_coefficients (n * 6 * (K+1)), camera_from_base
 increment (6), flange_from_target increment (6), and with `compliance` one joint compliance per
-joint (n, rad/Nm: the link deflects by compliance x the gravity torque at the joint)]. Coefficients are ordered joint-major, then
-component (dx, dy, dz, ex, ey, ez), then Chebyshev order k. The two transform increments are twists
+joint (n, rad/Nm: the link deflects by compliance x the gravity torque at the joint)].
+Coefficients are ordered joint-major, then component (dx, dy, dz, ex, ey, ez), then Chebyshev
+order k. The two transform increments are twists
 (x, y, z, rx, ry, rz) applied on the right: camera_from_base <- camera_from_base exp(dX^), which
 acts in the base frame, and flange_from_target <- flange_from_target exp(dZ^), in the target frame.
 """

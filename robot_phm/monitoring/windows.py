@@ -13,7 +13,7 @@ from ..kinematics.se3 import make_transform, so3_exp, so3_log
 
 
 class JointBuffer:
-    """Recent joint samples (stamp s, q (6,) rad) for interpolation; bad samples are refused.
+    """Recent joint samples (stamp s, q (n,) rad) for interpolation; bad samples are refused.
 
     A gap longer than max_gap between two samples is bridged only when the arm was at rest
     across it (every joint within rest_tolerance rad, a few times the encoder noise, up to
@@ -31,7 +31,8 @@ class JointBuffer:
     def add(self, stamp: float, q: np.ndarray) -> str | None:
         """Keep a sample; return None, or why it was refused."""
         q = np.asarray(q, dtype=float)
-        if q.shape != (6,) or not np.all(np.isfinite(q)) or not np.isfinite(stamp):
+        if q.ndim != 1 or (self.values and q.shape != self.values[-1].shape) \
+                or not np.all(np.isfinite(q)) or not np.isfinite(stamp):
             return "joint state with non-finite values"
         if self.stamps and stamp <= self.stamps[-1]:
             return "joint state out of order or duplicate"

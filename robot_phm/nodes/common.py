@@ -64,6 +64,19 @@ def declare_choice(node: Node, name: str, default: str, choices, description: st
     return value
 
 
+def declare_robot(node: Node, default: str = "ur3"):
+    """Declare the `robot` parameter (a UR shorthand or a URDF, FILE.urdf[:base_link]:tip_link)
+    and return (its value, the RobotModel); a bad one is refused naming the parameter."""
+    from ..kinematics import ROBOT_NAMES, load_robot
+
+    value = declare(node, "robot", default, f"robot model: one of {', '.join(ROBOT_NAMES)} or a "
+                    "URDF file, FILE.urdf[:base_link]:tip_link")
+    try:
+        return value, load_robot(value)
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"parameter robot: {exc}") from None
+
+
 def now_seconds(node: Node) -> float:
     """Return the node's clock (sim time when use_sim_time is set) in seconds."""
     return node.get_clock().now().nanoseconds * 1e-9

@@ -19,14 +19,14 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from ..io import topics
 from ..io.messages import diagnostic_status, joint_order
 from ..io.topics import local
-from ..kinematics import load_robot
-from .common import (LATCHED_LISTENER, DiagnosticsPublisher, GraphNode, declare, node_label, run)
+from .common import (LATCHED_LISTENER, DiagnosticsPublisher, GraphNode, declare, declare_robot,
+                     node_label, run)
 
 
 class CompensatorNode(GraphNode):
     def __init__(self, **kwargs):
         super().__init__("compensator", **kwargs)
-        self.robot = load_robot(declare(self, "robot", "ur3", "robot model"))
+        _, self.robot = declare_robot(self)
         self.prefix = declare(self, "joint_prefix", "", "prefix of the joint names")
         self.hardware_id = declare(self, "hardware_id", "ur3-sim", "diagnostics hardware_id")
         self.allow_extrapolation = declare(self, "allow_extrapolation", False,

@@ -36,7 +36,6 @@ from ..io import topics
 from ..io.config_file import config_path
 from ..io.messages import (covariance_of, diagnostic_status, joint_order, pose_to_matrix,
                            stamp_to_seconds)
-from ..kinematics import load_robot
 from ..monitoring.assess import ChangeSettings, assess_loop
 from ..monitoring.diagnostics import HealthThresholds, health_statuses, joint_figures
 from ..monitoring.journal import LoopJournal
@@ -45,13 +44,13 @@ from ..storage.history import History, HistoryError, Outbox, check_location
 from ..storage.model_file import model_to_dict
 from ..io.topics import local
 from .common import (CAMERA_POSES, JOINT_STREAM, LATCHED, LATCHED_LISTENER,
-                     DiagnosticsPublisher, GraphNode, declare, node_label, run)
+                     DiagnosticsPublisher, GraphNode, declare, declare_robot, node_label, run)
 
 
 class HealthEstimatorNode(GraphNode):
     def __init__(self, **kwargs):
         super().__init__("health_estimator", **kwargs)
-        robot = declare(self, "robot", "ur3", "robot model")
+        _, self.robot = declare_robot(self)
         self.robot_id = declare(self, "robot_id", "ur3-sim", "robot id in the history")
         self.hardware_id = declare(self, "hardware_id", self.robot_id, "diagnostics hardware_id")
         self.prefix = declare(self, "joint_prefix", "", "prefix of the joint names")
@@ -66,7 +65,6 @@ class HealthEstimatorNode(GraphNode):
             warn_chi2_per_dof=declare(self, "warn_chi2_per_dof", 3.0, "fit WARN"),
             warn_hours_to_threshold=declare(self, "warn_hours_to_threshold", 500.0, "RUL WARN (h)"),
             input_timeout_s=declare(self, "input_timeout_s", 5.0, "inputs STALE after (s)"))
-        self.robot = load_robot(robot)
         rig_file = declare(self, "rig_file", "", "the camera's rig YAML: with the calibration "
                            "calibrate-rig writes into it, the figures include the rig's share")
         target_file = declare(self, "target_file", str(config_path("charuco_target.yaml")),

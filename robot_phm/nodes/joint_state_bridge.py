@@ -24,10 +24,9 @@ from ..io import topics
 from ..io.config_file import config_path
 from ..io.messages import (diagnostic_status, joint_order, joint_state, joint_trajectory,
                            pose_stamped, seconds_to_stamp, stamp_to_seconds, trajectory_points)
-from ..kinematics import ROBOT_NAMES, load_robot
 from ..io.topics import local
 from .common import (JOINT_STREAM, LATCHED_LISTENER, DiagnosticsPublisher, GraphNode, declare,
-                     declare_choice, node_label, now_seconds, run)
+                     declare_choice, declare_robot, node_label, now_seconds, run)
 
 BACKENDS = ("pybullet", "rtde", "ros")
 
@@ -36,11 +35,11 @@ class JointStateBridge(GraphNode):
     def __init__(self, **kwargs):
         super().__init__("joint_state_bridge", **kwargs)
         self.backend_name = declare_choice(self, "backend", "pybullet", BACKENDS, "robot source")
-        robot = declare_choice(self, "robot", "ur3", ROBOT_NAMES, "robot model")
+        robot, self.robot = declare_robot(self)
         self.prefix = declare(self, "joint_prefix", "", "prefix of the published joint names")
         self.rate = declare(self, "rate", 125.0, "joint state rate (Hz; the sim's step rate)")
-        self.hardware_id = declare(self, "hardware_id", f"{robot}-sim", "diagnostics hardware_id")
-        self.robot = load_robot(robot)
+        self.hardware_id = declare(self, "hardware_id", f"{self.robot.name}-sim",
+                                   "diagnostics hardware_id")
         self.names = [self.prefix + n for n in self.robot.joint_names]
         self.joint_pub = self.create_publisher(JointState, local(topics.JOINT_STATES), JOINT_STREAM)
         self.state_pub = self.create_publisher(String, local(topics.ROBOT_STATE), 10)
@@ -53,7 +52,8 @@ class JointStateBridge(GraphNode):
         getattr(self, f"_start_{self.backend_name}")()
         self.create_timer(0.1, self._publish_state)
         self.diagnostics = DiagnosticsPublisher(self, self._statuses)
-        self.get_logger().info(f"ready: {self.backend_name} backend, {robot}, {self.rate:g} Hz")
+        self.get_logger().info(f"ready: {self.backend_name} backend, {robot} "
+                               f"({self.robot.n_joints} joints), {self.rate:g} Hz")
 
     # --- backends -------------------------------------------------------------------------
     def _start_pybullet(self) -> None:
@@ -64,10 +64,17 @@ class JointStateBridge(GraphNode):
 
         cell = load_cell(declare(self, "cell_file", str(config_path("ur3_cell.yaml")),
                                  "cell YAML (robot, table, rig placement, target)"))
+        if cell.robot.chain_digest != self.robot.chain_digest:
+            raise ValueError(f"parameter cell_file: a cell of the {cell.robot.source}, the robot "
+                             f"parameter names the {self.robot.source}")
         truth = load_sim_truth(declare(self, "truth_file", str(config_path("sim_truth.yaml")),
                                        "hidden truth YAML (joint errors, wear, noise)"), cell)
-        home = declare(self, "home", [0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0],
-                       "initial joints (rad)")
+        default_home = ([0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0] if self.robot.is_ur
+                        else np.clip(0.0, self.robot.lower, self.robot.upper).tolist())
+        home = declare(self, "home", default_home, "initial joints (rad)")
+        if len(home) != self.robot.n_joints:
+            raise ValueError(f"parameter home: {len(home)} joints, the {self.robot.name} has "
+                             f"{self.robot.n_joints}")
         scale = declare(self, "time_scale", 1.0, "simulated seconds per wall second")
         truth_every = max(1, round(self.rate / declare(self, "truth_rate", 25.0,
                                                        "true target pose rate (Hz, sim)")))
@@ -105,6 +112,9 @@ class JointStateBridge(GraphNode):
     def _start_rtde(self) -> None:
         from ..io.ur_rtde_client import RtdeRobot
 
+        if not self.robot.is_ur:
+            raise ValueError(f"parameter backend: rtde drives UR arms; the {self.robot.name} "
+                             "needs the ros backend (its driver's joint states and trajectories)")
         self.backend = RtdeRobot(
             declare(self, "robot_ip", "192.168.1.10", "controller address"),
             frequency=declare(self, "rtde_frequency", 125.0, "RTDE rate: 125 (CB3), 500 (e-Series)"),
@@ -136,7 +146,8 @@ class JointStateBridge(GraphNode):
             self._bad_input(f"driver joint states: {exc}")
             return
         q = np.array(msg.position)[order]
-        qd = np.array(msg.velocity)[order] if len(msg.velocity) == len(msg.name) else np.zeros(6)
+        qd = np.array(msg.velocity)[order] if len(msg.velocity) == len(msg.name) \
+            else np.zeros(len(q))
         self.driver_state.update(connected=True, mode="RUNNING",
                                  moving=bool(np.max(np.abs(qd)) > 1e-3))
         self._publish_joints(stamp_to_seconds(msg.header.stamp), q, qd)

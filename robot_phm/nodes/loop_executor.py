@@ -98,7 +98,7 @@ class LoopExecutorNode(GraphNode):
             order = joint_order(msg.name, self.robot.joint_names, self.prefix)
             q = np.array(msg.position, dtype=float)[order]
             qd = (np.array(msg.velocity, dtype=float)[order] if len(msg.velocity) == len(msg.name)
-                  else np.zeros(6))
+                  else np.zeros(len(q)))
         except (ValueError, IndexError) as exc:
             self._bad(f"joint states: {exc}")
             return
@@ -180,7 +180,7 @@ class LoopExecutorNode(GraphNode):
             if action.kind == "command":
                 self.command_pub.publish(joint_trajectory(names, action.points, action.times))
             elif action.kind == "stop":
-                self.command_pub.publish(joint_trajectory(names, np.zeros((0, 6)), []))
+                self.command_pub.publish(joint_trajectory(names, np.zeros((0, len(names))), []))
             elif action.kind == "window":
                 self.window_pub.publish(String(data=json.dumps(action.info)))
             elif action.kind == "loop":

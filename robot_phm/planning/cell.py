@@ -29,8 +29,9 @@ class Box:
 class Cell:
     """Everything the planner and the simulated cell need to know about the work cell.
 
-    Frames: base is the robot's base (a UR shorthand's DH base, a URDF's base link); the rig's reference frame is the left camera's optical
-    frame, placed at base_from_rig. The table top is the plane z = table_height in the base frame.
+    Frames: base is the robot's base (a UR shorthand's DH base, a URDF's base link); the rig's
+    reference frame is the left camera's optical frame, placed at base_from_rig. The table top is
+    the plane z = table_height in the base frame.
     """
 
     robot: RobotModel
@@ -125,5 +126,8 @@ def load_cell(path) -> Cell:
 
 
 def default_cell_path(robot: str = "ur3") -> Path:
-    """Return the shipped cell file for a robot (config/<robot>_cell.yaml)."""
+    """Return the shipped cell file for a robot (config/<robot>_cell.yaml; for a URDF,
+    config/<its file's stem>_cell.yaml)."""
+    if is_urdf_spec(robot):
+        robot = Path(robot[:robot.lower().rindex(".urdf")]).name
     return config_path(f"{robot}_cell.yaml")

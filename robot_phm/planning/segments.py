@@ -1,8 +1,9 @@
 """Motions between loop poses: straight TCP lines and joint-space moves, checked and timed.
 
 A straight line is followed by IK at sample spacing (a UR arm's analytic branches, any other arm's
-Newton from the sample before), tracking the branch continuously from the start; it must stay away from singularities, inside the limits and collision-free. A joint
-move interpolates linearly in joint space (what moveJ does) and is checked for collisions.
+Newton from the sample before), tracking the branch continuously from the start; it must stay away
+from singularities, inside the limits and collision-free. A joint move interpolates linearly in
+joint space (what moveJ does) and is checked for collisions.
 """
 
 from __future__ import annotations

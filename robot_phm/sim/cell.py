@@ -1,4 +1,4 @@
-"""The simulated UR3 cell: a controller that follows joint trajectories, encoders that read
+"""The simulated cell (a UR3 by default, any arm its cell file names): a controller that follows joint trajectories, encoders that read
 with noise, true kinematics with the hidden errors, and protective stops on collision (PyBullet).
 
 Time is simulated: `step()` advances it by one controller period. Nothing here knows ROS.
@@ -16,10 +16,10 @@ from .truth import SimTruth
 
 
 class SimCell:
-    """A UR arm in its cell, stepped at `rate` Hz of simulated time."""
+    """An arm in its cell, stepped at `rate` Hz of simulated time."""
 
     def __init__(self, cell: Cell, truth: SimTruth, *, rate: float = 125.0,
-                 home=(0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0), seed: int = 0,
+                 home=None, seed: int = 0,
                  max_acceleration: float = 3.0, collision_check_every: int = 5,
                  start_time: float = 0.0):
         self.cell = cell
@@ -29,8 +29,11 @@ class SimCell:
         self.t = float(start_time)
         self.loops_ended = 0            # assessment loops finished: the truth's per-loop wear
         self.rng = np.random.default_rng(seed)
+        if home is None:                                  # UR's home, or every joint at 0
+            home = ((0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0) if self.robot.is_ur
+                    else np.clip(0.0, self.robot.lower, self.robot.upper))
         self.q_cmd = np.array(home, dtype=float)         # what the controller drives to
-        self.qd_cmd = np.zeros(6)
+        self.qd_cmd = np.zeros(self.robot.n_joints)
         self.q_link = self.q_cmd.copy()                   # true joint angle behind the gears
         self.motion: JointMotion | None = None
         self.motion_start = 0.0
@@ -58,8 +61,8 @@ class SimCell:
         Joint positions are taken literally (no 2 pi wrapping), like the UR controller does.
         """
         points = np.atleast_2d(np.asarray(points, dtype=float))
-        if points.shape[1] != 6 or not np.all(np.isfinite(points)):
-            return "trajectory points must be 6 finite joint positions"
+        if points.shape[1] != self.robot.n_joints or not np.all(np.isfinite(points)):
+            return f"trajectory points must be {self.robot.n_joints} finite joint positions"
         outside = ~self.robot.within_limits(points, 1e-9)
         if outside.any():
             i = int(np.argmax(outside))
@@ -76,7 +79,7 @@ class SimCell:
     def stop(self) -> None:
         """Stop where the arm is (a controlled stop: the trajectory is dropped)."""
         self.motion = None
-        self.qd_cmd = np.zeros(6)
+        self.qd_cmd = np.zeros(self.robot.n_joints)
 
     def reset_protective_stop(self) -> None:
         self.protective_stop = None
@@ -92,12 +95,12 @@ class SimCell:
                 if hit:
                     self.protective_stop = hit
                     self.stop()
-                    q, qd = self.q_cmd, np.zeros(6)
+                    q, qd = self.q_cmd, np.zeros(self.robot.n_joints)
             if self.motion is not None and self.t - self.motion_start >= self.motion.duration:
                 self.motion = None
             self.q_cmd, self.qd_cmd = q, qd
         self._follow_backlash()
-        noise = self.rng.normal(scale=self.truth.encoder_noise, size=6)
+        noise = self.rng.normal(scale=self.truth.encoder_noise, size=self.robot.n_joints)
         return JointSample(self.t, self.q_cmd + noise, self.qd_cmd.copy())
 
     def _follow_backlash(self) -> None:

@@ -8,7 +8,7 @@ from ..planning.segments import synchronised_profile, trapezoid_fraction, trapez
 
 
 class JointMotion:
-    """A commanded motion from q_start through points (M, 6) at times (M,) s after start.
+    """A commanded motion from q_start through points (M, n) at times (M,) s after start.
 
     One point: a synchronised trapezoid (moveJ), stretched to the speed and acceleration limits.
     Several points (a sampled straight line): linear interpolation between them, each segment
@@ -22,7 +22,8 @@ class JointMotion:
         self.points = np.atleast_2d(np.asarray(points, dtype=float))
         times = np.atleast_1d(np.asarray(times, dtype=float))
         self.max_speed = np.asarray(max_speed, dtype=float)
-        self.max_acceleration = np.broadcast_to(np.asarray(max_acceleration, float), (6,))
+        self.max_acceleration = np.broadcast_to(np.asarray(max_acceleration, float),
+                                                self.q_start.shape)
         if len(self.points) == 1:
             # One normalised profile s(t) in [0, 1] for all joints, within every joint's limits.
             profile = synchronised_profile(self.points[0] - self.q_start, self.max_speed,
@@ -38,7 +39,7 @@ class JointMotion:
         self.duration = float(self.times[-1])
 
     def sample(self, t: float) -> tuple[np.ndarray, np.ndarray]:
-        """Return commanded (q (6,), qd (6,)) at t s after the start."""
+        """Return commanded (q (n,), qd (n,)) at t s after the start."""
         if len(self.points) == 1:
             s, ds = trapezoid_fraction(t, self.duration, 1.0, self.s_speed, self.s_acc)
             delta = self.points[0] - self.q_start
@@ -46,7 +47,7 @@ class JointMotion:
         knots = np.vstack([self.q_start, self.points])
         times = np.r_[0.0, self.times]
         if t >= self.duration:
-            return knots[-1].copy(), np.zeros(6)
+            return knots[-1].copy(), np.zeros(len(self.q_start))
         i = int(np.searchsorted(times, max(t, 0.0), side="right")) - 1
         span = times[i + 1] - times[i]
         f = (t - times[i]) / span if span > 0 else 1.0

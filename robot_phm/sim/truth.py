@@ -26,7 +26,7 @@ def _perturb(transform: np.ndarray, twist) -> np.ndarray:
 class SimTruth:
     """What the monitor must find: coefficients now, their drift, and the sensor imperfections.
 
-    coefficients and wear_per_1000h: (6, 6, K+1) in the layout's units (m, rad). Operating hours
+    coefficients and wear_per_1000h: (n, 6, K+1) in the layout's units (m, rad). Operating hours
     advance with simulated time and, optionally, by hours_per_loop at the end of each assessment
     loop: hours = start_hours + hours_per_sim_second * t + hours_per_loop * loops_ended. The
     second is how a demo shows months of wear in minutes without the arm wearing during a loop
@@ -61,8 +61,8 @@ def _coefficient_table(section, layout: ParameterLayout, key: str) -> np.ndarray
     table = section.section(key)
     for joint_key in table.data:
         if not (isinstance(joint_key, str) and joint_key.startswith("joint")
-                and joint_key[5:].isdigit() and 1 <= int(joint_key[5:]) <= 6):
-            raise ConfigError(f"{table.where}: {joint_key!r} is not joint1..joint6")
+                and joint_key[5:].isdigit() and 1 <= int(joint_key[5:]) <= layout.n_joints):
+            raise ConfigError(f"{table.where}: {joint_key!r} is not joint1..joint{layout.n_joints}")
         joint = table.section(joint_key)
         for comp in joint.data:
             if comp not in ERROR_COMPONENTS:
@@ -80,7 +80,8 @@ def load_sim_truth(path, cell: Cell) -> SimTruth:
     """Return the truth described by a robot_phm.sim_truth file for this cell."""
     doc = load_yaml(path, SIM_TRUTH_FORMAT)
     order = doc.integer("order", 2, minimum=0)
-    limits = np.radians(doc.array("joint_range_deg", (6, 2), default=np.column_stack(
+    n = cell.robot.n_joints
+    limits = np.radians(doc.array("joint_range_deg", (n, 2), default=np.column_stack(
         [np.degrees(cell.robot.lower), np.degrees(cell.robot.upper)])))
     layout = ParameterLayout.from_range(order, limits[:, 0], limits[:, 1])
     coefficients = _coefficient_table(doc, layout, "joint_errors")
@@ -89,7 +90,7 @@ def load_sim_truth(path, cell: Cell) -> SimTruth:
         coefficients = coefficients + realistic_truth(
             cell.robot, layout, seed=rand.integer("seed", 0),
             scale=rand.number("scale", 1.0, minimum=0.0)).joint_error_coefficients
-    backlash = doc.array("backlash_rad", (6,), default=np.zeros(6))
+    backlash = doc.array("backlash_rad", (n,), default=np.zeros(n))
     if np.any(backlash < 0):
         raise ConfigError(f"{path}: backlash_rad must be >= 0")
     hours = doc.section("operating_hours", {})
