@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..kinematics import RobotModel, forward, inverse_many
+from ..kinematics import RobotModel, forward, inverse_many, inverse_numeric
 
 # Tool z pointing down in the base frame, tool x along base x: the usual pick-and-place attitude.
 TOOL_DOWN = np.array([[1.0, 0, 0], [0, -1.0, 0], [0, 0, -1.0]])
@@ -25,7 +25,7 @@ def cartesian_grid(robot: RobotModel, *, spacing: float = 0.05, min_height: floa
     The grid fills a sphere around the shoulder, minus a cylinder of `inner_radius` (m) around the
     base axis, above `min_height` (m, base frame). Each pose is kept when IK reaches it within the
     joint limits; the first valid branch (lowest index, see kinematics.inverse) is used.
-    Returns (poses (N, 4, 4), joints (N, 6)).
+    Returns (poses (N, 4, 4), joints (N, n)).
     """
     shoulder = robot.shoulder()
     r = reach(robot)
@@ -36,7 +36,8 @@ def cartesian_grid(robot: RobotModel, *, spacing: float = 0.05, min_height: floa
     poses = np.tile(np.eye(4), (int(keep.sum()), 1, 1))
     poses[:, :3, :3] = rotation
     poses[:, :3, 3] = xyz[keep]
-    joints, valid = inverse_many(robot, poses)
+    joints, valid = (inverse_many(robot, poses) if robot.is_ur
+                     else inverse_numeric(robot, poses, n_seeds=4))     # one root is enough
     valid &= robot.within_limits(np.nan_to_num(joints))
     has = valid.any(axis=1)
     first = np.argmax(valid, axis=1)

@@ -23,7 +23,7 @@ def _cmd_demo(args) -> int:
 
     cell.run(out_dir=args.out, n_poses=args.poses, time_scale=args.time_scale,
                    record_topics=sorted(INPUTS) if args.record_inputs_only else None,
-                   loop_file=args.loop, loops=args.loops)
+                   loop_file=args.loop, loops=args.loops, sim_truth=args.sim_truth)
     return 0
 
 
@@ -33,6 +33,9 @@ def register(sub) -> None:
     p.add_argument("--out", default="out", help="folder of the report, bag and history")
     p.add_argument("--loop", help="loop file (default config/ur3_loop.yaml)")
     p.add_argument("--poses", type=int, help="run only the first N poses of the loop")
+    p.add_argument("--sim-truth", help="the simulated arm's hidden truth (default "
+                   "config/sim_truth.yaml; e.g. config/sim_truth_iiwa14.yaml with "
+                   "--loop config/kuka_iiwa14_loop.yaml)")
     p.add_argument("--time-scale", type=float, default=2.0, help="simulated s per wall s")
     p.add_argument("--loops", type=at_least_one, default=1,
                    help="run N loops back to back; with N > 1 the first is the baseline and the "

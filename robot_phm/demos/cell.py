@@ -1,4 +1,5 @@
-"""`make demo`: the simulated UR3 cell end to end, as separate processes.
+"""`make demo`: the simulated UR3 cell end to end, as separate processes (any arm with
+`robot-phm demo --loop LOOP --sim-truth TRUTH`, e.g. the 7-joint kuka_iiwa14 loop).
 
 PyBullet UR3 with a worn joint 2 (config/sim_truth.yaml), the simulated stereo camera, the
 executor running the default loop and the health estimator; the run is recorded to an MCAP bag;
@@ -38,11 +39,13 @@ def loop_middle(record: dict) -> float:
     return 0.5 * (record.get("first_stamp", record["stamp"]) + record["stamp"])
 
 
-def truth_figures(stored, sim_time: float, truth_file=None, loops_ended: int = 0) -> dict:
+def truth_figures(stored, sim_time: float, truth_file=None, loops_ended: int = 0,
+                  cell_file=None) -> dict:
     """Return the true TCP deviation over the assessment's evaluation joints and its worst joint
     at sim_time (loop_middle of the record) after loops_ended loops of the bridge's run
-    (truth_file: the sim truth the bridge ran, default config/sim_truth.yaml)."""
-    cell = load_cell(config_path("ur3_cell.yaml"))
+    (truth_file: the sim truth the bridge ran, default config/sim_truth.yaml; cell_file: its
+    cell, default config/ur3_cell.yaml)."""
+    cell = load_cell(cell_file or config_path("ur3_cell.yaml"))
     truth = load_sim_truth(truth_file or config_path("sim_truth.yaml"), cell).model(
         cell.robot, sim_time, loops_ended)
     q = evaluation_joints(stored.model)
@@ -193,7 +196,7 @@ def keep_aside(path: Path) -> Path:
     return aside
 
 
-def demo_truth(loop, path: Path, change_per_loop_m: float) -> Path:
+def demo_truth(loop, path: Path, change_per_loop_m: float, source=None) -> Path:
     """Write the sim truth with extra ageing between loops, so that from one loop of `loop` to the
     next joint 2 wears by change_per_loop_m of mean TCP error (over the loop's evaluation
     volume); return the file.
@@ -211,21 +214,25 @@ def demo_truth(loop, path: Path, change_per_loop_m: float) -> Path:
 
     from ..model import layout_from_data
 
-    cell = load_cell(config_path("ur3_cell.yaml"))
-    sim = load_sim_truth(config_path("sim_truth.yaml"), cell)
+    source = Path(source or config_path("sim_truth.yaml"))
+    cell = load_cell(loop.cell_path())
+    sim = load_sim_truth(source, cell)
     q = evaluation_joints(sim.model(cell.robot).in_layout(layout_from_data(loop.joints, 2)))
     aged = replace(sim, start_hours=sim.start_hours + 1000.0).model(cell.robot)   # 1000 h later
     worn = align_deviation(sim.model(cell.robot).base_from_flange(q), aged.base_from_flange(q))
     per_1000h = float(np.linalg.norm(worn.position, axis=1).mean())
-    doc = yaml.safe_load(config_path("sim_truth.yaml").read_text(encoding="utf-8"))
+    if per_1000h <= 0:
+        raise ValueError(f"{source}: no wear_per_1000h, so the arm cannot age between loops")
+    doc = yaml.safe_load(source.read_text(encoding="utf-8"))
     doc["operating_hours"]["per_loop"] = float(1000.0 * change_per_loop_m / per_1000h)
-    path.write_text("# written by robot-phm demo --loops: config/sim_truth.yaml, ageing between "
+    path.write_text(f"# written by robot-phm demo --loops: {source.name}, ageing between "
                     "loops\n"
                     + yaml.safe_dump(doc, sort_keys=False), encoding="utf-8")
     return path
 
 
-def report_run(record: dict, history_file, report_dir, truth_file=None, loops_ended: int = 0):
+def report_run(record: dict, history_file, report_dir, truth_file=None, loops_ended: int = 0,
+               cell_file=None):
     """Write the report of a simulated cell's assessment `record`, stored in history_file: its
     model beside the history, the sim truth's figures over the same volume (after loops_ended
     loops of the bridge's run), the trend; return (truth, trend, report page)."""
@@ -235,7 +242,7 @@ def report_run(record: dict, history_file, report_dir, truth_file=None, loops_en
         model_path = Path(history_file).parent / "model.json"
         model_path.write_text(json.dumps(model_doc))
         stored = model_from_dict(model_doc, str(model_path))
-        truth = truth_figures(stored, loop_middle(record), truth_file, loops_ended)
+        truth = truth_figures(stored, loop_middle(record), truth_file, loops_ended, cell_file)
         trend = history.trend(record["robot_id"], threshold=0.5e-3)
         rows = history.rows(record["robot_id"])
         intervals = [history.record(r["id"])[0].get("accuracy", {}).get("position_3d", {}).get(
@@ -249,12 +256,14 @@ def report_run(record: dict, history_file, report_dir, truth_file=None, loops_en
 def run(console: Console | None = None, *, out_dir="out", n_poses: int | None = None,
         time_scale: float = 2.0, timeout: float = 900.0,
         record_topics: list[str] | None = None, loop_file=None, loops: int = 1,
-        wear_per_loop_m: float = 20e-6) -> dict:
+        wear_per_loop_m: float = 20e-6, sim_truth=None) -> dict:
     """Run the graph on the simulated cell for `loops` loops back to back; print and return the
     summary. With more than one loop the arm ages by wear_per_loop_m of mean TCP error after each
     loop (demo_truth; 0: at the cell's own slow wear), and each loop's change and drift tests are
     printed as they come.
 
+    The arm and its cell are the loop's (default config/ur3_loop.yaml: the UR3 cell); sim_truth:
+    the hidden truth the simulated arm runs with (default config/sim_truth.yaml).
     record_topics: record only these topics (default: every topic of the graph).
     """
     console = console or Console()
@@ -266,9 +275,12 @@ def run(console: Console | None = None, *, out_dir="out", n_poses: int | None = 
     if n_poses:
         loop.poses = loop.poses[:n_poses]
     loop.cell = str(loop.cell_path().resolve())
+    cell_file = loop.cell
+    robot = load_cell(cell_file).robot
+    robot_id = f"{robot.name}-sim"
     loop_file = save_loop(loop, data / "loop.yaml")
     history = History(data / "history.sqlite")
-    previous = history.rows("ur3-sim")
+    previous = history.rows(robot_id)
     history.close()
     # Each demo run continues the cell's simulated life, so repeated runs show wear; a run of
     # several loops starts the arm at its initial age and takes its first loop as the baseline,
@@ -277,10 +289,15 @@ def run(console: Console | None = None, *, out_dir="out", n_poses: int | None = 
     if previous and loops > 1:
         kept = keep_aside(data / "history.sqlite")
         console.print(f"this run starts the arm anew: the earlier history is kept as {kept}")
-    overrides, truth_file = {}, None
+    truth_file = Path(sim_truth) if sim_truth else None
     if loops > 1 and wear_per_loop_m > 0:
-        truth_file = demo_truth(loop, data / "sim_truth.yaml", wear_per_loop_m)
-        overrides["joint_state_bridge"] = {"truth_file": str(truth_file)}
+        truth_file = demo_truth(loop, data / "sim_truth.yaml", wear_per_loop_m, truth_file)
+    # The arm is the loop's: the bridge simulates it in its cell, the estimator models it.
+    overrides = {"joint_state_bridge": {"robot": loop.robot, "cell_file": cell_file},
+                 "health_estimator": {"robot": loop.robot, "robot_id": robot_id},
+                 "loop_executor": {"hardware_id": robot_id}, "compensator": {"robot": loop.robot}}
+    if truth_file is not None:
+        overrides["joint_state_bridge"]["truth_file"] = str(truth_file)
     overrides.update(dashboard_overrides(data / "opcua"))
     specs, env = sim_specs(data=data, loop_file=loop_file, time_scale=time_scale,
                            start_time=start_time, home=loop.poses[0].joints,
@@ -291,7 +308,7 @@ def run(console: Console | None = None, *, out_dir="out", n_poses: int | None = 
     specs.append(NodeSpec("bag_recorder", "bag_recorder", {
         "path": str(bag), "use_sim_time": True, "topics": record_topics or [""],
         "exclude": [topics.CLOCK]}))
-    console.rule("[bold]robot_phm demo: the simulated UR3 cell, end to end")
+    console.rule(f"[bold]robot_phm demo: the simulated {robot.name} cell, end to end")
     console.print(f"{len(loop.poses)} poses, simulation at {time_scale:g}x real time; node logs in "
                   f"{out / 'demo_nodes.log'}; recording {bag}")
     dashboards = [s.name for s in specs if s.executable in DASHBOARDS]
@@ -328,7 +345,7 @@ def run(console: Console | None = None, *, out_dir="out", n_poses: int | None = 
                           f"{{stat=\"mean\"}} = {served * 1e3:.3f} mm")
     record = sim.records[-1]
     truth, trend, page = report_run(record, data / "history.sqlite", out / "report", truth_file,
-                                    loops_ended=loops - 1)
+                                    loops_ended=loops - 1, cell_file=cell_file)
     for line in format_record(record):
         console.print(line)
     p = record["accuracy"]["position_3d"]

@@ -64,14 +64,15 @@ def calibrate(robot: RobotModel, measurements: Measurements, order: int, *,
 
 
 def evaluation_joints(model: JointErrorModel, n_joint_space: int = 1000, seed: int = 0):
-    """Return evaluation joints (N, 6) inside the model's range: a joint-space Latin hypercube
-    plus the reachable tool-down Cartesian grid."""
+    """Return evaluation joints (N, n) inside the model's range: a joint-space Latin hypercube
+    plus the reachable tool-down Cartesian grid (5 cm; 10 cm for an arm without the analytic
+    inverse, whose numerical one costs ~100x more a pose)."""
     from scipy.stats import qmc
 
     layout = model.layout
-    unit = qmc.LatinHypercube(d=6, seed=seed).random(n_joint_space)
+    unit = qmc.LatinHypercube(d=layout.n_joints, seed=seed).random(n_joint_space)
     q_joint = layout.joint_lower + unit * (layout.joint_upper - layout.joint_lower)
-    _, q_grid = cartesian_grid(model.robot, spacing=0.05)
+    _, q_grid = cartesian_grid(model.robot, spacing=0.05 if model.robot.is_ur else 0.1)
     inside = np.all((q_grid >= layout.joint_lower) & (q_grid <= layout.joint_upper), axis=1)
     return np.concatenate([q_joint, q_grid[inside]])
 

@@ -42,6 +42,7 @@ class Cell:
     clearance: float = 0.02            # minimum distance of links to table and obstacles (m)
     obstacles: tuple[Box, ...] = ()
     max_view_angle: float = np.radians(50.0)
+    max_distance: float = 1.6          # board centre from each camera (m): detection's reach
     image_margin_px: float = 30.0
     source: Path | None = None
     files: dict = field(default_factory=dict)
@@ -122,6 +123,7 @@ def load_cell(path) -> Cell:
                 max_view_angle=np.radians(view.number("max_view_angle_deg", 50.0, minimum=1.0,
                                                       maximum=89.0)),
                 image_margin_px=view.number("image_margin_px", 30.0, minimum=0.0),
+                max_distance=view.number("max_distance_m", 1.6, minimum=0.1),
                 source=path, files={"rig": str(rig_file), "target": str(target_file)})
 
 

@@ -164,7 +164,8 @@ def facing_rotations(cell: Cell, positions: np.ndarray, settings: PlanSettings) 
 
 
 def visible(cell: Cell, base_from_target: np.ndarray) -> np.ndarray:
-    """Return (N,) bool: the board outline is inside both images and faces both cameras."""
+    """Return (N,) bool: the board outline is inside both images, faces both cameras and its
+    centre is within the cell's max_distance of each."""
     outline = cell.target.outline()
     pts = np.einsum("nij,kj->nki", base_from_target[:, :3, :3], outline) + base_from_target[:, None,
                                                                                             :3, 3]
@@ -180,6 +181,7 @@ def visible(cell: Cell, base_from_target: np.ndarray) -> np.ndarray:
         to_eye = eye - centre
         cos = np.einsum("ni,ni->n", normal, to_eye) / np.linalg.norm(to_eye, axis=1)
         ok &= cos >= np.cos(cell.max_view_angle)
+        ok &= np.linalg.norm(to_eye, axis=1) <= cell.max_distance
     return ok
 
 

@@ -14,7 +14,7 @@ import numpy as np
 
 from ..io.config_file import (ConfigError, dump_yaml, load_yaml, read_transform, resolve,
                               transform_to_dict)
-from ..kinematics import load_robot
+from ..kinematics import is_urdf_spec, load_robot
 from ..storage.files import write_text_atomic
 from .cell import robot_spec
 
@@ -77,12 +77,17 @@ def _round_scores(value):
 
 
 def loop_to_dict(loop: Loop, folder: Path | None = None) -> dict:
-    """Return the YAML document of a loop; the cell reference is made relative to `folder`."""
-    cell = loop.cell
+    """Return the YAML document of a loop; the cell and a URDF are made relative to `folder`."""
+    cell, robot = loop.cell, loop.robot
     if cell is not None and folder is not None:
         cell = os.path.relpath(Path(cell).resolve(), Path(folder).resolve())
+    if is_urdf_spec(robot) and folder is not None:
+        cut = robot.lower().rindex(".urdf") + len(".urdf")
+        if Path(robot[:cut]).is_file():
+            robot = os.path.relpath(Path(robot[:cut]).resolve(), Path(folder).resolve()) \
+                + robot[cut:]
     return {
-        "format": LOOP_FORMAT, "version": LOOP_VERSION, "robot": loop.robot,
+        "format": LOOP_FORMAT, "version": LOOP_VERSION, "robot": robot,
         "joint_names": list(loop.joint_names), "tcp_frame": "tool0", "cell": cell,
         "verified": bool(loop.verified), "settings": _round_scores(loop.settings),
         "scores": _round_scores(loop.scores),
