@@ -95,10 +95,12 @@ def numeric_seeds(robot: RobotModel, reference=None, n: int = NUMERIC_SEEDS) -> 
     return np.vstack([ref, lo + unit * (hi - lo)])
 
 
-def _null_space_pull(robot: RobotModel, target, q, reference, steps: int = 40):
+def _null_space_pull(robot: RobotModel, target, q, reference, steps: int = 200):
     """Move q (M, n) along its self-motion towards `reference` (n,), holding the pose: the
-    redundancy rule (the projected gradient of ||q - reference||^2, pose kept by Newton).
-    Returns the moved q."""
+    redundancy rule (the projected gradient of |wrap(q - reference)|^2, the pose kept by its
+    Newton step, a root's gain halved whenever its distance grew). Returns the moved q."""
+    gain = np.full(len(q), 0.5)
+    last = np.full(len(q), np.inf)
     active = np.ones(len(q), dtype=bool)
     for _ in range(steps):
         a = np.nonzero(active)[0]
@@ -107,13 +109,17 @@ def _null_space_pull(robot: RobotModel, target, q, reference, steps: int = 40):
         jac = jacobian(robot, q[a])                                 # (M, 6, n)
         jt = np.swapaxes(jac, 1, 2)
         jjt = jac @ jt + 1e-12 * np.eye(6)
-        pull = (reference - q[a])[..., None]
-        null = pull - jt @ np.linalg.solve(jjt, jac @ pull)
+        pull = wrap_to_pi(reference - q[a])[..., None]     # nearest in angle, whole turns aside
+        null = (pull - jt @ np.linalg.solve(jjt, jac @ pull))[..., 0]
+        distance = np.sum(pull[..., 0] ** 2, axis=1)
+        grew = distance > last[a]
+        gain[a[grew]] *= 0.5
+        last[a] = distance
         gap = pose_gap(target[a], forward(robot, q[a]))[..., None]
-        step = (jt @ np.linalg.solve(jjt, gap) + null)[..., 0]
-        step *= np.minimum(1.0, 0.2 / np.maximum(np.abs(step).max(axis=1), 1e-300))[:, None]
+        step = (jt @ np.linalg.solve(jjt, gap))[..., 0] + gain[a, None] * null
+        step *= np.minimum(1.0, 0.1 / np.maximum(np.abs(step).max(axis=1), 1e-300))[:, None]
         q[a] += step
-        active[a] = np.abs(step).max(axis=1) > 1e-9
+        active[a] = (np.abs(null).max(axis=1) > 1e-9) & (gain[a] > 1e-6)
     return q
 
 
@@ -164,7 +170,8 @@ def inverse_numeric(robot: RobotModel, poses, *, reference=None, n_seeds: int = 
         ref = seeds[0]
         r = np.nonzero(reached)[0]
         moved = _null_space_pull(robot, target[r], q[r].copy(), ref)
-        still = np.abs(pose_gap(target[r], forward(robot, moved))).max(axis=1) < _NUMERIC_REACHED
+        moved, gap = newton(robot, target[r], moved, 20)     # the last pull step's pose error
+        still = gap < _NUMERIC_REACHED
         q[r[still]] = moved[still]
     q = wrap_to_pi(q)
     for _ in range(2):                       # whole turns into the limits where they allow
