@@ -74,7 +74,8 @@ def ros():
 # slower (11:45 and 11:25 against 11:01): the graphs then slow each other down.
 LIVE_FILES = {"test_shipped_graph.py", "test_cell_graph.py",
               "test_dashboards.py", "test_fleet_graph.py", "test_launch_estimator.py",
-              "test_estimator_restart.py", "test_camera_node.py", "test_bridge_backends.py"}
+              "test_estimator_restart.py", "test_camera_node.py", "test_bridge_backends.py",
+              "test_any_arm_graph.py"}
 
 
 def pytest_collection_modifyitems(config, items):

@@ -130,6 +130,20 @@ def test_a_model_json_keeps_its_chain_and_is_refused_for_another(tmp_path, iiwa,
         load_model(bad)
 
 
+def test_the_exported_urdf_of_a_7_joint_model_is_its_constant_part(tmp_path, iiwa):
+    from robot_phm.assessment.export import model_urdf
+
+    q = _joints(iiwa, 80, seed=11)
+    truth = realistic_truth(iiwa, layout_from_data(q, 2), seed=4)
+    exported = robot_from_urdf(model_urdf(truth))
+    constant = truth.joint_error_coefficients.copy()
+    constant[..., 1:] = 0.0
+    q_test = _joints(iiwa, 30, seed=12)
+    assert np.abs(forward(exported, q_test)
+                  - truth.with_coefficients(constant).base_from_flange(q_test)).max() < 1e-12
+    assert np.abs(forward(exported, q_test) - truth.base_from_flange(q_test)).max() > 1e-5
+
+
 def test_measurement_csvs_take_one_column_per_joint(tmp_path, iiwa, ur3):
     q = _joints(iiwa, 5, seed=10)
     points = np.random.default_rng(0).normal(size=(5, 3))

@@ -60,13 +60,16 @@ class Compensation:
 
 def nominal_solutions(model: JointErrorModel, targets: np.ndarray,
                       near=None) -> tuple[np.ndarray, list]:
-    """Return the nominal IK branch per target (N, 6) and why not where there is none: inside
-    the fitted ranges where one is, nearest to `near` (joints (6,) or (N, 6), e.g. the arm's
+    """Return the nominal IK branch per target (N, n) and why not where there is none: inside
+    the fitted ranges where one is, nearest to `near` (joints (n,) or (N, n), e.g. the arm's
     home; default the ranges' middle), each joint shifted by 2 pi towards it."""
     layout = model.layout
-    branches, valid = inverse_many(model.robot, targets)
+    n = model.robot.n_joints
     mid, half = layout.joint_mid, layout.joint_half
-    centre = mid if near is None else np.asarray(near, dtype=float).reshape(-1, 1, 6)
+    centre = mid if near is None else np.asarray(near, dtype=float).reshape(-1, 1, n)
+    # A numerical inverse starts from (and resolves redundancy towards) the same posture.
+    branches, valid = inverse_many(model.robot, targets,
+                                   reference=np.reshape(centre, (-1, n))[0])
     shifted = branches - 2 * np.pi * np.round((branches - centre) / (2 * np.pi))
     inside = np.all((shifted >= layout.joint_lower - 1e-9)
                     & (shifted <= layout.joint_upper + 1e-9), axis=-1) & valid

@@ -2,7 +2,8 @@
 calibration file of ur_description (what ur_calibration writes and ur_robot_driver and MoveIt
 load) and a URDF.
 
-ur_description's chain: base_link_inertia (the DH base, the controller's `base`) -> for each joint
+The URDF is written for any arm (each joint's origin followed by its constant error); the
+ur_description file for UR arms. ur_description's chain: base_link_inertia (the DH base, the controller's `base`) -> for each joint
 its origin (x, y, z, then roll, pitch, yaw: R = Rz(yaw) Ry(pitch) Rx(roll)) -> rotation about the
 joint's z; wrist_3_link -> flange -> tool0 is the identity. The model's chain,
 prod_j Rz(q_j) Tz(d_j) Tx(a_j) Rx(alpha_j) E_j, is rewritten in that form with each joint's
@@ -69,6 +70,16 @@ def ur_description_calibration(model: JointErrorModel) -> dict:
     return {"kinematics": kinematics}
 
 
+def chain_origins(model: JointErrorModel) -> np.ndarray:
+    """Return the joints' and the flange's origins (n + 1, 4, 4) of any chain with the model's
+    constant (T0) errors: joint 1's is origins_0, joint j+1's origins_j E_j(T0), the flange's
+    origins_n E_n(T0) (see RobotModel)."""
+    constant = se3_exp(model.joint_error_coefficients[..., 0])
+    out = np.array(model.robot.origins, dtype=float)
+    out[1:] = out[1:] @ constant
+    return out
+
+
 def model_urdf(model: JointErrorModel) -> str:
-    """Return a URDF of the model's constant part (nominal collision geometry)."""
-    return robot_to_urdf(model.robot, origins=constant_origins(model))
+    """Return a URDF of the model's constant part (nominal collision geometry), for any arm."""
+    return robot_to_urdf(model.robot, origins=chain_origins(model))

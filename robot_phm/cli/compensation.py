@@ -38,6 +38,9 @@ def _cmd_compensate(args) -> int:
     _check_robot(stored, args.robot)
     model = stored.model
     kind, targets, lines = read_targets_csv(args.targets, robot=model.robot)
+    if args.near is not None and len(args.near) != model.robot.n_joints:
+        raise ValueError(f"--near: {len(args.near)} joints, the {model.robot.name} has "
+                         f"{model.robot.n_joints}")
     started = time.perf_counter()
     with threadpool_limits(limits=1):
         if kind == "joints":
@@ -111,9 +114,9 @@ def register(sub) -> None:
     p.add_argument("--robot", help="refuse a model of another robot")
     p.add_argument("--tool", type=float, nargs=7, metavar=("X", "Y", "Z", "QX", "QY", "QZ", "QW"),
                    help="flange_from_tcp (m, quaternion xyzw): pose targets are TCP poses")
-    p.add_argument("--near", type=float, nargs=6, metavar="Q",
-                   help="pose targets: the inverse kinematics branch nearest these joints (rad; "
-                        "default the middle of the fitted ranges)")
+    p.add_argument("--near", type=float, nargs="+", metavar="Q",
+                   help="pose targets: the inverse kinematics branch nearest these joints (rad, "
+                        "one per joint; default the middle of the fitted ranges)")
     p.add_argument("--allow-extrapolation", action="store_true",
                    help="accept commands outside the model's fitted joint ranges (flagged)")
     p.set_defaults(func=_cmd_compensate)

@@ -135,6 +135,25 @@ def dashboard_overrides(folder: Path) -> dict:
             "metrics_exporter": {"port": 0}, "foxglove_bridge": {"port": 0}}
 
 
+def sim_robot_id(robot) -> str:
+    """Return the simulated arm's id in the history: `<robot name>-sim`."""
+    return f"{robot.name}-sim"
+
+
+def arm_overrides(loop, truth_file=None) -> dict:
+    """Return the node parameters that make the simulated graph the loop's arm (loop.cell: an
+    absolute path): the bridge simulates it in its cell (with truth_file's hidden errors, default
+    the bridge's), the estimator and compensator model it, all under its id."""
+    cell_file = str(loop.cell)
+    robot_id = sim_robot_id(load_cell(cell_file).robot)
+    overrides = {"joint_state_bridge": {"robot": loop.robot, "cell_file": cell_file},
+                 "health_estimator": {"robot": loop.robot, "robot_id": robot_id},
+                 "loop_executor": {"hardware_id": robot_id}, "compensator": {"robot": loop.robot}}
+    if truth_file is not None:
+        overrides["joint_state_bridge"]["truth_file"] = str(truth_file)
+    return overrides
+
+
 def sim_specs(*, data: Path, loop_file, time_scale: float, start_time: float, home,
               min_poses: int, overrides: dict | None = None):
     """Return the node specs and environment of config/sim_cell_graph.yaml for a run."""
@@ -277,7 +296,7 @@ def run(console: Console | None = None, *, out_dir="out", n_poses: int | None = 
     loop.cell = str(loop.cell_path().resolve())
     cell_file = loop.cell
     robot = load_cell(cell_file).robot
-    robot_id = f"{robot.name}-sim"
+    robot_id = sim_robot_id(robot)
     loop_file = save_loop(loop, data / "loop.yaml")
     history = History(data / "history.sqlite")
     previous = history.rows(robot_id)
@@ -292,12 +311,7 @@ def run(console: Console | None = None, *, out_dir="out", n_poses: int | None = 
     truth_file = Path(sim_truth) if sim_truth else None
     if loops > 1 and wear_per_loop_m > 0:
         truth_file = demo_truth(loop, data / "sim_truth.yaml", wear_per_loop_m, truth_file)
-    # The arm is the loop's: the bridge simulates it in its cell, the estimator models it.
-    overrides = {"joint_state_bridge": {"robot": loop.robot, "cell_file": cell_file},
-                 "health_estimator": {"robot": loop.robot, "robot_id": robot_id},
-                 "loop_executor": {"hardware_id": robot_id}, "compensator": {"robot": loop.robot}}
-    if truth_file is not None:
-        overrides["joint_state_bridge"]["truth_file"] = str(truth_file)
+    overrides = arm_overrides(loop, truth_file)
     overrides.update(dashboard_overrides(data / "opcua"))
     specs, env = sim_specs(data=data, loop_file=loop_file, time_scale=time_scale,
                            start_time=start_time, home=loop.poses[0].joints,

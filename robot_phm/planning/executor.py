@@ -80,6 +80,14 @@ class LoopExecutor:
         # after the window closed (the camera's latency) still belongs to it. The final counts go
         # out with the loop's completion, once the camera has passed the last window's end.
         self.window_frames: dict[int, int] = {}
+        # The loop's straight lines, followed by IK before any run: a numerical arm's take
+        # ~0.1 s each (the analytic UR one's ~1 ms), too long inside a running loop, where the
+        # callbacks that see the joint states would wait (measured: stale joint states aborted
+        # a 7-joint loop at its linear poses with one core busy).
+        self._lines: dict = {}
+        for i in range(1, len(loop.poses)):
+            if loop.poses[i].motion == "linear":
+                self._line(i, loop.poses[i - 1].joints)
         self._spans: list[tuple[int, float, float]] = []
         self._last_frame = -np.inf
         self._recent: deque = deque(maxlen=64)     # stamps of the frames heard lately
@@ -255,12 +263,21 @@ class LoopExecutor:
             return f"command refused: {state.get('last_refusal', '')}"
         return None
 
+    def _line(self, index: int, start: np.ndarray):
+        """Return linear_path to pose `index` from `start`, computed once per start joints."""
+        key = (index, np.asarray(start, dtype=float).tobytes())
+        if key not in self._lines:
+            path, length = linear_path(self.robot, start, self.loop.poses[index].base_from_flange)
+            self._lines[key] = (None if path is None else path.copy(), length)
+        path, length = self._lines[key]
+        return (None if path is None else path.copy()), length
+
     def _move(self, now: float, first: bool = False) -> list[Action]:
         pose = self.loop.poses[self.index]
         goal = self.joints(self.index)
         start = self.q if first else self.joints(self.index - 1)
         if pose.motion == "linear" and not first:
-            path, length = linear_path(self.robot, start, pose.base_from_flange)
+            path, length = self._line(self.index, start)
             if path is None:
                 # Only reached from the dwelling state (first moves are joint moves), so the
                 # run is active and abort() applies.

@@ -188,7 +188,9 @@ def linear_path(robot: RobotModel, q_start: np.ndarray, base_from_flange_end: np
 def _tracked_path(robot: RobotModel, poses: np.ndarray, q_start: np.ndarray, s: np.ndarray,
                   length: float):
     """A numerical arm's straight line: each sample by Newton from the one before (the
-    least-norm step, so a redundant arm's self-motion stays still)."""
+    least-norm step, so a redundant arm's self-motion stays still). For a redundant arm where
+    the line ends on its self-motion depends on this path: the planner stores that end as the
+    pose's joints and the executor follows the same computation (verify_loop checks both)."""
     path = np.empty((len(poses), robot.n_joints))
     path[0] = q_start
     for i in range(1, len(poses)):
