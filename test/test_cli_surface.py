@@ -10,7 +10,8 @@ from robot_phm.cli import build_parser
 ROOT = Path(__file__).resolve().parents[1]
 
 COMMANDS = {
-    "demo": "--offline --out --loop --poses --sim-truth --time-scale --loops --fleet --record-inputs-only",
+    "demo": "--offline --out --loop --poses --sim-truth --time-scale --loops --fleet "
+            "--record-inputs-only",
     "launch": "config --record --allow-unknown-parameters",
     "replay": "bag --json --robot --robot-id --history --min-poses --rig --target --record "
               "--namespace",

@@ -3,7 +3,8 @@ calibration file of ur_description (what ur_calibration writes and ur_robot_driv
 load) and a URDF.
 
 The URDF is written for any arm (each joint's origin followed by its constant error); the
-ur_description file for UR arms. ur_description's chain: base_link_inertia (the DH base, the controller's `base`) -> for each joint
+ur_description file for UR arms. ur_description's chain: base_link_inertia (the DH base, the
+controller's `base`) -> for each joint
 its origin (x, y, z, then roll, pitch, yaw: R = Rz(yaw) Ry(pitch) Rx(roll)) -> rotation about the
 joint's z; wrist_3_link -> flange -> tool0 is the identity. The model's chain,
 prod_j Rz(q_j) Tz(d_j) Tx(a_j) Rx(alpha_j) E_j, is rewritten in that form with each joint's

@@ -112,7 +112,8 @@ def _cmd_assess(args) -> int:
 
 def register(sub) -> None:
     p = sub.add_parser("urdf", help="print a robot model as URDF (tool0 = flange)")
-    p.add_argument("--robot", default="ur3", help="ur3 (default), ur3e, ur5, ur10 or FILE.urdf[:base]:tip")
+    p.add_argument("--robot", default="ur3",
+                   help="ur3 (default), ur3e, ur5, ur10 or FILE.urdf[:base]:tip")
     p.add_argument("--prefix", default="", help="prefix for joint names, like the UR driver's")
     p.set_defaults(func=_cmd_urdf)
     p = sub.add_parser("calibrate", help="identify the joint-error model from a measurement CSV")

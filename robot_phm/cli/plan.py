@@ -74,7 +74,8 @@ def _cmd_plan(args) -> int:
 
 def register(sub) -> None:
     p = sub.add_parser("plan", help="design a fixed loop (or --show one): scores, YAML, plot")
-    p.add_argument("--robot", default="ur3", help="robot of the default cell (config/ROBOT_cell.yaml; a URDF: config/STEM_cell.yaml)")
+    p.add_argument("--robot", default="ur3", help="robot of the default cell "
+                   "(config/ROBOT_cell.yaml; a URDF: config/STEM_cell.yaml)")
     p.add_argument("--cell", help="cell YAML (robot, table, obstacles, rig, target)")
     p.add_argument("--config", help="plan settings YAML (keys as in the README)")
     p.add_argument("--out", help="loop YAML to write")

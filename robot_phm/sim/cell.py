@@ -1,5 +1,6 @@
-"""The simulated cell (a UR3 by default, any arm its cell file names): a controller that follows joint trajectories, encoders that read
-with noise, true kinematics with the hidden errors, and protective stops on collision (PyBullet).
+"""The simulated cell (a UR3 by default, any arm its cell file names): a controller that
+follows joint trajectories, encoders that read with noise, true kinematics with the hidden
+errors, and protective stops on collision (PyBullet).
 
 Time is simulated: `step()` advances it by one controller period. Nothing here knows ROS.
 """
