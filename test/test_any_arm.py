@@ -228,3 +228,14 @@ def test_joint_states_of_another_arm_are_named(iiwa, ur3):
         joint_order(list(ur3.joint_names), iiwa.joint_names)
     order = joint_order(list(reversed(iiwa.joint_names)), iiwa.joint_names)
     np.testing.assert_array_equal(order, np.arange(7)[::-1])
+
+
+def test_a_recording_of_another_chain_is_not_assessed_with_this_one(iiwa):
+    from robot_phm.monitoring.monitor import HealthMonitor
+
+    edited = robot_from_urdf(iiwa.urdf.replace('xyz="0 0 0.2155"', 'xyz="0 0 0.2165"', 1))
+    monitor = HealthMonitor(edited)
+    monitor.on_loop_status({"event": "started", "loop_id": "L1", "stamp": 1.0,
+                            "robot": "kuka_iiwa14", "robot_chain": iiwa.chain_digest})
+    assert "L1" not in monitor.loops
+    assert any("another kuka_iiwa14 chain" in reason for reason in monitor.counts)

@@ -157,6 +157,7 @@ def assess_loop(monitor: HealthMonitor, loop_id: str, *, robot_id: str, history=
         "time": now, "stamp": float(meas.stamps[-1]), "first_stamp": float(meas.stamps[0]),
         "uid": uuid.uuid4().hex,        # the assessment's own id: stored once, however often sent
         "robot_id": robot_id, "loop_id": loop_id, "robot": monitor.robot.name,
+        "robot_chain": monitor.robot.chain_digest,
         "poses": len(meas), "measurement": info, "fit": summary,
         "accuracy": report["accuracy"], "root_cause": report["root_cause"],
         "joints": joints, "joint_errors": report["joint_errors"], "verdict": report["verdict"],

@@ -233,6 +233,11 @@ class HealthMonitor:
             if robot != self.robot.name:
                 self.counts[f"loop of a {robot}, but this monitor models a {self.robot.name}"] += 1
                 return None
+            chain = info.get("robot_chain", self.robot.chain_digest)
+            if chain != self.robot.chain_digest:
+                self.counts[f"loop of another {robot} chain ({chain}), this monitor models "
+                            f"{self.robot.chain_digest}"] += 1
+                return None
             data = LoopData(loop_id, started=stamp)
             data.status = "running"
             self.loops[loop_id] = data

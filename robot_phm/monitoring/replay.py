@@ -182,6 +182,11 @@ def replay_bag(path, robot: RobotModel, *, robot_id: str | None = None, history=
                     raise BagError(f"{path}: loop {info.get('loop_id')} was run on a {recorded}; "
                                    f"replaying it with the {robot.name} model would assess the "
                                    f"wrong arm (use --robot {recorded})")
+                chain = info.get("robot_chain", robot.chain_digest)
+                if chain != robot.chain_digest:
+                    raise BagError(f"{path}: loop {info.get('loop_id')} was run on another "
+                                   f"{recorded} chain ({chain}, the --robot's "
+                                   f"{robot.chain_digest}): its URDF is not this one")
                 if "robot_id" in info:
                     recorded_ids[str(info.get("loop_id"))] = str(info["robot_id"])
                 monitor.on_loop_status(info)

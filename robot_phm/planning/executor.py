@@ -135,7 +135,8 @@ class LoopExecutor:
         # The robot model goes on record: a recording replayed with another model is refused.
         started = Action("loop", info={"event": "started", "loop_id": loop_id,
                                        "from_index": from_index, "poses": len(self.loop.poses),
-                                       "robot": self.robot.name, "stamp": now,
+                                       "robot": self.robot.name,
+                                       "robot_chain": self.robot.chain_digest, "stamp": now,
                                        "compensation": compensation})
         return [started, *self._move(now, first=True)]
 
