@@ -223,6 +223,17 @@ def test_bad_robot_specs_name_what_is_wrong(tmp_path, iiwa):
     assert part.n_joints == 4
 
 
+def test_the_launch_check_knows_the_robot_parameter():
+    from robot_phm.launch.check import check_parameters, declared_parameters
+    from robot_phm.launch.graph import NodeSpec
+
+    for node in ("joint_state_bridge", "health_estimator", "compensator"):
+        assert declared_parameters(node)["robot"] is str
+    errors, unknown = check_parameters([NodeSpec("estimator", "health_estimator",
+                                                 {"robot": "kuka_iiwa14.urdf"})])
+    assert errors == [] and unknown == []
+
+
 def test_joint_states_of_another_arm_are_named(iiwa, ur3):
     with pytest.raises(ValueError, match="joints missing: iiwa_joint_1"):
         joint_order(list(ur3.joint_names), iiwa.joint_names)

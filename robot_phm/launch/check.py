@@ -63,6 +63,9 @@ def declared_parameters(executable: str) -> dict:
                 and call.func.id in ("declare", "declare_choice") and len(call.args) >= 3
                 and isinstance(call.args[1], ast.Constant) and isinstance(call.args[1].value, str)):
             found[call.args[1].value] = _literal_type(call.args[2])
+        elif (isinstance(call, ast.Call) and isinstance(call.func, ast.Name)
+                and call.func.id == "declare_robot"):
+            found["robot"] = str                 # nodes.common.declare_robot's one parameter
     return found
 
 
