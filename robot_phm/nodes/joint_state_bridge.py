@@ -69,9 +69,11 @@ class JointStateBridge(GraphNode):
                              f"parameter names the {self.robot.source}")
         truth = load_sim_truth(declare(self, "truth_file", str(config_path("sim_truth.yaml")),
                                        "hidden truth YAML (joint errors, wear, noise)"), cell)
-        default_home = ([0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0] if self.robot.is_ur
-                        else np.clip(0.0, self.robot.lower, self.robot.upper).tolist())
-        home = declare(self, "home", default_home, "initial joints (rad)")
+        ur_home = [0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0]
+        home = declare(self, "home", [0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0],
+                       "initial joints (rad; default UR's home, for another arm every joint at 0)")
+        if not self.robot.is_ur and list(home) == ur_home:     # not given: the other arm's 0
+            home = np.clip(0.0, self.robot.lower, self.robot.upper).tolist()
         if len(home) != self.robot.n_joints:
             raise ValueError(f"parameter home: {len(home)} joints, the {self.robot.name} has "
                              f"{self.robot.n_joints}")
