@@ -6,7 +6,8 @@ scrambled Sobol set over the limits; each seed is iterated with damped least squ
 and rad and kept when reached, inside the limits (after whole turns), and not a root already
 found (within 1e-6 rad). Redundancy rule (7 joints): of each root's self-motion, the
 configuration nearest the reference posture, reached by the null-space gradient of
-||q - reference||^2 while the pose is held; so a redundant arm's solution is reproducible.
+|wrap(q - reference)|^2 while the pose is held (its gain halved for a root whose distance grew:
+a full step can cycle); so a redundant arm's solution is reproducible.
 
 Branches are labelled by three signs: shoulder (+1: q1 = phi + asin(d4/r), -1: the other root),
 wrist (sign of sin q5) and elbow (sign of q3). Branch index = 4*(shoulder<0) + 2*(wrist<0) +

@@ -83,7 +83,7 @@ def robot_to_dict(robot: RobotModel) -> dict:
     """Return the kinematic chain a model is fitted on, as model.json stores it."""
     out = {"name": robot.name, "source": robot.source or robot.name,
            "joint_names": list(robot.joint_names),
-           "chain": {"origins": np.round(robot.origins, 15).tolist(),
+           "chain": {"origins": np.asarray(robot.origins).tolist(),
                      "digest": robot.chain_digest, "base_link": robot.base_link,
                      "tip_link": robot.tip_link,
                      "lower": robot.lower.tolist(), "upper": robot.upper.tolist(),
