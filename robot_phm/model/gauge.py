@@ -1,22 +1,23 @@
 """The gauge of the joint-error model: the directions that no loop measurement can see, for any
-chain, found from the structure of the loop's whitened Jacobian rather than listed by hand.
+chain, found from the structure of the loop's Jacobian rather than listed by hand.
 
 `structural_gauge` evaluates the Jacobian of the nominal model at generic poses spread over the
-layout's joint ranges (a fixed quasi-random set, far more equations than parameters; generic
-instrument and target transforms), scales every column to unit length (metres and radians weigh
-alike) and walks the columns in a fixed order of preference, keeping each that adds a direction
-and fixing each that lies (to 1e-8) in the span of those kept. What is fixed is then exactly the
+arm's joint limits (within +-pi; a fixed quasi-random set, far more equations than parameters;
+generic instrument and target transforms), scales every column to unit length (metres and
+radians weigh alike; whitening the rows by any full-rank noise leaves the null space as it is)
+and walks the columns in a fixed order of preference, keeping each that adds a direction and
+fixing each that lies (to 1e-8) in the span of those kept. What is fixed is then exactly the
 structural null space: no set of poses can identify it. The order of preference keeps the target
 transform, the angle-dependent terms and the compliances, then the joints' constants from the last
 joint to the first, then the camera transform; for a UR arm this fixes the 18 constants of
-METHOD.md's table (per axis a slide and a turn along it, the last joint's constant as the target's):
-tested. Data-dependent rank loss is not here: the estimator's pivoted QR finds it per fit.
+METHOD.md's table (per axis a slide and a turn along it, the last joint's constant as the
+target's): tested. Data-dependent rank loss is not here: the estimator's pivoted QR finds it per
+fit.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import lru_cache
 
 import numpy as np
 
@@ -61,35 +62,28 @@ def generic_poses(robot: RobotModel, layout: ParameterLayout, n: int) -> np.ndar
     return layout.joint_lower + unit * (layout.joint_upper - layout.joint_lower)
 
 
+# (chain digest, order, compliance, kind) -> Gauge. The gauge is structural: it does not depend
+# on the ranges a loop's data span, so one search on the arm's limits serves every fit.
+_FOUND: dict = {}
+
+
 def structural_gauge(robot: RobotModel, layout: ParameterLayout, kind: str = "pose") -> Gauge:
     """Return the gauge of `layout` on `robot` for 'pose' (6-D) or 'point' (3-D) loops."""
-    return _structural_gauge(robot.chain_digest, _Key(robot), layout.order,
-                             layout.joint_mid.tobytes(), layout.joint_half.tobytes(),
-                             layout.compliance, kind)
-
-
-class _Key:
-    """Carries the robot into the cache without taking part in its key (the digest does)."""
-
-    def __init__(self, robot):
-        self.robot = robot
-
-    def __hash__(self):
-        return 0
-
-    def __eq__(self, other):
-        return isinstance(other, _Key)
-
-
-@lru_cache(maxsize=64)
-def _structural_gauge(_digest, key: _Key, order, mid, half, compliance, kind) -> Gauge:
-    robot = key.robot
-    layout = ParameterLayout(order, np.frombuffer(mid), np.frombuffer(half), compliance)
     if layout.n_joints != robot.n_joints:
         raise ValueError(f"the layout has {layout.n_joints} joints, the {robot.name} "
                          f"{robot.n_joints}")
+    key = (robot.chain_digest, layout.order, layout.compliance, kind)
+    if key not in _FOUND:
+        lower = np.maximum(robot.lower, -np.pi)
+        upper = np.minimum(robot.upper, np.pi)
+        _FOUND[key] = _search(robot, ParameterLayout.from_range(
+            layout.order, lower, upper, layout.compliance), kind)
+    return _FOUND[key]
+
+
+def _search(robot: RobotModel, layout: ParameterLayout, kind: str) -> Gauge:
     model = JointErrorModel.nominal(robot, layout, _GENERIC_CAMERA, _GENERIC_TARGET)
-    if compliance:
+    if layout.compliance:
         model = model.retract(np.concatenate([np.zeros(layout.n_parameters - layout.n_joints),
                                               np.full(layout.n_joints, 1e-4)]))
     m = 6 if kind == "pose" else 3
