@@ -29,12 +29,12 @@ def test_one_loop_of_the_7_joint_cell_names_the_worn_joint(tmp_path):
     with open(tmp_path / "nodes.log", "w") as log, SimGraph(specs, env, log) as sim:
         sim.wait_ready(listeners=2)
         sim.start_loop()
-        deadline = time.monotonic() + 420
-        aborted = lambda: [e for e in sim.ended() if e["event"] == "aborted"]  # noqa: E731
-        while not sim.records and not aborted() and time.monotonic() < deadline:
+        # Until the assessment, an aborted loop, or 9 minutes (the loop takes ~80 s of wall
+        # time on an idle machine, about twice that with a core busy).
+        deadline = time.monotonic() + 540
+        while (not sim.records and not any(e["event"] == "aborted" for e in sim.ended())
+               and time.monotonic() < deadline):
             sim.spin_until(lambda: False, 1.0)
-        if not sim.records and not aborted():     # the loop ended: its assessment follows
-            sim.spin_until(lambda: bool(sim.records), 120)
         assert sim.records, (sim.ended(), (tmp_path / "nodes.log").read_text()[-3000:])
         record = sim.records[-1]
     assert "error" not in record, record["error"]
