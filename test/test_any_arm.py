@@ -123,6 +123,19 @@ def test_a_model_json_keeps_its_chain_and_is_refused_for_another(tmp_path, iiwa,
     edited = robot_from_urdf(iiwa.urdf.replace('xyz="0 0 0.2155"', 'xyz="0 0 0.2165"', 1))
     with pytest.raises(ValueError, match="another kuka_iiwa14 chain"):
         model_of_robot(path.read_text(), edited, "/phm/model")
+    # A model fitted on a URDF stays readable after the file changed, as the chain it was fitted
+    # on, and is refused for the new one.
+    urdf = tmp_path / "arm.urdf"
+    urdf.write_text(iiwa.urdf)
+    arm = load_robot(str(urdf))
+    on_file = save_model(tmp_path / "on_file.json", StoredModel(
+        truth.__class__(arm, layout, truth.joint_error_coefficients), "pose",
+        np.eye(layout.n_parameters) * 1e-12))
+    urdf.write_text(iiwa.urdf.replace('xyz="0 0 0.2155"', 'xyz="0 0 0.2165"', 1))
+    kept = load_model(on_file).model.robot
+    assert kept.chain_digest == arm.chain_digest != load_robot(str(urdf)).chain_digest
+    with pytest.raises(ValueError, match="another kuka_iiwa14 chain"):
+        model_of_robot(on_file.read_text(), load_robot(str(urdf)), "/phm/model")
     doc["robot"]["chain"]["origins"][3][2][3] += 1e-3        # a stored chain edited by hand
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps(doc))

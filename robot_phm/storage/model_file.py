@@ -99,8 +99,10 @@ def robot_to_dict(robot: RobotModel) -> dict:
 
 def robot_from_dict(data: dict) -> RobotModel:
     """Return the chain a model.json was fitted on: a UR shorthand's, or a URDF's (from the file
-    when it is still there and the same chain, for its geometry and masses; else as stored).
-    Raises when the stored chain is not what its name or file now give."""
+    when it is still there and the same chain, for its geometry and masses; else as stored, so
+    that a model stays readable after its URDF changed: a model belongs to the chain it was
+    fitted on, and comparisons by chain digest refuse it for the new one). Raises when the stored
+    chain does not give its own digest."""
     chain = data.get("chain")
     source = data.get("source", data["name"])
     if chain is None:                           # written before chains were stored: a UR name
@@ -124,11 +126,7 @@ def robot_from_dict(data: dict) -> RobotModel:
         if not is_urdf_spec(source):
             raise
         return stored                           # the URDF is elsewhere now: the stored chain
-    if current.chain_digest != stored.chain_digest:
-        raise ValueError(f"robot: fitted on another chain than {source!r} gives now (digest "
-                         f"{stored.chain_digest}, now {current.chain_digest}); a model belongs "
-                         "to the chain it was fitted on")
-    return current
+    return current if current.chain_digest == stored.chain_digest else stored
 
 
 def save_model(path, stored: StoredModel) -> Path:
