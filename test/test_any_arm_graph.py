@@ -12,7 +12,7 @@ import numpy as np
 from robot_phm.demos.cell import (DASHBOARDS, SimGraph, arm_overrides, loop_middle, sim_specs,
                                   truth_figures)
 from robot_phm.io.config_file import config_path
-from robot_phm.planning import load_loop, save_loop
+from robot_phm.planning import load_cell, load_loop, save_loop
 from robot_phm.storage.history import History
 from robot_phm.storage.model_file import model_from_dict
 
@@ -21,10 +21,11 @@ def test_one_loop_of_the_7_joint_cell_names_the_worn_joint(tmp_path):
     loop = load_loop(config_path("kuka_iiwa14_loop.yaml"))
     loop.cell = str(loop.cell_path().resolve())
     loop_file = save_loop(loop, tmp_path / "loop.yaml")
+    robot = load_cell(loop.cell).robot
     truth_file = config_path("sim_truth_iiwa14.yaml")
     specs, env = sim_specs(data=tmp_path, loop_file=loop_file, time_scale=2.0, start_time=0.0,
                            home=loop.poses[0].joints, min_poses=20,
-                           overrides=arm_overrides(loop, truth_file))
+                           overrides=arm_overrides(loop, robot, truth_file))
     specs = [s for s in specs if s.executable not in DASHBOARDS]
     with open(tmp_path / "nodes.log", "w") as log, SimGraph(specs, env, log) as sim:
         sim.wait_ready(listeners=2)

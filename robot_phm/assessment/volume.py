@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..kinematics import RobotModel, forward, inverse_many, inverse_numeric
+from ..kinematics import RobotModel, forward, inverse_many
 
 # Tool z pointing down in the base frame, tool x along base x: the usual pick-and-place attitude.
 TOOL_DOWN = np.array([[1.0, 0, 0], [0, -1.0, 0], [0, 0, -1.0]])
@@ -36,8 +36,7 @@ def cartesian_grid(robot: RobotModel, *, spacing: float = 0.05, min_height: floa
     poses = np.tile(np.eye(4), (int(keep.sum()), 1, 1))
     poses[:, :3, :3] = rotation
     poses[:, :3, 3] = xyz[keep]
-    joints, valid = (inverse_many(robot, poses) if robot.is_ur
-                     else inverse_numeric(robot, poses, n_seeds=4))     # one root is enough
+    joints, valid = inverse_many(robot, poses, n_seeds=4)     # numerical: one root is enough
     valid &= robot.within_limits(np.nan_to_num(joints))
     has = valid.any(axis=1)
     first = np.argmax(valid, axis=1)

@@ -74,8 +74,8 @@ def estimator(console: Console | None = None, robot_name: str = "ur3") -> dict:
     truth = realistic_truth(robot, layout, seed=3)
     q_held = layout.joint_lower + np.random.default_rng(7).uniform(
         size=(1000, robot.n_joints)) * (layout.joint_upper - layout.joint_lower)
-    for kind in ("pose", "point"):
-        gauge = structural_gauge(robot, layout, kind)
+    gauges = {kind: structural_gauge(robot, layout, kind) for kind in ("pose", "point")}
+    for kind, gauge in gauges.items():
         console.print(f"{robot.name} ({robot.n_joints} joints), {kind} loops: "
                       f"{len(gauge.indices)} parameters no loop can see, found from the "
                       f"Jacobian (its null space: {gauge.null_dimension} dimensions)")
@@ -149,8 +149,7 @@ def estimator(console: Console | None = None, robot_name: str = "ur3") -> dict:
     results["points_fit_s"] = t_pts
     results["points"] = {"rms_m": rms_p, "ratio_crb": rms_p / crb_p, "status": fit.status,
                          "free": len(fit.free)}
-    results["gauge"] = {kind: len(structural_gauge(robot, layout, kind).indices)
-                        for kind in ("pose", "point")}
+    results["gauge"] = {kind: len(gauge.indices) for kind, gauge in gauges.items()}
     if not robot.is_ur:
         console.print("The UR5 laser-tracker case, joint compliance and the sample bag's replay "
                       "are UR3/UR5 cases: left out for this arm.")

@@ -140,12 +140,12 @@ def sim_robot_id(robot) -> str:
     return f"{robot.name}-sim"
 
 
-def arm_overrides(loop, truth_file=None) -> dict:
-    """Return the node parameters that make the simulated graph the loop's arm (loop.cell: an
-    absolute path): the bridge simulates it in its cell (with truth_file's hidden errors, default
-    the bridge's), the estimator and compensator model it, all under its id."""
+def arm_overrides(loop, robot, truth_file=None) -> dict:
+    """Return the node parameters that make the simulated graph the loop's arm `robot` (loop.cell:
+    an absolute path): the bridge simulates it in its cell (with truth_file's hidden errors,
+    default the bridge's), the estimator and compensator model it, all under its id."""
     cell_file = str(loop.cell)
-    robot_id = sim_robot_id(load_cell(cell_file).robot)
+    robot_id = sim_robot_id(robot)
     overrides = {"joint_state_bridge": {"robot": loop.robot, "cell_file": cell_file},
                  "health_estimator": {"robot": loop.robot, "robot_id": robot_id},
                  "loop_executor": {"hardware_id": robot_id}, "compensator": {"robot": loop.robot}}
@@ -311,7 +311,7 @@ def run(console: Console | None = None, *, out_dir="out", n_poses: int | None = 
     truth_file = Path(sim_truth) if sim_truth else None
     if loops > 1 and wear_per_loop_m > 0:
         truth_file = demo_truth(loop, data / "sim_truth.yaml", wear_per_loop_m, truth_file)
-    overrides = arm_overrides(loop, truth_file)
+    overrides = arm_overrides(loop, robot, truth_file)
     overrides.update(dashboard_overrides(data / "opcua"))
     specs, env = sim_specs(data=data, loop_file=loop_file, time_scale=time_scale,
                            start_time=start_time, home=loop.poses[0].joints,

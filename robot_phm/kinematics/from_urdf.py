@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .robots import RobotModel
+from .robots import RobotModel, split_urdf_spec
 
 _REVOLUTE = {"JointModelRX": (1.0, 0, 0), "JointModelRY": (0, 1.0, 0), "JointModelRZ": (0, 0, 1.0),
              "JointModelRUBX": (1.0, 0, 0), "JointModelRUBY": (0, 1.0, 0),
@@ -29,9 +29,8 @@ class URDFError(ValueError):
 
 def split_spec(spec: str) -> tuple[Path, str | None, str | None]:
     """Return (file, base_link or None, tip_link or None) of `FILE.urdf[:base_link]:tip_link`."""
-    text = str(spec)
-    cut = text.lower().rindex(".urdf") + len(".urdf")
-    path, rest = Path(text[:cut]), text[cut:]
+    file, rest = split_urdf_spec(spec)
+    path = Path(file)
     names = [n for n in rest.split(":")[1:]] if rest else []
     if rest and not rest.startswith(":") or len(names) > 2 or any(not n for n in names):
         raise URDFError(f"robot {spec!r}: write FILE.urdf, FILE.urdf:tip_link or "

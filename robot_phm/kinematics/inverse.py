@@ -192,13 +192,13 @@ def inverse_numeric(robot: RobotModel, poses, *, reference=None, n_seeds: int = 
 
 
 def inverse_many(robot: RobotModel, poses, q6_reference=0.0, *, reach_slack: float = 1e-10,
-                 reference=None):
+                 reference=None, n_seeds: int = NUMERIC_SEEDS):
     """Return the inverse's branches for many base_from_flange poses (N, 4, 4): for a UR-type
     arm the 8 analytic branches, else the numerical roots (`inverse_numeric`, from the
-    `reference` posture and fixed seeds; q6_reference and reach_slack are the analytic one's).
-    """
+    `reference` posture and n_seeds fixed seeds; q6_reference and reach_slack are the analytic
+    one's)."""
     if not robot.is_ur:
-        return inverse_numeric(robot, poses, reference=reference)
+        return inverse_numeric(robot, poses, reference=reference, n_seeds=n_seeds)
     return inverse_analytic(robot, poses, q6_reference, reach_slack=reach_slack)
 
 

@@ -139,6 +139,13 @@ def is_urdf_spec(name: str) -> bool:
     return ".urdf" in str(name).lower()
 
 
+def split_urdf_spec(spec: str) -> tuple[str, str]:
+    """Return (the file, the rest: '' or ':tip' or ':base:tip') of a URDF robot spec."""
+    text = str(spec)
+    cut = text.lower().rindex(".urdf") + len(".urdf")
+    return text[:cut], text[cut:]
+
+
 def load_robot(name: str = "ur3", *, prefix: str = "") -> RobotModel:
     """Return the robot model `name`: a shorthand ('ur3', 'ur3e', 'ur5', 'ur10') or a URDF file,
     `FILE.urdf` (the chain from the root link to the only leaf), `FILE.urdf:tip_link` or

@@ -17,7 +17,7 @@ fit.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -83,9 +83,8 @@ def structural_gauge(robot: RobotModel, layout: ParameterLayout, kind: str = "po
 
 def _search(robot: RobotModel, layout: ParameterLayout, kind: str) -> Gauge:
     model = JointErrorModel.nominal(robot, layout, _GENERIC_CAMERA, _GENERIC_TARGET)
-    if layout.compliance:
-        model = model.retract(np.concatenate([np.zeros(layout.n_parameters - layout.n_joints),
-                                              np.full(layout.n_joints, 1e-4)]))
+    if layout.compliance:                # a compliance of 0 would hide its column's structure
+        model = replace(model, joint_compliance=np.full(layout.n_joints, 1e-4))
     m = 6 if kind == "pose" else 3
     q = generic_poses(robot, layout, max(64, 3 * layout.n_parameters // m))
     predicted = model.camera_from_target(q)
@@ -97,8 +96,9 @@ def _search(robot: RobotModel, layout: ParameterLayout, kind: str) -> Gauge:
     basis = np.zeros((len(jac), 0))
     kept, fixed = [], []
     for i in preference_order(layout):
-        v = cols[:, i] - basis @ (basis.T @ cols[:, i]) if norms[i] > 0 else cols[:, i]
-        v = v - basis @ (basis.T @ v)                  # twice: Gram-Schmidt keeps its digits
+        v = cols[:, i]
+        for _ in range(2):                             # twice: Gram-Schmidt keeps its digits
+            v = v - basis @ (basis.T @ v)
         size = np.linalg.norm(v)
         if norms[i] > 0 and size > DEPENDENT:
             basis = np.column_stack([basis, v / size])
@@ -118,8 +118,10 @@ def _search(robot: RobotModel, layout: ParameterLayout, kind: str) -> Gauge:
             f" (and {len(big) - 3} more)" if len(big) > 3 else "")
         reasons[i] = (f"{names[i]}: what it does to every {kind} measurement, {partners} "
                       "does too (no loop can tell them apart)")
+    # The null space's dimension, independently of the walk (a check the tests and the bench
+    # print): singular values below 1e-6 of the largest (the fixed columns' are ~1e-15).
     singular = np.linalg.svd(cols, compute_uv=False)
-    null = int(np.sum(singular < DEPENDENT * 1e2 * singular[0]))
+    null = int(np.sum(singular < 1e-6 * singular[0]))
     return Gauge(np.array(sorted(fixed), dtype=int), reasons, null)
 
 

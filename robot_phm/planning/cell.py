@@ -9,6 +9,7 @@ import numpy as np
 
 from ..io.config_file import ConfigError, Section, config_path, load_yaml, read_transform, resolve
 from ..kinematics import ROBOT_NAMES, RobotModel, is_urdf_spec, load_robot
+from ..kinematics.robots import split_urdf_spec
 from ..kinematics.se3 import invert
 from ..sensing.rig import StereoRig, load_rig, look_at
 from ..sensing.target import CharucoTarget, load_target
@@ -81,10 +82,9 @@ def robot_spec(file, spec: str, where: str) -> str:
             raise ConfigError(f"{where}: {spec!r} is not one of {', '.join(ROBOT_NAMES)} nor a "
                               "URDF file (X.urdf[:base_link]:tip_link)")
         return spec
-    cut = spec.lower().rindex(".urdf") + len(".urdf")
-    urdf = Path(spec[:cut])
-    if not urdf.is_absolute() and (Path(file).parent / urdf).is_file():
-        return str(Path(file).parent / urdf) + spec[cut:]
+    urdf, rest = split_urdf_spec(spec)
+    if not Path(urdf).is_absolute() and (Path(file).parent / urdf).is_file():
+        return str(Path(file).parent / urdf) + rest
     return spec
 
 
@@ -131,5 +131,5 @@ def default_cell_path(robot: str = "ur3") -> Path:
     """Return the shipped cell file for a robot (config/<robot>_cell.yaml; for a URDF,
     config/<its file's stem>_cell.yaml)."""
     if is_urdf_spec(robot):
-        robot = Path(robot[:robot.lower().rindex(".urdf")]).name
+        robot = Path(split_urdf_spec(robot)[0]).stem
     return config_path(f"{robot}_cell.yaml")

@@ -269,9 +269,9 @@ class LoopExecutor:
         key = (index, np.asarray(start, dtype=float).tobytes())
         if key not in self._lines:
             path, length = linear_path(self.robot, start, self.loop.poses[index].base_from_flange)
-            self._lines[key] = (None if path is None else path.copy(), length)
+            self._lines[key] = (path, length)
         path, length = self._lines[key]
-        return (None if path is None else path.copy()), length
+        return (None if path is None else path.copy()), length      # the caller edits its end
 
     def _move(self, now: float, first: bool = False) -> list[Action]:
         pose = self.loop.poses[self.index]

@@ -15,6 +15,7 @@ import numpy as np
 from ..io.config_file import (ConfigError, dump_yaml, load_yaml, read_transform, resolve,
                               transform_to_dict)
 from ..kinematics import is_urdf_spec, load_robot
+from ..kinematics.robots import split_urdf_spec
 from ..storage.files import write_text_atomic
 from .cell import robot_spec
 
@@ -82,10 +83,9 @@ def loop_to_dict(loop: Loop, folder: Path | None = None) -> dict:
     if cell is not None and folder is not None:
         cell = os.path.relpath(Path(cell).resolve(), Path(folder).resolve())
     if is_urdf_spec(robot) and folder is not None:
-        cut = robot.lower().rindex(".urdf") + len(".urdf")
-        if Path(robot[:cut]).is_file():
-            robot = os.path.relpath(Path(robot[:cut]).resolve(), Path(folder).resolve()) \
-                + robot[cut:]
+        urdf, rest = split_urdf_spec(robot)
+        if Path(urdf).is_file():
+            robot = os.path.relpath(Path(urdf).resolve(), Path(folder).resolve()) + rest
     return {
         "format": LOOP_FORMAT, "version": LOOP_VERSION, "robot": robot,
         "joint_names": list(loop.joint_names), "tcp_frame": "tool0", "cell": cell,
