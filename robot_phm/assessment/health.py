@@ -17,6 +17,8 @@ from ..kinematics import forward
 from ..kinematics.se3 import invert, so3_log
 from ..model import ERROR_COMPONENTS, JointErrorModel, loop_residual
 from ..model.chebyshev import basis, normalise
+from ..model.extrapolation import (beyond_range, describe_outside, extrapolation_sigma,
+                                   outside_joints)
 from .accuracy import EXCLUDED, Alignment, align_deviation, deviation_statistics, pose_deviation
 
 
@@ -30,6 +32,51 @@ def position_error_jacobian(model: JointErrorModel, q) -> tuple[np.ndarray, np.n
     flange = flange_model(model)
     res = loop_residual(flange, q, forward(model.robot, q)[:, :3, 3])
     return res.f, res.d_parameters[:, :, : model.layout.n_coefficients]
+
+
+def extrapolation_uncertainty(model: JointErrorModel, q) -> np.ndarray:
+    """Return the extra 3-D standard deviation (N,) m of the TCP position at joints q (N, n)
+    from the joints beyond the model's range (model.extrapolation), 0 inside it."""
+    q = np.asarray(q, dtype=float)
+    layout = model.layout
+    sigma = extrapolation_sigma(layout, model.joint_error_coefficients, q)     # (N, n, 6)
+    out = np.zeros(len(q))
+    rows = np.any(sigma > 0, axis=(1, 2))
+    if rows.any():
+        _, jac = position_error_jacobian(model, q[rows])
+        # T_0's column of (joint, component) is the TCP's derivative by that error twist.
+        constant = jac.reshape(-1, 3, layout.n_joints, 6, layout.n_terms)[..., 0]
+        out[rows] = np.sqrt(np.einsum("nijm,njm->n", constant ** 2, sigma[rows] ** 2))
+    return out
+
+
+def extrapolation_figures(model: JointErrorModel, q) -> dict:
+    """Return which share of joints q (N, n) lies beyond the model's range, the joints that
+    put it there, and the extra 3-D uncertainty there (m)."""
+    distance = beyond_range(model.layout, q)
+    outside = np.any(distance > 0, axis=1)
+    out = {"poses": int(len(q)), "share_outside": float(outside.mean()),
+           "joints": outside_joints(model.layout, q, model.robot.joint_names),
+           "rule": "beyond its range each error function is held at the edge's value; the "
+                   "extra uncertainty is |slope at the edge| x the distance beyond it"}
+    if outside.any():
+        extra = extrapolation_uncertainty(model, q[outside])
+        out["extra_sigma_3d_m"] = {"mean": float(extra.mean()), "max": float(extra.max())}
+    return out
+
+
+def extrapolation_lines(model: JointErrorModel, q) -> list[str]:
+    """Return warnings for people about the rows of q (N, n) beyond the model's range: how
+    many, the extra uncertainty, and per joint how far (empty when all are inside)."""
+    figures = extrapolation_figures(model, q)
+    if not figures["joints"]:
+        return []
+    extra = figures.get("extra_sigma_3d_m", {"mean": 0.0, "max": 0.0})
+    lines = [f"warning: {figures['share_outside'] * len(q):.0f} of {len(q)} row(s) lie beyond "
+             "the model's joint range: extrapolation (error functions held at the edge); "
+             f"extra position uncertainty there {extra['mean'] * 1e3:.4f} mm mean, "
+             f"{extra['max'] * 1e3:.4f} mm max (1 sd)"]
+    return lines + [f"  {line}" for line in describe_outside(figures["joints"])]
 
 
 def _covariance_root(cov: np.ndarray) -> np.ndarray:

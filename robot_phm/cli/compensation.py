@@ -29,6 +29,7 @@ def _cmd_compensate(args) -> int:
     from threadpoolctl import threadpool_limits
 
     from ..assessment.compensation import compensate
+    from ..assessment.health import extrapolation_lines
     from ..kinematics import forward
     from ..io.csv_io import compensation_to_csv, read_targets_csv
     from ..kinematics.se3 import invert, pose_from_xyz_quat
@@ -56,6 +57,9 @@ def _cmd_compensate(args) -> int:
                                 allow_extrapolation=args.allow_extrapolation)
     seconds = time.perf_counter() - started
     compensation_to_csv(args.out, lines, result)
+    commands = result.joints[np.all(np.isfinite(result.joints), axis=1)]
+    for line in extrapolation_lines(model, commands):
+        print(line, file=sys.stderr)
     ok = result.ok
     print(f"{args.targets}: {len(lines)} {kind} targets compensated in {seconds:.2f} s; "
           f"{int(ok.sum())} ok")

@@ -3,6 +3,7 @@ readings, predict, assess, print the URDF."""
 
 from __future__ import annotations
 
+import argparse
 import sys
 
 from ..estimation import DEFAULT_SIGMA_JOINT, DEFAULT_SIGMA_POSITION, DEFAULT_SIGMA_ROTATION
@@ -18,12 +19,61 @@ def _cmd_urdf(args) -> int:
     return 0
 
 
+def _order(text: str):
+    """Return 'auto' or a Chebyshev order 0..9 from the command line."""
+    if text == "auto":
+        return text
+    try:
+        order = int(text)
+    except ValueError:
+        order = -1
+    if not 0 <= order <= 9:
+        raise argparse.ArgumentTypeError(f"--order {text!r}: 'auto' or a whole number 0..9")
+    return order
+
+
+def _fraction(text: str) -> float:
+    value = float(text)
+    if not 0 < value < 1:
+        raise argparse.ArgumentTypeError(f"--holdout {text!r}: a fraction between 0 and 1")
+    return value
+
+
+def _print_selection(selection: dict) -> None:
+    print(f"model chosen by {selection['rule']}:")
+    print(f"  {'candidate':24s} {'parameters':>10s} {'CV RMS (mm)':>12s}")
+    for row in selection["candidates"]:
+        score = ("not fitted: " + row["reason"] if row["cv_rms_m"] is None
+                 else f"{row['cv_rms_m'] * 1e3:12.4f}")
+        mark = "  <- chosen" if row.get("chosen") else ""
+        print(f"  {row['label']:24s} {row.get('parameters', ''):>10} {score}{mark}")
+
+
+def _variance_line(group: str, vc: dict, given: tuple[float, str], chi2_per_dof: float) -> str:
+    sigma, unit = given
+    if vc["estimated"]:
+        how = "estimated from the residuals"
+    else:
+        how = f"kept as given: {vc.get('kept_because') or 'not estimated'}"
+        if chi2_per_dof > 1.5:
+            # The misfit is then carried by the estimated groups alone: say what that changes.
+            how += (f"; chi2/dof {chi2_per_dof:.1f} says the readings are noisier than given "
+                    "overall and the other groups' factors carry all of it, so the share that "
+                    "is this group's is not known")
+    spread = "" if vc["factor_sd"] is None else f" +- {sigma * vc['factor_sd']:.2g}"
+    return (f"sigma {group}: {sigma * vc['factor']:.3g} {unit}{spread} ({vc['factor']:.2f} x "
+            f"given; {how}; redundancy {vc['redundancy']:.0f})")
+
+
 def _cmd_calibrate(args) -> int:
+    import numpy as np
     from threadpoolctl import threadpool_limits
 
+    from ..assessment.validation import validate, validation_lines
     from ..estimation import Measurements
     from ..io.csv_io import read_measurement_csv
     from ..kinematics import load_robot
+    from ..model.extrapolation import describe_outside
     from ..monitoring.workflow import calibrate
     from ..storage.model_file import save_model
 
@@ -37,22 +87,31 @@ def _cmd_calibrate(args) -> int:
                                   sigma_position=args.sigma_pos,
                                   sigma_rotation=args.sigma_rot if six_d else None,
                                   stamps=stamps)
+    held_out = None
+    if args.holdout:
+        rng = np.random.default_rng(0)
+        held_out = np.zeros(len(meas), bool)
+        held_out[rng.choice(len(meas), int(round(args.holdout * len(meas))), replace=False)] = True
+        if held_out.sum() < 4 or (~held_out).sum() < 4:
+            raise ValueError(f"--holdout {args.holdout:g} of {len(meas)} poses leaves fewer "
+                             "than 4 on a side")
+        print(f"held out {int(held_out.sum())} poses for validation; calibrating on "
+              f"{int((~held_out).sum())}")
+        meas = meas.subset(~held_out)
     # One BLAS thread, as the bench: these matrices are small, threads only add overhead.
     with threadpool_limits(limits=1):
         stored, result, summary = calibrate(robot, meas, args.order, compliance=args.compliance,
                                             prior_sigma=args.prior_sigma or None)
     save_model(args.out, stored)
-    print(f"status: {summary['status']} ({summary['message']}), {summary['iterations']} "
-          "iterations")
+    if summary["order_selection"]:
+        _print_selection(summary["order_selection"])
+    status = ("converged" if result.success else summary["status"])
+    print(f"status: {status}: {summary['message']} ({summary['iterations']} Gauss-Newton "
+          f"iterations over {summary['rounds']} fit(s) of the robust and variance reweighting)")
     given = {"joints": (args.sigma_joint, "rad"), "positions": (args.sigma_pos, "m"),
              "rotations": (args.sigma_rot, "rad")}
     for group, vc in summary["variance_factors"].items():
-        sigma, unit = given[group]
-        how = ("estimated from the residuals" if vc["estimated"] else
-               "kept as given: these data cannot tell it from the other groups")
-        spread = "" if vc["factor_sd"] is None else f" +- {sigma * vc['factor_sd']:.2g}"
-        print(f"sigma {group}: {sigma * vc['factor']:.3g} {unit}{spread} ({vc['factor']:.2f} x "
-              f"given; {how}, redundancy {vc['redundancy']:.0f})")
+        print(_variance_line(group, vc, given[group], summary["chi2_per_dof"]))
     print(f"chi2/dof against the given sigmas: {summary['chi2_per_dof']:.3f} "
           f"({summary['chi2']:.1f} / {summary['dof']})")
     print(f"condition: {summary['condition']:.1f}; free parameters {summary['free_parameters']}; "
@@ -63,41 +122,79 @@ def _cmd_calibrate(args) -> int:
             f"{c['value']:.3g} +- {c['sigma']:.2g} rad/Nm")
         print(f"compliance of joint {j + 1}: {state}")
     if summary["weakly_constrained"]:
-        print(f"weakly constrained, held by the prior (sigma {args.prior_sigma:g}): "
-              f"{', '.join(summary['weakly_constrained'])}")
+        weak = list(summary["weakly_constrained"])
+        print(f"weakly constrained, held by the prior: {len(weak)} parameter(s): "
+              f"{', '.join(weak[:8])}{', ...' if len(weak) > 8 else ''}")
     print(f"gross outliers excluded: {len(summary['outliers'])}; poses downweighted by the "
           f"robust loss: {summary['downweighted_poses']}")
     for reason in summary["outliers"].values():
         print(f"  {reason}")
     print(f"prediction RMS at the measured poses: before {summary['prediction_rms_before_m'] * 1e3:.4f}"
-          f" mm (nominal kinematics), after {summary['prediction_rms_after_m'] * 1e3:.4f} mm")
+          f" mm (nominal arm, camera and target transforms fitted on these poses), after "
+          f"{summary['prediction_rms_after_m'] * 1e3:.4f} mm (the model, on its own poses)")
+    ranges = np.degrees(np.array(summary["validity_range_rad"]))
+    print("valid over the joint range the data span (+1 %; beyond it each error function is "
+          "held at its edge and the uncertainty grows): "
+          + ", ".join(f"j{j + 1} {lo:.0f}..{hi:.0f}" for j, (lo, hi) in enumerate(ranges))
+          + " deg")
     for warning in summary["warnings"]:
         print(f"warning: {warning}")
     print(f"wrote {args.out}")
+    if held_out is not None:
+        report = validate(stored, joints[held_out], measured[held_out])
+        print("validation on the held-out poses:")
+        for line in validation_lines(report) + describe_outside(report["joints_outside"]):
+            print(f"  {line}")
     return 0 if result.success else 1
 
 
-def _cmd_predict(args) -> int:
-    import numpy as np
+def _cmd_validate(args) -> int:
+    import json
 
+    from ..assessment.validation import validate, validation_lines
+    from ..io.csv_io import read_measurement_csv
+    from ..model.extrapolation import describe_outside
+    from ..storage.files import write_json_atomic
+    from ..storage.model_file import load_model
+
+    stored = load_model(args.model)
+    _, joints, measured = read_measurement_csv(args.measurements, robot=stored.model.robot)
+    report = validate(stored, joints, measured, registration=args.register)
+    print(f"{args.measurements} against {args.model}:")
+    for line in validation_lines(report) + describe_outside(report["joints_outside"]):
+        print(line)
+    if args.out:
+        write_json_atomic(args.out, report)
+        print(f"wrote {args.out}")
+    if report["worse_than_nominal"]:
+        print(f"FAIL: the model predicts worse than the nominal arm "
+              f"({report['model']['all']['rms_m'] * 1e3:.4f} against "
+              f"{report['nominal']['all']['rms_m'] * 1e3:.4f} mm RMS): do not use it",
+              file=sys.stderr)
+        return 1
+    print(json.dumps({"verdict": "model better than nominal"}))
+    return 0
+
+
+def _cmd_predict(args) -> int:
+    from ..assessment.health import extrapolation_lines
     from ..io.csv_io import predictions_to_csv, read_joints_csv
     from ..storage.model_file import load_model
 
     stored = load_model(args.model)
-    joints = read_joints_csv(args.joints, robot=stored.model.robot)
-    layout = stored.model.layout
-    outside = np.any((joints < layout.joint_lower) | (joints > layout.joint_upper), axis=1)
-    predicted = stored.model.camera_from_target(joints)
+    model = stored.model
+    joints = read_joints_csv(args.joints, robot=model.robot)
+    predicted = model.camera_from_target(joints)
     predictions_to_csv(args.out, predicted if stored.kind == "pose" else predicted[:, :3, 3])
-    if outside.any():
-        print(f"warning: {int(outside.sum())} row(s) lie outside the model's joint range: "
-              "extrapolation", file=sys.stderr)
+    for line in extrapolation_lines(model, joints):
+        print(line, file=sys.stderr)
     print(f"wrote {len(joints)} predictions to {args.out}")
     return 0
 
 
 def _cmd_assess(args) -> int:
     from ..assessment.accuracy import accuracy_text
+    from ..model.extrapolation import describe_outside
     from ..monitoring.workflow import write_assessment
     from ..storage.model_file import load_model
 
@@ -106,6 +203,14 @@ def _cmd_assess(args) -> int:
     print(f"TCP position error over {report['evaluation_poses']} poses (base and tool "
           f"aligned): {accuracy_text(acc, digits=4)}")
     print(report["verdict"])
+    whole = report["extrapolation"]["working_volume"]
+    extra = whole.get("extra_sigma_3d_m")
+    print(f"these figures cover the model's joint range; {whole['share_outside'] * 100:.0f} % of "
+          "the arm's joint space lies beyond it (extrapolated: error functions held at the edge"
+          + (f", extra uncertainty {extra['mean'] * 1e3:.4f} mm mean, {extra['max'] * 1e3:.4f} "
+             "mm max" if extra else "") + ")")
+    for line in describe_outside(whole["joints"]):
+        print(f"  {line}")
     print(f"wrote {args.out}/assessment.json, error_distribution.png, joint_errors.png")
     return 0
 
@@ -119,7 +224,11 @@ def register(sub) -> None:
     p = sub.add_parser("calibrate", help="identify the joint-error model from a measurement CSV")
     p.add_argument("measurements", help="CSV: stamp,q1..q6,x,y,z[,qx,qy,qz,qw] (rad, m)")
     p.add_argument("--robot", default="ur3")
-    p.add_argument("--order", type=int, default=2, help="Chebyshev order K (default 2)")
+    p.add_argument("--order", type=_order, default="auto",
+                   help="Chebyshev order K, or auto (default): the order and the prior's "
+                        "strength chosen by prediction on poses left out (5-fold)")
+    p.add_argument("--holdout", type=_fraction, metavar="FRACTION",
+                   help="hold out this share of the poses (seeded) and validate on them")
     p.add_argument("--out", required=True, help="model.json to write")
     p.add_argument("--sigma-joint", type=positive, default=DEFAULT_SIGMA_JOINT,
                    help=f"encoder noise, rad (default {DEFAULT_SIGMA_JOINT:g}); a start: the "
@@ -131,9 +240,18 @@ def register(sub) -> None:
     p.add_argument("--compliance", action="store_true",
                    help="also identify one compliance per joint times its gravity torque")
     p.add_argument("--prior-sigma", type=non_negative, default=PRIOR_SIGMA,
-                   help=f"prior sigma of every joint-error coefficient, m or rad (default "
-                        f"{PRIOR_SIGMA:g}; 0: no prior)")
+                   help=f"with a fixed --order: prior sigma of every joint-error coefficient, "
+                        f"m or rad (default {PRIOR_SIGMA:g}; 0: no prior)")
     p.set_defaults(func=_cmd_calibrate)
+    p = sub.add_parser("validate", help="test a model on another session's measurements "
+                                        "against the nominal arm (exit 1 when worse)")
+    p.add_argument("model")
+    p.add_argument("measurements", help="CSV as calibrate reads it: stamp,q1..qn,x,y,z[,quat]")
+    p.add_argument("--register", choices=["base", "base+tool"], default="base",
+                   help="what is fitted again for this session: its base (default), or its "
+                        "base and the target point on the flange")
+    p.add_argument("--out", help="validation.json to write")
+    p.set_defaults(func=_cmd_validate)
     p = sub.add_parser("predict", help="predict measurements from joints with a model")
     p.add_argument("model")
     p.add_argument("joints", help="CSV with columns q1..q6 (rad)")

@@ -37,6 +37,7 @@ import numpy as np
 
 from ..model.error_model import JointErrorModel
 from ..model.gauge import structural_gauge
+from ..model.layout import ParameterLayout
 from .identifiability import check_spread, correlated_pairs, identifiable, weak_parameters
 from .initial import initial_transforms
 from .measurements import (DEFAULT_SIGMA_JOINT, DEFAULT_SIGMA_POSITION, DEFAULT_SIGMA_ROTATION,
@@ -50,7 +51,7 @@ from .variance import redundancy, variance_factor_sd, variance_factors
 
 __all__ = ["DEFAULT_SIGMA_JOINT", "DEFAULT_SIGMA_POSITION", "DEFAULT_SIGMA_ROTATION", "GROUPS",
            "PRIOR_SIGMA", "EstimationResult", "Measurements", "cramer_rao_covariance", "estimate",
-           "whitened_jacobian_blocks"]
+           "fit_transforms", "whitened_jacobian_blocks"]
 
 
 @dataclass
@@ -85,6 +86,7 @@ class EstimationResult:
     pose_weights: np.ndarray | None = None          # (N,) Huber weights, 0 for excluded
     weak: dict[str, str] = field(default_factory=dict)   # parameters held by the prior
     warnings: list[str] = field(default_factory=list)
+    rounds: int = 1                                 # fits of the reweighting (robust, variance)
     # (P, P) the parameters' share of the readings' systematic modes (None without them); the
     # covariance above is the random part alone
     systematic_covariance: np.ndarray | None = None
@@ -138,6 +140,19 @@ def estimate(measurements: Measurements, model: JointErrorModel | None = None, *
                    outlier_alpha=outlier_alpha)
 
 
+def fit_transforms(measurements: Measurements, robot) -> JointErrorModel:
+    """Return the nominal arm (no joint errors) with camera_from_base and flange_from_target
+    fitted to these readings by the same implicit-loop cost: what the arm predicts before any
+    calibration, with the rig registered as well as these data allow (a point target's
+    orientation is not seen and stays at the closed-form start)."""
+    layout = ParameterLayout(0, np.zeros(robot.n_joints), np.ones(robot.n_joints))
+    start = _start_model(measurements, None, robot, layout, True)
+    n_c = layout.n_coefficients
+    free = np.arange(n_c, n_c + (12 if measurements.kind == "pose" else 9))
+    fit = solve(start, measurements, free, None, 100, np.ones(len(measurements)))
+    return fit["model"]
+
+
 def _start_model(meas: Measurements, model, robot, layout, initialise: bool) -> JointErrorModel:
     """Return the model to start from (and to report as the start): the given model, or the nominal
     one of robot and layout; with `initialise`, camera_from_base and flange_from_target from the
@@ -188,6 +203,8 @@ class _Rounds:
     kept: set
     omega: np.ndarray
     iterations: int
+    rounds: int = 1
+    kept_reasons: dict = field(default_factory=dict)
 
 
 def _reweighted_fit(model, meas: Measurements, free, prior, max_iterations: int, limits, *,
@@ -201,10 +218,12 @@ def _reweighted_fit(model, meas: Measurements, free, prior, max_iterations: int,
     groups = [g for g in GROUPS if g != "rotations" or meas.size == 6]
     factors = dict.fromkeys(groups, 1.0)
     kept: set[str] = set()              # groups whose factor these data cannot estimate
+    reasons: dict[str, str] = {}
     omega = np.ones(len(meas))
-    iterations, fit, red = 0, None, None
+    iterations, fit, red, rounds = 0, None, None, 0
     strict = not (robust or variance_components)
     for _round in range(20):
+        rounds += 1
         used = factors                  # the factors this round's fit is made with
         scaled = meas.scaled(factors)
         fit = solve(model, scaled, free, prior, max_iterations, omega,
@@ -220,8 +239,8 @@ def _reweighted_fit(model, meas: Measurements, free, prior, max_iterations: int,
             omega = new_omega
         if variance_components:
             if _round < 3:              # decide what is separable once the weights settled
-                kept = set()
-            new = variance_factors(fit, scaled, red, omega, factors, kept)
+                kept, reasons = set(), {}
+            new = variance_factors(fit, scaled, red, omega, factors, kept, reasons)
             # settled: every factor moves by less than 1 %, or a quarter of its own uncertainty
             sd = variance_factor_sd(red, new, kept)
             changed = changed or any(
@@ -237,9 +256,9 @@ def _reweighted_fit(model, meas: Measurements, free, prior, max_iterations: int,
         scaled = meas.scaled(factors)
         fit = solve(model, scaled, free, prior, max_iterations, omega, fit["v_q"], fit["v_m"],
                     lam=fit["lam"])
-        iterations += fit["iterations"]
+        iterations, rounds = iterations + fit["iterations"], rounds + 1
         red = redundancy(fit["lin"], scaled, fit["covariance"])
-    return _Rounds(fit, red, used, factors, kept, omega, iterations)
+    return _Rounds(fit, red, used, factors, kept, omega, iterations, rounds, reasons)
 
 
 def _result(rounds: _Rounds, meas: Measurements, start, free, fixed_reasons, prior,
@@ -269,6 +288,10 @@ def _result(rounds: _Rounds, meas: Measurements, start, free, fixed_reasons, pri
                        "factor_sd": None if not np.isfinite(sd) else sd,
                        "redundancy": float(red[g]),
                        "estimated": bool(variance_components and g not in rounds.kept)}
+        if not variance_components:
+            variance[g]["kept_because"] = "variance components were not estimated"
+        elif g in rounds.kept:
+            variance[g]["kept_because"] = rounds.kept_reasons.get(g, "")
     # chi2 against the given sigmas over the redundancy: the overall variance factor.
     given = sum(fit["numerator"][g] * rounds.used[g] ** 2 for g in groups)
     return EstimationResult(
@@ -279,7 +302,8 @@ def _result(rounds: _Rounds, meas: Measurements, start, free, fixed_reasons, pri
         outlier_reasons=outlier_reasons(s, fit["statistic"], red["pose"], excluded, gross,
                                         gross_factor=gross_factor,
                                         outlier_alpha=outlier_alpha),
-        iterations=rounds.iterations, status=fit["status"], message=fit["message"],
+        iterations=rounds.iterations, rounds=rounds.rounds, status=fit["status"],
+        message=fit["message"],
         observability=observability_indices(fit["whitened"]), start=start,
         correlated_pairs=correlated_pairs(fit["covariance"], [names[i] for i in free]),
         variance_factors=variance, pose_weights=omega,

@@ -69,8 +69,8 @@ def solve(model, meas: Measurements, free, prior, max_iterations, omega, v_q=Non
             newton = np.linalg.lstsq(normal, grad, rcond=None)[0]
         decrement = float(np.sqrt(max(grad @ newton, 0.0)))
         if decrement < tolerance:
-            status, message = "converged", (f"step left {decrement:.1e} sigma after "
-                                            f"{it - 1} iterations")
+            status, message = "converged", (f"the Gauss-Newton step left moves the parameters "
+                                            f"by {decrement:.1e} sigma, below {tolerance:g}")
             it -= 1
             break
         accepted = False
@@ -89,8 +89,8 @@ def solve(model, meas: Measurements, free, prior, max_iterations, omega, v_q=Non
             lam *= 10
         if not accepted:
             if decrement < 100 * tolerance:
-                status, message = "converged", (f"at the cost's floor, step left "
-                                                f"{decrement:.1e} sigma")
+                status, message = "converged", (f"at the cost's floor: no step lowers it, and "
+                                                f"the one left is {decrement:.1e} sigma")
             else:
                 status, message = "stalled", (f"no step lowered the cost with {decrement:.2g} "
                                               "sigma left (lambda exhausted)")

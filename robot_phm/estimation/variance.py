@@ -65,7 +65,7 @@ def redundancy(lin: Linearisation, meas: Measurements, covariance: np.ndarray) -
 
 
 def variance_factors(fit: dict, meas: Measurements, red: dict, omega, factors,
-                      kept: set[str]) -> dict:
+                      kept: set[str], reasons: dict[str, str] | None = None) -> dict:
     """One Helmert step for the groups' variance factors (sigma multipliers).
 
     With the covariances scaled by the current factors, the quadratic forms q_g = sum v_g' (P
@@ -75,15 +75,17 @@ def variance_factors(fit: dict, meas: Measurements, red: dict, omega, factors,
     cannot be told apart (too little redundancy, a variance that comes out negative, or one
     uncertain by more than 40 %), the doubtful group with the least redundancy (usually the
     joints, whose data sheet is the more trustworthy) goes back to its given sigma and into
-    `kept`; the others are estimated without it.
+    `kept`; the others are estimated without it. `reasons` gets why each kept group is kept.
     """
     out = dict(factors)
+    reasons = {} if reasons is None else reasons
     while True:
         groups = [g for g in fit["numerator"] if g not in kept]
         for g in groups:
             if red[g] < 5:
                 kept.add(g)
                 out[g] = 1.0
+                reasons[g] = f"its redundancy {red[g]:.1f} is below 5"
         groups = [g for g in groups if g not in kept]
         if not groups:
             return out
@@ -101,8 +103,14 @@ def variance_factors(fit: dict, meas: Measurements, red: dict, omega, factors,
         doubtful = [g for k, g in enumerate(groups) if theta[k] <= 0 or relative_sd[k] > 0.8]
         if doubtful:
             weakest = min(doubtful, key=lambda g: red[g])
+            k = groups.index(weakest)
             kept.add(weakest)
             out[weakest] = 1.0
+            reasons[weakest] = (
+                f"its variance came out negative ({theta[k]:.2g} x given) beside the others'"
+                if theta[k] <= 0 else
+                f"its estimate would be uncertain by {100 * relative_sd[k]:.0f} % (limit 80 %): "
+                "these data cannot tell it from the other groups")
             continue
         for g, th in zip(groups, theta):
             out[g] = float(np.clip(factors[g] * np.sqrt(th), 1e-3, 1e4))

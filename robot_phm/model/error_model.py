@@ -26,14 +26,15 @@ import numpy as np
 from ..kinematics.forward import joint_transforms
 from ..kinematics.robots import RobotModel
 from ..kinematics.se3 import adjoint, invert, se3_exp, se3_left_jacobian, se3_log, se3_right_jacobian
-from .chebyshev import basis, basis_derivative, normalise
+from .chebyshev import basis, held_basis, held_basis_derivative, normalise
 from .layout import ParameterLayout
 
 
 def joint_error_twists(layout: ParameterLayout, coefficients, q) -> np.ndarray:
-    """Return xi_j(q_j), shape (..., 6 joints, 6 components), for joints q (..., 6) rad."""
+    """Return xi_j(q_j), shape (..., 6 joints, 6 components), for joints q (..., 6) rad; held
+    at the range's edge beyond it (model.chebyshev)."""
     u = normalise(q, layout.joint_mid, layout.joint_half)
-    return np.einsum("jmk,...jk->...jm", coefficients, basis(u, layout.order))
+    return np.einsum("jmk,...jk->...jm", coefficients, held_basis(u, layout.order))
 
 
 @dataclass(frozen=True)
@@ -121,15 +122,17 @@ class JointErrorModel:
     def in_layout(self, layout: ParameterLayout) -> "JointErrorModel":
         """Return the same error functions written on another layout (its normalisation range
         and order): a least-squares fit on each joint's new range, exact when the new order is
-        at least the old one (a polynomial stays a polynomial)."""
+        at least the old one and the new range inside the old (a polynomial stays a polynomial;
+        beyond the old range its functions are held at the edge, which no polynomial is)."""
         if layout.n_compliances != self.layout.n_compliances:
             raise ValueError("in_layout keeps the compliance terms: both layouts need them or not")
         c = np.zeros(layout.coefficient_shape)
         for j in range(layout.n_joints):
             angles = np.linspace(layout.joint_lower[j], layout.joint_upper[j],
                                  4 * max(layout.n_terms, self.layout.n_terms))
-            old = basis(normalise(angles, self.layout.joint_mid[j], self.layout.joint_half[j]),
-                        self.layout.order) @ self.joint_error_coefficients[j].T      # (n, 6)
+            old = held_basis(normalise(angles, self.layout.joint_mid[j],
+                                       self.layout.joint_half[j]),
+                             self.layout.order) @ self.joint_error_coefficients[j].T   # (n, 6)
             new = basis(normalise(angles, layout.joint_mid[j], layout.joint_half[j]), layout.order)
             c[j] = np.linalg.lstsq(new, old, rcond=None)[0].T
         return replace(self, layout=layout, joint_error_coefficients=c)
@@ -201,10 +204,10 @@ def loop_residual(model: JointErrorModel, q, measured, *, jacobians: bool = True
     jr = se3_right_jacobian(xi)                                        # (N, 6, 6, 6)
     per_joint = ad_suffix_inv[:, 1:] @ jr                              # (N, 6, 6, 6)
     u = normalise(q, layout.joint_mid, layout.joint_half)
-    t_k = basis(u, layout.order)                                       # (N, 6, K+1)
+    t_k = held_basis(u, layout.order)                                  # (N, 6, K+1)
     d_coeff = np.einsum("njam,njk->najmk", per_joint, t_k).reshape(n, 6, -1)
     dxi_dq = (np.einsum("jmk,njk->njm", model.joint_error_coefficients,
-                        basis_derivative(u, layout.order)) / layout.joint_half[:, None])
+                        held_basis_derivative(u, layout.order)) / layout.joint_half[:, None])
     d_q = (ad_suffix_inv[:, :-1, :, 5]
            + np.einsum("njam,njm->nja", per_joint, dxi_dq))            # (N, 6 joints, 6)
     d_q = np.swapaxes(d_q, 1, 2)

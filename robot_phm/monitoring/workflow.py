@@ -8,9 +8,11 @@ from pathlib import Path
 import numpy as np
 
 from ..assessment.compensation import compensation_errors, compensation_figures
-from ..assessment.health import accuracy_over_volume, joint_error_functions, root_cause
+from ..assessment.health import (accuracy_over_volume, extrapolation_figures,
+                                 joint_error_functions, root_cause)
 from ..assessment.volume import cartesian_grid
-from ..estimation import Measurements, estimate
+from ..estimation import PRIOR_SIGMA, Measurements, estimate, fit_transforms
+from ..estimation.selection import Candidate, fit_candidate, select_model
 from ..kinematics import RobotModel
 from ..model import JointErrorModel, layout_from_data
 from ..storage.files import write_json_atomic
@@ -24,15 +26,38 @@ def prediction_rms(model: JointErrorModel, joints, measured) -> float:
     return float(np.sqrt(np.mean(np.sum((predicted - points) ** 2, axis=1))))
 
 
-def calibrate(robot: RobotModel, measurements: Measurements, order: int, *,
-              compliance: bool = False, **kwargs):
-    """Return (StoredModel, EstimationResult, summary dict) for one measurement set."""
-    layout = layout_from_data(measurements.joints, order, compliance=compliance)
-    result = estimate(measurements, robot=robot, layout=layout, **kwargs)
+def _scalar(value):
+    """Return a scalar prior sigma as a float, None for none or one per coefficient."""
+    return float(value) if value is not None and np.ndim(value) == 0 else None
+
+
+def calibrate(robot: RobotModel, measurements: Measurements, order="auto", *,
+              compliance: bool = False, candidate: Candidate | None = None, **kwargs):
+    """Return (StoredModel, EstimationResult, summary dict) for one measurement set.
+
+    order: the Chebyshev order K, or 'auto': the order and the prior's strength on the
+    angle-dependent terms chosen by prediction on poses left out (estimation.selection), unless
+    `candidate` names the choice already made (a history keeps one). kwargs go to `estimate`.
+    """
+    selection = None
+    if candidate is not None or order == "auto":
+        kwargs.pop("prior_sigma", None)            # the candidate states its prior
+    if candidate is None and order == "auto":
+        selection = select_model(measurements, robot, compliance=compliance, **kwargs)
+        candidate = selection.chosen
+    if candidate is not None:
+        result = fit_candidate(measurements, robot, candidate, compliance=compliance, **kwargs)
+        layout, order = result.model.layout, candidate.order
+    else:
+        layout = layout_from_data(measurements.joints, int(order), compliance=compliance)
+        result = estimate(measurements, robot=robot, layout=layout, **kwargs)
     used = ~result.outliers
-    # "Before" is the start: nominal kinematics with the closed-form camera and target transforms.
-    before = prediction_rms(result.start, measurements.joints[used], measurements.measured[used])
-    after = prediction_rms(result.model, measurements.joints[used], measurements.measured[used])
+    joints, measured = measurements.joints[used], measurements.measured[used]
+    # "Before" is the nominal arm with the camera and target transforms fitted on the same
+    # poses: what calibrating the rig alone gives, the fair comparison for the model.
+    nominal = fit_transforms(measurements.subset(used), robot)
+    before = prediction_rms(nominal, joints, measured)
+    after = prediction_rms(result.model, joints, measured)
     summary = {
         "poses": len(measurements), "kind": measurements.kind, "order": order,
         "status": result.status, "message": result.message, "iterations": result.iterations,
@@ -41,6 +66,15 @@ def calibrate(robot: RobotModel, measurements: Measurements, order: int, *,
         "free_parameters": int(len(result.free)), "fixed": result.fixed_reasons,
         "outliers": {str(k): v for k, v in result.outlier_reasons.items()},
         "prediction_rms_before_m": before, "prediction_rms_after_m": after,
+        "rounds": result.rounds,
+        "candidate": candidate.to_dict() if candidate is not None else {
+            "order": int(order), "angle_prior_sigma": _scalar(kwargs.get("prior_sigma",
+                                                                         PRIOR_SIGMA))},
+        "order_selection": None if selection is None else selection.to_dict(),
+        "validity_range_rad": np.stack([layout.joint_lower, layout.joint_upper], 1).tolist(),
+        "nominal": {"camera_from_base": nominal.camera_from_base.tolist(),
+                    "flange_from_target": nominal.flange_from_target.tolist(),
+                    "prediction_rms_m": before},
         "correlated_pairs": [list(p) for p in result.correlated_pairs[:20]],
         "variance_factors": result.variance_factors,
         "downweighted_poses": int(np.sum((result.pose_weights > 0) & (result.pose_weights < 1))),
@@ -77,6 +111,15 @@ def evaluation_joints(model: JointErrorModel, n_joint_space: int = 1000, seed: i
     return np.concatenate([q_joint, q_grid[inside]])
 
 
+def working_volume_joints(robot: RobotModel, n: int = 1000, seed: int = 1) -> np.ndarray:
+    """Return joints (n, joints) spread over the arm's whole joint space (a Latin hypercube
+    over its limits, +-pi at most: beyond that a turn repeats a configuration)."""
+    from scipy.stats import qmc
+
+    lower, upper = np.maximum(robot.lower, -np.pi), np.minimum(robot.upper, np.pi)
+    return lower + qmc.LatinHypercube(d=robot.n_joints, seed=seed).random(n) * (upper - lower)
+
+
 def assess(stored: StoredModel, *, q=None, functions=None,
            sigma_position: float | None = None) -> dict:
     """Return the assessment of a stored model: accuracy, joint errors, root cause.
@@ -111,6 +154,10 @@ def assess(stored: StoredModel, *, q=None, functions=None,
                     f"{worst['mean_m'] * 1e3:.3f} mm mean TCP deviation, mostly "
                     f"{worst['dominant_component']}"),
         "frames": "attained - commanded flange position in the base frame fixed by the gauge",
+        # The figures above are over the model's range; how much of the arm lies beyond it.
+        "extrapolation": {"evaluated": extrapolation_figures(model, q),
+                          "working_volume": extrapolation_figures(
+                              model, working_volume_joints(model.robot))},
     }
     if sigma_position is not None:
         out["certifiable_above_m"] = 4 * sigma_position
