@@ -19,8 +19,9 @@ COMMANDS = {
     "baseline": "action id --db",
     "db": "action --db --writer --robot-id --reader",
     "urdf": "--robot --prefix",
-    "calibrate": "measurements --robot --order --out --sigma-joint --sigma-pos --sigma-rot "
-                 "--compliance --prior-sigma",
+    "calibrate": "measurements --robot --order --holdout --out --sigma-joint --sigma-pos "
+                 "--sigma-rot --compliance --prior-sigma",
+    "validate": "model measurements --register --out",
     "predict": "model joints --out",
     "compensate": "model targets --out --robot --tool --near --allow-extrapolation",
     "export-kinematics": "model --format --out --robot",
@@ -35,7 +36,7 @@ COMMANDS = {
              "--fits --user-rig --pairs --chain --noise --bag --truth",
 }
 BENCHES = ["kinematics", "estimator", "stereo", "graph", "soak", "detection", "history",
-           "coverage", "residuals", "compensation"]
+           "coverage", "residuals", "compensation", "generalization"]
 SCRIPTS = {
     "robot-phm": "robot_phm.cli:main",
     "stereo_camera": "robot_phm.nodes.stereo_camera:main",

@@ -11,6 +11,8 @@ def _cmd_bench(args) -> int:
     # Figures are per core: BLAS threads only add overhead on these small matrices, and on a
     # 2-core machine they would also make the numbers depend on what else runs.
     with threadpool_limits(limits=1):
+        if args.robot is None and args.what != "generalization":
+            args.robot = "ur3"
         if args.what in ("graph", "soak"):
             from ..bench import graph
 
@@ -56,6 +58,11 @@ def _cmd_bench(args) -> int:
 
             compensation(**({} if args.fits == 200 else {"fits": args.fits}),
                          cell=args.chain > 0)
+        elif args.what == "generalization":
+            from ..bench.generalization import generalization
+
+            generalization(**({} if args.robot is None else {"robot_names": (args.robot,)}),
+                           **({} if args.poses is None else {"sizes": (args.poses,)}))
         elif args.what == "kinematics":
             from ..bench.kinematics import kinematics
 
@@ -71,8 +78,9 @@ def register(sub) -> None:
     p = sub.add_parser("bench", help="print throughput and accuracy figures")
     p.add_argument("what", choices=["kinematics", "estimator", "stereo", "graph", "soak",
                                     "detection", "history", "coverage", "residuals",
-                                    "compensation"])
-    p.add_argument("--robot", default="ur3")
+                                    "compensation", "generalization"])
+    p.add_argument("--robot", help="ur3 (default), another shorthand or FILE.urdf; "
+                                   "generalization: the KR6 and the UR3 unless given")
     p.add_argument("--poses", type=int, help="graph, soak: poses of the short loop (default 30); "
                                              "stereo: rendered poses (default 200)")
     p.add_argument("--time-scale", type=float,

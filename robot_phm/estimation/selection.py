@@ -5,8 +5,8 @@ Six components x (K + 1) terms x n joints quickly exceed what 30-60 poses carry:
 model of a 6-joint arm has 102 free parameters, fits its own poses well and predicts others
 worse than the nominal arm (METHOD.md, "Beyond the data"). Each candidate is fitted on k - 1
 folds, with the camera and target transforms fitted again from those poses alone, and scored by
-the position RMS at the fold it never saw; the candidate with the lowest RMS over all folds
-wins. The prior's strength is the shrinkage a ridge fit would have: a tight prior on the
+the position RMS at the fold it never saw; the simplest candidate within one standard error
+of the lowest RMS wins (`one_standard_error`). The prior's strength is the shrinkage a ridge fit would have: a tight prior on the
 angle-dependent terms (T_k, k >= 1) keeps only what the data insist on, so which joints and
 components carry angle dependence follows from the data softly, term by term.
 
@@ -68,8 +68,9 @@ def candidates(orders=ORDERS, sigmas=ANGLE_PRIOR_SIGMAS) -> list[Candidate]:
 def kfold(n: int, folds: int = FOLDS, seed: int = 0) -> list[np.ndarray]:
     """Return `folds` disjoint index sets (the held-out poses) covering range(n), shuffled."""
     if n < 2 * folds:
-        raise ValueError(f"{n} poses are too few for {folds}-fold cross-validation "
-                         f"(need {2 * folds})")
+        raise ValueError(f"{n} poses are fewer than the {2 * folds} that choosing the model "
+                         f"by {folds}-fold cross-validation needs; measure more poses or give "
+                         "the order (--order K)")
     perm = np.random.default_rng(seed).permutation(n)
     return [np.sort(perm[i::folds]) for i in range(folds)]
 
@@ -95,8 +96,9 @@ class Selection:
     folds: int
 
     def to_dict(self) -> dict:
-        return {"rule": f"lowest position RMS on poses left out ({self.folds}-fold over poses, "
-                        "camera and target transforms fitted again in each fold)",
+        return {"rule": f"the simplest model within one standard error of the lowest position "
+                        f"RMS on poses left out ({self.folds}-fold over poses, camera and "
+                        "target transforms fitted again in each fold)",
                 "chosen": self.chosen.to_dict(), "label": self.chosen.label,
                 "folds": self.folds, "candidates": self.table}
 
@@ -112,30 +114,45 @@ def select_model(meas: Measurements, robot, *, compliance: bool = False,
     options = candidates() if options is None else options
     held_out = kfold(len(meas), folds, seed)
     points = _points(meas.measured)
-    table, best = [], None
+    table, squared = [], {}
     for cand in options:
         row = {**cand.to_dict(), "label": cand.label}
-        squared = []
+        parts = []
         try:
             for test in held_out:
                 train = np.setdiff1d(np.arange(len(meas)), test)
                 fit = fit_candidate(meas.subset(train), robot, cand, compliance=compliance,
                                     **kwargs)
                 predicted = fit.model.camera_from_target(meas.joints[test])[:, :3, 3]
-                squared.append(np.sum((predicted - points[test]) ** 2, axis=1))
+                parts.append(np.sum((predicted - points[test]) ** 2, axis=1))
         except ValueError as exc:
             row.update(cv_rms_m=None, reason=str(exc))
             table.append(row)
             continue
-        squared = np.concatenate(squared)
-        row.update(cv_rms_m=float(np.sqrt(squared.mean())),
+        order = np.argsort(np.concatenate(held_out))
+        squared[cand] = np.concatenate(parts)[order]          # per pose, in pose order
+        row.update(cv_rms_m=float(np.sqrt(squared[cand].mean())),
                    parameters=int(len(fit.free)))
         table.append(row)
-        if best is None or row["cv_rms_m"] < best[1]:
-            best = (cand, row["cv_rms_m"])
-    if best is None:
+    if not squared:
         raise ValueError("no candidate model could be fitted on the folds: "
                          + "; ".join(f"{r['label']}: {r['reason']}" for r in table))
+    chosen = one_standard_error(squared)
     for row in table:
-        row["chosen"] = row["label"] == best[0].label
-    return Selection(best[0], table, folds)
+        row["chosen"] = row["label"] == chosen.label
+    return Selection(chosen, table, folds)
+
+
+def one_standard_error(squared: dict) -> Candidate:
+    """Return the simplest candidate whose cross-validated squared error is within one
+    standard error of the best's (the differences paired by pose).
+
+    Simpler: a lower order, then a tighter prior. The best's lead over a simpler candidate is
+    often noise of the folds; inside the data the two predict alike, but beyond it the
+    simpler one extrapolates less (the bench: `robot-phm bench generalization`)."""
+    best = min(squared, key=lambda c: squared[c].mean())
+    for cand in sorted(squared, key=lambda c: (c.order, c.angle_prior_sigma)):
+        lead = squared[cand] - squared[best]
+        if lead.mean() <= lead.std(ddof=1) / np.sqrt(len(lead)):
+            return cand
+    return best

@@ -66,6 +66,9 @@ def declared_parameters(executable: str) -> dict:
         elif (isinstance(call, ast.Call) and isinstance(call.func, ast.Name)
                 and call.func.id == "declare_robot"):
             found["robot"] = str                 # nodes.common.declare_robot's one parameter
+        elif (isinstance(call, ast.Call) and isinstance(call.func, ast.Name)
+                and call.func.id == "declare_order"):
+            found["order"] = UNKNOWN             # an integer or 'auto' (dynamic typing)
     return found
 
 

@@ -4,7 +4,9 @@ Outside [-1, 1] (a joint beyond the range the model was fitted on) a Chebyshev s
 like (2u)^k / 2: an order-2 term fitted on part of a joint's range extrapolates as a parabola.
 The model therefore holds each error function at its value at the nearest edge of its range
 (`held`): bounded wherever the arm goes, continuous at the edge; the uncertainty that holding
-adds is stated separately (model.extrapolation).
+adds is stated separately (model.extrapolation). Measured against reverting to the range's
+mean beyond the edge (`robot-phm bench generalization`): holding predicted the whole joint
+space better or alike.
 """
 
 from __future__ import annotations

@@ -12,6 +12,7 @@ from ..assessment.change import (DEFAULT_ALPHA, Fit, change_test, noise_dof_of, 
                                  verdict)
 from ..assessment.drift import DEFAULT_DRIFT_ALPHA, DEFAULT_WINDOW, drift_test
 from ..assessment.health import iso9283_pose
+from ..estimation.selection import Candidate
 from ..storage.history import HistoryError, HistoryQueued
 from ..storage.model_file import model_from_dict, model_to_dict
 from .workflow import assess, calibrate
@@ -141,13 +142,36 @@ def change_figures(history, robot_id: str, stored, q, noise, settings: ChangeSet
     return out
 
 
+def history_candidate(history, robot_id: str, order, kind: str):
+    """Return (the candidate model to fit, where it came from) for `order`: None for a fixed
+    order; with 'auto', the one the robot's baseline was chosen as (its record's fit), so that
+    every later assessment has the baseline's layout and the change test compares like with
+    like; None (choose now, by cross-validation) when there is no such baseline."""
+    if order != "auto" or history is None:
+        return None, None
+    try:
+        base = history.baseline(robot_id) or next(iter(history.rows(robot_id)), None)
+        if base is None:
+            return None, None
+        summary, _ = history.record(base["id"])
+    except HistoryError:
+        return None, None
+    fit = summary.get("fit") or {}
+    if fit.get("kind") != kind or not fit.get("candidate"):
+        return None, None
+    return Candidate.from_dict(fit["candidate"]), f"the baseline, assessment {base['id']}"
+
+
 def assess_loop(monitor: HealthMonitor, loop_id: str, *, robot_id: str, history=None,
                 now: float | None = None,
                 change: ChangeSettings | None = None) -> tuple[dict, object]:
     """Return (record, stored model) of a loop's assessment; store it in `history` if given,
     with its change tests against the history (record["change"], see change_figures)."""
     meas, info = monitor.measurements(loop_id)
-    stored, result, summary = calibrate(monitor.robot, meas, monitor.order)
+    candidate, chosen_from = history_candidate(history, robot_id, monitor.order, meas.kind)
+    stored, result, summary = calibrate(monitor.robot, meas, monitor.order, candidate=candidate)
+    if chosen_from is not None:
+        summary["candidate_from"] = chosen_from
     report = assess(stored)
     joints = []
     for row in sorted(report["root_cause"], key=lambda r: r["joint"]):

@@ -64,6 +64,26 @@ def declare_choice(node: Node, name: str, default: str, choices, description: st
     return value
 
 
+def declare_order(node: Node, default="auto"):
+    """Declare the `order` parameter (a Chebyshev order, or 'auto': chosen by cross-validation
+    at the baseline and kept for the robot's history) and return 'auto' or the int; it takes
+    an integer or a string (dynamic typing), a bad one is refused naming the parameter."""
+    node.declare_parameter("order", default, ParameterDescriptor(
+        description="Chebyshev order K of the joint errors, or auto (chosen by 5-fold "
+                    "cross-validation at the baseline, kept for the robot's history)",
+        read_only=True, dynamic_typing=True))
+    value = node.get_parameter("order").value
+    if value == "auto":
+        return value
+    try:
+        order = int(value)
+    except (TypeError, ValueError):
+        order = -1
+    if not 0 <= order <= 9 or (isinstance(value, float) and value != order):
+        raise ValueError(f"parameter order: {value!r} is neither auto nor a whole number 0..9")
+    return order
+
+
 def declare_robot(node: Node, default: str = "ur3"):
     """Declare the `robot` parameter (a UR shorthand or a URDF, FILE.urdf[:base_link]:tip_link)
     and return (its value, the RobotModel); a bad one is refused naming the parameter."""

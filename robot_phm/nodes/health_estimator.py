@@ -44,7 +44,8 @@ from ..storage.history import History, HistoryError, Outbox, check_location
 from ..storage.model_file import model_to_dict
 from ..io.topics import local
 from .common import (CAMERA_POSES, JOINT_STREAM, LATCHED, LATCHED_LISTENER,
-                     DiagnosticsPublisher, GraphNode, declare, declare_robot, node_label, run)
+                     DiagnosticsPublisher, GraphNode, declare, declare_order, declare_robot,
+                     node_label, run)
 
 
 class HealthEstimatorNode(GraphNode):
@@ -70,7 +71,7 @@ class HealthEstimatorNode(GraphNode):
         target_file = declare(self, "target_file", str(config_path("charuco_target.yaml")),
                               "target YAML (with rig_file)")
         self.monitor = HealthMonitor(
-            self.robot, order=declare(self, "order", 2, "Chebyshev K"),
+            self.robot, order=declare_order(self),
             journal=LoopJournal(data / "journal"),
             min_poses=declare(self, "min_poses", 20, "poses to assess"),
             sync_wait_s=declare(self, "sync_wait_s", 10.0, "a camera frame waits this long (s, "
