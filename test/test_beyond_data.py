@@ -216,3 +216,31 @@ def test_the_simplest_candidate_within_one_standard_error_wins():
     assert one_standard_error(squared) == Candidate(2, 1e-2)
     folds = kfold(23, 5)
     assert sorted(np.concatenate(folds).tolist()) == list(range(23))
+
+
+def test_the_estimator_chooses_at_the_baseline_and_keeps_that_choice(tmp_path):
+    """A history compares like with like: with order auto the baseline's choice is kept."""
+    from test_monitoring import feed_loop
+
+    from robot_phm.io.config_file import config_path
+    from robot_phm.monitoring.assess import assess_loop
+    from robot_phm.monitoring.monitor import HealthMonitor
+    from robot_phm.planning import load_cell, load_loop
+    from robot_phm.sim.truth import load_sim_truth
+    from robot_phm.storage.history import History
+
+    cell = load_cell(config_path("ur3_cell.yaml"))
+    truth = load_sim_truth(config_path("sim_truth.yaml"), cell).model(cell.robot, 0.0)
+    loop = load_loop(config_path("ur3_loop_short.yaml"))
+    history = History(tmp_path / "h.sqlite")
+    records = []
+    for i in range(2):
+        monitor = HealthMonitor(cell.robot, order="auto", min_poses=20)
+        feed_loop(monitor, truth, loop, loop_id=f"L{i}", seed=i)
+        records.append(assess_loop(monitor, f"L{i}", robot_id="r1", history=history,
+                                   now=1e9 + 3600 * i)[0])
+    first, second = (r["fit"] for r in records)
+    assert first["order_selection"] is not None                      # chosen at the baseline
+    assert second["order_selection"] is None and second["candidate"] == first["candidate"]
+    assert second["candidate_from"].startswith("the baseline, assessment")
+    assert records[1]["change"]["vs_baseline"] is not None          # the same layout: compared

@@ -61,7 +61,8 @@ def model_to_dict(stored: StoredModel) -> dict:
                       "joint_range": np.stack([layout.joint_lower, layout.joint_upper],
                                               1).tolist(),
                       "basis": "xi_j(q) = sum_k c_jk T_k(u), u = (q - mid) / half over "
-                               "joint_range; outside it is extrapolation"},
+                               "joint_range; outside it u is held at -1 or 1 (each "
+                               "function at its edge value): extrapolation"},
         "joint_error_coefficients": coeffs,
         "camera_from_base": _transform(model.camera_from_base),
         "flange_from_target": _transform(model.flange_from_target),
