@@ -158,7 +158,7 @@ def test_reading_mistakes_are_named(measurement_csv, tmp_path, capsys, change, m
 def test_bad_numbers_in_a_model_file_are_named(measurement_csv, tmp_path, capsys):
     path, _ = measurement_csv
     model_path = tmp_path / "model.json"
-    assert main(["calibrate", str(path), "--out", str(model_path)]) == 0
+    assert main(["calibrate", str(path), "--order", "2", "--out", str(model_path)]) == 0
     capsys.readouterr()
     text = model_path.read_text()
     doc = json.loads(text)

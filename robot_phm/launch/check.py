@@ -30,6 +30,7 @@ QOS_OVERRIDE = re.compile(r"qos_overrides\./[\w/~]+\.(publisher|subscription)\."
                           r"(reliability|durability|history|depth)")
 QOS_TYPES = {"reliability": str, "durability": str, "history": str, "depth": int}
 UNKNOWN = object()                       # default not a literal: any type is let through
+ORDER = object()                         # nodes.common.declare_order: an integer or 'auto'
 
 
 def _literal_type(node: ast.expr):
@@ -68,7 +69,7 @@ def declared_parameters(executable: str) -> dict:
             found["robot"] = str                 # nodes.common.declare_robot's one parameter
         elif (isinstance(call, ast.Call) and isinstance(call.func, ast.Name)
                 and call.func.id == "declare_order"):
-            found["order"] = UNKNOWN             # an integer or 'auto' (dynamic typing)
+            found["order"] = ORDER               # an integer or 'auto' (dynamic typing)
     return found
 
 
@@ -82,6 +83,9 @@ def _value_error(value, kind) -> str | None:
     """Say why value does not fit a ROS parameter of type kind, or None."""
     if kind is UNKNOWN:
         return None
+    if kind is ORDER:
+        return None if value == "auto" or type(value) is int else (
+            f"{value!r} is not an integer or auto")
     if isinstance(kind, tuple):
         if not isinstance(value, list):
             return f"{value!r} is not a list"

@@ -64,7 +64,7 @@ def declare_choice(node: Node, name: str, default: str, choices, description: st
     return value
 
 
-def declare_order(node: Node, default="auto"):
+def declare_order(node: Node, default):
     """Declare the `order` parameter (a Chebyshev order, or 'auto': chosen by cross-validation
     at the baseline and kept for the robot's history) and return 'auto' or the int; it takes
     an integer or a string (dynamic typing), a bad one is refused naming the parameter."""
