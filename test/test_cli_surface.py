@@ -13,8 +13,8 @@ COMMANDS = {
     "demo": "--offline --out --loop --poses --sim-truth --time-scale --loops --fleet "
             "--record-inputs-only",
     "launch": "config --record --allow-unknown-parameters",
-    "replay": "bag --json --robot --robot-id --history --min-poses --rig --target --record "
-              "--namespace",
+    "replay": "bag --json --robot --robot-id --history --min-poses --order --rig --target "
+              "--record --namespace",
     "history": "--db --robot-id --fleet --threshold",
     "baseline": "action id --db",
     "db": "action --db --writer --robot-id --reader",

@@ -27,3 +27,16 @@ def at_least_one(text: str) -> int:
     if value < 1:
         raise argparse.ArgumentTypeError(f"{text!r} must be a whole number >= 1")
     return value
+
+
+def chebyshev_order(text: str):
+    """Return 'auto' or a Chebyshev order 0..9 from the command line."""
+    if text == "auto":
+        return text
+    try:
+        order = int(text)
+    except ValueError:
+        order = -1
+    if not 0 <= order <= 9:
+        raise argparse.ArgumentTypeError(f"{text!r}: auto or a whole number 0..9")
+    return order

@@ -8,7 +8,7 @@ import sys
 
 from ..estimation import DEFAULT_SIGMA_JOINT, DEFAULT_SIGMA_POSITION, DEFAULT_SIGMA_ROTATION
 from ..estimation import PRIOR_SIGMA
-from .common import non_negative, positive
+from .common import chebyshev_order, non_negative, positive
 
 
 def _cmd_urdf(args) -> int:
@@ -17,19 +17,6 @@ def _cmd_urdf(args) -> int:
 
     sys.stdout.write(robot_to_urdf(load_robot(args.robot, prefix=args.prefix)))
     return 0
-
-
-def _order(text: str):
-    """Return 'auto' or a Chebyshev order 0..9 from the command line."""
-    if text == "auto":
-        return text
-    try:
-        order = int(text)
-    except ValueError:
-        order = -1
-    if not 0 <= order <= 9:
-        raise argparse.ArgumentTypeError(f"--order {text!r}: 'auto' or a whole number 0..9")
-    return order
 
 
 def _fraction(text: str) -> float:
@@ -224,7 +211,7 @@ def register(sub) -> None:
     p = sub.add_parser("calibrate", help="identify the joint-error model from a measurement CSV")
     p.add_argument("measurements", help="CSV: stamp,q1..q6,x,y,z[,qx,qy,qz,qw] (rad, m)")
     p.add_argument("--robot", default="ur3")
-    p.add_argument("--order", type=_order, default="auto",
+    p.add_argument("--order", type=chebyshev_order, default="auto",
                    help="Chebyshev order K, or auto (default): the order and the prior's "
                         "strength chosen by prediction on poses left out (5-fold)")
     p.add_argument("--holdout", type=_fraction, metavar="FRACTION",

@@ -5,7 +5,7 @@ from __future__ import annotations
 import sys
 
 from ..io.config_file import config_path
-from .common import HISTORY_WHERE
+from .common import HISTORY_WHERE, chebyshev_order
 
 
 def _cmd_replay(args) -> int:
@@ -31,6 +31,7 @@ def _cmd_replay(args) -> int:
     try:
         records, counts = replay_bag(args.bag, load_robot(args.robot), robot_id=args.robot_id,
                                      history=history, min_poses=args.min_poses,
+                                     order=args.order,
                                      namespace=args.namespace, recording=recording,
                                      systematic=systematic)
     finally:
@@ -63,6 +64,9 @@ def register(sub) -> None:
     p.add_argument("--robot-id", help="the arm's id (default: the one recorded in the bag)")
     p.add_argument("--history", help="also store the assessments in this history: " + HISTORY_WHERE)
     p.add_argument("--min-poses", type=int, default=20)
+    p.add_argument("--order", type=chebyshev_order, default=2,
+                   help="Chebyshev order K (default 2, as the estimator node), or auto: chosen "
+                        "by cross-validation at the robot's baseline and kept for its history")
     p.add_argument("--rig", help="the camera's rig YAML: with the calibration calibrate-rig "
                                  "writes into it, the figures include the rig's share")
     p.add_argument("--target", default=str(config_path("charuco_target.yaml")),

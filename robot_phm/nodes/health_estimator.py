@@ -71,9 +71,7 @@ class HealthEstimatorNode(GraphNode):
         target_file = declare(self, "target_file", str(config_path("charuco_target.yaml")),
                               "target YAML (with rig_file)")
         self.monitor = HealthMonitor(
-            # 2, not auto: auto's tight priors make the volume figures' intervals narrower
-            # than their error in the simulated cell (README, "Beyond the data").
-            self.robot, order=declare_order(self, 2),
+            self.robot, order=declare_order(self, "auto"),
             journal=LoopJournal(data / "journal"),
             min_poses=declare(self, "min_poses", 20, "poses to assess"),
             sync_wait_s=declare(self, "sync_wait_s", 10.0, "a camera frame waits this long (s, "
