@@ -51,12 +51,23 @@ def csvs(user_sets, tmp_path_factory):
     return folder
 
 
-def test_the_default_model_predicts_another_session_better_than_the_nominal_arm(csvs, capsys):
+@pytest.fixture(scope="module")
+def auto_model(csvs):
+    """model.json of `calibrate` on its defaults, and what it printed."""
+    import contextlib
+    import io
+
+    out, printed = csvs / "auto.json", io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        assert main(["calibrate", str(csvs / "cal.csv"), "--robot", "kuka_kr6_r900.urdf",
+                     "--out", str(out)]) == 0
+    return out, printed.getvalue()
+
+
+def test_the_default_model_predicts_another_session_better_than_the_nominal_arm(csvs, capsys,
+                                                                               auto_model):
     """The default was K = 2 with 102 free parameters: worse than not calibrating at all."""
-    out = csvs / "auto.json"
-    assert main(["calibrate", str(csvs / "cal.csv"), "--robot", "kuka_kr6_r900.urdf",
-                 "--out", str(out)]) == 0
-    printed = capsys.readouterr().out
+    out, printed = auto_model
     assert "<- chosen" in printed and "CV RMS" in printed           # the table and the choice
     assert main(["validate", str(out), str(csvs / "other.csv")]) == 0
     printed = capsys.readouterr().out
@@ -66,10 +77,10 @@ def test_the_default_model_predicts_another_session_better_than_the_nominal_arm(
     assert rows[("model", "all")] < rows[("nominal", "all")]
 
 
-def test_model_json_keeps_the_candidates_and_the_choice(csvs):
+def test_model_json_keeps_the_candidates_and_the_choice(auto_model):
     import json
 
-    fit = json.loads((csvs / "auto.json").read_text())["fit"]
+    fit = json.loads(auto_model[0].read_text())["fit"]
     selection = fit["order_selection"]
     assert sum(row["chosen"] for row in selection["candidates"]) == 1
     assert Candidate.from_dict(selection["chosen"]).order == fit["order"]
@@ -155,11 +166,12 @@ def test_the_extra_uncertainty_grows_with_the_distance_beyond_the_range():
     assert np.allclose(extra, [0.0, 0.0, 0.5e-4, 1.0e-4])
 
 
-def test_predict_names_the_joints_outside_how_far_and_the_extra_uncertainty(csvs, capsys):
+def test_predict_names_the_joints_outside_how_far_and_the_extra_uncertainty(csvs, capsys,
+                                                                           auto_model):
     joints = csvs / "joints.csv"
     joints.write_text("q1,q2,q3,q4,q5,q6\n0.5,-1.0,1.0,-1.0,0.2,0.0\n"
                       "0.5,-1.0,1.0,2.5,0.2,0.0\n")
-    assert main(["predict", str(csvs / "auto.json"), str(joints), "--out",
+    assert main(["predict", str(auto_model[0]), str(joints), "--out",
                  str(csvs / "p.csv")]) == 0
     err = capsys.readouterr().err
     assert "joint 4 (joint_a4): 1 row(s) beyond the model's range" in err

@@ -114,6 +114,11 @@ def select_model(meas: Measurements, robot, *, compliance: bool = False,
     options = candidates() if options is None else options
     held_out = kfold(len(meas), folds, seed)
     points = _points(meas.measured)
+    # The folds' fits weigh the groups as one full fit estimated them (their variance
+    # components are not estimated again on each fold: 3-5x fewer solves, the same choice).
+    reference = fit_candidate(meas, robot, Candidate(0), compliance=compliance, **kwargs)
+    scaled = meas.scaled({g: v["factor"] for g, v in reference.variance_factors.items()})
+    kwargs = {**kwargs, "variance_components": False}
     table, squared = [], {}
     for cand in options:
         row = {**cand.to_dict(), "label": cand.label}
@@ -121,7 +126,7 @@ def select_model(meas: Measurements, robot, *, compliance: bool = False,
         try:
             for test in held_out:
                 train = np.setdiff1d(np.arange(len(meas)), test)
-                fit = fit_candidate(meas.subset(train), robot, cand, compliance=compliance,
+                fit = fit_candidate(scaled.subset(train), robot, cand, compliance=compliance,
                                     **kwargs)
                 predicted = fit.model.camera_from_target(meas.joints[test])[:, :3, 3]
                 parts.append(np.sum((predicted - points[test]) ** 2, axis=1))
