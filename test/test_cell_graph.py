@@ -169,7 +169,7 @@ def test_a_compensated_loop_commands_what_the_published_model_asks(ros, tmp_path
     from robot_phm.model import layout_from_data
     from robot_phm.nodes.common import LATCHED
     from robot_phm.sim.synthetic import realistic_truth
-    from robot_phm.storage.model_file import StoredModel, model_to_dict
+    from robot_phm.storage.model_file import StoredModel, active_document, model_to_dict
 
     loop, loop_file = short_loop
     model = realistic_truth(load_robot("ur3"), layout_from_data(loop.joints, 2), seed=3)
@@ -177,8 +177,9 @@ def test_a_compensated_loop_commands_what_the_published_model_asks(ros, tmp_path
     assert np.abs(expected - loop.joints).max() > 1e-5
     probe = GraphProbe(ros)
     model_pub = probe.node.create_publisher(String, topics.MODEL, LATCHED)
-    model_pub.publish(String(data=json.dumps(model_to_dict(StoredModel(
-        model, "pose", np.eye(model.layout.n_parameters) * 1e-12)))))
+    accepted = {"assessment_id": 1, "action": "accept", "decided_by": "test", "time": 0.0}
+    model_pub.publish(String(data=json.dumps(active_document(model_to_dict(StoredModel(
+        model, "pose", np.eye(model.layout.n_parameters) * 1e-12)), accepted))))
     procs = [_bridge(tmp_path, loop.poses[0].joints),
              _executor(tmp_path, loop_file, compensated=True)]
     try:

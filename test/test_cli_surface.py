@@ -17,6 +17,7 @@ COMMANDS = {
               "--record --namespace",
     "history": "--db --robot-id --fleet --threshold",
     "baseline": "action id --db",
+    "model": "action id --db --robot-id --by --reason",
     "db": "action --db --writer --robot-id --reader",
     "urdf": "--robot --prefix",
     "calibrate": "measurements --robot --order --holdout --out --sigma-joint --sigma-pos "

@@ -16,7 +16,7 @@ from robot_phm.kinematics import UR_JOINT_NAMES, forward, load_robot
 from robot_phm.model import ParameterLayout
 from robot_phm.nodes.common import LATCHED
 from robot_phm.sim.synthetic import realistic_truth
-from robot_phm.storage.model_file import StoredModel, model_to_dict
+from robot_phm.storage.model_file import StoredModel, active_document, model_to_dict
 
 from ros_helpers import NodeProcess
 
@@ -34,7 +34,10 @@ def _trajectory(names, points):
 def test_the_compensator_answers_with_the_models_commands(ros, tmp_path):
     model = realistic_truth(load_robot("ur3"), ParameterLayout.from_range(2, -RANGE, RANGE),
                             seed=4)
-    doc = model_to_dict(StoredModel(model, "pose", np.eye(model.layout.n_parameters) * 1e-12))
+    candidate = model_to_dict(StoredModel(model, "pose",
+                                          np.eye(model.layout.n_parameters) * 1e-12))
+    doc = active_document(candidate, {"assessment_id": 7, "action": "accept",
+                                      "decided_by": "test", "time": 0.0})
     proc = NodeProcess("compensator", {}, tmp_path)
     try:
         probe = ros.node("compensator_probe")
@@ -46,7 +49,7 @@ def test_the_compensator_answers_with_the_models_commands(ros, tmp_path):
         def on_diagnostics(msg):
             for s in msg.status:
                 if s.name.endswith("compensation"):
-                    statuses.update({"message": s.message,
+                    statuses.update({"message": s.message, "level": s.level,
                                      **{v.key: v.value for v in s.values}})
         probe.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diagnostics, 10)
         assert ros.spin_until(lambda: request.get_subscription_count() > 0, 30.0), proc.tail()
@@ -62,6 +65,9 @@ def test_the_compensator_answers_with_the_models_commands(ros, tmp_path):
         points = [np.r_[p[[2, 0, 1, 5, 4, 3]], 0.04] for p in q]
         assert len(ask(_trajectory(names, points)).points) == 0      # no model yet: refused
         model_pub.publish(String(data="{not json"))
+        model_pub.publish(String(data=json.dumps(candidate)))    # nobody accepted it: refused
+        assert ros.spin_until(lambda: "not an accepted, active model"
+                              in statuses.get("message", ""), 15.0), statuses
         model_pub.publish(String(data=json.dumps(doc)))
         assert ros.spin_until(lambda: statuses.get("message", "").startswith("model"), 15.0)
         got = ask(_trajectory(names, points))
@@ -81,7 +87,11 @@ def test_the_compensator_answers_with_the_models_commands(ros, tmp_path):
         assert len(ask(_trajectory(["a", "b"], [[0.0, 0.0]])).points) == 0
         assert ros.spin_until(lambda: statuses.get("refused") == "3"
                               and "joints missing" in statuses.get("message", ""), 10.0), statuses
-        assert statuses["bad models"] == "1" and statuses["compensated"] == "1"
+        assert statuses["bad models"] == "2" and statuses["compensated"] == "1"
+        assert len(ask(_trajectory(names, points)).points) == 2        # a good one again:
+        assert ros.spin_until(lambda: statuses.get("compensated") == "2"
+                              and "last refusal" not in statuses["message"]
+                              and statuses["level"] == bytes([0]), 10.0), statuses  # WARN gone
         assert proc.alive()
     finally:
         proc.stop()

@@ -46,7 +46,7 @@ def test_postgres_and_sqlite_give_the_same_history(postgres, tmp_path, capsys):
     for history in (pg, lite):
         _fill(history)
         history.set_baseline(3)                          # cell_b's second assessment
-    assert pg.schema_version() == lite.schema_version() == 3
+    assert pg.schema_version() == lite.schema_version() == 4
     assert pg.rows() == lite.rows()
     for robot_id in ("cell_a", "cell_b"):
         assert pg.trend(robot_id, threshold=0.2e-3) == lite.trend(robot_id, threshold=0.2e-3)

@@ -230,15 +230,24 @@ def model_digest(model: JointErrorModel) -> str:
 
 
 def compensate_joints(model: JointErrorModel, joints) -> tuple[np.ndarray, dict]:
-    """Return the commands (N, 6) for joint targets and what was done: each target the nominal
-    arm reaches at `joints` is commanded compensated where the model is inside its fitted range
-    and converged, nominal (as given) where not; the dict says how many and how much."""
+    """Return the commands (N, n) for joint targets and what was done: every target the
+    nominal arm reaches at `joints` compensated when all of them can be (inside the model's
+    fitted range, converged), else every one nominal (as given) with the reasons, as the
+    compensator node refuses a trajectory it cannot compensate whole: a loop never runs half
+    compensated."""
     joints = np.asarray(joints, dtype=float)
     result = compensate(model, forward(model.robot, joints), nominal=joints)
     ok = result.ok
-    commands = np.where(ok[:, None], result.joints, joints)
+    whole = bool(ok.all())
+    commands = result.joints if whole else joints.copy()
     change = np.abs(commands - joints).max(axis=1)
-    return commands, {"applied": bool(ok.any()), "model": model_digest(model),
-                      "compensated": int(ok.sum()), "nominal": int((~ok).sum()),
-                      "not_compensated": {str(i): result.status[i] for i in np.nonzero(~ok)[0]},
-                      "largest_correction_rad": float(change.max(initial=0.0))}
+    out = {"applied": whole, "model": model_digest(model),
+           "compensated": int(len(joints)) if whole else 0,
+           "nominal": 0 if whole else int(len(joints)),
+           "not_compensated": {str(i): result.status[i] for i in np.nonzero(~ok)[0]},
+           "largest_correction_rad": float(change.max(initial=0.0))}
+    if not whole:
+        first = int(np.argmin(ok))
+        out["reason"] = (f"{int((~ok).sum())} of {len(joints)} targets cannot be compensated "
+                         f"(target {first}: {result.status[first]}): the whole loop runs nominal")
+    return commands, out

@@ -11,11 +11,11 @@ import argparse
 import sys
 
 from ..io.process import single_blas_thread
-from . import (bench, compensation, demo, history, launch, model, opcua, plan, replay,
-               stereo)
+from . import (bench, compensation, demo, history, launch, model, models, opcua, plan,
+               replay, stereo)
 
-COMMAND_GROUPS = (demo, launch, replay, history, model, compensation, plan, opcua, stereo,
-                  bench)
+COMMAND_GROUPS = (demo, launch, replay, history, model, models, compensation, plan, opcua,
+                  stereo, bench)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -11,6 +11,7 @@ import numpy as np
 from ..assessment.change import (DEFAULT_ALPHA, Fit, change_test, noise_dof_of, pooled,
                                  verdict)
 from ..assessment.drift import DEFAULT_DRIFT_ALPHA, DEFAULT_WINDOW, drift_test
+from ..assessment.acceptance import model_checks
 from ..assessment.health import iso9283_pose
 from ..estimation.selection import Candidate
 from ..storage.history import HistoryError, HistoryQueued
@@ -163,10 +164,12 @@ def history_candidate(history, robot_id: str, order, kind: str):
 
 
 def assess_loop(monitor: HealthMonitor, loop_id: str, *, robot_id: str, history=None,
-                now: float | None = None,
-                change: ChangeSettings | None = None) -> tuple[dict, object]:
+                now: float | None = None, change: ChangeSettings | None = None,
+                accept_policy: str = "off") -> tuple[dict, object]:
     """Return (record, stored model) of a loop's assessment; store it in `history` if given,
-    with its change tests against the history (record["change"], see change_figures)."""
+    with its change tests against the history (record["change"], see change_figures) and its
+    model's checks (record["checks"]); with accept_policy 'checks-pass' a model whose checks
+    all passed is accepted (the robot's active model) in the history at once."""
     meas, info = monitor.measurements(loop_id)
     candidate, chosen_from = history_candidate(history, robot_id, monitor.order, meas.kind)
     stored, result, summary = calibrate(monitor.robot, meas, monitor.order, candidate=candidate)
@@ -208,6 +211,8 @@ def assess_loop(monitor: HealthMonitor, loop_id: str, *, robot_id: str, history=
                                 "notes": [f"change tests failed: {exc}"]}
     if not summary["status"].startswith("converged"):
         record["warning"] = f"the fit did not converge: {summary['message']}"
+    # A candidate: it moves nothing until accepted (assessment.acceptance).
+    record["checks"] = model_checks(record)
     model = model_to_dict(stored)
     if history is not None:
         try:
@@ -216,6 +221,14 @@ def assess_loop(monitor: HealthMonitor, loop_id: str, *, robot_id: str, history=
             record["history_queued"] = str(exc)
         except HistoryError as exc:           # the assessment itself still goes out
             record["history_error"] = str(exc)
+        if accept_policy == "checks-pass" and record["checks"]["passed"] \
+                and "assessment_id" in record:
+            try:
+                record["acceptance"] = history.decide(
+                    record["assessment_id"], "accept", by=f"auto_accept: {accept_policy}",
+                    reason="every check passed", now=now)
+            except HistoryError as exc:
+                record["acceptance_error"] = str(exc)
     monitor.mark_assessed(loop_id)
     return record, stored
 

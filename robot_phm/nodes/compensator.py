@@ -1,6 +1,7 @@
 """Compensator: a cell program's joint trajectory in, the identified arm's commands out.
 
-Subscribes to the estimator's latest model (/phm/model, std_msgs/String model.json, latched) and
+Subscribes to the robot's active model (/phm/model, std_msgs/String model.json marked active by
+an acceptance, latched: a candidate nobody accepted is refused and the model in use kept) and
 to trajectory_msgs/JointTrajectory on /phm/compensate/request: each point's positions are joints
 the nominal arm would be commanded to; the same trajectory comes back on
 /phm/compensate/result with each point's positions compensated (velocities, accelerations and
@@ -48,7 +49,7 @@ class CompensatorNode(GraphNode):
 
         try:
             model = model_of_robot(msg.data, self.robot, topics.MODEL)
-        except (ValueError, TypeError) as exc:
+        except (ValueError, TypeError) as exc:    # the model in use, if any, stays in use
             self.counts["bad models"] += 1
             self.last_refusal = f"model refused: {exc}"[:200]
             return
@@ -73,8 +74,11 @@ class CompensatorNode(GraphNode):
             return self._refuse(msg, f"joint names or positions: {exc}")
         if q.size == 0 or not np.all(np.isfinite(q)):
             return self._refuse(msg, "no points, or positions that are not finite numbers")
-        result = compensate(self.model, forward(self.model.robot, q), nominal=q,
-                            allow_extrapolation=self.allow_extrapolation)
+        try:
+            result = compensate(self.model, forward(self.model.robot, q), nominal=q,
+                                allow_extrapolation=self.allow_extrapolation)
+        except Exception as exc:            # noqa: BLE001 - refused and said, the node lives on
+            return self._refuse(msg, f"compensation failed: {type(exc).__name__}: {exc}"[:200])
         if not result.ok.all():
             i = int(np.argmin(result.ok))
             return self._refuse(msg, f"point {i}: {result.status[i]}")
@@ -87,6 +91,7 @@ class CompensatorNode(GraphNode):
                 accelerations=point.accelerations, effort=point.effort,
                 time_from_start=point.time_from_start))
         self.counts["compensated"] += 1
+        self.last_refusal = ""                  # the WARN is of the latest request; counts stay
         self.result_pub.publish(out)
 
     def _statuses(self):

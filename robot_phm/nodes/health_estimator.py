@@ -32,6 +32,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String
 from std_srvs.srv import Trigger
 
+from ..assessment.acceptance import failed_checks, model_checks
 from ..io import topics
 from ..io.config_file import config_path
 from ..io.messages import (covariance_of, diagnostic_status, joint_order, pose_to_matrix,
@@ -41,11 +42,11 @@ from ..monitoring.diagnostics import HealthThresholds, health_statuses, joint_fi
 from ..monitoring.journal import LoopJournal
 from ..monitoring.monitor import HealthMonitor
 from ..storage.history import History, HistoryError, Outbox, check_location
-from ..storage.model_file import model_to_dict
+from ..storage.model_file import active_document, model_to_dict
 from ..io.topics import local
 from .common import (CAMERA_POSES, JOINT_STREAM, LATCHED, LATCHED_LISTENER,
-                     DiagnosticsPublisher, GraphNode, declare, declare_order, declare_robot,
-                     node_label, run)
+                     DiagnosticsPublisher, GraphNode, declare, declare_choice, declare_order,
+                     declare_robot, node_label, run)
 
 
 class HealthEstimatorNode(GraphNode):
@@ -100,7 +101,12 @@ class HealthEstimatorNode(GraphNode):
             "the history: a SQLite file or a postgresql://user@host:port/db URL (password from "
             "PGPASSWORD / PGPASSFILE / a service file, never here)")
         self.history_retry_s = declare(self, "history_retry_s", 10.0, "while the history cannot "
-                                       "be reached, try again this often (s)")
+                                       "be reached, try again this often (s); decisions taken "
+                                       "on the history (robot-phm model) are heard as often")
+        self.auto_accept = declare_choice(
+            self, "auto_accept", "off", ("off", "checks-pass"),
+            "which models become active without an operator: none (off), or each whose checks "
+            "all pass")
         check_location(self.history_location)      # a password in it: refuse to start
         from ..storage.backends import tls_warning
 
@@ -111,13 +117,16 @@ class HealthEstimatorNode(GraphNode):
         self.history_error = ""
         self.lock = threading.Lock()
         self.queue: queue.Queue = queue.Queue()      # loops to assess, one after the other
+        self.accept_requests: queue.Queue = queue.Queue()   # from ~/accept_latest
         self.busy = False
         self.record, self.trend, self.last_error = None, None, ""
         self.joint_seen, self.camera_seen = None, None
         self.assess_pub = self.create_publisher(String, local(topics.ASSESSMENT), 10)
         self.figures_pub = self.create_publisher(Float64MultiArray, local(topics.JOINT_HEALTH), 10)
-        # The latest model, for the compensator and a compensated loop (model.json, latched).
+        # The robot's active model, for the compensator and a compensated loop (model.json
+        # marked active, latched); a new assessment's model is a candidate until accepted.
         self.model_pub = self.create_publisher(String, local(topics.MODEL), LATCHED)
+        self.active: dict | None = None            # the active model's decision and checks
         self.create_subscription(JointState, local(topics.JOINT_STATES), self._on_joints,
                                  JOINT_STREAM)
         self.create_subscription(PoseWithCovarianceStamped, local(topics.TARGET_POSE),
@@ -126,6 +135,7 @@ class HealthEstimatorNode(GraphNode):
         self.create_subscription(String, local(topics.LOOP_STATUS), self._on_loop,
                                  LATCHED_LISTENER)
         self.create_service(Trigger, "~/assess", self._on_assess)
+        self.create_service(Trigger, "~/accept_latest", self._on_accept)
         self.create_timer(0.1, self._poll)
         # The camera's running self-check (board scale from the rig) is relayed into the
         # measurement status, so a drifting rig is seen beside the health figures.
@@ -238,16 +248,54 @@ class HealthEstimatorNode(GraphNode):
         self.history_error = str(exc)
 
     def _load_latest(self) -> None:
-        """Take the latest assessment and trend of this robot from the history."""
+        """Take the latest assessment and trend of this robot from the history, and publish
+        its active model."""
         try:
             rows = self.history.rows(self.robot_id)
             if rows:
-                record, model = self.history.record(rows[-1]["id"])
-                self.model_pub.publish(String(data=json.dumps(model)))
+                record, _ = self.history.record(rows[-1]["id"])
                 trend = self.history.trend(self.robot_id, threshold=self.threshold, rows=rows)
                 self.record, self.trend = record, trend
         except HistoryError as exc:
             self._history_failed(exc)
+        self._publish_active()
+
+    def _publish_active(self) -> None:
+        """Publish the robot's active model when the history's decision on it changed."""
+        if self.history is None:
+            return
+        try:
+            decision = self.history.active(self.robot_id)
+            if decision is None or (self.active and self.active["id"] == decision["id"]):
+                return
+            record, model = self.history.record(decision["assessment_id"])
+        except HistoryError as exc:
+            self._history_failed(exc)
+            return
+        self.model_pub.publish(String(data=json.dumps(
+            active_document(model, decision, record.get("checks")))))
+        self.active = {**decision, "checks": record.get("checks")}
+        self.get_logger().info(f"active model: assessment {decision['assessment_id']} "
+                               f"({decision['action']} by {decision['decided_by']})")
+
+    def _on_accept(self, request, response):
+        """Accept the latest assessment's model (refused when a check failed: an operator
+        accepts such a model with `robot-phm model accept ID --reason ...`)."""
+        record = self.record
+        if not record or "assessment_id" not in record:
+            response.success, response.message = False, "no stored assessment to accept"
+            return response
+        failed = failed_checks(record.get("checks") or model_checks(record))
+        if failed:
+            response.success = False
+            response.message = (f"assessment {record['assessment_id']}: checks failed: "
+                                + "; ".join(failed))
+            return response
+        self.accept_requests.put(record["assessment_id"])
+        self.queue.put("accept")                    # the worker thread stores it
+        response.success = True
+        response.message = f"assessment {record['assessment_id']}: accepted (ROS service)"
+        return response
 
     def _flush(self) -> None:
         """Send what waits in the outbox (after the database was away)."""
@@ -273,6 +321,10 @@ class HealthEstimatorNode(GraphNode):
                 loop_id = self.queue.get(timeout=self.history_retry_s)
             except queue.Empty:
                 self._flush()
+                self._decide()
+                continue
+            if loop_id == "accept":
+                self._decide()
                 continue
             if loop_id is None:
                 return
@@ -282,11 +334,25 @@ class HealthEstimatorNode(GraphNode):
             finally:
                 self.busy = False
 
+    def _decide(self) -> None:
+        """Store the service's acceptances, then publish the active model if it changed (the
+        history is used from the worker thread only)."""
+        while not self.accept_requests.empty():
+            assessment_id = self.accept_requests.get()
+            if self._open_history():
+                try:
+                    self.history.decide(assessment_id, "accept", by="ROS service accept_latest",
+                                        reason="every check passed")
+                except HistoryError as exc:
+                    self._history_failed(exc)
+        self._publish_active()
+
     def _assess(self, loop_id: str) -> None:
         self._open_history()
         try:
             record, stored = assess_loop(self.monitor, loop_id, robot_id=self.robot_id,
-                                         history=self.history, change=self.change)
+                                         history=self.history, change=self.change,
+                                         accept_policy=self.auto_accept)
             if self.history is None:          # kept on disk until the history can be opened
                 self.outbox.put(record, model_to_dict(stored))
                 record["history_queued"] = (f"{self.history_error}; the assessment waits in "
@@ -308,8 +374,9 @@ class HealthEstimatorNode(GraphNode):
                 self.trend = self.history.trend(self.robot_id, threshold=self.threshold)
             except HistoryError as exc:
                 self._history_failed(exc)
-        # The model first: who hears the assessment may start a compensated loop with it.
-        self.model_pub.publish(String(data=json.dumps(model_to_dict(stored))))
+        # The model first (if this one became active): who hears the assessment may start a
+        # compensated loop with it.
+        self._publish_active()
         self.assess_pub.publish(String(data=json.dumps(record)))
         labels, values = joint_figures(record)
         msg = Float64MultiArray()
@@ -351,6 +418,29 @@ class HealthEstimatorNode(GraphNode):
                                + (f" ({self.history_error})" if self.history_error else ""))
             yield diagnostic_status(f"{node_label(self)}: {name}", level, message,
                                     self.hardware_id, values)
+        yield self._active_status()
+
+    def _active_status(self):
+        """The active model: which, how old, who decided, its checks (WARN: none accepted)."""
+        active = self.active
+        if active is None:
+            return diagnostic_status(
+                f"{node_label(self)}: active model", "WARN",
+                f"no accepted model: nothing is compensated (auto_accept {self.auto_accept}; "
+                "robot-phm model accept ID, or the ~/accept_latest service)",
+                self.hardware_id, {"auto_accept": self.auto_accept})
+        checks = active.get("checks") or {}
+        failed = [c["name"] for c in checks.get("checks", []) if not c["ok"]]
+        return diagnostic_status(
+            f"{node_label(self)}: active model", "OK",
+            f"assessment {active['assessment_id']}: {active['action']} by "
+            f"{active['decided_by']}" + (f"; checks failed: {', '.join(failed)}" if failed
+                                         else "; checks passed"),
+            self.hardware_id, {"assessment_id": active["assessment_id"],
+                               "age_s": round(time.time() - active["time"], 1),
+                               "decided_by": active["decided_by"],
+                               "checks_passed": checks.get("passed"),
+                               "auto_accept": self.auto_accept})
 
     def destroy_node(self):
         self.queue.put(None)

@@ -137,6 +137,8 @@ class LoopExecutorNode(GraphNode):
                 from ..assessment.compensation import compensate_joints
 
                 commands, compensation = compensate_joints(self.model, self.loop.joints)
+                if not compensation["applied"]:
+                    commands = None             # nominal, whole: said in the started event
         try:
             actions = self.runner.start(now, loop_id, from_index, time.monotonic(),
                                         commands=commands, compensation=compensation)

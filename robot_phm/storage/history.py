@@ -26,7 +26,7 @@ from . import backends
 from .backends import DIALECTS, READER_ROLE, WRITER_ROLE, StoreError, open_store, redacted
 from .files import write_text_atomic
 
-SCHEMA_VERSION = 3
+SCHEMA_VERSION = 4
 # The schema of a new history is BASE (version BASE_VERSION) and then every migration after it;
 # an older history runs the migrations from its own version. {id}, {ref}, {real}: DIALECTS.
 BASE_VERSION = 2
@@ -67,6 +67,15 @@ MIGRATIONS = {
     # the assessment's own id: a retried write finds it stored and adds nothing
     2: ["ALTER TABLE assessments ADD COLUMN uid TEXT",
         "CREATE UNIQUE INDEX IF NOT EXISTS assessments_uid ON assessments (uid)"],
+    # who accepted which model, and which one was made active when (never updated: a log)
+    3: ["""CREATE TABLE IF NOT EXISTS model_decisions (
+            id {id},
+            robot_id TEXT NOT NULL,
+            assessment_id {ref} NOT NULL REFERENCES assessments (id),
+            action TEXT NOT NULL,           -- accept (and make active) / activate (roll back)
+            decided_by TEXT NOT NULL,
+            time {real} NOT NULL,           -- seconds since the epoch
+            reason TEXT NOT NULL)"""],
 }
 # PostgreSQL only: who may do what (SQLite has the file's permissions). Writers read and add
 # rows of the robots `writers` lists for their login role; readers read everything.
@@ -80,13 +89,15 @@ ACCESS = [
     END $$""",
     "CREATE TABLE IF NOT EXISTS writers (role_name TEXT NOT NULL, robot_id TEXT NOT NULL, "
     "PRIMARY KEY (role_name, robot_id))",
-    "REVOKE ALL ON meta, assessments, baselines, writers FROM PUBLIC",
-    f"GRANT SELECT ON meta, assessments, baselines, writers TO {READER_ROLE}, {WRITER_ROLE}",
-    f"GRANT INSERT ON assessments TO {WRITER_ROLE}",
+    "REVOKE ALL ON meta, assessments, baselines, writers, model_decisions FROM PUBLIC",
+    f"GRANT SELECT ON meta, assessments, baselines, writers, model_decisions TO {READER_ROLE}, "
+    f"{WRITER_ROLE}",
+    f"GRANT INSERT ON assessments, model_decisions TO {WRITER_ROLE}",
     f"GRANT INSERT, UPDATE ON baselines TO {WRITER_ROLE}",
     "ALTER TABLE assessments ENABLE ROW LEVEL SECURITY",
     "ALTER TABLE baselines ENABLE ROW LEVEL SECURITY",
-] + [statement for table in ("assessments", "baselines") for statement in (
+    "ALTER TABLE model_decisions ENABLE ROW LEVEL SECURITY",
+] + [statement for table in ("assessments", "baselines", "model_decisions") for statement in (
     f"DROP POLICY IF EXISTS readers_read ON {table}",
     f"CREATE POLICY readers_read ON {table} FOR SELECT TO {READER_ROLE} USING (true)",
     f"DROP POLICY IF EXISTS writers_read ON {table}",
@@ -336,6 +347,50 @@ class History:
         except (sqlite3.Error, StoreError) as exc:
             raise HistoryError(f"{self.path}: the baseline could not be set ({exc})") from None
         return robot_id
+
+    def decide(self, assessment_id: int, action: str, *, by: str, reason: str = "",
+               now: float | None = None) -> dict:
+        """Record a decision on an assessment's model and return the robot's active model row.
+
+        action 'accept': the model (its checks passed, or `reason` says why it is accepted
+        anyway) becomes the robot's active model; 'activate': an earlier accepted model becomes
+        active again (rollback). Decisions are only added, never changed: the log of who
+        decided what and when."""
+        if action not in ("accept", "activate"):
+            raise HistoryError(f"unknown decision {action!r} (accept or activate)")
+        if not by.strip():
+            raise HistoryError("a decision needs who made it")
+        rows = self._query("SELECT robot_id FROM assessments WHERE id=?", (assessment_id,))
+        if not rows:
+            raise HistoryError(f"{self.path}: no assessment with id {assessment_id}")
+        robot_id = rows[0]["robot_id"]
+        if action == "activate" and not any(
+                d["assessment_id"] == assessment_id and d["action"] == "accept"
+                for d in self.decisions(robot_id)):
+            raise HistoryError(f"assessment {assessment_id}'s model was never accepted: accept "
+                               "it first (`robot-phm model accept`)")
+        try:
+            with self.store.transaction() as run:
+                run("INSERT INTO model_decisions (robot_id, assessment_id, action, decided_by, "
+                    "time, reason) VALUES (?, ?, ?, ?, ?, ?)",
+                    (robot_id, assessment_id, action, by, time.time() if now is None else now,
+                     reason))
+        except (sqlite3.Error, StoreError) as exc:
+            raise HistoryError(f"{self.path}: the decision could not be stored ({exc})") from None
+        return self.active(robot_id)
+
+    def decisions(self, robot_id: str) -> list[dict]:
+        """Return the robot's decisions on its models, oldest first."""
+        if "model_decisions" not in self.store.tables():       # a reader of an older file
+            return []
+        return self._query("SELECT id, robot_id, assessment_id, action, decided_by, time, "
+                           "reason FROM model_decisions WHERE robot_id=? ORDER BY id",
+                           (robot_id,))
+
+    def active(self, robot_id: str) -> dict | None:
+        """Return the robot's active model's decision (the latest; None: no model accepted)."""
+        decisions = self.decisions(robot_id)
+        return decisions[-1] if decisions else None
 
     def grant(self, role: str, *, robot_ids=(), reader: bool = False) -> None:
         """PostgreSQL: let a login role write (its robots' rows) or read (every row)."""

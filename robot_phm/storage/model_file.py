@@ -146,9 +146,20 @@ def load_model(path) -> StoredModel:
     return model_from_dict(data, str(path))
 
 
+def active_document(model: dict, decision: dict, checks: dict | None = None) -> dict:
+    """Return model.json content as /phm/model carries it: marked as its robot's active
+    model, with the decision that made it so (who, when, accept or rollback) and its checks."""
+    return {**model, "acceptance": {
+        "state": "active", "assessment_id": int(decision["assessment_id"]),
+        "action": decision["action"], "decided_by": decision["decided_by"],
+        "time": float(decision["time"]), "reason": decision.get("reason", ""),
+        "checks_passed": None if checks is None else bool(checks.get("passed"))}}
+
+
 def model_of_robot(text: str, robot: RobotModel, where: str) -> JointErrorModel:
-    """Return the model in a model.json text (a message's) if it is of `robot`'s chain; a
-    ValueError names what is wrong (not JSON, malformed, another robot's)."""
+    """Return the model in a model.json text (a message's) if it is of `robot`'s chain and its
+    robot's active model (`active_document`); a ValueError names what is wrong (not JSON,
+    malformed, another robot's, a candidate nobody accepted)."""
     try:
         data = json.loads(text)
     except ValueError as exc:
@@ -159,6 +170,9 @@ def model_of_robot(text: str, robot: RobotModel, where: str) -> JointErrorModel:
     if model.robot.chain_digest != robot.chain_digest:
         raise ValueError(f"{where}: a model of another {robot.name} chain (digest "
                          f"{model.robot.chain_digest}, this arm's {robot.chain_digest})")
+    if (data.get("acceptance") or {}).get("state") != "active":
+        raise ValueError(f"{where}: not an accepted, active model (a candidate moves nothing "
+                         "until accepted: robot-phm model accept)")
     return model
 
 

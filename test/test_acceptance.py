@@ -1,0 +1,149 @@
+"""Safe to act on (issue 38): a model moves the arm only once accepted; its checks, who decided,
+rollback, and compensation that is whole or nothing."""
+
+import json
+import re
+
+import numpy as np
+import pytest
+
+from robot_phm.assessment.acceptance import failed_checks, model_checks
+from robot_phm.assessment.compensation import compensate_joints
+from robot_phm.cli import main
+from robot_phm.kinematics import load_robot
+from robot_phm.model import layout_from_data
+from robot_phm.sim.synthetic import realistic_truth, spread_joints
+from robot_phm.storage.history import History, HistoryError
+from robot_phm.storage.model_file import (StoredModel, active_document, model_of_robot,
+                                          model_to_dict)
+
+
+def _record(**fit):
+    base = {"status": "converged", "message": "ok", "chi2_per_dof": 1.05, "condition": 60.0,
+            "free_parameters": 84,
+            "variance_factors": {"joints": {"factor": 0.9, "estimated": True},
+                                 "positions": {"factor": 1.0, "estimated": False}}}
+    return {"fit": {**base, **fit}, "change": None}
+
+
+def test_a_good_fit_passes_and_each_bad_one_fails_its_check():
+    assert model_checks(_record())["passed"]
+    for fit, name in (({"status": "stalled"}, "converged"), ({"chi2_per_dof": 5.6}, "chi2/dof"),
+                      ({"variance_factors": {"positions": {"factor": 3.5, "estimated": True}}},
+                       "variance factors"), ({"condition": 5e4}, "identifiable")):
+        checks = model_checks(_record(**fit))
+        assert not checks["passed"]
+        assert [line.split(":")[0] for line in failed_checks(checks)] == [name]
+    moved = _record()
+    moved["change"] = {"vs_baseline": {"verdict": {"level": "WARN", "rig_moved": True,
+                                                   "message": "the camera or the target moved"}}}
+    assert {line.split(":")[0] for line in failed_checks(model_checks(moved))} == {
+        "rig unchanged", "no change warning"}
+
+
+def _model_doc():
+    robot = load_robot("ur3")
+    q = spread_joints(robot, 40, seed=1, half_range=2.5)
+    model = realistic_truth(robot, layout_from_data(q, 2), seed=3)
+    return model, q, model_to_dict(StoredModel(model, "pose",
+                                               np.eye(model.layout.n_parameters) * 1e-12))
+
+
+def test_a_candidate_nobody_accepted_moves_nothing():
+    """The compensator and the executor used whatever /phm/model carried."""
+    model, _, doc = _model_doc()
+    with pytest.raises(ValueError, match="not an accepted, active model"):
+        model_of_robot(json.dumps(doc), model.robot, "/phm/model")
+    active = active_document(doc, {"assessment_id": 3, "action": "accept", "decided_by": "ann",
+                                   "time": 1.0})
+    assert model_of_robot(json.dumps(active), model.robot, "/phm/model").layout.order == 2
+
+
+def test_a_loop_is_compensated_whole_or_not_at_all():
+    """compensate_joints mixed compensated and nominal points in one loop."""
+    model, q, _ = _model_doc()
+    inside = q[:5]
+    commands, done = compensate_joints(model, inside)
+    assert done["applied"] and done["compensated"] == 5 and np.abs(commands - inside).max() > 0
+    outside = inside.copy()
+    outside[2, 0] = model.layout.joint_upper[0] + 0.3          # one target beyond the range
+    commands, done = compensate_joints(model, outside)
+    assert not done["applied"] and done["compensated"] == 0 and done["nominal"] == 5
+    assert np.array_equal(commands, outside) and "target 2" in done["reason"]
+
+
+def _history_with(tmp_path, records):
+    history = History(tmp_path / "h.sqlite")
+    _, _, doc = _model_doc()
+    ids = []
+    for i, fit in enumerate(records):
+        record = {"uid": f"u{i}", "time": 1e9 + i, "stamp": float(i), "robot_id": "r1",
+                  "loop_id": f"L{i}", "poses": 30, "accuracy": {
+                      "position_3d": {"mean": 1e-4, "std": 1e-5, "max": 2e-4},
+                      "orientation": {"mean": 1e-4, "max": 2e-4}},
+                  "root_cause": [{"joint": 2}], **_record(**fit)}
+        record["checks"] = model_checks(record)
+        ids.append(history.add(record, doc))
+    return history, ids
+
+
+def test_accept_and_roll_back_with_who_and_when(tmp_path):
+    history, (good, bad, later) = _history_with(tmp_path, [{}, {"status": "stalled"}, {}])
+    assert history.active("r1") is None                        # nothing accepted yet
+    with pytest.raises(HistoryError, match="never accepted"):
+        history.decide(good, "activate", by="ann")
+    assert history.decide(good, "accept", by="ann", now=10.0)["assessment_id"] == good
+    assert history.decide(later, "accept", by="auto_accept: checks-pass")["assessment_id"] == \
+        later
+    active = history.decide(good, "activate", by="bob", reason="rolled back", now=30.0)
+    assert active["assessment_id"] == good and active["decided_by"] == "bob"
+    assert [(d["assessment_id"], d["action"], d["decided_by"])
+            for d in history.decisions("r1")] == [(good, "accept", "ann"),
+                                                   (later, "accept", "auto_accept: checks-pass"),
+                                                   (good, "activate", "bob")]
+
+
+def test_the_command_line_refuses_a_failed_model_without_a_reason(tmp_path, capsys):
+    history, (good, bad) = _history_with(tmp_path, [{}, {"chi2_per_dof": 6.0}])
+    db = str(tmp_path / "h.sqlite")
+    assert main(["model", "accept", str(bad), "--db", db, "--by", "ann"]) == 2
+    assert "checks failed: chi2/dof" in capsys.readouterr().err
+    assert main(["model", "accept", str(good), "--db", db, "--by", "ann"]) == 0
+    assert main(["model", "accept", str(bad), "--db", db, "--by", "ann",
+                 "--reason", "the tracker was noisy that day"]) == 0
+    assert main(["model", "activate", str(good), "--db", db, "--by", "bob"]) == 0
+    capsys.readouterr()
+    assert main(["model", "list", "--db", db]) == 0
+    out = capsys.readouterr().out
+    assert f"active model assessment {good} (activate by bob)" in out
+    assert re.search(rf"{bad} +L1 +accepted +checks FAILED", out)
+    assert main(["model", "show", str(bad), "--db", db]) == 0
+    shown = json.loads(capsys.readouterr().out)
+    assert shown["decisions"][0]["reason"] == "the tracker was noisy that day"
+
+
+def test_the_auto_accept_policy_accepts_only_models_whose_checks_pass(tmp_path):
+    from test_monitoring import feed_loop
+
+    from robot_phm.io.config_file import config_path
+    from robot_phm.monitoring.assess import assess_loop
+    from robot_phm.monitoring.monitor import HealthMonitor
+    from robot_phm.planning import load_cell, load_loop
+    from robot_phm.sim.truth import load_sim_truth
+
+    cell = load_cell(config_path("ur3_cell.yaml"))
+    truth = load_sim_truth(config_path("sim_truth.yaml"), cell).model(cell.robot, 0.0)
+    loop = load_loop(config_path("ur3_loop_short.yaml"))
+    history = History(tmp_path / "h.sqlite")
+    records = []
+    for i, policy in enumerate(("off", "checks-pass")):
+        monitor = HealthMonitor(cell.robot, order=2, min_poses=20)
+        feed_loop(monitor, truth, loop, loop_id=f"L{i}", seed=i)
+        records.append(assess_loop(monitor, f"L{i}", robot_id="r1", history=history,
+                                   now=1e9 + i, accept_policy=policy)[0])
+    assert all(r["checks"]["passed"] for r in records), [failed_checks(r["checks"])
+                                                          for r in records]
+    assert "acceptance" not in records[0]
+    assert records[1]["acceptance"]["assessment_id"] == records[1]["assessment_id"]
+    assert history.active("r1")["decided_by"] == "auto_accept: checks-pass"
+
