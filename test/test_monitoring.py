@@ -466,9 +466,10 @@ INSERT INTO assessments (time, robot_id, loop_id, poses, mean_error_m, summary, 
     assert old.rows("r1")[0]["change_p_value"] is None
     old.close()
     history = History(path)
-    assert history.store.db.execute("SELECT value FROM meta").fetchone()[0] == "3"
+    assert history.store.db.execute("SELECT value FROM meta").fetchone()[0] == "4"
     assert history.rows("r1")[0]["mean_error_m"] == 1e-4
     assert history.rows("r1")[0]["change_level"] is None
+    assert history.active("r1") is None            # migrated: no model accepted yet
 
 
 def test_a_bag_cut_short_is_salvaged_and_assessed(tmp_path):
