@@ -147,3 +147,38 @@ def test_the_auto_accept_policy_accepts_only_models_whose_checks_pass(tmp_path):
     assert records[1]["acceptance"]["assessment_id"] == records[1]["assessment_id"]
     assert history.active("r1")["decided_by"] == "auto_accept: checks-pass"
 
+
+
+def test_the_three_compensation_figures_are_one_kind_of_number():
+    """'full' was the model's 1-sd uncertainty, the other two the estimate's deviation: an arm
+    with nothing to compensate read 0 mm before and 0.02 mm after."""
+    from dataclasses import replace
+
+    from robot_phm.assessment.compensation import compensation_figures
+
+    model, q, _ = _model_doc()
+    flat = replace(model, joint_error_coefficients=np.zeros_like(
+        model.joint_error_coefficients))
+    n = model.layout.n_parameters
+    stored = StoredModel(flat, "pose", np.eye(n) * (2e-5) ** 2)
+    figures = compensation_figures(stored, q[:200])
+    assert figures["before_m"] > 1e-5
+    assert figures["full_m"] == pytest.approx(figures["before_m"], rel=0.05)
+    assert figures["constant_m"] == pytest.approx(figures["before_m"], rel=0.05)
+    worn = compensation_figures(StoredModel(model, "pose", np.eye(n) * (2e-5) ** 2), q[:200])
+    assert worn["full_m"] == pytest.approx(figures["full_m"], rel=0.1)
+    assert worn["full_m"] < worn["before_m"]
+
+
+def test_the_accuracy_figures_keep_the_compliance_compensation_keeps():
+    """The figures dropped the model's compliance: an arm that sags 0.1 mrad/Nm read 0 mm."""
+    from robot_phm.assessment.health import volume_figures
+    from robot_phm.model import JointErrorModel, ParameterLayout
+
+    robot = load_robot("ur3")
+    layout = ParameterLayout.from_range(1, -np.pi * np.ones(6), np.pi * np.ones(6),
+                                        compliance=True)
+    sagging = JointErrorModel(robot, layout, np.zeros(layout.coefficient_shape),
+                              joint_compliance=np.full(6, 1e-4))
+    q = spread_joints(robot, 50, seed=2, half_range=2.5)
+    assert volume_figures(sagging, q)[0]["position_3d"]["mean"] > 1e-5

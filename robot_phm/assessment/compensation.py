@@ -160,7 +160,9 @@ def compensate(model: JointErrorModel, targets, *, nominal=None, near=None, cova
         if s != "ok":
             q[i] = np.nan
             continue
-        if not (position[i] <= tolerance_m * 10 and rotation[i] <= tolerance_rad * 10):
+        # ok where the solver stopped: every component of the gap within its tolerance
+        if not (np.abs(gaps[i, :3]).max() <= tolerance_m
+                and np.abs(gaps[i, 3:]).max() <= tolerance_rad):
             status[i] = (f"not reached: {position[i]:.2e} m, {rotation[i]:.2e} rad left; the "
                          "target is beyond the identified arm's reach or near a singularity "
                          f"(the Jacobian's condition there {condition[i]:.0f}; elbow straight "
@@ -188,37 +190,55 @@ def _uncertainty(model: JointErrorModel, q: np.ndarray, covariance) -> np.ndarra
     return out
 
 
-def compensation_errors(stored, q, *, uncertainty: bool = True) -> dict:
-    """Return what compensating a stored model (model.json's) leaves of its identified flange
-    position error at joints q (N, 6) (base and tool aligned, as the accuracy figures), per
-    pose (m): "before", with the constant part alone ("constant"), and with the full
-    compensation ("full": the model's own 1-sd uncertainty)."""
+def compensation_errors(stored, q, *, samples: int = 200, seed: int = 0) -> dict:
+    """Return what each way of using a stored model (model.json's) leaves of the flange
+    position error at joints q (N, n), per pose (m), all three on one convention: the expected
+    3-D error (base and tool aligned, as the accuracy figures) under the model's posterior,
+    the mean over `samples` draws of the coefficients from N(estimate, covariance) of |what is
+    left| when the arm is the drawn one and is commanded "before" (nominal, not compensated),
+    with the constant part's commands ("constant") and with the full compensation's ("full").
+    The model's compliance is in the arm throughout, as in compensation. "constant_of" is
+    "before" at the poses both compensations reach (the share the constant part removes)."""
+    from ..model.error_model import loop_residual
     from .accuracy import align_deviation
+    from .health import _covariance_root
 
     model = stored.model
     arm = arm_model(model)
     commanded = forward(model.robot, q)
-    before = np.linalg.norm(align_deviation(commanded, arm.base_from_flange(q)).position, axis=1)
     constant = compensate(constant_part(model), commanded, nominal=q, allow_extrapolation=True)
-    fine = constant.ok
-    left = np.linalg.norm(align_deviation(commanded[fine], arm.base_from_flange(
-        constant.joints[fine])).position, axis=1)
-    return {"before": before, "constant": left, "constant_of": before[fine],
-            "full": _uncertainty(model, q, stored.total_covariance) if uncertainty else None}
+    full = compensate(model, commanded, nominal=q, allow_extrapolation=True)
+    fine = constant.ok & full.ok
+    n_c = model.layout.n_coefficients
+    # The drawn arm's deviation moves by J (c_s - c) at the commands (which differ from q by
+    # arc-seconds: J at q serves all three).
+    jac = loop_residual(arm, q, commanded[:, :3, 3]).d_parameters[:, :, :n_c]
+    root = _covariance_root(stored.total_covariance[:n_c, :n_c])
+    z = np.random.default_rng(seed).standard_normal((root.shape[1], samples))
+    change = np.moveaxis(jac @ (root @ z), -1, 0)                      # (S, N, 3)
+    out = {}
+    for name, commands, rows in (("before", q, np.ones(len(q), bool)),
+                                 ("constant", constant.joints, fine),
+                                 ("full", full.joints, fine)):
+        aligned = align_deviation(commanded[rows], arm.base_from_flange(commands[rows]))
+        drawn = aligned.position + aligned.project(change[:, rows])
+        out[name] = np.linalg.norm(drawn, axis=2).mean(axis=0)
+    out["constant_of"] = out["before"][fine]
+    return out
 
 
-def compensation_figures(stored, q, model_uncertainty: dict | None = None) -> dict:
-    """Return the summary of compensation_errors: means and maxima (m), the share the constant
-    part removes. model_uncertainty: the accuracy figures' {"mean", "max"} of the model's 1-sd
-    flange uncertainty at q, when the caller has them (what full compensation leaves)."""
-    e = compensation_errors(stored, q, uncertainty=model_uncertainty is None)
-    full = ({"mean": float(np.nanmean(e["full"])), "max": float(np.nanmax(e["full"]))}
-            if model_uncertainty is None else model_uncertainty)
+def compensation_figures(stored, q) -> dict:
+    """Return the summary of compensation_errors: means and maxima over the poses (m) of the
+    expected error left after each, the share the constant part removes, and the convention."""
+    e = compensation_errors(stored, q)
     return {"poses": int(len(q)), "before_m": float(e["before"].mean()),
             "before_max_m": float(e["before"].max()), "constant_m": float(e["constant"].mean()),
             "constant_max_m": float(e["constant"].max()),
             "constant_removes": float(1 - e["constant"].mean() / e["constant_of"].mean()),
-            "full_m": float(full["mean"]), "full_max_m": float(full["max"])}
+            "full_m": float(e["full"].mean()), "full_max_m": float(e["full"].max()),
+            "convention": "expected 3-D flange position error left (base and tool aligned) "
+                          "under the model's posterior, compliance included; mean and max "
+                          "over the evaluated poses"}
 
 
 def model_digest(model: JointErrorModel) -> str:

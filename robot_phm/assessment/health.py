@@ -23,8 +23,10 @@ from .accuracy import EXCLUDED, Alignment, align_deviation, deviation_statistics
 
 
 def flange_model(model: JointErrorModel) -> JointErrorModel:
-    """Return the model seen from the base at the flange (no camera, no target)."""
-    return JointErrorModel(model.robot, model.layout, model.joint_error_coefficients)
+    """Return the model seen from the base at the flange (no camera, no target; its compliance
+    kept, as compensation keeps it: the arm deflects under gravity wherever it goes)."""
+    return JointErrorModel(model.robot, model.layout, model.joint_error_coefficients,
+                           joint_compliance=model.joint_compliance)
 
 
 def position_error_jacobian(model: JointErrorModel, q) -> tuple[np.ndarray, np.ndarray]:

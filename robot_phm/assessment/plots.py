@@ -100,19 +100,19 @@ def plot_trend(hours, means, intervals, path, *, threshold: float | None = None,
 
 
 def plot_compensation(errors: dict, path) -> Path:
-    """Histograms of the identified flange error (mm) as it is, with the constant part
-    compensated, and what the full compensation leaves (the model's 1-sd uncertainty)."""
+    """Histograms of the expected flange error (mm, compensation_errors) as it is, with the
+    constant part compensated, and with the full compensation."""
     fig, ax = plt.subplots(figsize=(8, 3.4), constrained_layout=True)
     top = max(float(np.nanmax(errors["before"])), 1e-9) * 1e3
     bins = np.linspace(0.0, top, 50)
     for key, label, colour in (("before", "not compensated", "#a23b3b"),
                                ("constant", "constant part (kinematics file)", "#f2b134"),
-                               ("full", "full compensation: model uncertainty (1 sd)",
-                                "#3b6ea5")):
+                               ("full", "full compensation", "#3b6ea5")):
         values = errors[key][np.isfinite(errors[key])] * 1e3
         ax.hist(values, bins=bins, alpha=0.6, color=colour,
                 label=f"{label}: mean {values.mean():.3f} mm")
-    ax.set_xlabel("flange position error over the volume (mm, base and tool aligned)")
+    ax.set_xlabel("expected flange position error over the volume (mm, base and tool "
+                  "aligned, under the model's posterior)")
     ax.set_ylabel("poses")
     ax.legend(fontsize=8)
     path = Path(path)

@@ -97,12 +97,12 @@ def _cmd_export(args) -> int:
         text = model_urdf(stored.model)
     write_text_atomic(args.out, text)
     figures = compensation_figures(stored, evaluation_joints(stored.model))
-    print(f"identified TCP position error over the fitted volume: {figures['before_m'] * 1e3:.3f} "
-          f"mm mean, {figures['before_max_m'] * 1e3:.3f} mm max (base and tool aligned)")
+    print(f"expected TCP position error over the fitted volume (under the model's posterior, "
+          f"base and tool aligned): {figures['before_m'] * 1e3:.3f} mm mean, "
+          f"{figures['before_max_m'] * 1e3:.3f} mm max not compensated")
     print(f"with this file's constant part: {figures['constant_m'] * 1e3:.3f} mm mean "
           f"({100 * figures['constant_removes']:.0f} % removed); with the angle-dependent "
-          f"compensation as well (robot-phm compensate): the model's uncertainty, "
-          f"{figures['full_m'] * 1e3:.3f} mm mean (1 sd)")
+          f"compensation as well (robot-phm compensate): {figures['full_m'] * 1e3:.3f} mm mean")
     print(f"wrote {args.out}")
     return 0
 

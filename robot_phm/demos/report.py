@@ -59,11 +59,12 @@ def write_report(out_dir, record: dict, stored, history_rows: list[dict], trend:
                       f"max {mm(truth['max_m'])} mm; worst joint {truth['root_cause_joint']}.</p>")
     comp = record.get("compensation")
     compensation = "" if not comp else (
-        f"<p>Identified flange error {mm(comp['before_m'])} mm mean; compensating the constant "
-        f"part alone (<code>robot-phm export-kinematics</code>: ur_description's calibration "
-        f"file) leaves {mm(comp['constant_m'])} mm ({100 * comp['constant_removes']:.0f} % "
-        f"removed); the full compensation (<code>robot-phm compensate</code>, the compensator "
-        f"node) leaves the model's uncertainty, {mm(comp['full_m'])} mm mean (1 sd).</p>")
+        f"<p>Expected flange error (under the model's posterior, base and tool aligned) "
+        f"{mm(comp['before_m'])} mm mean not compensated; compensating the constant part alone "
+        f"(<code>robot-phm export-kinematics</code>: ur_description's calibration file) leaves "
+        f"{mm(comp['constant_m'])} mm ({100 * comp['constant_removes']:.0f} % removed); the "
+        f"full compensation (<code>robot-phm compensate</code>, the compensator node) leaves "
+        f"{mm(comp['full_m'])} mm.</p>")
     rate = trend.get("rate_per_hour")
     life = trend.get("remaining_life") or {}
     change = "".join(f"<li>{html.escape(line)}</li>" for line in describe_change(

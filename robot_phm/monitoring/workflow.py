@@ -139,6 +139,7 @@ def assess(stored: StoredModel, *, q=None, functions=None,
         functions = joint_error_functions(model, stored.total_covariance)
     ranking = root_cause(model, q)
     worst = ranking[0]
+    compensation = compensation_figures(stored, q)
     out = {
         "robot": model.robot.name, "evaluation_poses": int(len(q)),
         "accuracy": accuracy,
@@ -147,9 +148,10 @@ def assess(stored: StoredModel, *, q=None, functions=None,
                           "significance": None if not np.isfinite(f.significance)
                           else f.significance} for f in functions],
         "root_cause": ranking,
-        # Compensating with the model removes its estimate; what remains is its uncertainty.
-        "after_compensation_3d_m": accuracy["model_uncertainty_3d"],
-        "compensation": compensation_figures(stored, q, accuracy["model_uncertainty_3d"]),
+        "compensation": compensation,
+        # What full compensation leaves, as the other figures: the expected error, not 1 sd.
+        "after_compensation_3d_m": {"mean": compensation["full_m"],
+                                    "max": compensation["full_max_m"]},
         "verdict": (f"joint {worst['joint']} ({worst['name']}) dominates: "
                     f"{worst['mean_m'] * 1e3:.3f} mm mean TCP deviation, mostly "
                     f"{worst['dominant_component']}"),
