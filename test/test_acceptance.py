@@ -182,3 +182,18 @@ def test_the_accuracy_figures_keep_the_compliance_compensation_keeps():
                               joint_compliance=np.full(6, 1e-4))
     q = spread_joints(robot, 50, seed=2, half_range=2.5)
     assert volume_figures(sagging, q)[0]["position_3d"]["mean"] > 1e-5
+
+
+def test_the_dashboards_show_the_active_model():
+    from robot_phm.servers.health_view import HealthBoard
+    from robot_phm.servers.opcua import flatten
+
+    board = HealthBoard()
+    board.update("health_estimator: active model", 0, "assessment 12: accept by ann", "ur3-a",
+                 {"assessment_id": "12", "age_s": "3600.0", "decided_by": "ann",
+                  "checks_passed": "true"})
+    health = board.snapshot()["ur3-a"]
+    assert health.active_model["assessment_id"] == 12 and health.active_model["age"] == 3600
+    flat = flatten(health)
+    assert flat["ActiveModel.AssessmentId"] == 12 and flat["ActiveModel.ChecksPassed"] is True
+    assert flat["ActiveModel.DecidedBy"] == "ann"

@@ -424,8 +424,9 @@ class HealthEstimatorNode(GraphNode):
         """The active model: which, how old, who decided, its checks (WARN: none accepted)."""
         active = self.active
         if active is None:
+            # OK, not WARN: a cell that does not compensate needs no accepted model.
             return diagnostic_status(
-                f"{node_label(self)}: active model", "WARN",
+                f"{node_label(self)}: active model", "OK",
                 f"no accepted model: nothing is compensated (auto_accept {self.auto_accept}; "
                 "robot-phm model accept ID, or the ~/accept_latest service)",
                 self.hardware_id, {"auto_accept": self.auto_accept})

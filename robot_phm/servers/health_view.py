@@ -1,7 +1,8 @@
 """The health figures per robot, as plant dashboards show them, gathered from the diagnostics.
 
 The estimator publishes everything a dashboard needs as DiagnosticStatus values (strings):
-`<node>: positional accuracy`, `<node>: joint N`, `<node>: measurement`, `<node>: trend`, with
+`<node>: positional accuracy`, `<node>: joint N`, `<node>: measurement`, `<node>: trend`,
+`<node>: active model`, with
 the robot id as hardware_id. HealthBoard turns a stream of such statuses into one typed,
 SI-unit view per robot; the OPC UA server, the Prometheus exporter and the Foxglove bridge all
 serve that view, so they show the same numbers. No ROS here: nodes/ feeds it.
@@ -37,6 +38,8 @@ LIFE = [("hours_to_threshold", "hours_to_threshold", "h"),
         ("hours_to_threshold_high", "hours_to_threshold_high", "h")]
 INPUTS = [("joint_age", "joint_age_s", "s"), ("camera_age", "camera_age_s", "s"),
           ("frames", "frames", ""), ("windows", "windows", "")]
+# The robot's active model (the one compensation uses): which assessment's, how old.
+ACTIVE = [("assessment_id", "assessment_id", ""), ("age", "age_s", "s")]
 
 
 def _number(text) -> float:
@@ -63,6 +66,9 @@ class RobotHealth:
     life: dict = field(default_factory=lambda: {k: math.nan for k, _, _ in LIFE})
     inputs: dict = field(default_factory=lambda: {**{k: math.nan for k, _, _ in INPUTS},
                                                   "level": 3, "message": "", "bad_inputs": 0})
+    active_model: dict = field(default_factory=lambda: {
+        **{k: math.nan for k, _, _ in ACTIVE}, "checks_passed": False, "decided_by": "",
+        "message": "no diagnostics yet"})
     statuses: dict = field(default_factory=dict)      # part -> (level, message)
 
     @property
@@ -111,6 +117,12 @@ class HealthBoard:
                 robot.change["level"], robot.change["message"] = int(level), message
                 for key, source, _ in LIFE:
                     robot.life[key] = _number(values.get(source))
+            elif part == "active model":
+                for key, source, _ in ACTIVE:
+                    robot.active_model[key] = _number(values.get(source))
+                robot.active_model["checks_passed"] = values.get("checks_passed") == "true"
+                robot.active_model["decided_by"] = values.get("decided_by", "")
+                robot.active_model["message"] = message
             elif part == "measurement":
                 for key, source, _ in INPUTS:
                     robot.inputs[key] = _number(values.get(source))

@@ -33,7 +33,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..io.config_file import ConfigError, load_yaml
-from .health_view import ACCURACY, CHANGE, INPUTS, JOINT, JOINTS, LEVELS, LIFE, RobotHealth
+from .health_view import (ACCURACY, ACTIVE, CHANGE, INPUTS, JOINT, JOINTS, LEVELS, LIFE,
+                          RobotHealth)
 from .opcua_trust import Refusal, TrustList, load_certificate, needs_renewal, remove_for_renewal
 
 _log = logging.getLogger("robot_phm.opcua")
@@ -319,7 +320,8 @@ def _camel(name: str) -> str:
 # The unit of each number in the address space, from the health view's tables.
 _UNIT_OF = {**{f"{group}.{_camel(key)}": unit
                for group, table in (("Accuracy", ACCURACY), ("Change", CHANGE),
-                                    ("RemainingLife", LIFE), ("Inputs", INPUTS))
+                                    ("RemainingLife", LIFE), ("Inputs", INPUTS),
+                                    ("ActiveModel", ACTIVE))
                for key, _, unit in table},
             **{f"Joint{j}.{_camel(key)}": unit for j in JOINTS for key, _, unit in JOINT}}
 
@@ -335,7 +337,8 @@ def flatten(health: RobotHealth) -> dict:
     out = {"Health.Level": health.level, "Health.LevelName": LEVELS.get(health.level, "STALE"),
            "Health.Message": health.message}
     for group, figures in (("Accuracy", health.accuracy), ("Change", health.change),
-                           ("RemainingLife", health.life), ("Inputs", health.inputs)):
+                           ("RemainingLife", health.life), ("Inputs", health.inputs),
+                           ("ActiveModel", health.active_model)):
         for key, value in figures.items():
             out[f"{group}.{_camel(key)}"] = value
     for j, row in health.joints.items():

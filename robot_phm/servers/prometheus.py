@@ -50,6 +50,12 @@ class HealthMetrics:
         self.frames = g("frames", "camera frames of the active loop kept by the estimator")
         self.dropped = g("bad_inputs", "inputs the estimator dropped (bad or unpaired), "
                                        "since it started")
+        self.active_id = g("active_model_assessment_id", "the assessment whose model is "
+                                                         "active (compensates); NaN: none")
+        self.active_age = g("active_model_age_seconds", "time since the active model was "
+                                                        "accepted or activated")
+        self.active_checks = g("active_model_checks_passed", "1 when every check of the "
+                                                             "active model passed")
 
     def _gauge(self, name: str, documentation: str, labels=()):
         return Gauge(f"robot_phm_{name}", documentation, ["robot_id", *labels],
@@ -79,6 +85,9 @@ class HealthMetrics:
             self.input_age.labels(rid, "camera").set(h.inputs["camera_age"])
             self.frames.labels(rid).set(h.inputs["frames"])
             self.dropped.labels(rid).set(h.inputs["bad_inputs"])
+            self.active_id.labels(rid).set(h.active_model["assessment_id"])
+            self.active_age.labels(rid).set(h.active_model["age"])
+            self.active_checks.labels(rid).set(float(h.active_model["checks_passed"]))
 
 
 # A connection that says nothing for this long is dropped and its thread freed.
