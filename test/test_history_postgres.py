@@ -100,6 +100,14 @@ def test_roles_writers_own_robots_readers_read(postgres, capsys):
         board.add(_record("cell_a", 8), {})
     assert main(["history", "--db", postgres.url(name, reader)]) == 0
     assert "cell_b" in capsys.readouterr().out
+    # Decisions on models: a writer decides for its own robots only; a reader reads them.
+    assert mine.decide(new, "accept", by="ann")["assessment_id"] == new
+    cell_b = next(r["id"] for r in owner.rows("cell_b"))
+    with pytest.raises(HistoryError):
+        mine.decide(cell_b, "accept", by="ann")                  # not its robot
+    assert board.active("cell_a")["decided_by"] == "ann"
+    with pytest.raises(HistoryError, match="could not be stored"):
+        board.decide(new, "accept", by="eve")
 
 
 def test_credentials_never_come_from_the_command_line(postgres, tmp_path):
