@@ -24,8 +24,9 @@ COMMANDS = {
                  "--sigma-rot --compliance --prior-sigma",
     "validate": "model measurements --register --out",
     "predict": "model joints --out",
-    "compensate": "model targets --out --robot --tool --near --allow-extrapolation",
-    "export-kinematics": "model --format --out --robot",
+    "compensate": "model targets --out --robot --tool --near --allow-extrapolation "
+                  "--accept-failed-checks",
+    "export-kinematics": "model --format --out --robot --accept-failed-checks",
     "assess": "model --out",
     "plan": "--robot --cell --config --out --show --plot --poses --order --speed --table-height",
     "opcua-user": "users_file name --password-stdin",

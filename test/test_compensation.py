@@ -27,9 +27,13 @@ def truth():
     return realistic_truth(robot, layout, seed=4)
 
 
-def _stored(model, sd=1e-6):
+FIT = {"status": "converged", "message": "ok", "chi2_per_dof": 1.0, "condition": 50.0,
+       "free_parameters": 84, "variance_factors": {}}
+
+
+def _stored(model, sd=1e-6, **fit):
     n = model.layout.n_parameters
-    return StoredModel(model, "pose", np.eye(n) * sd ** 2)
+    return StoredModel(model, "pose", np.eye(n) * sd ** 2, {**FIT, **fit})
 
 
 def _joints(n, seed):
@@ -160,3 +164,18 @@ def test_compensate_cli_rows_and_bad_input(tmp_path, truth, capsys):
     assert main(["compensate", str(model), str(targets), "--out", str(out), "--robot",
                  "ur5"]) == 2
     assert "the model is of a ur3, not a ur5" in capsys.readouterr().err
+
+
+def test_compensate_refuses_a_model_whose_checks_failed(tmp_path, truth, capsys):
+    """`calibrate` writes a model whatever its status; compensating with it took no check."""
+    targets = _csv(tmp_path / "q.csv", "q1,q2,q3,q4,q5,q6", _joints(3, seed=4))
+    out = tmp_path / "out.csv"
+    for name, stored in (("stalled", _stored(truth, status="stalled")),
+                         ("noisy", _stored(truth, chi2_per_dof=6.0)),
+                         ("bare", StoredModel(truth, "pose", _stored(truth).covariance))):
+        model = save_model(tmp_path / f"{name}.json", stored)
+        assert main(["compensate", str(model), str(targets), "--out", str(out)]) == 2
+        assert "checks failed" in capsys.readouterr().err and not out.exists()
+    assert main(["compensate", str(tmp_path / "noisy.json"), str(targets), "--out", str(out),
+                 "--accept-failed-checks", "a noisy tracker; checked by hand"]) == 0
+    assert "used because: a noisy tracker" in capsys.readouterr().err

@@ -46,7 +46,7 @@ def _errors(truth, targets, joints) -> np.ndarray:
 
 
 def synthetic(console: Console, fits: int, n_targets: int = 1000) -> dict:
-    from ..assessment.compensation import compensate, constant_part
+    from ..assessment.compensation import compensate, compensation_figures, constant_part
     from ..kinematics import forward
     from ..monitoring.workflow import calibrate
     from .coverage import _draw, chain_noise
@@ -62,7 +62,9 @@ def synthetic(console: Console, fits: int, n_targets: int = 1000) -> dict:
         full = compensate(model, targets, nominal=q, covariance=stored.total_covariance)
         const = compensate(constant_part(model), targets, nominal=q)
         ok = full.ok & const.ok
+        said = compensation_figures(stored, q[ok])          # what the model expects
         row = {"chi2": summary["chi2_per_dof"], "singular": singular, "ok": float(ok.mean()),
+               "said": {k: said[f"{k}_m"] for k in ("before", "constant", "full")},
                "before": _errors(chain.truth, targets[ok], q[ok]),
                "constant": _errors(chain.truth, targets[ok], const.joints[ok]),
                "full": _errors(chain.truth, targets[ok], full.joints[ok]),
@@ -83,6 +85,14 @@ def synthetic(console: Console, fits: int, n_targets: int = 1000) -> dict:
                       f"{np.mean(r['stated']) * 1e6:.1f}", f"{ratio:.2f}",
                       f"{100 * r['ok']:.1f} %")
     console.print(table)
+    said = Table(title="The same, as the model expects it (assess, the report, export-kinematics:"
+                       " the expected error left under its posterior; um) against the truth")
+    for col in ("fit", "before: said", "true", "constant: said", "true", "full: said", "true"):
+        said.add_column(col, justify="right")
+    for i, r in enumerate(rows):
+        said.add_row(str(i + 1), *(f"{v * 1e6:.1f}" for k in ("before", "constant", "full")
+                                   for v in (r["said"][k], float(np.mean(r[k])))))
+    console.print(said)
     console.print(f"targets left out near singularities (condition >= {SINGULAR_CONDITION:g}): "
                   f"{100 * np.mean([r['singular'] for r in rows]):.1f} % of the drawn joints")
     return {"fits": [{k: (float(np.mean(v)) if isinstance(v, np.ndarray) else v)
@@ -125,7 +135,8 @@ def _loop_error(truth, windows) -> np.ndarray:
 def cell_path(console: Console, out_dir, time_scale: float = 4.0) -> dict:
     """Two loops of the 30-pose loop through the simulated graph, the executor in its
     compensated mode: the first runs nominal (no model yet) and is assessed; the second is
-    commanded compensated by the model the estimator published. Each against the sim truth."""
+    commanded compensated by the model the estimator published (accepted by its auto_accept:
+    checks-pass). Each against the sim truth."""
     from pathlib import Path
 
     from ..demos.cell import SimGraph, _one_loop, sim_specs
@@ -141,7 +152,9 @@ def cell_path(console: Console, out_dir, time_scale: float = 4.0) -> dict:
     specs, env = sim_specs(data=data, loop_file=loop_file, time_scale=time_scale,
                            start_time=0.0, home=loop.poses[0].joints,
                            min_poses=min(20, len(loop.poses)),
-                           overrides={"loop_executor": {"compensated": True}})
+                           overrides={"loop_executor": {"compensated": True},
+                                      # the first loop's model acts only once accepted
+                                      "health_estimator": {"auto_accept": "checks-pass"}})
     specs = [s for s in specs if s.executable not in ("opcua_server", "metrics_exporter",
                                                      "foxglove_bridge")]
     cell = load_cell(config_path("ur3_cell.yaml"))

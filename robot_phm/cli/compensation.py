@@ -22,6 +22,23 @@ def _check_robot(stored, robot: str | None) -> None:
                          "cannot compensate another arm")
 
 
+def _check_model(stored, accept_reason: str | None) -> None:
+    """Refuse a model whose checks failed (assessment.acceptance: its fit's), unless the user
+    says why it is used anyway; a model that states no fit (written by hand) is refused too."""
+    from ..assessment.acceptance import failed_checks, model_checks
+
+    if not stored.fit:
+        failed = ["fit: the model states no fit (status, chi2/dof): it was not checked"]
+    else:
+        failed = [f for f in failed_checks(model_checks({"fit": stored.fit}))
+                  if not f.startswith(("rig unchanged", "no change warning"))]
+    if failed and not accept_reason:
+        raise ValueError("the model's checks failed: " + "; ".join(failed) + "; it moves no arm "
+                         "unless --accept-failed-checks REASON says why")
+    for line in failed:
+        print(f"warning: check failed ({line}); used because: {accept_reason}", file=sys.stderr)
+
+
 def _cmd_compensate(args) -> int:
     import time
 
@@ -37,6 +54,7 @@ def _cmd_compensate(args) -> int:
 
     stored = load_model(args.model)
     _check_robot(stored, args.robot)
+    _check_model(stored, args.accept_failed_checks)
     model = stored.model
     kind, targets, lines = read_targets_csv(args.targets, robot=model.robot)
     if args.near is not None and len(args.near) != model.robot.n_joints:
@@ -88,6 +106,7 @@ def _cmd_export(args) -> int:
 
     stored = load_model(args.model)
     _check_robot(stored, args.robot)
+    _check_model(stored, args.accept_failed_checks)
     if args.format == "ur_description":
         text = ("# The constant part of a robot_phm model, as ur_calibration writes a robot's "
                 "calibration\n# (ur_description's kinematics_params); the angle-dependent part "
@@ -123,6 +142,9 @@ def register(sub) -> None:
                         "one per joint; default the middle of the fitted ranges)")
     p.add_argument("--allow-extrapolation", action="store_true",
                    help="accept commands outside the model's fitted joint ranges (flagged)")
+    p.add_argument("--accept-failed-checks", metavar="REASON",
+                   help="use a model whose checks failed (not converged, chi2/dof or a sigma "
+                        "factor beyond its limit, not identifiable), saying why")
     p.set_defaults(func=_cmd_compensate)
     p = sub.add_parser("export-kinematics", help="the model's constant part as ur_description's "
                                                  "calibration file or a URDF")
@@ -130,4 +152,6 @@ def register(sub) -> None:
     p.add_argument("--format", choices=["ur_description", "urdf"], default="ur_description")
     p.add_argument("--out", required=True)
     p.add_argument("--robot", help="refuse a model of another robot")
+    p.add_argument("--accept-failed-checks", metavar="REASON",
+                   help="export a model whose checks failed, saying why")
     p.set_defaults(func=_cmd_export)
