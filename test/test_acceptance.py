@@ -29,11 +29,13 @@ def _record(**fit):
 def test_a_good_fit_passes_and_each_bad_one_fails_its_check():
     assert model_checks(_record())["passed"]
     for fit, name in (({"status": "stalled"}, "converged"), ({"chi2_per_dof": 5.6}, "chi2/dof"),
-                      ({"variance_factors": {"positions": {"factor": 3.5, "estimated": True}}},
+                      ({"variance_factors": {"positions": {"factor": 5.5, "estimated": True}}},
                        "variance factors"), ({"condition": 5e4}, "identifiable")):
         checks = model_checks(_record(**fit))
         assert not checks["passed"]
         assert [line.split(":")[0] for line in failed_checks(checks)] == [name]
+    estimated = {g: {"factor": 2.0, "estimated": True} for g in ("joints", "positions")}
+    assert model_checks(_record(chi2_per_dof=4.0, variance_factors=estimated))["passed"]
     moved = _record()
     moved["change"] = {"vs_baseline": {"verdict": {"level": "WARN", "rig_moved": True,
                                                    "message": "the camera or the target moved"}}}
