@@ -125,21 +125,16 @@ def test_the_command_line_refuses_a_failed_model_without_a_reason(tmp_path, caps
 
 
 def test_the_auto_accept_policy_accepts_only_models_whose_checks_pass(tmp_path):
-    from test_monitoring import feed_loop
+    from test_monitoring import feed_loop, load_world
 
-    from robot_phm.io.config_file import config_path
     from robot_phm.monitoring.assess import assess_loop
     from robot_phm.monitoring.monitor import HealthMonitor
-    from robot_phm.planning import load_cell, load_loop
-    from robot_phm.sim.truth import load_sim_truth
 
-    cell = load_cell(config_path("ur3_cell.yaml"))
-    truth = load_sim_truth(config_path("sim_truth.yaml"), cell).model(cell.robot, 0.0)
-    loop = load_loop(config_path("ur3_loop_short.yaml"))
+    robot, truth, loop = load_world()
     history = History(tmp_path / "h.sqlite")
     records = []
     for i, policy in enumerate(("off", "checks-pass")):
-        monitor = HealthMonitor(cell.robot, order=2, min_poses=20)
+        monitor = HealthMonitor(robot, order=2, min_poses=20)
         feed_loop(monitor, truth, loop, loop_id=f"L{i}", seed=i)
         records.append(assess_loop(monitor, f"L{i}", robot_id="r1", history=history,
                                    now=1e9 + i, accept_policy=policy)[0])

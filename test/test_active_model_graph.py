@@ -10,29 +10,24 @@ from std_msgs.msg import String
 from robot_phm.assessment.compensation import model_digest
 from robot_phm.cli import main
 from robot_phm.io import topics
-from robot_phm.io.config_file import config_path
 from robot_phm.monitoring.assess import assess_loop
 from robot_phm.monitoring.monitor import HealthMonitor
 from robot_phm.nodes.common import LATCHED, LATCHED_LISTENER
-from robot_phm.planning import load_cell, load_loop
-from robot_phm.sim.truth import load_sim_truth
 from robot_phm.storage.history import History
 from robot_phm.storage.model_file import model_from_dict
 
 from ros_helpers import NodeProcess
-from test_monitoring import feed_loop
+from test_monitoring import feed_loop, load_world
 
 
 def _two_assessments(db):
     """Two real assessments of robot r1 (the arm as is, then worn), candidates both."""
-    cell = load_cell(config_path("ur3_cell.yaml"))
-    truth = load_sim_truth(config_path("sim_truth.yaml"), cell).model(cell.robot, 0.0)
-    loop = load_loop(config_path("ur3_loop_short.yaml"))
+    robot, truth, loop = load_world()
     c = truth.joint_error_coefficients.copy()
     c[1, 5, 1] += 2e-4
     history, ids, digests = History(db), [], []
     for i, arm in enumerate((truth, truth.with_coefficients(c))):
-        monitor = HealthMonitor(cell.robot, order=2, min_poses=20)
+        monitor = HealthMonitor(robot, order=2, min_poses=20)
         feed_loop(monitor, arm, loop, loop_id=f"L{i}", seed=i)
         record, stored = assess_loop(monitor, f"L{i}", robot_id="r1", history=history,
                                      now=1e9 + i)
@@ -80,8 +75,9 @@ def test_an_operators_acceptance_and_rollback_reach_the_compensator(ros, tmp_pat
         assert ros.spin_until(lambda: active_is(first, digest_first), 20.0), statuses
         assert main(["model", "activate", str(second), "--db", db, "--by", "bob",
                      "--reason", "roll back"]) == 0
-        assert ros.spin_until(lambda: active_is(second, digest_second), 20.0), statuses
-        assert statuses["active model"][1]["decided_by"] == "bob"
+        assert ros.spin_until(lambda: active_is(second, digest_second)
+                              and statuses["active model"][1].get("decided_by") == "bob",
+                              20.0), statuses
         # A candidate sent by anyone on /phm/model is refused; the active model stays in use.
         candidate = History(db, create=False, writable=False).record(first)[1]
         assert model_from_dict(candidate).model is not None

@@ -232,22 +232,17 @@ def test_the_simplest_candidate_within_one_standard_error_wins():
 
 def test_the_estimator_chooses_at_the_baseline_and_keeps_that_choice(tmp_path):
     """A history compares like with like: with order auto the baseline's choice is kept."""
-    from test_monitoring import feed_loop
+    from test_monitoring import feed_loop, load_world
 
-    from robot_phm.io.config_file import config_path
     from robot_phm.monitoring.assess import assess_loop
     from robot_phm.monitoring.monitor import HealthMonitor
-    from robot_phm.planning import load_cell, load_loop
-    from robot_phm.sim.truth import load_sim_truth
     from robot_phm.storage.history import History
 
-    cell = load_cell(config_path("ur3_cell.yaml"))
-    truth = load_sim_truth(config_path("sim_truth.yaml"), cell).model(cell.robot, 0.0)
-    loop = load_loop(config_path("ur3_loop_short.yaml"))
+    robot, truth, loop = load_world()
     history = History(tmp_path / "h.sqlite")
     records = []
     for i in range(2):
-        monitor = HealthMonitor(cell.robot, order="auto", min_poses=20)
+        monitor = HealthMonitor(robot, order="auto", min_poses=20)
         feed_loop(monitor, truth, loop, loop_id=f"L{i}", seed=i)
         records.append(assess_loop(monitor, f"L{i}", robot_id="r1", history=history,
                                    now=1e9 + 3600 * i)[0])

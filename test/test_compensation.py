@@ -171,7 +171,8 @@ def test_compensate_refuses_a_model_whose_checks_failed(tmp_path, truth, capsys)
     targets = _csv(tmp_path / "q.csv", "q1,q2,q3,q4,q5,q6", _joints(3, seed=4))
     out = tmp_path / "out.csv"
     for name, stored in (("stalled", _stored(truth, status="stalled")),
-                         ("noisy", _stored(truth, chi2_per_dof=6.0)),
+                         ("noisy", _stored(truth, chi2_per_dof=6.0, variance_factors={
+                             "positions": {"factor": 1.0, "estimated": False}})),
                          ("bare", StoredModel(truth, "pose", _stored(truth).covariance))):
         model = save_model(tmp_path / f"{name}.json", stored)
         assert main(["compensate", str(model), str(targets), "--out", str(out)]) == 2

@@ -26,11 +26,16 @@ BAGS = Path(__file__).resolve().parents[1] / "bags"
 COV = np.diag([4e-10] * 3 + [2.5e-9] * 3)
 
 
-@pytest.fixture(scope="module")
-def world():
+def load_world():
+    """Return (the UR3, the sim truth at hour 0, the short loop): what feed_loop measures."""
     cell = load_cell(config_path("ur3_cell.yaml"))
     truth = load_sim_truth(config_path("sim_truth.yaml"), cell).model(cell.robot, 0.0)
     return cell.robot, truth, load_loop(config_path("ur3_loop_short.yaml"))
+
+
+@pytest.fixture(scope="module")
+def world():
+    return load_world()
 
 
 def feed_loop(monitor, truth, loop, loop_id="L1", *, t0=0.0, seed=0, poses=None, end="complete"):
