@@ -72,7 +72,9 @@ class HealthEstimatorNode(GraphNode):
         target_file = declare(self, "target_file", str(config_path("charuco_target.yaml")),
                               "target YAML (with rig_file)")
         self.monitor = HealthMonitor(
-            self.robot, order=declare_order(self, "auto"),
+            # 2, the method's order: auto's tight priors shrink the angle-dependent wear that
+            # the root cause names (README, "Beyond the data"); `order: auto` on request.
+            self.robot, order=declare_order(self, 2),
             journal=LoopJournal(data / "journal"),
             min_poses=declare(self, "min_poses", 20, "poses to assess"),
             sync_wait_s=declare(self, "sync_wait_s", 10.0, "a camera frame waits this long (s, "
