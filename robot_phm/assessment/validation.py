@@ -116,9 +116,10 @@ def validate(stored, joints, measured, *, registration: str = "base") -> dict:
 
 def validation_lines(report: dict) -> list[str]:
     """Return the validation report as a table for people (mm)."""
+    tool = " and its tool point fitted again" if report["registration"] == "base+tool" else ""
     lines = [f"{report['poses']} poses ({report['inside_range']} inside the model's joint "
              f"range, {report['outside_range']} outside); each arm's base registered by the "
-             f"best rigid transform{' and its tool point fitted again' if report['registration'] == 'base+tool' else ''}",
+             f"best rigid transform{tool}",
              f"{'arm':8s} {'poses':>8s} {'mean':>8s} {'RMS':>8s} {'max':>8s} {'AP_P max':>9s} (mm)"]
     for arm in ("nominal", "model"):
         for part in ("all", "inside", "outside"):

@@ -5,10 +5,11 @@ Six components x (K + 1) terms x n joints quickly exceed what 30-60 poses carry:
 model of a 6-joint arm has 102 free parameters, fits its own poses well and predicts others
 worse than the nominal arm (METHOD.md, "Beyond the data"). Each candidate is fitted on k - 1
 folds, with the camera and target transforms fitted again from those poses alone, and scored by
-the position RMS at the fold it never saw; the simplest candidate within one standard error
-of the lowest RMS wins (`one_standard_error`). The prior's strength is the shrinkage a ridge fit would have: a tight prior on the
-angle-dependent terms (T_k, k >= 1) keeps only what the data insist on, so which joints and
-components carry angle dependence follows from the data softly, term by term.
+the position RMS at the fold it never saw; the simplest candidate within one standard error of
+the lowest RMS wins (`one_standard_error`). The prior's strength is the shrinkage a ridge fit
+would have: a tight prior on the angle-dependent terms (T_k, k >= 1) keeps only what the data
+insist on, so which joints and components carry angle dependence follows from the data softly,
+term by term.
 
 The candidates and their scores travel with the result (scikit-learn's cv_results_), so a user
 sees why; model.json keeps them.
