@@ -14,21 +14,12 @@ from __future__ import annotations
 
 import numpy as np
 from scipy.optimize import least_squares
-from scipy.spatial.transform import Rotation
 
 from ..kinematics import forward
-from ..kinematics.se3 import se3_exp
+from ..kinematics.se3 import kabsch, se3_exp
 from ..model.extrapolation import beyond_range, outside_joints
 
 REGISTRATIONS = ("base", "base+tool")
-
-
-def _kabsch(source: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Return (R, t) with target ~ R source + t for (N, 3) point sets."""
-    cs, ct = source.mean(axis=0), target.mean(axis=0)
-    rot, _ = Rotation.align_vectors(target - ct, source - cs)
-    r = rot.as_matrix()
-    return r, ct - r @ cs
 
 
 def register(base_from_flange: np.ndarray, tool_point: np.ndarray, measured: np.ndarray, *,
@@ -39,7 +30,8 @@ def register(base_from_flange: np.ndarray, tool_point: np.ndarray, measured: np.
     def predicted(tool):
         return base_from_flange[:, :3, :3] @ tool + base_from_flange[:, :3, 3]
 
-    r, t = _kabsch(predicted(tool_point), measured)
+    fitted = kabsch(predicted(tool_point), measured)
+    r, t = fitted[:3, :3], fitted[:3, 3]
     if not fit_tool:
         return predicted(tool_point) @ r.T + t - measured, tool_point
     start = np.concatenate([np.zeros(6), tool_point])

@@ -9,18 +9,9 @@ then follows as the chordal mean of (R_X R_Fi)^T R_Mi.
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from ..kinematics import RobotModel, forward
-from ..kinematics.se3 import make_transform
-
-
-def _kabsch(source: np.ndarray, target: np.ndarray) -> np.ndarray:
-    """Return the rigid transform (4, 4) with target ~ R source + t, for (N, 3) point sets."""
-    cs, ct = source.mean(axis=0), target.mean(axis=0)
-    rot, _ = Rotation.align_vectors(target - ct, source - cs)
-    r = rot.as_matrix()
-    return make_transform(r, ct - r @ cs)
+from ..kinematics.se3 import kabsch, make_transform
 
 
 def initial_transforms(robot: RobotModel, q, measured, iterations: int = 20):
@@ -39,7 +30,7 @@ def initial_transforms(robot: RobotModel, q, measured, iterations: int = 20):
     camera_from_base = np.eye(4)
     for _ in range(iterations):
         target_in_base = flange[:, :3, :3] @ z + flange[:, :3, 3]
-        camera_from_base = _kabsch(target_in_base, points)
+        camera_from_base = kabsch(target_in_base, points)
         r_x, t_x = camera_from_base[:3, :3], camera_from_base[:3, 3]
         # p - R_X t_F - t_X = (R_X R_F) z, stacked over poses.
         a = (r_x @ flange[:, :3, :3]).reshape(-1, 3)

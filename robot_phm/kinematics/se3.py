@@ -180,3 +180,12 @@ def pose_gap(target: np.ndarray, reached: np.ndarray) -> np.ndarray:
     target, reached = np.asarray(target, dtype=float), np.asarray(reached, dtype=float)
     rot = so3_log(target[..., :3, :3] @ np.swapaxes(reached[..., :3, :3], -1, -2))
     return np.concatenate([target[..., :3, 3] - reached[..., :3, 3], rot], axis=-1)
+
+
+def kabsch(source: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """Return the rigid transform target_from_source (4, 4) with target ~ R source + t, the
+    least-squares fit for (N, 3) point sets (N >= 3, not all on a line)."""
+    cs, ct = source.mean(axis=0), target.mean(axis=0)
+    rot, _ = Rotation.align_vectors(target - ct, source - cs)
+    r = rot.as_matrix()
+    return make_transform(r, ct - r @ cs)
