@@ -49,12 +49,12 @@ def synthetic(console: Console, fits: int, n_targets: int = 1000) -> dict:
     from ..assessment.compensation import compensate, compensation_figures, constant_part
     from ..kinematics import forward
     from ..monitoring.workflow import calibrate
-    from .coverage import _draw, chain_noise
+    from .chain import chain_noise, draw
 
     chain = chain_noise()
     rows = []
     for seed in range(fits):
-        stored, _, summary = calibrate(chain.truth.robot, _draw(chain, chain.truth, {}, 900 + seed),
+        stored, _, summary = calibrate(chain.truth.robot, draw(chain, chain.truth, {}, 900 + seed),
                                        2)
         model = stored.model
         q, singular = _targets(model, n_targets, seed)
@@ -103,10 +103,10 @@ def throughput(console: Console, n: int = 10_000) -> float:
     from ..assessment.compensation import compensate
     from ..kinematics import forward
     from ..monitoring.workflow import calibrate
-    from .coverage import _draw, chain_noise
+    from .chain import chain_noise, draw
 
     chain = chain_noise()
-    stored, _, _ = calibrate(chain.truth.robot, _draw(chain, chain.truth, {}, 5), 2)
+    stored, _, _ = calibrate(chain.truth.robot, draw(chain, chain.truth, {}, 5), 2)
     layout = stored.model.layout
     q = layout.joint_lower + np.random.default_rng(1).uniform(size=(n, 6)) * (
         layout.joint_upper - layout.joint_lower)

@@ -444,7 +444,7 @@ def chain_sigmas() -> tuple[tuple[float, float, float], str]:
     """Return the chain's per-pose noise (joint rad, position m, rotation rad per axis): the
     median of the windows' stated sigmas of the sample run (bags/sample_run.mcap) times the
     variance factors its fit estimated; and a line that says so."""
-    from .coverage import chain_noise
+    from .chain import chain_noise
 
     chain = chain_noise()
     position, rotation = chain.sigmas()

@@ -52,7 +52,7 @@ def _context():
     from ..io.config_file import config_path
     from ..sensing.rig import load_rig
     from ..sensing.target import load_target
-    from .coverage import chain_noise
+    from .chain import chain_noise
 
     chain = chain_noise()
     return (load_rig(config_path("stereo_rig.yaml")),
@@ -66,9 +66,9 @@ def _fit(chain, rig, true_rig, target, poses, seed, modes=None, **options):
     from ..estimation import Measurements
     from ..monitoring.workflow import calibrate, evaluation_joints
     from ..sensing.rig_error import measured_poses
-    from .coverage import _draw
+    from .chain import draw
 
-    drawn = _draw(chain, chain.truth, {}, seed)
+    drawn = draw(chain, chain.truth, {}, seed)
     _, _, found = measured_poses(rig, true_rig, target, poses)
     # The rig's error (measured with `rig` against the truth) on the left of the chain's noise.
     moved = np.array([m.camera_from_target @ np.linalg.inv(p) for m, p in zip(found, poses)])

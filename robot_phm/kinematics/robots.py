@@ -146,17 +146,12 @@ def split_urdf_spec(spec: str) -> tuple[str, str]:
     return text[:cut], text[cut:]
 
 
-def load_robot(name: str = "ur3", *, prefix: str = "") -> RobotModel:
-    """Return the robot model `name`: a shorthand ('ur3', 'ur3e', 'ur5', 'ur10') or a URDF file,
-    `FILE.urdf` (the chain from the root link to the only leaf), `FILE.urdf:tip_link` or
-    `FILE.urdf:base_link:tip_link`.
+def ur_robot(name: str = "ur3", *, prefix: str = "") -> RobotModel:
+    """Return the UR shorthand `name` ('ur3', 'ur3e', 'ur5', 'ur10') from its DH table; any
+    robot, a URDF too, is loaded by kinematics.load_robot (loading.py).
 
     `prefix` is prepended to the joint names, as the UR ROS 2 driver's tf_prefix does.
     """
-    if is_urdf_spec(name):
-        from .from_urdf import load_urdf_spec
-
-        return load_urdf_spec(str(name), prefix=prefix)
     key = str(name).strip().lower()
     if key not in _UR_TABLE:
         raise ValueError(f"unknown robot {name!r}; known robots: {', '.join(ROBOT_NAMES)}, "
