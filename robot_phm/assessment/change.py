@@ -30,6 +30,10 @@ The cause. One coefficient per single cause of joint k: its angle-dependent term
 component), its link constants (T0 of dx, dy, ex, ey) and the constants of the previous link that
 turn about or slide along its axis (E_{k-1}'s ez and dz T0: joint k's zero offset and axial
 offset). The likelihood ratio of "only this changed" against "nothing changed" ranks them.
+
+One module, over 450 lines on purpose: the test, its degrees of freedom, the rig fitted out, the
+causes and the verdict are one calibrated statistic whose parts share the same whitened
+prediction Jacobians; split, each part would re-derive them or pass them around.
 """
 
 from __future__ import annotations

@@ -8,6 +8,9 @@ change is injected into the truth and sized by the mean TCP (flange) position ch
 over the assessment's evaluation volume. Each baseline pools three loops, as the estimator's
 (baseline_loops), and the same changed loops are also tested against one loop and against the
 truth itself (a baseline known exactly). Fits run on both cores; figures print as tables.
+
+Kept in one module (near 500 lines) as each bench is one module (ARCHITECTURE.md): its setups,
+the worker pool and the tables serve only this bench; bench/chain.py holds what others share.
 """
 
 from __future__ import annotations

@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+import time
+
 from dataclasses import dataclass
 
 import numpy as np
@@ -189,3 +191,21 @@ def joint_figures(record: dict | None) -> tuple[list[str], list[float]]:
     labels.append("tcp.mean_error_m")
     values.append(float(record["accuracy"]["position_3d"]["mean"]))
     return labels, [float(v) if np.isfinite(v) else float("nan") for v in values]
+
+
+def active_model_status(active: dict | None, auto_accept: str) -> tuple[str, str, dict]:
+    """Return (level, message, values) of the estimator's `active model` status: which
+    assessment's model compensates, how old, who decided, its checks. OK, not WARN, while none
+    is accepted: a cell that does not compensate needs none."""
+    if active is None:
+        return ("OK", f"no accepted model: nothing is compensated (auto_accept {auto_accept}; "
+                      "robot-phm model accept ID, or the ~/accept_latest service)",
+                {"auto_accept": auto_accept})
+    checks = active.get("checks") or {}
+    failed = [c["name"] for c in checks.get("checks", []) if not c["ok"]]
+    return ("OK", f"assessment {active['assessment_id']}: {active['action']} by "
+                  f"{active['decided_by']}" + (f"; checks failed: {', '.join(failed)}" if failed
+                                               else "; checks passed"),
+            {"assessment_id": active["assessment_id"],
+             "age_s": round(time.time() - active["time"], 1), "decided_by": active["decided_by"],
+             "checks_passed": checks.get("passed"), "auto_accept": auto_accept})

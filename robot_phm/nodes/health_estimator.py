@@ -38,7 +38,8 @@ from ..io.config_file import config_path
 from ..io.messages import (covariance_of, diagnostic_status, joint_order, pose_to_matrix,
                            stamp_to_seconds)
 from ..monitoring.assess import ChangeSettings, assess_loop
-from ..monitoring.diagnostics import HealthThresholds, health_statuses, joint_figures
+from ..monitoring.diagnostics import (HealthThresholds, active_model_status, health_statuses,
+                                      joint_figures)
 from ..monitoring.journal import LoopJournal
 from ..monitoring.monitor import HealthMonitor
 from ..storage.history import History, HistoryError, Outbox, check_location
@@ -423,27 +424,9 @@ class HealthEstimatorNode(GraphNode):
         yield self._active_status()
 
     def _active_status(self):
-        """The active model: which, how old, who decided, its checks (WARN: none accepted)."""
-        active = self.active
-        if active is None:
-            # OK, not WARN: a cell that does not compensate needs no accepted model.
-            return diagnostic_status(
-                f"{node_label(self)}: active model", "OK",
-                f"no accepted model: nothing is compensated (auto_accept {self.auto_accept}; "
-                "robot-phm model accept ID, or the ~/accept_latest service)",
-                self.hardware_id, {"auto_accept": self.auto_accept})
-        checks = active.get("checks") or {}
-        failed = [c["name"] for c in checks.get("checks", []) if not c["ok"]]
-        return diagnostic_status(
-            f"{node_label(self)}: active model", "OK",
-            f"assessment {active['assessment_id']}: {active['action']} by "
-            f"{active['decided_by']}" + (f"; checks failed: {', '.join(failed)}" if failed
-                                         else "; checks passed"),
-            self.hardware_id, {"assessment_id": active["assessment_id"],
-                               "age_s": round(time.time() - active["time"], 1),
-                               "decided_by": active["decided_by"],
-                               "checks_passed": checks.get("passed"),
-                               "auto_accept": self.auto_accept})
+        level, message, values = active_model_status(self.active, self.auto_accept)
+        return diagnostic_status(f"{node_label(self)}: active model", level, message,
+                                 self.hardware_id, values)
 
     def destroy_node(self):
         self.queue.put(None)
