@@ -77,7 +77,7 @@ def register(sub) -> None:
     p.add_argument("--robot", default="ur3", help="robot of the default cell "
                    "(config/ROBOT_cell.yaml; a URDF: config/STEM_cell.yaml)")
     p.add_argument("--cell", help="cell YAML (robot, table, obstacles, rig, target)")
-    p.add_argument("--config", help="plan settings YAML (keys as in the README)")
+    p.add_argument("--config", help="plan settings YAML (keys as in docs/reference.md)")
     p.add_argument("--out", help="loop YAML to write")
     p.add_argument("--show", metavar="LOOP", help="score and verify an existing loop file")
     p.add_argument("--plot", help="PNG of the poses and paths in 3-D")

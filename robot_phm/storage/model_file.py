@@ -1,6 +1,6 @@
 """model.json: an identified joint-error model that other tools can read without our code.
 
-See the README's "model.json" section for the format; `FORMAT` and `VERSION` identify it.
+See docs/reference.md, "model.json", for the format; `FORMAT` and `VERSION` identify it.
 """
 
 from __future__ import annotations
