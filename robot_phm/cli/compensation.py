@@ -25,13 +25,15 @@ def _check_robot(stored, robot: str | None) -> None:
 def _check_model(stored, accept_reason: str | None) -> None:
     """Refuse a model whose checks failed (assessment.acceptance: its fit's), unless the user
     says why it is used anyway; a model that states no fit (written by hand) is refused too."""
-    from ..assessment.acceptance import failed_checks, model_checks
+    from ..assessment.acceptance import model_checks
 
     if not stored.fit:
         failed = ["fit: the model states no fit (status, chi2/dof): it was not checked"]
     else:
-        failed = [f for f in failed_checks(model_checks({"fit": stored.fit}))
-                  if not f.startswith(("rig unchanged", "no change warning"))]
+        # the fit's own checks; a file has no change test to read (that is the history's)
+        failed = [f"{c['name']}: {c['detail']}"
+                  for c in model_checks({"fit": stored.fit})["checks"]
+                  if not c["ok"] and c["name"] not in ("rig unchanged", "no change warning")]
     if failed and not accept_reason:
         raise ValueError("the model's checks failed: " + "; ".join(failed) + "; it moves no arm "
                          "unless --accept-failed-checks REASON says why")
