@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import time
 
+import numpy as np
+
 import rclpy
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
@@ -97,3 +99,61 @@ class NodeProcess:
         if not self.log.closed:
             self.log.flush()
         return "\n".join(self.log_path.read_text().splitlines()[-lines:])
+
+
+class LoopFeed:
+    """What a cell publishes to the estimator, sent by a test: joint states, camera poses,
+    static windows and loop events on the default topics (rig and truth chosen by the test)."""
+
+    COV = np.diag([4e-10] * 3 + [2.5e-9] * 3)
+
+    def __init__(self, ros, node, joint_names):
+        from geometry_msgs.msg import PoseWithCovarianceStamped
+        from sensor_msgs.msg import JointState
+        from std_msgs.msg import String
+
+        from robot_phm.io import topics
+        from robot_phm.nodes.common import CAMERA_POSES, LATCHED
+
+        self.ros, self.joint_names = ros, list(joint_names)
+        self.pubs = {"joints": node.create_publisher(JointState, topics.JOINT_STATES, 200),
+                     "camera": node.create_publisher(PoseWithCovarianceStamped,
+                                                     topics.TARGET_POSE, CAMERA_POSES),
+                     "window": node.create_publisher(String, topics.STATIC_WINDOW, 100),
+                     "loop": node.create_publisher(String, topics.LOOP_STATUS, LATCHED)}
+
+    def connected(self) -> bool:
+        return all(p.get_subscription_count() > 0 for p in self.pubs.values())
+
+    def event(self, kind: str, loop_id: str, stamp: float) -> None:
+        self._send("loop", {"event": kind, "loop_id": loop_id, "stamp": stamp})
+
+    def window(self, loop_id: str, index: int, joints, camera_from_target, t: float,
+               after_frame=None) -> float:
+        """Send one pose's 0.4 s: joints at 50 Hz, 4 camera frames (`camera_from_target` at
+        `joints`), then its static window; return the time of the next pose's start.
+        `after_frame()` is called after each frame (a test's wait for it to be stored)."""
+        from robot_phm.io.messages import joint_state, pose_with_covariance
+
+        start = t
+        for k in range(20):
+            t += 0.02
+            self.pubs["joints"].publish(joint_state(t, self.joint_names, joints,
+                                                    np.zeros(len(joints))))
+            if k % 5 == 3:
+                self.ros.spin_until(lambda: False, 0.05)   # the joints arrive before the frame
+                self.pubs["camera"].publish(pose_with_covariance(camera_from_target, self.COV,
+                                                                 t - 0.01, "left"))
+                if after_frame is not None:
+                    after_frame(t)
+        self._send("window", {"loop_id": loop_id, "pose_index": index, "start": start,
+                              "end": t, "joints": list(map(float, joints))})
+        self.ros.spin_until(lambda: False, 0.05)
+        return t + 0.5
+
+    def _send(self, which: str, data: dict) -> None:
+        import json
+
+        from std_msgs.msg import String
+
+        self.pubs[which].publish(String(data=json.dumps(data)))

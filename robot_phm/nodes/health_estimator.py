@@ -23,6 +23,7 @@ import json
 import queue
 import threading
 import time
+import traceback
 from pathlib import Path
 
 import numpy as np
@@ -362,7 +363,7 @@ class HealthEstimatorNode(GraphNode):
                                             f"{self.outbox.folder}")
         except Exception as exc:            # noqa: BLE001 - reported in diagnostics, node lives on
             self.last_error = f"assessment of {loop_id} failed: {exc}"
-            self.get_logger().error(self.last_error)
+            self.get_logger().error(f"{self.last_error}\n{traceback.format_exc()}")
             self.assess_pub.publish(String(data=json.dumps({"loop_id": loop_id,
                                                             "error": self.last_error})))
             return

@@ -134,9 +134,10 @@ class LoopExecutorNode(GraphNode):
             if self.model is None:
                 compensation = {"applied": False, "reason": self.model_note}
             else:
-                from ..assessment.compensation import compensate_joints
+                from ..assessment.compensation import compensate_joints, model_digest
 
                 commands, compensation = compensate_joints(self.model, self.loop.joints)
+                compensation["model"] = model_digest(self.model)   # which model moved the arm
                 if not compensation["applied"]:
                     commands = None             # nominal, whole: said in the started event
         try:
