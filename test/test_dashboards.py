@@ -1,6 +1,7 @@
 """Plant dashboards: the health figures on OPC UA, Prometheus and Foxglove, with real clients."""
 
 import asyncio
+import http.client as http_client
 import json
 import math
 import os
@@ -325,7 +326,7 @@ def test_opcua_subscription_sees_the_next_assessment(opcua):
     ("mallory", "s3cret-pass", True, "BadUserAccessDenied"),
     ("plant", "wrong", True, "BadUserAccessDenied"),
     (None, None, True, "BadIdentityTokenRejected"),            # anonymous is off
-    ("plant", "s3cret-pass", False, "No matching endpoints"),  # unsigned, unencrypted
+    ("plant", "s3cret-pass", False, "BadSecurityChecksFailed"),  # unsigned, unencrypted
 ])
 def test_opcua_refuses_unknown_users_wrong_passwords_and_plain_connections(
         opcua, user, password, secure, refusal):
@@ -462,8 +463,65 @@ def test_opcua_refuses_a_session_on_an_unencrypted_channel(opcua):
         finally:
             client.disconnect_socket()
 
-    with pytest.raises(Exception, match="BadUserAccessDenied"):
+    with pytest.raises(Exception, match="BadSecurityChecksFailed"):
         asyncio.run(attempt())
+
+
+def _altered_session(opcua, security, session_certificate=b"", *, activate=True):
+    """Open a Sign & Encrypt channel with `security`'s certificate (the attacker's), then send
+    CreateSession with `session_certificate` instead of the channel's (None: no certificate;
+    bytes: another application's, e.g. the trusted client's public one) and the password;
+    return the Health.Level it could read. `activate=False` reads without ActivateSession."""
+    from asyncua import ua
+
+    async def run():
+        client = await _session({**opcua, "security": security})
+        original = client.uaclient.create_session
+
+        async def altered(params):
+            if session_certificate != b"":
+                params.ClientCertificate = session_certificate
+            return await original(params)
+        client.uaclient.create_session = altered
+        if activate:
+            async with client:
+                return await (await _node(client, "Health", "Level")).read_value()
+        await client.connect_socket()
+        try:
+            await client.send_hello()
+            await client.open_secure_channel()
+            await client.create_session()
+            ns = await client.get_namespace_index(NAMESPACE)
+            return ns, ua.StatusCodes.Good
+        finally:
+            client.disconnect_socket()
+    return asyncio.run(run())
+
+
+def test_opcua_judges_the_channels_certificate_not_the_one_a_session_names(opcua, tmp_path):
+    """An application the trust list does not hold, with the password, opens a Sign & Encrypt
+    channel with its own certificate: a session without a certificate, a session naming the
+    trusted client's certificate (sent in the clear on every connection) and a session never
+    activated are all refused, counted and logged; the trusted client still reads."""
+    from cryptography.x509 import load_der_x509_certificate
+
+    server = opcua["node"].server.server
+    stranger = _client_certificate(tmp_path / "clients", "intruder")
+    trusted = (tmp_path / "clients" / "test.der").read_bytes()
+    for certificate, refusal, reason in (
+            (None, "BadSecurityChecksFailed", "CreateSession carries no client certificate"),
+            (trusted, "BadSecurityChecksFailed", "not the one its secure channel was opened "
+                                                 "with")):
+        before = server.channel_refusals
+        with pytest.raises(Exception, match=refusal):
+            _altered_session(opcua, stranger, certificate)
+        assert server.channel_refusals == before + 1
+        assert reason in server.trust.refused[-1], server.trust.refused[-1]
+    with pytest.raises(Exception, match="BadCertificateUntrusted|BadSecurityChecksFailed"):
+        _altered_session(opcua, stranger, activate=False)
+    # The trusted client's own application with its own channel is served, as before.
+    assert _altered_session(opcua, opcua["security"]) in (0, 1, 2, 3)
+    assert load_der_x509_certificate(trusted)               # (what the attacker replayed)
 
 
 def test_opcua_survives_dropped_and_many_clients(opcua):
@@ -566,7 +624,8 @@ def test_prometheus_over_tls_with_client_certificates(tmp_path):
         for chain in (None, stranger):
             with pytest.raises((ssl.SSLError, OSError)):
                 scrape(chain)
-        with pytest.raises(Exception):                           # plain HTTP to the TLS port
+        with pytest.raises((http_client.RemoteDisconnected, ConnectionResetError,
+                            http_client.BadStatusLine)):        # plain HTTP to the TLS port
             urllib.request.urlopen(f"http://127.0.0.1:{http.server_port}/metrics",
                                    timeout=10).read()
         flood = [socket.create_connection(("127.0.0.1", http.server_port), timeout=5)
@@ -580,6 +639,49 @@ def test_prometheus_over_tls_with_client_certificates(tmp_path):
         serve(metrics, 0, certfile=str(cert))
     with pytest.raises(ValueError, match="client_cafile .* needs TLS"):
         serve(metrics, 0, client_cafile=str(ca.cert_path))
+
+
+def test_prometheus_drops_slow_clients_and_a_scrape_goes_through(tmp_path):
+    """The limit's worth of clients that trickle a byte every 0.3 s hold no thread past the
+    request deadline; a scrape made while they hold every slot is served (the oldest is
+    dropped for it); the drops are counted. A per-read timeout let them hold their threads for
+    as long as they liked."""
+    from robot_phm.servers.prometheus import HealthMetrics, serve
+
+    http, _ = serve(HealthMetrics(), 0, "127.0.0.1", request_deadline_s=1.5, max_connections=3)
+    stop = threading.Event()
+
+    def trickle(sock):
+        try:
+            for byte in b"GET /metrics HTTP/1.0\r\nX-Slow: " + b"a" * 1000:
+                if stop.is_set():
+                    return
+                sock.sendall(bytes([byte]))
+                time.sleep(0.3)
+        except OSError:
+            return                                           # dropped by the server
+        finally:
+            sock.close()
+
+    slow = [socket.create_connection(("127.0.0.1", http.server_port), timeout=10)
+            for _ in range(3)]
+    threads = [threading.Thread(target=trickle, args=(s,), daemon=True) for s in slow]
+    try:
+        for t in threads:
+            t.start()
+        time.sleep(0.3)                                      # they hold every slot now
+        text = urllib.request.urlopen(f"http://127.0.0.1:{http.server_port}/metrics",
+                                      timeout=30).read().decode()
+        assert "# TYPE robot_phm_health_level gauge" in text
+        for t in threads:                                    # each dropped at its deadline
+            t.join(30)
+        assert not any(t.is_alive() for t in threads)
+        assert sum(http.dropped.values()) >= 3 and http.dropped["deadline"] >= 2, http.dropped
+    finally:
+        stop.set()
+        http.shutdown()
+    with pytest.raises(ValueError, match="must be positive"):
+        serve(HealthMetrics(), 0, max_connections=0)
 
 
 def test_foxglove_refuses_a_remote_address_unless_asked(ros):
@@ -633,12 +735,50 @@ def test_foxglove_bridge_serves_the_health_topics_live(ros):
     assert got[0]["accuracy"]["orientation"]["max"] is None
 
 
-def test_a_trust_list_of_a_ca_trusts_what_it_issues_until_its_crl_revokes_it(tmp_path):
+def _ca_issued_app(ca, days=(-1, 30)):
+    """A CA-issued application certificate with its URI (what a plant's CA hands out)."""
+    import datetime
+
+    from cryptography import x509
+    from cryptography.hazmat.primitives import hashes
+
+    from tls_helpers import _key
+
+    now = datetime.datetime.now(datetime.timezone.utc)
+    return (x509.CertificateBuilder()
+            .subject_name(x509.Name([x509.NameAttribute(x509.NameOID.COMMON_NAME, "hmi")]))
+            .issuer_name(ca.cert.subject).public_key(_key().public_key())
+            .serial_number(x509.random_serial_number())
+            .not_valid_before(now + datetime.timedelta(days=days[0]))
+            .not_valid_after(now + datetime.timedelta(days=days[1]))
+            .add_extension(x509.SubjectAlternativeName([x509.UniformResourceIdentifier(
+                CLIENT_URI)]), False)
+            .sign(ca.key, hashes.SHA256()))
+
+
+def _crl(ca, revoked=(), *, key=None, hours=(0, 7 * 24)):
+    """A CRL of `ca` (signed by `key`, default the CA's) listing `revoked` serials, valid from
+    now + hours[0] to now + hours[1]; DER."""
     import datetime
 
     from cryptography import x509
     from cryptography.hazmat.primitives import hashes, serialization
 
+    now = datetime.datetime.now(datetime.timezone.utc)
+    builder = (x509.CertificateRevocationListBuilder().issuer_name(ca.cert.subject)
+               .last_update(now + datetime.timedelta(hours=hours[0]))
+               .next_update(now + datetime.timedelta(hours=hours[1])))
+    for serial in revoked:
+        builder = builder.add_revoked_certificate(
+            x509.RevokedCertificateBuilder().serial_number(serial).revocation_date(now).build())
+    return builder.sign(key or ca.key, hashes.SHA256()).public_bytes(serialization.Encoding.DER)
+
+
+def test_a_trust_list_of_a_ca_trusts_what_it_issues_until_its_crl_revokes_it(tmp_path):
+    """Revocation fails closed: a trusted CA's certificates are accepted only with its current
+    CRL, verified against it, that does not list them; a CRL of another key, an expired or
+    not yet valid one, an unreadable file, a CA without keyCertSign or out of its validity all
+    refuse, each with its reason."""
     from robot_phm.servers.opcua_trust import Refusal, TrustList, load_certificate
     from tls_helpers import TestCA, _key
 
@@ -647,29 +787,117 @@ def test_a_trust_list_of_a_ca_trusts_what_it_issues_until_its_crl_revokes_it(tmp
     issued = load_certificate(ca.issue("hmi", server=False)[0])
     with pytest.raises(Refusal, match="BadCertificateUriInvalid"):      # no application URI
         trust.check(issued, CLIENT_URI)
-    # A CA-issued application certificate with its URI (what a plant's CA hands out).
-    key = _key()
-    now = datetime.datetime.now(datetime.timezone.utc)
-    app = (x509.CertificateBuilder()
-           .subject_name(x509.Name([x509.NameAttribute(x509.NameOID.COMMON_NAME, "hmi")]))
-           .issuer_name(ca.cert.subject).public_key(key.public_key())
-           .serial_number(x509.random_serial_number())
-           .not_valid_before(now - datetime.timedelta(days=1))
-           .not_valid_after(now + datetime.timedelta(days=30))
-           .add_extension(x509.SubjectAlternativeName([x509.UniformResourceIdentifier(
-               CLIENT_URI)]), False)
-           .sign(ca.key, hashes.SHA256()))
+    app = _ca_issued_app(ca)
     with pytest.raises(Refusal, match="BadCertificateUntrusted"):
         trust.check(app, CLIENT_URI)
     (tmp_path / "pki" / "trusted" / "certs" / "ca.crt").write_bytes(ca.cert_path.read_bytes())
+    with pytest.raises(Refusal, match="no CRL of CA plant CA"):        # a CA needs its CRL
+        trust.check(app, CLIENT_URI)
+    TrustList(tmp_path / "pki", ca_without_crl=True).check(app, CLIENT_URI)   # unless told
+    crl = tmp_path / "pki" / "trusted" / "crl" / "ca.crl"
+    crl.write_bytes(_crl(ca))
     trust.check(app, CLIENT_URI)                                       # issued by a trusted CA
-    crl = (x509.CertificateRevocationListBuilder().issuer_name(ca.cert.subject)
-           .last_update(now).next_update(now + datetime.timedelta(days=7))
-           .add_revoked_certificate(x509.RevokedCertificateBuilder()
-                                    .serial_number(app.serial_number).revocation_date(now)
-                                    .build())
-           .sign(ca.key, hashes.SHA256()))
-    (tmp_path / "pki" / "trusted" / "crl" / "ca.crl").write_bytes(
-        crl.public_bytes(serialization.Encoding.DER))
+    for data, reason in ((_crl(ca, key=_key()), "no CRL of CA plant CA signed by it"),
+                         (_crl(ca, hours=(-48, -1)), "CRL ca.crl is not current"),
+                         (_crl(ca, hours=(2, 48)), "CRL ca.crl is not current"),
+                         (b"not a CRL", "ca.crl cannot be read")):
+        crl.write_bytes(data)
+        with pytest.raises(Refusal, match="BadCertificateRevocationUnknown") as refused:
+            trust.check(app, CLIENT_URI)
+        assert reason in str(refused.value)
+    crl.write_bytes(_crl(ca, [app.serial_number]))
     with pytest.raises(Refusal, match="revoked by ca.crl"):
         trust.check(app, CLIENT_URI)
+    # Another CA's CRL listing the same serial does not revoke it (serials are per issuer).
+    other = TestCA(tmp_path / "other", "other CA")
+    crl.write_bytes(_crl(ca))
+    (tmp_path / "pki" / "trusted" / "crl" / "other.crl").write_bytes(
+        _crl(other, [app.serial_number]))
+    trust.check(app, CLIENT_URI)
+    # An unreadable file in revoked/certs refuses every client until it is fixed.
+    bad = tmp_path / "pki" / "revoked" / "certs" / "broken.der"
+    bad.write_bytes(b"garbage")
+    with pytest.raises(Refusal, match="revoked/certs/broken.der cannot be read"):
+        trust.check(app, CLIENT_URI)
+    bad.unlink()
+
+
+def test_opcua_trust_names_a_certificate_by_its_exact_identity(tmp_path, capsys):
+    """8 hex digits (an attacker grinds 32 bits) are refused; 16 or more that match one
+    certificate, or a full SHA-1 or SHA-256 thumbprint, name it; `opcua-trust` shows who it is
+    about to trust; a self-signed certificate whose signature does not verify is not trusted."""
+    from robot_phm.cli import main
+    from robot_phm.servers.opcua_trust import (TrustList, load_certificate, sha256_thumbprint,
+                                               thumbprint)
+
+    pki = tmp_path / "pki"
+    trust = TrustList(pki)
+    _client_certificate(tmp_path / "clients", "hmi")
+    cert = load_certificate(tmp_path / "clients" / "hmi.der")
+    trust._reject(cert)                                  # as a refused client's lands there
+    for short in (thumbprint(cert)[:8], sha256_thumbprint(cert)[:15]):
+        with pytest.raises(ValueError, match="at least 16 hex digits"):
+            trust.find(short)
+    with pytest.raises(ValueError, match="no certificate .* has this thumbprint"):
+        trust.find("0" * 40)
+    for name in (thumbprint(cert)[:16], thumbprint(cert).upper(), sha256_thumbprint(cert)):
+        assert sha256_thumbprint(trust.find(name)) == sha256_thumbprint(cert)
+    assert main(["opcua-trust", str(pki), sha256_thumbprint(cert)[:20]]) == 0
+    shown = capsys.readouterr().out
+    assert f"trusting hmi ({CLIENT_URI}), valid " in shown and sha256_thumbprint(cert) in shown
+    assert [e["folder"] for e in trust.entries()] == ["trusted"]
+    tampered = bytearray((tmp_path / "clients" / "hmi.der").read_bytes())
+    tampered[-1] ^= 0xFF                                 # the signature's last byte
+    (tmp_path / "forged.der").write_bytes(bytes(tampered))
+    with pytest.raises(ValueError, match="self-signature does not verify"):
+        trust.trust(str(tmp_path / "forged.der"))
+
+
+def test_rejected_certificates_are_bounded_oldest_first(tmp_path):
+    from robot_phm.servers.opcua_trust import Refusal, TrustList, load_certificate
+
+    trust = TrustList(tmp_path / "pki", max_rejected=3)
+    for i in range(5):
+        _client_certificate(tmp_path / "clients", f"app{i}")
+        with pytest.raises(Refusal, match="BadCertificateUntrusted"):
+            trust.check(load_certificate(tmp_path / "clients" / f"app{i}.der"), CLIENT_URI)
+    kept = sorted(e["subject"] for e in trust.entries())
+    assert kept == ["app2", "app3", "app4"] and trust.rejected_removed == 2
+    small = TrustList(tmp_path / "pki2", max_rejected_bytes=2000)   # about two certificates
+    for i in range(4):
+        with pytest.raises(Refusal):
+            small.check(load_certificate(tmp_path / "clients" / f"app{i}.der"), CLIENT_URI)
+    assert sum(f.stat().st_size for f in (tmp_path / "pki2/rejected/certs").iterdir()) <= 2000
+    assert small.rejected_removed >= 2
+
+
+def test_a_trusted_ca_vouches_only_while_valid_and_allowed_to_sign(tmp_path):
+    import datetime
+
+    from cryptography import x509
+    from cryptography.hazmat.primitives import hashes, serialization
+
+    from robot_phm.servers.opcua_trust import Refusal, TrustList
+    from tls_helpers import TestCA
+
+    now = datetime.datetime.now(datetime.timezone.utc)
+    for name, usage, days, reason in (
+            ("no keyCertSign", x509.KeyUsage(True, False, False, False, False, False, True,
+                                             False, False), (-1, 30), "keyCertSign"),
+            ("expired CA", x509.KeyUsage(False, False, False, False, False, True, True, False,
+                                         False), (-30, -1), "not now")):
+        ca = TestCA(tmp_path / name, name)
+        ca.cert = (x509.CertificateBuilder().subject_name(ca.cert.subject)
+                   .issuer_name(ca.cert.subject).public_key(ca.key.public_key())
+                   .serial_number(x509.random_serial_number())
+                   .not_valid_before(now + datetime.timedelta(days=days[0] - 1))
+                   .not_valid_after(now + datetime.timedelta(days=days[1]))
+                   .add_extension(x509.BasicConstraints(ca=True, path_length=None), True)
+                   .add_extension(usage, True).sign(ca.key, hashes.SHA256()))
+        pki = tmp_path / f"pki {name}"
+        trust = TrustList(pki, ca_without_crl=True)
+        (pki / "trusted" / "certs" / "ca.der").write_bytes(
+            ca.cert.public_bytes(serialization.Encoding.DER))
+        with pytest.raises(Refusal, match="BadCertificateIssuerUseNotAllowed") as refused:
+            trust.check(_ca_issued_app(ca), CLIENT_URI)
+        assert reason in str(refused.value), name

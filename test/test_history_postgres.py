@@ -363,6 +363,21 @@ def test_the_history_over_verified_tls_and_what_is_refused(tmp_path, monkeypatch
         assert bool(tls_warning(url)) == warned, url
     assert "sslmode=disable to db.plant" in tls_warning(
         "postgresql://w@db.plant:5432/phm?sslmode=disable")
+    # libpq's own view: the host as a parameter, the environment, a service file.
+    assert "to db.plant" in tls_warning("postgresql:///phm?host=db.plant")
+    assert tls_warning("postgresql:///phm?host=/var/run/postgresql") == ""      # a socket
+    monkeypatch.setenv("PGHOST", "db.plant")
+    assert "to db.plant" in tls_warning("postgresql:///phm")
+    monkeypatch.setenv("PGSSLMODE", "verify-full")
+    assert tls_warning("postgresql://w@db.plant/phm") == ""
+    monkeypatch.delenv("PGSSLMODE")
+    monkeypatch.delenv("PGHOST")
+    services = tmp_path / "pg_service.conf"
+    services.write_text("[plant]\nhost=db.plant\nsslmode=disable\ndbname=phm\n"
+                        "[verified]\nhost=db.plant\nsslmode=verify-full\ndbname=phm\n")
+    monkeypatch.setenv("PGSERVICEFILE", str(services))
+    assert "sslmode=disable to db.plant" in tls_warning("postgresql:///?service=plant")
+    assert tls_warning("postgresql:///?service=verified") == ""
 
 
 @pytest.mark.parametrize("store", ["sqlite", "postgresql"])

@@ -25,17 +25,20 @@ def _cmd_opcua_user(args) -> int:
 def _cmd_opcua_trust(args) -> int:
     from pathlib import Path
 
-    from ..servers.opcua_trust import TrustList
+    from ..servers.opcua_trust import TrustList, describe
 
     if not args.certificate and not Path(args.pki).is_dir():
         raise ValueError(f"{args.pki}: no such PKI folder (the server makes it at its first "
                          "start, beside its certificate unless pki_dir says otherwise)")
     trust = TrustList(args.pki)
     if args.revoke:
-        print(f"revoked: {trust.revoke(args.revoke)} (sessions of that client are refused from "
-              "now on)")
+        cert = trust.find(args.revoke)
+        print(f"revoking {describe(cert)}")
+        print(f"revoked: {trust.revoke(cert)} (sessions of that client are refused from now on)")
     if args.certificate:
-        print(f"trusted: {trust.trust(args.certificate)} (its next session is accepted)")
+        cert = trust.find(args.certificate)
+        print(f"trusting {describe(cert)}")
+        print(f"trusted: {trust.trust(cert)} (its next session is accepted)")
     if args.list or not (args.revoke or args.certificate):
         entries = trust.entries()
         if not entries:
@@ -45,8 +48,9 @@ def _cmd_opcua_trust(args) -> int:
             if "problem" in e:
                 print(f"{e['folder']:8} {e['file']}: {e['problem']}")
                 continue
-            print(f"{e['folder']:8} {e['subject']} [{e['thumbprint']}] valid {e['not_before']} "
-                  f"to {e['not_after']}, {', '.join(e['uris']) or 'no application URI'}")
+            print(f"{e['folder']:8} {e['subject']} [SHA-1 {e['thumbprint']}, SHA-256 "
+                  f"{e['sha256']}] valid {e['not_before']} to {e['not_after']}, "
+                  f"{', '.join(e['uris']) or 'no application URI'}")
     return 0
 
 
@@ -62,9 +66,10 @@ def register(sub) -> None:
     p.add_argument("pki", help="the server's PKI folder (default: pki beside its certificate, "
                                "e.g. out/opcua/pki)")
     p.add_argument("certificate", nargs="?",
-                   help="a client certificate (a file, e.g. from rejected/certs, or a "
-                        "thumbprint of 8 or more hex digits) to trust")
+                   help="a client certificate to trust: a file (e.g. from rejected/certs), "
+                        "its full SHA-1 or SHA-256 thumbprint, or 16+ hex digits of one that "
+                        "match only it")
     p.add_argument("--list", action="store_true", help="list trusted, rejected and revoked ones")
     p.add_argument("--revoke", metavar="CERT", help="revoke a trusted certificate (file or "
-                                                    "thumbprint)")
+                                                    "thumbprint, as CERT)")
     p.set_defaults(func=_cmd_opcua_trust)

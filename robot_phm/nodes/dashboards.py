@@ -113,7 +113,9 @@ class OpcUaServerNode(_DashboardNode):
                                     "also accept anonymous sessions (still encrypted)"),
             pki_dir=declare(self, "pki_dir", "", "the trust list of client applications (a PKI "
                             "folder: trusted/, rejected/, revoked/); empty: pki beside the "
-                            "certificate"))
+                            "certificate"),
+            ca_without_crl=declare(self, "ca_without_crl", False, "accept what a trusted CA "
+                                   "issued when its CRL is not in trusted/crl (off: refused)"))
         self.server = OpcUaThread(self.settings)
         self.get_logger().info(f"ready: OPC UA at {self.settings.endpoint} (Basic256Sha256 "
                                f"Sign & Encrypt, anonymous "
@@ -129,7 +131,8 @@ class OpcUaServerNode(_DashboardNode):
 
     def extra_values(self) -> dict:
         trust = self.server.server.trust
-        return {"pki": str(trust.folder), "clients_refused": len(trust.refused),
+        return {"pki": str(trust.folder), "clients_refused": trust.refusals,
+                "sessions_not_of_their_channel": self.server.server.channel_refusals,
                 "last_refusal": trust.refused[-1] if trust.refused else "",
                 "certificate_expires": self.server.server.certificate_expires}
 
@@ -164,7 +167,12 @@ class MetricsExporterNode(_DashboardNode):
                                         "certificates a scraper must present")}
         self.scheme = "https" if tls["certfile"] else "http"
         self.metrics = HealthMetrics()
-        self.http, self.thread = serve(self.metrics, port, self.address, **tls)
+        limits = {"request_deadline_s": declare(
+                      self, "request_deadline_s", 10.0, "a connection (TLS handshake, request, "
+                      "response) is dropped this long after it was accepted"),
+                  "max_connections": declare(self, "max_connections", 16, "connections served "
+                                             "at once; a new one beyond drops the oldest")}
+        self.http, self.thread = serve(self.metrics, port, self.address, **tls, **limits)
         self.port = self.http.server_port
         self.get_logger().info(f"ready: Prometheus metrics at {self.endpoint()}"
                                + (", client certificates required" if tls["client_cafile"]
@@ -176,6 +184,10 @@ class MetricsExporterNode(_DashboardNode):
 
     def serve(self, robots) -> None:
         self.metrics.update(robots)
+
+    def extra_values(self) -> dict:
+        return {f"clients_dropped_{why.replace(' ', '_')}": n
+                for why, n in self.http.dropped.items()}
 
     def endpoint(self) -> str:
         return f"{self.scheme}://{self.address}:{self.port}/metrics"

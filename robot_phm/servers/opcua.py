@@ -8,7 +8,10 @@ A dashboard subscribes to data changes; values change when the estimator's diagn
 Security: only Basic256Sha256 with Sign & Encrypt; the server's certificate and key are created
 on first start (self-signed, one year) at the configured paths, and a new certificate is made at
 a start within 30 days of the old one's end; a client application is accepted only when its
-certificate is in the trust list (opcua_trust.py: a PKI folder, refused ones kept for review);
+certificate is in the trust list (opcua_trust.py: a PKI folder, refused ones kept for review),
+and the certificate judged is the one its secure channel was opened with (the key that signs and
+decrypts its messages): CreateSession must name that same certificate, and ActivateSession judges
+it again (asyncua by itself checks only what CreateSession names, when it names one);
 user names with PBKDF2 password hashes come from a users file (`robot-phm opcua-user` writes
 one; read again when it changes, and a server whose file does not exist yet runs and refuses
 every login); anonymous access only when the configuration turns it on. Every variable is
@@ -21,6 +24,7 @@ anything else) hands it snapshots of the HealthBoard without knowing about async
 from __future__ import annotations
 
 import asyncio
+import contextvars
 import hashlib
 import hmac
 import logging
@@ -106,6 +110,7 @@ class OpcUaSettings:
     users_file: str = ""                  # empty: no user can log in (only anonymous, if on)
     allow_anonymous: bool = False
     pki_dir: str = ""                     # the trust list; empty: `pki` beside the certificate
+    ca_without_crl: bool = False          # accept a trusted CA's certificates without its CRL
 
     @property
     def pki(self) -> Path:
@@ -157,7 +162,25 @@ class UsersFile:
             return self.users
 
 
-def _user_manager(users: UsersFile, allow_anonymous: bool):
+# Which certificate this connection's secure channel was opened with, and what its CreateSession
+# stated. asyncua serves each connection in an asyncio task of its own, and a task runs in its
+# own copy of the context: set while the channel opens, these are that connection's only.
+_CHANNEL_CERTIFICATE: contextvars.ContextVar = contextvars.ContextVar("opcua_channel_cert",
+                                                                      default=None)
+_SESSION_CLIENT: contextvars.ContextVar = contextvars.ContextVar("opcua_session_client",
+                                                                 default=None)
+
+
+def _channel_bound(create):
+    """Wrap a security policy factory's create(peer_certificate), which asyncua calls when a
+    client opens (or renews) its secure channel, so the session checks know that certificate."""
+    def bound(peer_certificate):
+        _CHANNEL_CERTIFICATE.set(peer_certificate or None)
+        return create(peer_certificate)
+    return bound
+
+
+def _user_manager(users: UsersFile, allow_anonymous: bool, judge_activation):
     from asyncua.crypto.permission_rules import User, UserRole
 
     class Users:
@@ -167,6 +190,7 @@ def _user_manager(users: UsersFile, allow_anonymous: bool):
             # channel has no client certificate: no session on it, whoever asks.
             if not certificate:                  # None, or b"" on a None channel
                 return None
+            judge_activation(certificate)        # raises ServiceError when refused
             if username is None and password is None:
                 return User(role=UserRole.User) if allow_anonymous else None
             stored = users.current().get(username or "")
@@ -183,8 +207,9 @@ class HealthServer:
     def __init__(self, settings: OpcUaSettings):
         self.settings = settings
         self.users = UsersFile(settings.users_file)
-        self.trust = TrustList(settings.pki)
+        self.trust = TrustList(settings.pki, ca_without_crl=settings.ca_without_crl)
         self.certificate_expires = ""
+        self.channel_refusals = 0
         self.server = None
         self.index = None
         self.nodes: dict[str, dict] = {}        # robot id -> {path: node}
@@ -195,9 +220,21 @@ class HealthServer:
         from asyncua.crypto.cert_gen import setup_self_signed_certificate
         from cryptography.x509.oid import ExtendedKeyUsageOID
 
+        class ChannelBoundServer(Server):
+            """asyncua's server whose secure channels tell the session checks which
+            certificate they were opened with (the one asyncua-internal step this relies on;
+            the attack tests fail if a new asyncua changes it)."""
+
+            async def _setup_server_nodes(self):
+                await super()._setup_server_nodes()
+                for factory in self._policies:
+                    factory.create = _channel_bound(factory.create)
+
         s = self.settings
-        server = Server(user_manager=_user_manager(self.users, s.allow_anonymous))
+        server = ChannelBoundServer(user_manager=_user_manager(self.users, s.allow_anonymous,
+                                                               self._judge_activation))
         await server.init()
+        self._judge_sessions(server.iserver)
         server.set_endpoint(s.endpoint)
         server.set_server_name("robot_phm health")
         await server.set_application_uri(APPLICATION_URI)
@@ -218,32 +255,82 @@ class HealthServer:
         await server.load_certificate(str(cert))
         await server.load_private_key(str(key))
         self.certificate_expires = f"{load_certificate(cert).not_valid_after_utc:%Y-%m-%d}"
-        server.set_certificate_validator(self._validate)
         self.index = await server.register_namespace(NAMESPACE)
         self.root = await server.nodes.objects.add_folder(self.index, "RobotPHM")
         await server.start()
         self.server = server
 
-    async def _validate(self, cert, description) -> None:
-        """asyncua's check of a client's certificate at CreateSession: the trust list's."""
+    def _judge_sessions(self, iserver) -> None:
+        """Judge every client session's CreateSession before asyncua handles it."""
+        create = iserver.create_session
+
+        def create_session(name, *args, **kwargs):
+            session = create(name, *args, **kwargs)
+            original = session.create_session
+
+            async def checked(params, *a, **kw):
+                uri = params.ClientDescription.ApplicationUri if params.ClientDescription else ""
+                self._judge("CreateSession", params.ClientCertificate, uri or "")
+                _SESSION_CLIENT.set((bytes(params.ClientCertificate), uri or ""))
+                return await original(params, *a, **kw)
+            session.create_session = checked
+            return session
+        iserver.create_session = create_session
+
+    def _judge_activation(self, channel_certificate: bytes) -> None:
+        """ActivateSession: the channel's certificate judged again, and it must still be the
+        one CreateSession named on this connection (a session moved to a new connection is
+        judged by that channel's certificate and the URIs it holds)."""
+        created = _SESSION_CLIENT.get()
+        if created is None:
+            self._judge("ActivateSession", channel_certificate, None)
+        else:
+            self._judge("ActivateSession", created[0], created[1])
+
+    def _judge(self, step: str, named: bytes | None, application_uri: str | None) -> None:
+        """Refuse (ServiceError, counted, logged, kept in trust.refused) unless the certificate
+        a session names is its channel's and the trust list accepts it for that URI."""
         from asyncua import ua
         from asyncua.common.utils import ServiceError
+        from cryptography.x509 import load_der_x509_certificate
 
+        channel = _CHANNEL_CERTIFICATE.get()
         try:
-            self.trust.check(cert, description.ApplicationUri or "")
+            if channel is None:
+                raise Refusal("BadSecurityChecksFailed", f"{step} on a channel opened without "
+                                                         "a client certificate")
+            who = f"the application of channel certificate [{_sha1(channel)}]"
+            if not named:
+                raise Refusal("BadSecurityChecksFailed",
+                              f"{step} carries no client certificate ({who})")
+            if bytes(named) != bytes(channel):
+                raise Refusal("BadSecurityChecksFailed",
+                              f"{step} names certificate [{_sha1(named)}], not the one its "
+                              f"secure channel was opened with ({who})")
+            try:
+                cert = load_der_x509_certificate(bytes(channel))
+            except ValueError as exc:
+                raise Refusal("BadCertificateInvalid", f"{who}: unreadable ({exc})") from None
+            self.trust.check(cert, application_uri)
         except Refusal as refusal:
+            self.channel_refusals += refusal.code == "BadSecurityChecksFailed"
             self.trust.note_refusal(refusal)
-            _log.warning("OPC UA client refused: %s", refusal)
+            _log.warning("OPC UA client refused at %s: %s", step, refusal)
             raise ServiceError(getattr(ua.StatusCodes, refusal.code)) from None
 
     def trust_problem(self) -> str:
         """Say which refused clients wait for an operator's review ("" when none)."""
         waiting = [e for e in self.trust.entries() if e["folder"] == "rejected"]
-        if not waiting:
+        removed = self.trust.rejected_removed
+        if not waiting and not removed:
             return ""
         return (f"{len(waiting)} refused client certificate(s) wait in "
                 f"{self.trust.folder / 'rejected/certs'} for review (`robot-phm opcua-trust "
-                f"{self.trust.folder} --list`)")
+                f"{self.trust.folder} --list`)"
+                + (f"; {removed} older one(s) removed to keep it within "
+                   f"{self.trust.max_rejected} certificates / {self.trust.max_rejected_bytes} "
+                   "bytes (many refused applications: someone may be probing)" if removed
+                   else ""))
 
     def access_problem(self) -> str:
         """Say why no client can log in now ("" when one can)."""
@@ -299,6 +386,10 @@ class HealthServer:
                 if path in nodes and not _same(last.get(path), value):
                     await nodes[path].write_value(_variant_of(value))
                     last[path] = value
+
+
+def _sha1(der: bytes) -> str:
+    return hashlib.sha1(bytes(der)).hexdigest()
 
 
 def _variant_of(value):

@@ -91,23 +91,72 @@ class HealthMetrics:
 
 
 # A connection that says nothing for this long is dropped and its thread freed.
-IDLE_TIMEOUT_S = 10.0
+REQUEST_DEADLINE_S = 10.0      # a whole connection: TLS handshake, request and response
+MAX_CONNECTIONS = 16
 
 
 class _Server(ThreadingWSGIServer):
-    """prometheus-client's server, but the TLS handshake happens in the connection's own
-    thread: prometheus-client wraps the listening socket, so accept() itself shakes hands and
-    one client that connects and says nothing stalls the endpoint for every scraper (measured:
-    200 silent connections, the next scrape timed out)."""
+    """prometheus-client's server with three bounds a plant network needs.
+
+    The TLS handshake happens in the connection's own thread: prometheus-client wraps the
+    listening socket, so accept() itself shakes hands and one client that connects and says
+    nothing stalls the endpoint for every scraper (measured: 200 silent connections, the next
+    scrape timed out). Each connection is shut down `request_deadline_s` after it was accepted,
+    whatever it is doing: a per-read timeout let a client that sends a byte every few seconds
+    hold its thread for as long as it liked. At most `max_connections` are served at once: a
+    new one beyond that shuts the oldest down (a scrape takes milliseconds, so the oldest is a
+    slow client's), so a scrape goes through at once while the limit's worth of slow clients
+    hold on, and the threads stay bounded. Dropped clients are counted in `dropped`."""
 
     request_queue_size = 64
     tls = None                          # an ssl.SSLContext for HTTPS
+    request_deadline_s = REQUEST_DEADLINE_S
+    max_connections = MAX_CONNECTIONS
+
+    def server_activate(self):
+        super().server_activate()
+        self.active: dict = {}          # the connections being served, oldest first
+        self.dropped = {"deadline": 0, "oldest at the limit": 0}
+        self._lock = threading.Lock()
 
     def get_request(self):
         sock, address = self.socket.accept()
         if self.tls is not None:
             sock = self.tls.wrap_socket(sock, server_side=True, do_handshake_on_connect=False)
         return sock, address
+
+    def process_request(self, request, client_address):
+        with self._lock:
+            while len(self.active) >= self.max_connections:
+                self._drop(self.active.pop(next(iter(self.active))), "oldest at the limit")
+            self.active[id(request)] = request
+        super().process_request(request, client_address)
+
+    def process_request_thread(self, request, client_address):
+        # The deadline: the socket is shut down under the handler, which then ends.
+        timer = threading.Timer(self.request_deadline_s, self._expire, (request,))
+        timer.daemon = True
+        timer.start()
+        try:
+            super().process_request_thread(request, client_address)
+        finally:
+            timer.cancel()
+            with self._lock:
+                self.active.pop(id(request), None)
+
+    def _expire(self, request) -> None:
+        with self._lock:
+            if self.active.pop(id(request), None) is None:
+                return                    # ended (or was dropped) meanwhile
+            self._drop(request, "deadline")
+
+    def _drop(self, request, why: str) -> None:
+        """Shut a connection down under its handler (the lock held); count why."""
+        self.dropped[why] += 1
+        try:
+            request.shutdown(socket.SHUT_RDWR)
+        except OSError:
+            pass                          # already closed by its handler
 
     def handle_error(self, request, client_address):
         pass                # a refused handshake or a dropped scraper: nothing to report
@@ -118,22 +167,23 @@ class _Server6(_Server):
 
 
 class _Handler(_SilentHandler):
-    timeout = IDLE_TIMEOUT_S
-
     def setup(self):
-        self.request.settimeout(self.timeout)
+        self.request.settimeout(self.server.request_deadline_s)
         if hasattr(self.request, "do_handshake"):
             self.request.do_handshake()
         super().setup()
 
 
 def serve(metrics: HealthMetrics, port: int, address: str = "127.0.0.1", *,
-          certfile: str = "", keyfile: str = "", client_cafile: str = ""):
+          certfile: str = "", keyfile: str = "", client_cafile: str = "",
+          request_deadline_s: float = REQUEST_DEADLINE_S,
+          max_connections: int = MAX_CONNECTIONS):
     """Start the endpoint in a thread; return (server, thread); port 0 picks a free one.
 
     With certfile and keyfile it speaks HTTPS only (TLS 1.2 or later); with client_cafile too,
     a scraper must present a certificate that CA signed (mutual TLS). Each connection has its
-    own thread and is dropped after IDLE_TIMEOUT_S of silence."""
+    own thread, at most `max_connections` at once (a new one beyond drops the oldest), each
+    dropped `request_deadline_s` after it was accepted (server.dropped counts them)."""
     if bool(certfile) != bool(keyfile):
         raise ValueError("TLS needs both certfile and keyfile (PEM)")
     if client_cafile and not certfile:
@@ -143,8 +193,14 @@ def serve(metrics: HealthMetrics, port: int, address: str = "127.0.0.1", *,
                        ("client_cafile", client_cafile)):
         if path and not Path(path).is_file():
             raise ValueError(f"{name} {path}: no such file")
-    httpd = make_server(address, port, make_wsgi_app(metrics.registry),
-                        _Server6 if ":" in address else _Server, handler_class=_Handler)
+    if request_deadline_s <= 0 or max_connections < 1:
+        raise ValueError(f"request_deadline_s {request_deadline_s} and max_connections "
+                         f"{max_connections}: both must be positive")
+    server_class = type("Bounded", (_Server6 if ":" in address else _Server,),
+                        {"request_deadline_s": float(request_deadline_s),
+                         "max_connections": int(max_connections)})
+    httpd = make_server(address, port, make_wsgi_app(metrics.registry), server_class,
+                        handler_class=_Handler)
     if certfile:
         context = ssl.SSLContext(ssl.PROTOCOL_TLS_SERVER)
         context.minimum_version = ssl.TLSVersion.TLSv1_2

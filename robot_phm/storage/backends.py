@@ -142,21 +142,46 @@ def is_loopback(host: str) -> bool:
 
 
 def tls_warning(location) -> str:
-    """Say why a PostgreSQL history URL to another host is not protected by verified TLS ("":
-    a SQLite file, loopback, or sslmode=verify-full / verify-ca)."""
+    """Say why a PostgreSQL history to another host is not protected by verified TLS ("": a
+    SQLite file, a Unix socket, loopback, or sslmode verify-full / verify-ca).
+
+    The settings are libpq's own view, as it would connect: the URL's host or a host
+    parameter, the environment (PGHOST, PGSSLMODE, ...) and a service file (service=, PGSERVICE),
+    read by starting a connection that is given up before anything is sent."""
     text = str(location)
     if not is_url(text):
         return ""
-    parts = urlsplit(text)
-    host = (parts.hostname or "").lower()
-    if not host or host.startswith("/") or is_loopback(host):   # libpq: a Unix socket
+    options = _libpq_options(text)
+    if options is None:
+        return ""                         # libpq cannot read it: the connection says why
+    hosts = [h for h in (options.get("host") or "").split(",") if h]
+    addresses = [h for h in (options.get("hostaddr") or "").split(",") if h]
+    remote = [h for h in (addresses or hosts)
+              if not (h.startswith("/") or h.startswith("@") or is_loopback(h))]
+    mode = options.get("sslmode") or "prefer"
+    if not remote or mode in ("verify-full", "verify-ca"):
         return ""
-    mode = dict(parse_qsl(parts.query)).get("sslmode", "prefer")
-    if mode in ("verify-full", "verify-ca"):
-        return ""
-    return (f"{redacted(text)}: sslmode={mode} to {host}: the connection may go unencrypted or "
-            "to an impostor; use sslmode=verify-full with sslrootcert=CA.crt (libpq's "
-            "settings, in the URL or PGSSLMODE / PGSSLROOTCERT)")
+    return (f"{redacted(text)}: sslmode={mode} to {', '.join(remote)}: the connection may go "
+            "unencrypted or to an impostor; use sslmode=verify-full with sslrootcert=CA.crt "
+            "(libpq's settings: in the URL, PGSSLMODE / PGSSLROOTCERT, or the service file)")
+
+
+def _libpq_options(conninfo: str) -> dict | None:
+    """Return libpq's connection options for `conninfo` after its defaults, environment and
+    service file (PQconninfo of a connection started and given up at once; its first step
+    only resolves names and opens a socket, it sends nothing), or None if libpq refuses it."""
+    try:
+        from psycopg import pq
+    except ImportError:                      # pragma: no cover - pinned in requirements
+        return None
+    conn = pq.PGconn.connect_start(conninfo.encode())
+    try:
+        return {o.keyword.decode(): (o.val.decode() if o.val is not None else None)
+                for o in conn.info}
+    except Exception:                     # noqa: BLE001 - a conninfo libpq cannot parse
+        return None
+    finally:
+        conn.finish()
 
 
 def check_file(path: Path) -> None:
