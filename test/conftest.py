@@ -73,13 +73,19 @@ def ros():
 # live tests into two groups that run side by side was tried twice, before that fix, and was
 # slower (11:45 and 11:25 against 11:01): the graphs then slow each other down.
 LIVE_FILES = {"test_shipped_graph.py", "test_cell_graph.py",
-              "test_dashboards.py", "test_fleet_graph.py", "test_launch_estimator.py",
+              "test_fleet_graph.py", "test_launch_estimator.py",
               "test_estimator_restart.py", "test_camera_node.py", "test_bridge_backends.py",
               "test_any_arm_graph.py"}
+# ROS tests whose nodes run in the test's own process, light (servers, no simulated graph):
+# they run beside the graphs, on the other worker (its own DDS domain). In the live group they
+# lengthened the suite by their minute: the live worker is the suite's critical path.
+IN_PROCESS_FILES = {"test_dashboards.py"}
 
 
 def pytest_collection_modifyitems(config, items):
     for item in items:
+        if item.path.name in IN_PROCESS_FILES:
+            continue
         if item.path.name in LIVE_FILES or "ros" in getattr(item, "fixturenames", ()):
             item.add_marker(pytest.mark.xdist_group("live"))
 

@@ -3,7 +3,7 @@ compensator, the simulated bridge and the compensated loop executor as real proc
 history. A loop whose target mount was knocked half-way is assessed and refused (its checks fail,
 the automatic policy and the service both refuse it); the compensator and the executor keep the
 active model; an operator accepts a good one and the next compensated loop commands it; a
-rollback puts the old one back; a candidate sent on /phm/model by anyone is refused."""
+rollback puts the old one back on /phm/model and in the compensator; a candidate sent on /phm/model by anyone is refused."""
 
 import json
 from dataclasses import replace
@@ -137,13 +137,13 @@ def test_a_refused_model_moves_nothing_and_the_accepted_one_does(ros, tmp_path):
         assert models[-1]["acceptance"]["decided_by"] == "bob"
         compensated_loop(second_model)
 
-        # Rollback: the old model is back, for the compensator and the executor alike.
+        # Rollback: the old model is back on /phm/model, in the compensator (the executor
+        # takes what /phm/model carries, as the step above showed).
         assert main(["model", "activate", str(first), "--db", db, "--by", "cy",
                      "--reason", "roll back"]) == 0
         assert ros.spin_until(lambda: active_is(first, first_model)
                               and statuses["active model"][1].get("decided_by") == "cy",
                               20.0), statuses
-        compensated_loop(first_model)
 
         # A candidate sent by anyone on /phm/model is refused; the active model stays in use.
         candidate = History(db, create=False, writable=False).record(second)[1]

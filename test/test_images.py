@@ -34,6 +34,17 @@ def test_every_encoding_of_a_grey_scene_decodes_to_it(grey):
             assert np.array_equal(decoded, grey), encoding
 
 
+def test_a_10_or_12_bit_camera_in_mono16_decodes_to_its_full_range(grey):
+    """A 12-bit camera's mono16 holds 0-4095: its upper byte alone is 0-15, where no corner is
+    found. Decoded, it is the scene (to the bits dropped), as a 16-bit image is."""
+    for bits in (10, 12, 16):
+        pixels = (grey.astype(np.uint16) << (bits - 8)) | np.uint16((1 << (bits - 8)) - 1)
+        msg = encode_image(grey, "mono16", "left", 1.0)
+        msg.data = pixels.astype("<u2").tobytes()
+        decoded = image_to_grey(msg)
+        assert np.array_equal(decoded, grey), bits
+
+
 def test_bayer_patterns_are_demosaiced_as_ros_names_them():
     # A colour scene: a red half and a blue half, smooth inside each. ROS names the pattern by
     # its first 2 x 2 cell (bayer_rggb8: R at row 0, column 0); a pattern read with the wrong

@@ -617,3 +617,54 @@ def test_a_windows_joint_covariance_is_what_its_interpolated_readings_have():
         means.append(pose.joints - q)
     ratio = np.var(np.array(means), axis=0).mean() / np.mean(stated)
     assert ratio == pytest.approx(1.0, abs=0.1)     # was 0.61: the floor at every window
+
+
+def test_an_interrupted_run_changes_nothing_in_the_next(world, tmp_path):
+    """A run stopped mid-loop (Ctrl-C) leaves its loop in the journal, stamped on its clock; the
+    next run's clock starts at 0 again. Its first loop keeps every frame (they were dropped as
+    'out of order' behind the journal's later stamps: 34 of 64 poses), and the interrupted loop
+    ends as aborted, said in the journal and the notes, taking none of the new frames."""
+    robot, truth, loop = world
+    first = HealthMonitor(robot, journal=LoopJournal(tmp_path), min_poses=20)
+    first.on_loop_status({"event": "started", "loop_id": "old", "stamp": 500.0})
+    t = 500.0
+    for i, pose in enumerate(loop.poses[:12]):
+        for k in range(50):
+            t += 0.008
+            first.on_joints(t, pose.joints)
+            if k % 25 == 12:
+                first.on_camera(t - 0.004, truth.camera_from_target(pose.joints[None])[0], COV)
+        first.on_window({"loop_id": "old", "pose_index": i, "start": t - 0.4, "end": t,
+                         "joints": pose.joints.tolist()})
+        t += 1.0
+    del first                                          # the process ends here: Ctrl-C
+    again = HealthMonitor(robot, journal=LoopJournal(tmp_path), min_poses=20)
+    ready = feed_loop(again, truth, loop, loop_id="new", t0=0.0)
+    assert ready == "new"
+    meas, info = again.measurements("new")
+    assert info["poses"] == len(loop.poses) and not info["skipped"], info["skipped"][:3]
+    assert again.counts == {}, again.counts
+    old = again.loops["old"]
+    assert old.status == "aborted" and "interrupted: loop new started" in old.reason
+    assert again.notes["loops interrupted by the next loop's start"] == 1
+    assert any(k.startswith("clock stepped back") for k in again.notes), again.notes
+    restored = HealthMonitor(robot, journal=LoopJournal(tmp_path), min_poses=20)
+    assert restored.loops["old"].status == "aborted"   # the journal says so too
+
+
+def test_a_loop_the_baseline_cannot_judge_says_why_and_what_to_do(world, tmp_path):
+    """A baseline assessed on part of a loop has a narrower joint range: the next whole loop
+    is not compared with it, and the note names the joint, how far, and what to do."""
+    robot, truth, loop = world
+    history = History(tmp_path / "h.sqlite")
+    part = HealthMonitor(robot, min_poses=20)
+    feed_loop(part, truth, loop, loop_id="part", poses=20)
+    assess_loop(part, "part", robot_id="r", history=history, now=1e9)
+    whole = HealthMonitor(robot, min_poses=20)
+    feed_loop(whole, truth, loop, loop_id="whole", seed=1)
+    record, _ = assess_loop(whole, "whole", robot_id="r", history=history, now=1e9 + 1)
+    assert record["change"]["vs_baseline"] is None
+    (note,) = record["change"]["notes"]
+    assert "not compared: this loop reaches joint" in note and "rad beyond" in note, note
+    assert "robot-phm baseline set ID --db HISTORY" in note
+    history.close()

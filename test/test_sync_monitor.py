@@ -18,6 +18,20 @@ def test_pair_sync_pairs_nearest_within_tolerance_and_counts_drops():
     assert exact.push(0, 2.0, "L") == [(2.0, "L", 2.0, "R")]
 
 
+def test_pair_sync_starts_again_when_the_stamps_step_back():
+    """A camera restart or a clock step sends stamps from far behind the last pair: they pair
+    again (every later image was dropped for ever), counted; a late image is still dropped."""
+    sync = PairSync(tolerance=0.002)
+    sync.push(0, 100.0, "L")
+    assert sync.push(1, 100.0, "R")
+    assert sync.push(0, 99.99, "late") == [] and sync.dropped == 1
+    sync.push(0, 3.0, "L after restart")
+    assert sync.push(1, 3.001, "R after restart") == [(3.0, "L after restart", 3.001,
+                                                       "R after restart")]
+    assert sync.restarts == 1
+    assert sync.push(0, 3.5, "L2") == [] and sync.push(1, 3.5, "R2")
+
+
 def test_monitor_levels():
     monitor = MeasurementMonitor(window=10)
     limits = MonitorThresholds(input_timeout=1.0)

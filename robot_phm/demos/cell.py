@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import time
 from pathlib import Path
 
@@ -272,6 +273,30 @@ def report_run(record: dict, history_file, report_dir, truth_file=None, loops_en
     return truth, trend, page
 
 
+def fewer_poses(record: dict) -> list[str]:
+    """Say so when an assessment used fewer poses than its loop had windows, and why."""
+    measurement = record.get("measurement") or {}
+    windows, poses = measurement.get("windows"), record.get("poses")
+    if windows is None or poses is None or poses >= windows:
+        return []
+    skipped = measurement.get("skipped") or []
+    return [f"{record.get('loop_id')}: assessed on {poses} of {windows} poses; "
+            f"{len(skipped)} windows unused: " + ("; ".join(skipped[:3]) or "see the log")
+            + (" ..." if len(skipped) > 3 else "")]
+
+
+def _interrupted(console, state: dict, loop, data: Path) -> dict:
+    """Say what an interrupted run kept; return the run's summary (interrupted: True)."""
+    records = [r for r in state["records"] if "assessment_id" in r]
+    done = len(records) * len(loop.poses)
+    console.print(f"stopped: {len(records)} loop(s) assessed and stored in "
+                  f"{data / 'history.sqlite'}; the loop in progress had "
+                  f"{max(0, state['windows'] - done)} of {len(loop.poses)} poses, kept in the "
+                  f"estimator's journal ({data / 'journal'}); the next `robot-phm demo --loops "
+                  "N` sets it aside and starts anew, a single-loop run continues the cell's life")
+    return {"interrupted": True, "records": state["records"]}
+
+
 def run(console: Console | None = None, *, out_dir="out", n_poses: int | None = None,
         time_scale: float = 2.0, timeout: float = 900.0,
         record_topics: list[str] | None = None, loop_file=None, loops: int = 1,
@@ -308,6 +333,11 @@ def run(console: Console | None = None, *, out_dir="out", n_poses: int | None = 
     if previous and loops > 1:
         kept = keep_aside(data / "history.sqlite")
         console.print(f"this run starts the arm anew: the earlier history is kept as {kept}")
+    if loops > 1 and (data / "journal").is_dir() and any((data / "journal").iterdir()):
+        # The estimator's journal belongs to the earlier simulated life (an interrupted run's
+        # loop in progress, stamped on that run's clock): set aside, never mixed with this one.
+        kept = keep_aside(data / "journal")
+        console.print(f"the estimator's journal of the earlier run is kept as {kept}")
     truth_file = Path(sim_truth) if sim_truth else None
     if loops > 1 and wear_per_loop_m > 0:
         truth_file = demo_truth(loop, data / "sim_truth.yaml", wear_per_loop_m, truth_file)
@@ -337,26 +367,43 @@ def run(console: Console | None = None, *, out_dir="out", n_poses: int | None = 
             console.print(f"  a client application must be trusted first: robot-phm "
                           f"opcua-trust {data / 'opcua' / 'pki'} CERT (a refused client's "
                           f"certificate waits in {data / 'opcua' / 'pki' / 'rejected' / 'certs'})")
-        for k in range(loops):
-            _one_loop(console, sim, loop, k, loops, time.monotonic(), timeout)
-            if loops > 1:
+        try:
+            baseline_set = False
+            for k in range(loops):
+                _one_loop(console, sim, loop, k, loops, time.monotonic(), timeout)
                 record = sim.records[-1]
-                if k == 0 and "assessment_id" in record:
-                    baseline = History(data / "history.sqlite", create=False)
-                    baseline.set_baseline(record["assessment_id"])
-                    baseline.close()
-                    wear = (f"ages by {wear_per_loop_m * 1e6:.0f} um of mean TCP error after "
-                            "each loop" if truth_file else "wears at the cell's own rate")
-                    console.print(f"baseline: assessment {record['assessment_id']} (this run's "
-                                  f"first loop); the arm now {wear}")
-                console.print(f"[bold]loop {k + 1} of {loops}[/bold] ({record['loop_id']}): mean "
-                              f"TCP error {record['accuracy']['position_3d']['mean'] * 1e3:.3f} mm")
-                for line in describe_change(record.get("change")):
-                    console.print(f"  {line}", markup=False)
-        served = served_means(sim, sim.records[-1:])[sim.records[-1]["robot_id"]]
-        if served is not None:
-            console.print(f"Prometheus serves the assessment: robot_phm_position_error_meters"
-                          f"{{stat=\"mean\"}} = {served * 1e3:.3f} mm")
+                for line in fewer_poses(record):
+                    console.print(line, markup=False)
+                if loops > 1:
+                    if not baseline_set and "assessment_id" in record and not fewer_poses(record):
+                        # The baseline is a whole loop: one on fewer poses has a narrower joint
+                        # range, and no later loop could be compared with it.
+                        baseline = History(data / "history.sqlite", create=False)
+                        baseline.set_baseline(record["assessment_id"])
+                        baseline.close()
+                        baseline_set = True
+                        wear = (f"ages by {wear_per_loop_m * 1e6:.0f} um of mean TCP error after "
+                                "each loop" if truth_file else "wears at the cell's own rate")
+                        console.print(f"baseline: assessment {record['assessment_id']} (loop "
+                                      f"{k + 1} of this run); the arm now {wear}")
+                    console.print(f"[bold]loop {k + 1} of {loops}[/bold] ({record['loop_id']}): "
+                                  f"mean TCP error "
+                                  f"{record['accuracy']['position_3d']['mean'] * 1e3:.3f} mm")
+                    for line in describe_change(record.get("change")):
+                        console.print(f"  {line}", markup=False)
+            served = served_means(sim, sim.records[-1:])[sim.records[-1]["robot_id"]]
+            if served is not None:
+                console.print(f"Prometheus serves the assessment: robot_phm_position_error_"
+                              f"meters{{stat=\"mean\"}} = {served * 1e3:.3f} mm")
+        except KeyboardInterrupt:
+            signal.signal(signal.SIGINT, signal.SIG_IGN)   # a second Ctrl-C orphans no node
+            console.print("Ctrl-C: stopping the graph ...")
+            interrupted = {"records": list(sim.records), "windows": len(sim.windows)}
+        else:
+            interrupted = None
+    if interrupted is not None:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        return _interrupted(console, interrupted, loop, data)
     record = sim.records[-1]
     truth, trend, page = report_run(record, data / "history.sqlite", out / "report", truth_file,
                                     loops_ended=loops - 1, cell_file=cell_file)

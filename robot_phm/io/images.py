@@ -2,7 +2,7 @@
 them.
 
 Decoding turns every encoding a stereo driver sends into the 8-bit grey image the corner
-detector reads: mono8, mono16 (the upper byte), rgb8 and bgr8 (luma), and the Bayer mosaics of
+detector reads: mono8, mono16 (its 8 highest bits in use: a 10- or 12-bit camera's too), rgb8 and bgr8 (luma), and the Bayer mosaics of
 industrial cameras, demosaiced by OpenCV. ROS names a Bayer pattern by its first row and
 column (bayer_rggb8: R at (0, 0)); OpenCV names it by the second row's second and third
 pixels, so ROS's RGGB is OpenCV's BG (as cv_bridge maps them). CompressedImage is decoded with
@@ -33,7 +33,10 @@ def _grey(pixels: np.ndarray, encoding: str, big_endian: bool = False) -> np.nda
     if encoding == "mono16":
         if pixels.dtype != np.uint16:
             pixels = pixels.view(">u2" if big_endian else "<u2")
-        return (pixels >> 8).astype(np.uint8)
+        # A 10- or 12-bit camera fills the low bits of mono16: keep the 8 highest bits in use
+        # (the upper byte of a 12-bit image is 0-15, where no corner is found).
+        shift = max(0, int(pixels.max(initial=0)).bit_length() - 8)
+        return (pixels >> shift).astype(np.uint8)
     if encoding in BAYER:
         return cv2.cvtColor(pixels, BAYER[encoding])
     if CHANNELS[encoding] == 3:

@@ -10,16 +10,27 @@ class PairSync:
 
     push(side, stamp, item) returns a list of (stamp_a, item_a, stamp_b, item_b) pairs completed
     by this item; each item is used at most once, and an item older than the newest pair is
-    dropped (counted in `dropped`). tolerance 0 is exact synchronisation.
+    dropped (counted in `dropped`). tolerance 0 is exact synchronisation. An item more than
+    `restart_after` s older than the newest pair means the stamps stepped back (a camera
+    restarted, the clock was set): the queues start again from it (counted in `restarts`),
+    where dropping it would drop every later image too.
     """
 
-    def __init__(self, tolerance: float, queue_size: int = 10):
+    def __init__(self, tolerance: float, queue_size: int = 10, restart_after: float = 1.0):
         self.tolerance = tolerance
+        self.restart_after = restart_after
         self.queues = (deque(maxlen=queue_size), deque(maxlen=queue_size))
         self.dropped = 0
+        self.restarts = 0
         self.last_pair_stamp = float("-inf")
 
     def push(self, side: int, stamp: float, item) -> list[tuple]:
+        if stamp < self.last_pair_stamp - self.restart_after:
+            self.restarts += 1
+            self.dropped += len(self.queues[0]) + len(self.queues[1])
+            for queue in self.queues:
+                queue.clear()
+            self.last_pair_stamp = float("-inf")
         if stamp <= self.last_pair_stamp:
             self.dropped += 1
             return []

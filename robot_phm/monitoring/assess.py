@@ -106,13 +106,27 @@ def change_figures(history, robot_id: str, stored, q, noise, settings: ChangeSet
         if row["id"] in checked:
             return checked[row["id"]]
         other = fit_of(row).model.layout
-        ok = (other.n_parameters == stored.model.layout.n_parameters
-              and np.all(q >= other.joint_lower - 1e-9) and np.all(q <= other.joint_upper + 1e-9))
-        if not ok:
-            out["notes"].append(f"assessment {row['id']}: another layout or joint range; "
-                                "not compared")
-        checked[row["id"]] = ok
-        return ok
+        why = ""
+        if other.n_parameters != stored.model.layout.n_parameters:
+            why = (f"its model has {other.n_parameters} parameters, this one "
+                   f"{stored.model.layout.n_parameters} (another order or compliance)")
+        else:
+            below = other.joint_lower - 1e-9 - q.min(axis=0)
+            above = q.max(axis=0) - other.joint_upper - 1e-9
+            outside = [j for j in range(q.shape[1]) if below[j] > 0 or above[j] > 0]
+            if outside:
+                j = outside[0]
+                why = (f"this loop reaches joint {j + 1} {max(below[j], above[j]):.3f} rad "
+                       f"beyond the joint range it was assessed on "
+                       f"({other.joint_lower[j]:.3f}..{other.joint_upper[j]:.3f} rad)"
+                       + (f", and {len(outside) - 1} more joint(s)" if len(outside) > 1 else ""))
+        if why:
+            out["notes"].append(
+                f"assessment {row['id']} not compared: {why}; its model says nothing there. "
+                f"Assess with that assessment's loop, or make a whole loop of this one the "
+                f"baseline (robot-phm baseline set ID --db HISTORY)")
+        checked[row["id"]] = not why
+        return not why
 
     sigma = {"sigma_position": noise[0], "sigma_rotation": noise[1]}
     base = next((r for r in rows if r["baseline"]), rows[0])

@@ -238,6 +238,7 @@ class HealthMonitor:
                 self.counts[f"loop of another {robot} chain ({chain}), this monitor models "
                             f"{self.robot.chain_digest}"] += 1
                 return None
+            self._end_interrupted(loop_id, stamp)
             data = LoopData(loop_id, started=stamp)
             data.status = "running"
             self.loops[loop_id] = data
@@ -262,6 +263,34 @@ class HealthMonitor:
             return None
         self._journal(loop_id, "loop", info)
         return None
+
+    def _end_interrupted(self, loop_id: str, stamp: float | None) -> None:
+        """A cell runs one loop at a time: a loop still running when another starts was
+        interrupted (its executor or the whole run stopped, e.g. Ctrl-C). It ends as aborted
+        at its last data, said in the journal and the notes, so it takes no frame of the new
+        one. A start stamped before that data means the clock stepped back (a new simulation,
+        a restarted controller): said, and the camera's order check starts again from here."""
+        latest = self.last_camera_time
+        for other_id, other in self.loops.items():
+            if other_id == loop_id or other.status != "running":
+                continue
+            last = max([f.stamp for f in other.frames] + [float(w.get("end", -np.inf))
+                                                          for w in other.windows]
+                       + [other.started if other.started is not None else -np.inf])
+            other.status, other.ended = "aborted", (last if np.isfinite(last) else other.started)
+            other.reason = (f"interrupted: loop {loop_id} started before it ended "
+                            f"({len(other.windows)} windows kept in the journal)")
+            self._journal(other_id, "loop", {"event": "aborted", "loop_id": other_id,
+                                             "stamp": other.ended, "reason": other.reason})
+            self.notes["loops interrupted by the next loop's start"] += 1
+            if self.active == other_id:
+                self.active = None
+            if np.isfinite(last):
+                latest = max(latest if latest is not None else -np.inf, last)
+        if stamp is not None and latest is not None and stamp < latest:
+            self.notes[f"clock stepped back at a loop's start (by {latest - stamp:.1f} s once)"
+                       ] += 1
+            self.last_camera_time = None
 
     # --- state ------------------------------------------------------------------------------
     def _journal(self, loop_id: str, kind: str, payload: dict) -> None:
@@ -293,9 +322,8 @@ class HealthMonitor:
             self.loops[loop_id] = data
             if data.status == "running":
                 self.active = loop_id
-            if data.frames:
-                self.last_camera_time = max(self.last_camera_time or -np.inf,
-                                            data.frames[-1].stamp)
+        # The camera's order check is this process's: a run after this one's journal may start
+        # its clock anew (a new simulation), and its frames are not duplicates of these.
         self.notes["loops restored from the journal"] = len(self.loops)
 
     def pending(self) -> list[str]:
