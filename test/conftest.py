@@ -75,7 +75,7 @@ def ros():
 LIVE_FILES = {"test_shipped_graph.py", "test_cell_graph.py",
               "test_fleet_graph.py", "test_launch_estimator.py",
               "test_estimator_restart.py", "test_camera_node.py", "test_bridge_backends.py",
-              "test_any_arm_graph.py"}
+              "test_any_arm_graph.py", "test_demo_interrupt.py"}
 # ROS tests whose nodes run in the test's own process, light (servers, no simulated graph):
 # they run beside the graphs, on the other worker (its own DDS domain). In the live group they
 # lengthened the suite by their minute: the live worker is the suite's critical path.

@@ -1,4 +1,6 @@
-"""A health estimator killed mid-loop and started again loses none of the frames it had taken."""
+"""A health estimator killed mid-loop and started again loses none of the frames it had taken;
+one stopped with Ctrl-C mid-loop, then started for a new run whose clock begins at 0 again,
+assesses that run's loop whole and compares it with the baseline (issue 40)."""
 
 import json
 import signal
@@ -41,7 +43,7 @@ def test_killed_estimator_restarts_from_its_journal(ros, tmp_path):
                            t, after_frame=stored)
 
     first = NodeProcess("health_estimator", params, tmp_path, "estimator1")
-    second = None
+    second = third = None
     try:
         assert ros.spin_until(feed.connected, 30.0), first.tail()
         feed.event("started", "R1", 0.0)
@@ -65,12 +67,40 @@ def test_killed_estimator_restarts_from_its_journal(ros, tmp_path):
             t = send_window(i, t)
         feed.event("complete", "R1", t)
         assert ros.spin_until(lambda: records, 60.0), second.tail()
+        record = records[-1]
+        # Ctrl-C mid-loop (the run's clock at 1000 s), then a new run: its clock starts at 0.
+        feed.event("started", "R2", 1000.0)
+        t2 = 1000.5
+        for i in range(10):
+            pose = loop.poses[i]
+            t2 = feed.window("R2", i, pose.joints,
+                             truth.camera_from_target(pose.joints[None])[0], t2)
+        assert ros.spin_until(lambda: (tmp_path / "journal" / "R2.jsonl").exists()
+                              and (tmp_path / "journal" / "R2.jsonl").read_text().count(
+                                  '"kind": "window"') == 10, 10.0), second.tail()
+        second.stop()                                     # SIGINT, as Ctrl-C
+        third = NodeProcess("health_estimator", params, tmp_path, "estimator3")
+        assert ros.spin_until(lambda: "ready:" in third.tail(), 30.0), third.tail()
+        ros.spin_until(lambda: False, 3.0)
+        feed.event("started", "R3", 0.0)
+        t3 = 0.5
+        for i, pose in enumerate(loop.poses):
+            t3 = feed.window("R3", i, pose.joints,
+                             truth.camera_from_target(pose.joints[None])[0], t3)
+        feed.event("complete", "R3", t3)
+        assert ros.spin_until(lambda: any(r.get("loop_id") == "R3" for r in records), 60.0), \
+            third.tail()
     finally:
-        for proc in (first, second):
+        for proc in (first, second, third):
             if proc is not None:
                 proc.stop()
-    record = records[-1]
     assert "error" not in record, record
     assert taken == 60
     assert record["measurement"]["frames"] == 4 * len(loop.poses)   # nothing lost to the kill
     assert record["poses"] == len(loop.poses)
+    rerun = next(r for r in records if r.get("loop_id") == "R3")
+    assert "error" not in rerun, rerun
+    assert rerun["poses"] == len(loop.poses) and not rerun["measurement"]["skipped"]
+    assert rerun["measurement"]["frames"] == 4 * len(loop.poses)
+    assert rerun["change"]["vs_baseline"]["assessment_id"] == record["assessment_id"]
+    assert rerun["change"]["notes"] == []

@@ -21,9 +21,13 @@ def _cmd_demo(args) -> int:
     from ..demos import cell
     from ..monitoring.replay import INPUTS
 
-    result = cell.run(out_dir=args.out, n_poses=args.poses, time_scale=args.time_scale,
-                      record_topics=sorted(INPUTS) if args.record_inputs_only else None,
-                      loop_file=args.loop, loops=args.loops, sim_truth=args.sim_truth)
+    try:
+        result = cell.run(out_dir=args.out, n_poses=args.poses, time_scale=args.time_scale,
+                          record_topics=sorted(INPUTS) if args.record_inputs_only else None,
+                          loop_file=args.loop, loops=args.loops, sim_truth=args.sim_truth)
+    except KeyboardInterrupt:        # before the graph was up, or after it stopped
+        print("stopped (Ctrl-C); what was stored is kept in", args.out)
+        return 130
     return 130 if result.get("interrupted") else 0      # 128 + SIGINT, as shells report it
 
 
