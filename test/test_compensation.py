@@ -180,3 +180,38 @@ def test_compensate_refuses_a_model_whose_checks_failed(tmp_path, truth, capsys)
     assert main(["compensate", str(tmp_path / "noisy.json"), str(targets), "--out", str(out),
                  "--accept-failed-checks", "a noisy tracker; checked by hand"]) == 0
     assert "used because: a noisy tracker" in capsys.readouterr().err
+
+
+def test_a_redundant_arm_takes_each_targets_own_posture_from_near(iiwa):
+    """A 7-joint arm reaches a pose along a self-motion: `near` with one row per target
+    resolves each target's redundancy towards its own row (all went towards the first)."""
+    from robot_phm.assessment.compensation import nominal_solutions
+    from robot_phm.model import layout_from_data
+    from robot_phm.model.error_model import JointErrorModel
+
+    rng = np.random.default_rng(4)
+    mid = 0.5 * (iiwa.lower + iiwa.upper)
+    q = mid + rng.uniform(-0.6, 0.6, (4, 7)) * (iiwa.upper - iiwa.lower) / 4
+    model = JointErrorModel.nominal(iiwa, layout_from_data(q, 0))
+    joints, status = nominal_solutions(model, forward(iiwa, q), near=q)
+    assert status == ["ok"] * 4
+    assert np.abs(joints - q).max() < 1e-6, np.abs(joints - q).max(axis=1)
+
+
+def test_a_ur_arm_read_from_its_urdf_exports_its_calibration(tmp_path, truth):
+    """`export-kinematics --format ur_description` of a UR model whose arm was read from a URDF
+    (no DH table: a TypeError before) writes the kinematics of its constant part."""
+    from robot_phm.kinematics.urdf import robot_to_urdf
+
+    (tmp_path / "ur3.urdf").write_text(robot_to_urdf(truth.robot))
+    arm = load_robot(f"{tmp_path / 'ur3.urdf'}:tool0")
+    assert arm.d is None and arm.name.startswith("ur")
+    model = replace(truth, robot=arm)
+    save_model(tmp_path / "model.json", _stored(model))
+    assert main(["export-kinematics", str(tmp_path / "model.json"), "--out",
+                 str(tmp_path / "k.yaml")]) == 0
+    q = _joints(100, seed=3)
+    expected = arm_model(constant_part(model)).base_from_flange(q)
+    got = _ur_description_fk(yaml.safe_load((tmp_path / "k.yaml").read_text()), q)
+    assert np.abs(got[:, :3, 3] - expected[:, :3, 3]).max() < 1e-9
+    assert np.abs(pose_gap(expected, got)[:, 3:]).max() < 1e-9

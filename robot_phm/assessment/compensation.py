@@ -67,9 +67,11 @@ def nominal_solutions(model: JointErrorModel, targets: np.ndarray,
     n = model.robot.n_joints
     mid, half = layout.joint_mid, layout.joint_half
     centre = mid if near is None else np.asarray(near, dtype=float).reshape(-1, 1, n)
-    # A numerical inverse starts from (and resolves redundancy towards) the same posture.
-    branches, valid = inverse_many(model.robot, targets,
-                                   reference=np.reshape(centre, (-1, n))[0])
+    # A numerical inverse starts from (and resolves redundancy towards) the same posture: each
+    # target's own when `near` gives one per target.
+    references = np.reshape(centre, (-1, n))
+    branches, valid = inverse_many(model.robot, targets, reference=(
+        references if len(references) == len(targets) > 1 else references[0]))
     shifted = branches - 2 * np.pi * np.round((branches - centre) / (2 * np.pi))
     inside = np.all((shifted >= layout.joint_lower - 1e-9)
                     & (shifted <= layout.joint_upper + 1e-9), axis=-1) & valid

@@ -10,7 +10,8 @@ joint's z; wrist_3_link -> flange -> tool0 is the identity. The model's chain,
 prod_j Rz(q_j) Tz(d_j) Tx(a_j) Rx(alpha_j) E_j, is rewritten in that form with each joint's
 constant error E_j = exp(xi_j(T0)) after its DH bracket and each Tz(d_j) moved in front of its
 joint's rotation (they commute), so that the nominal arm gives ur_description's default
-kinematics layout. The angle-dependent terms cannot be written in such a file: `robot-phm
+kinematics layout. An arm read from a URDF is written with its own joint origins (base: the URDF's
+base link). The angle-dependent terms cannot be written in such a file: `robot-phm
 compensate` applies them.
 """
 
@@ -38,6 +39,8 @@ def constant_origins(model: JointErrorModel) -> np.ndarray:
     """Return the joints' origins (7, 4, 4) in ur_description's form (the last: tool0, the
     identity) holding the model's constant (T0) errors."""
     robot = model.robot
+    if robot.d is None:                  # read from a URDF: its own origins, not a DH table
+        return _urdf_constant_origins(model)
     constant = se3_exp(model.joint_error_coefficients[..., 0])          # (6, 4, 4)
     out = np.tile(np.eye(4), (robot.n_joints + 1, 1, 1))
     out[0] = _tz(robot.d[0])
@@ -50,6 +53,23 @@ def constant_origins(model: JointErrorModel) -> np.ndarray:
     if np.abs(out[-1] - np.eye(4)).max() > 1e-12:
         raise ValueError("the last joint's constant error is not zero: this model's gauge "
                          "cannot be written with ur_description's fixed tool0")
+    return out
+
+
+def _urdf_constant_origins(model: JointErrorModel) -> np.ndarray:
+    """constant_origins of an arm read from a URDF: the chain's origins with the constant
+    errors (chain_origins), its base the URDF's base link; the flange's origin moved in front of
+    the last joint's rotation, which it must commute with (a turn about and a shift along that
+    joint's axis), since ur_description's tool0 is the last joint's frame."""
+    origins = chain_origins(model)
+    last = origins[-1]
+    commutes = (np.abs(last[:2, 3]).max() < 1e-9 and abs(last[2, 2] - 1.0) < 1e-9)
+    if not commutes:
+        raise ValueError("this arm's URDF puts the flange off the last joint's axis; "
+                         "ur_description's tool0 cannot hold that (export --format urdf)")
+    out = origins.copy()
+    out[-2] = origins[-2] @ last
+    out[-1] = np.eye(4)
     return out
 
 

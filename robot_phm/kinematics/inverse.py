@@ -97,9 +97,11 @@ def numeric_seeds(robot: RobotModel, reference=None, n: int = NUMERIC_SEEDS) -> 
 
 
 def _null_space_pull(robot: RobotModel, target, q, reference, steps: int = 200):
-    """Move q (M, n) along its self-motion towards `reference` (n,), holding the pose: the
-    redundancy rule (the projected gradient of |wrap(q - reference)|^2, the pose kept by its
-    Newton step, a root's gain halved whenever its distance grew). Returns the moved q."""
+    """Move q (M, n) along its self-motion towards `reference` ((n,) or one per row (M, n)),
+    holding the pose: the redundancy rule (the projected gradient of |wrap(q - reference)|^2,
+    the pose kept by its Newton step, a root's gain halved whenever its distance grew). Returns
+    the moved q."""
+    reference = np.broadcast_to(np.asarray(reference, dtype=float), q.shape)
     gain = np.full(len(q), 0.5)
     last = np.full(len(q), np.inf)
     active = np.ones(len(q), dtype=bool)
@@ -110,7 +112,7 @@ def _null_space_pull(robot: RobotModel, target, q, reference, steps: int = 200):
         jac = jacobian(robot, q[a])                                 # (M, 6, n)
         jt = np.swapaxes(jac, 1, 2)
         jjt = jac @ jt + 1e-12 * np.eye(6)
-        pull = wrap_to_pi(reference - q[a])[..., None]     # nearest in angle, whole turns aside
+        pull = wrap_to_pi(reference[a] - q[a])[..., None]  # nearest in angle, whole turns aside
         null = (pull - jt @ np.linalg.solve(jjt, jac @ pull))[..., 0]
         distance = np.sum(pull[..., 0] ** 2, axis=1)
         grew = distance > last[a]
@@ -157,20 +159,31 @@ def inverse_numeric(robot: RobotModel, poses, *, reference=None, n_seeds: int = 
                     max_iterations: int = 60):
     """Return (joints (N, S, n) rad, valid (N, S)) for base_from_flange poses (N, 4, 4): the
     distinct roots reached from S seeds (see the module's rule), inside the joint limits, the
-    rest NaN and invalid."""
+    rest NaN and invalid. `reference`: one posture (n,) or one per pose (N, n): each pose's
+    first seed and, for a redundant arm, the posture its roots are pulled towards."""
     poses = np.asarray(poses, dtype=float)
     if poses.ndim != 3 or poses.shape[1:] != (4, 4):
         raise ValueError(f"poses must have shape (N, 4, 4), got {poses.shape}")
-    seeds = numeric_seeds(robot, reference, n_seeds)
-    n, s, nj = len(poses), len(seeds), robot.n_joints
-    q = np.broadcast_to(seeds, (n, s, nj)).reshape(-1, nj).copy()
+    n, nj = len(poses), robot.n_joints
+    refs = None if reference is None else np.asarray(reference, dtype=float)
+    per_pose = refs is not None and refs.ndim == 2
+    if per_pose and refs.shape != (n, nj):
+        raise ValueError(f"reference: one posture ({nj},) or one per pose ({n}, {nj}), got "
+                         f"{refs.shape}")
+    seeds = numeric_seeds(robot, refs[0] if per_pose and n else refs, n_seeds)
+    s = len(seeds)
+    q = np.broadcast_to(seeds, (n, s, nj)).copy()
+    if per_pose:
+        q[:, 0] = refs
+    first = q[:, 0].copy()
+    q = q.reshape(-1, nj)
     target = np.repeat(poses, s, axis=0)
     q, err = newton(robot, target, q, max_iterations)
     reached = err < _NUMERIC_REACHED
     if nj > 6 and reached.any():
-        ref = seeds[0]
+        ref = np.repeat(first, s, axis=0)                # each pose's own reference
         r = np.nonzero(reached)[0]
-        moved = _null_space_pull(robot, target[r], q[r].copy(), ref)
+        moved = _null_space_pull(robot, target[r], q[r].copy(), ref[r])
         moved, gap = newton(robot, target[r], moved, 20)     # the last pull step's pose error
         still = gap < _NUMERIC_REACHED
         q[r[still]] = moved[still]
