@@ -23,7 +23,7 @@ import json
 import numpy as np
 
 from ..kinematics.se3 import se3_exp
-from ..kinematics.urdf import _rpy_from_rotation, robot_to_urdf
+from ..kinematics.urdf import rpy_from_rotation, robot_to_urdf
 from ..model.error_model import JointErrorModel
 
 UR_ENTRIES = ("shoulder", "upper_arm", "forearm", "wrist_1", "wrist_2", "wrist_3")
@@ -81,7 +81,7 @@ def ur_description_calibration(model: JointErrorModel) -> dict:
     origins = constant_origins(model)
     kinematics = {}
     for name, origin in zip(UR_ENTRIES, origins[:6]):
-        roll, pitch, yaw = _rpy_from_rotation(origin[:3, :3])
+        roll, pitch, yaw = rpy_from_rotation(origin[:3, :3])
         kinematics[name] = {"x": float(origin[0, 3]), "y": float(origin[1, 3]),
                             "z": float(origin[2, 3]), "roll": roll, "pitch": pitch, "yaw": yaw}
     digest = hashlib.sha1(json.dumps(kinematics, sort_keys=True).encode()).hexdigest()[:16]

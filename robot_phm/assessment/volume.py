@@ -44,18 +44,6 @@ def cartesian_grid(robot: RobotModel, *, spacing: float = 0.05, min_height: floa
     return poses[has], q
 
 
-def joint_space_samples(robot: RobotModel, n: int, *, seed: int = 0,
-                        lower=None, upper=None) -> np.ndarray:
-    """Return n joint vectors (n, 6) spread evenly (scrambled Sobol) over [lower, upper] rad."""
-    from scipy.stats import qmc
-
-    lower = robot.lower if lower is None else np.asarray(lower, float)
-    upper = robot.upper if upper is None else np.asarray(upper, float)
-    sampler = qmc.Sobol(d=robot.n_joints, scramble=True, seed=seed)
-    unit = sampler.random(n)
-    return lower + unit * (upper - lower)
-
-
 def check_round_trip(robot: RobotModel, poses: np.ndarray, q: np.ndarray) -> float:
     """Return the largest position gap (m) between poses (N, 4, 4) and forward(q)."""
     return float(np.abs(forward(robot, q)[:, :3, 3] - poses[:, :3, 3]).max(initial=0.0))

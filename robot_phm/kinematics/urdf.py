@@ -19,7 +19,7 @@ LINK_NAMES = ("base_link", "shoulder_link", "upper_arm_link", "forearm_link", "w
 FLANGE_LINK = "tool0"
 
 
-def _rpy_from_rotation(rot: np.ndarray) -> tuple[float, float, float]:
+def rpy_from_rotation(rot: np.ndarray) -> tuple[float, float, float]:
     """Return URDF fixed-axis roll, pitch, yaw (rad) with R = Rz(yaw) Ry(pitch) Rx(roll)."""
     pitch = np.arctan2(-rot[2, 0], np.hypot(rot[0, 0], rot[1, 0]))
     roll = np.arctan2(rot[2, 1], rot[2, 2])
@@ -51,7 +51,7 @@ def _cylinder_between(start: np.ndarray, end: np.ndarray, radius: float) -> str:
            @ np.array([[np.cos(pitch), 0, np.sin(pitch)], [0, 1, 0],
                        [-np.sin(pitch), 0, np.cos(pitch)]]))
     mid = 0.5 * (start + end)
-    return (f"    <collision>{_origin(mid, _rpy_from_rotation(rot))}"
+    return (f"    <collision>{_origin(mid, rpy_from_rotation(rot))}"
             f'<geometry><cylinder radius="{radius:.6g}" length="{length:.9g}"/></geometry>'
             f"</collision>\n")
 
@@ -100,13 +100,13 @@ def robot_to_urdf(robot: RobotModel, *, joint_effort: float = 150.0,
         parts.append(
             f"  <joint name={quoteattr(robot.joint_names[j])} type=\"revolute\">"
             f"<parent link={quoteattr(names[j])}/><child link={quoteattr(names[j + 1])}/>"
-            f"{_origin(parent_const[:3, 3], _rpy_from_rotation(parent_const[:3, :3]))}"
+            f"{_origin(parent_const[:3, 3], rpy_from_rotation(parent_const[:3, :3]))}"
             f'<axis xyz="0 0 1"/><limit lower="{robot.lower[j]:.17g}" upper="{robot.upper[j]:.17g}" '
             f'effort="{joint_effort:g}" velocity="{robot.max_speed[j]:.6g}"/></joint>\n')
     last = origins[-1]
     parts.append(
         f'  <joint name="flange_fixed" type="fixed"><parent link={quoteattr(names[-1])}/>'
         f"<child link={quoteattr(FLANGE_LINK)}/>"
-        f"{_origin(last[:3, 3], _rpy_from_rotation(last[:3, :3]))}</joint>\n")
+        f"{_origin(last[:3, 3], rpy_from_rotation(last[:3, :3]))}</joint>\n")
     parts.append("</robot>\n")
     return "".join(parts)
