@@ -80,6 +80,8 @@ def test_a_refused_model_moves_nothing_and_the_accepted_one_does(ros, tmp_path):
 
         def compensated_loop(model):
             """Run the executor's compensated loop; assert it commanded `model`'s joints."""
+            assert ros.spin_until(lambda: statuses.get("loop", ("", {}))[1].get(
+                "compensated") == f"model {model_digest(model)}", 30.0), statuses.get("loop")
             probe.events.clear()
             probe.windows.clear()
             result = probe.call(ros, "/loop_executor/run")

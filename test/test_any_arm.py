@@ -3,6 +3,8 @@ inverse and its redundancy rule, the gauge found for it, model.json's chain, the
 the planner and the clear errors for URDFs that cannot be an arm."""
 
 import json
+from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
@@ -18,6 +20,9 @@ from robot_phm.kinematics.urdf import robot_to_urdf
 from robot_phm.model import layout_from_data
 from robot_phm.sim.synthetic import make_measurements, realistic_truth, spread_joints
 from robot_phm.storage.model_file import (StoredModel, load_model, model_of_robot, save_model)
+
+
+ROBOTS = Path(__file__).resolve().parents[1] / "config" / "robots"
 
 
 def _joints(robot, n, seed=0, fraction=0.9):
@@ -263,3 +268,40 @@ def test_a_recording_of_another_chain_is_not_assessed_with_this_one(iiwa):
                             "robot": "kuka_iiwa14", "robot_chain": iiwa.chain_digest})
     assert "L1" not in monitor.loops
     assert any("another kuka_iiwa14 chain" in reason for reason in monitor.counts)
+
+
+def test_the_figures_do_not_depend_on_where_the_urdf_puts_the_base(tmp_path, kr6):
+    """The same arm read from a URDF whose base link sits offset and tilted from joint 1 (a
+    `world` link with a mounting transform): the same errors give the same accuracy figures,
+    root cause and compensation figures (the alignment turned about the base z axis, which is
+    joint 1's only when the base sits on it)."""
+    from robot_phm.assessment.compensation import compensation_errors
+    from robot_phm.assessment.health import root_cause, volume_figures
+    from robot_phm.model import layout_from_data
+    from robot_phm.sim.synthetic import realistic_truth
+    from robot_phm.storage.model_file import StoredModel
+
+    text = (ROBOTS / "kuka_kr6_r900.urdf").read_text()
+    mount = ('<link name="world"/><joint name="mount" type="fixed"><parent link="world"/>'
+             '<child link="base_link"/><origin xyz="0.3 -0.2 0.1" rpy="0.2 -0.15 0.7"/>'
+             '</joint>')
+    (tmp_path / "mounted.urdf").write_text(text.replace('<link name="base_link">',
+                                                        mount + '<link name="base_link">', 1))
+    mounted = load_robot(f"{tmp_path / 'mounted.urdf'}:world:tool0")
+    assert np.abs(mounted.origins[0] - kr6.origins[0]).max() > 0.1
+    rng = np.random.default_rng(5)
+    mid, half = 0.5 * (kr6.lower + kr6.upper), 0.25 * (kr6.upper - kr6.lower)
+    q = mid + rng.uniform(-1, 1, (60, 6)) * half
+    model = realistic_truth(kr6, layout_from_data(q, 2), seed=6)
+    other = replace(model, robot=mounted)
+    figures = [volume_figures(m, q)[0]["position_3d"] for m in (model, other)]
+    for stat in ("mean", "std", "max"):
+        assert figures[1][stat] == pytest.approx(figures[0][stat], rel=1e-6), stat
+    causes = [[(r["joint"], round(r["mean_m"], 9)) for r in root_cause(m, q)]
+              for m in (model, other)]
+    assert causes[0] == causes[1]
+    n = model.layout.n_parameters
+    errors = [compensation_errors(StoredModel(m, "pose", np.eye(n) * 1e-12), q[:20], samples=5)
+              for m in (model, other)]
+    for key in ("before", "constant", "full"):
+        np.testing.assert_allclose(errors[1][key], errors[0][key], rtol=1e-5, atol=1e-9)

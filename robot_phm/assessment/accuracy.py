@@ -10,7 +10,7 @@ for an identified model and for a truth, whatever convention fixed those directi
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -47,8 +47,8 @@ def pose_deviation(commanded, attained) -> tuple[np.ndarray, np.ndarray]:
 class Alignment:
     """The best alignment of what no loop can see, and the deviation that remains.
 
-    base_turn_rad, base_lift_m: Rz(turn) Tz(lift) applied to the attained poses in the base frame
-    (joint 1's axis is the base z axis); flange: the constant flange-side transform (4, 4)
+    base_turn_rad, base_lift_m: Rz(turn) Tz(lift) applied to the attained poses in joint 1's
+    frame (about and along its axis); flange: the constant flange-side transform (4, 4)
     applied on their right. position (N, 3) m and orientation (N,) rad: the aligned deviation.
     basis (3N, 5): d(aligned positions) / d(turn, lift, flange shift) at the solution, to align
     small changes of the attained positions to first order (`project`).
@@ -92,16 +92,26 @@ def _aligned_positions(x, a, r_a, target):
     return turned + x[1] * _Z - target, jac
 
 
-def align_deviation(commanded, attained, *, iterations: int = 20) -> Alignment:
+def align_deviation(commanded, attained, *, axis_frame=None,
+                    iterations: int = 20) -> Alignment:
     """Return the deviation of attained from commanded poses (N, 4, 4) after the best alignment
-    of a base turn about and lift along the base z axis and a constant flange-side transform.
+    of a base turn about and lift along joint 1's axis and a constant flange-side transform.
 
-    Positions decide the turn, the lift and the flange shift (least squares, Gauss-Newton to
-    machine precision: linear but for the turn); with them the flange rotation is the rotation
-    that best aligns the orientations (chordal mean, closed form). Two attained sets that differ
-    only by such a base and flange transform give the same aligned deviation.
+    axis_frame: joint 1's frame in the base (4, 4; its z the axis: RobotModel.origins[0]), by
+    default the base frame itself (a UR's or any DH arm's). Positions decide the turn, the lift
+    and the flange shift (least squares, Gauss-Newton to machine precision: linear but for the
+    turn); with them the flange rotation is the rotation that best aligns the orientations
+    (chordal mean, closed form). Two attained sets that differ only by such a base and flange
+    transform give the same aligned deviation, whatever frame the base is given in.
     """
     commanded, attained = np.asarray(commanded, float), np.asarray(attained, float)
+    if axis_frame is not None:                 # aligned in joint 1's frame, reported in the base
+        frame = np.asarray(axis_frame, float)
+        inverse = np.linalg.inv(frame)
+        local = align_deviation(inverse @ commanded, inverse @ attained, iterations=iterations)
+        rot = frame[:3, :3]
+        basis = (rot @ local.basis.reshape(len(commanded), 3, 5)).reshape(-1, 5)
+        return replace(local, position=local.position @ rot.T, basis=basis)
     target, a, r_a = commanded[:, :3, 3], attained[:, :3, 3], attained[:, :3, :3]
     x = np.zeros(5)
     for _ in range(iterations):

@@ -222,7 +222,8 @@ def compensation_errors(stored, q, *, samples: int = 200, seed: int = 0) -> dict
     for name, commands, rows in (("before", q, np.ones(len(q), bool)),
                                  ("constant", constant.joints, fine),
                                  ("full", full.joints, fine)):
-        aligned = align_deviation(commanded[rows], arm.base_from_flange(commands[rows]))
+        aligned = align_deviation(commanded[rows], arm.base_from_flange(commands[rows]),
+                                  axis_frame=stored.model.robot.origins[0])
         drawn = aligned.position + aligned.project(change[:, rows])
         out[name] = np.linalg.norm(drawn, axis=2).mean(axis=0)
     out["constant_of"] = out["before"][fine]

@@ -151,7 +151,7 @@ def volume_figures(model: JointErrorModel, q) -> tuple[dict, Alignment]:
     commanded = forward(model.robot, q)
     attained = flange_model(model).base_from_flange(q)
     unaligned, _ = pose_deviation(commanded, attained)
-    aligned = align_deviation(commanded, attained)
+    aligned = align_deviation(commanded, attained, axis_frame=model.robot.origins[0])
     figures = deviation_statistics(aligned.position, aligned.orientation)
     figures["n_poses"] = int(len(q))
     figures["aligned"] = {**aligned.summary(), "unaligned_mean_3d_m": float(
@@ -202,16 +202,20 @@ def root_cause(model: JointErrorModel, q) -> list[dict]:
     """
     commanded = forward(model.robot, q)
     flange = flange_model(model)
+    axis = model.robot.origins[0]
     rows = []
     for j in range(model.robot.n_joints):
         only = np.zeros_like(model.joint_error_coefficients)
         only[j] = model.joint_error_coefficients[j]
-        alone = align_deviation(commanded, flange.with_coefficients(only).base_from_flange(q))
+        alone = align_deviation(commanded, flange.with_coefficients(only).base_from_flange(q),
+                                axis_frame=axis)
         per_comp = []
         for m in range(6):
             single = np.zeros_like(only)
             single[j, m] = only[j, m]
-            pc = align_deviation(commanded, flange.with_coefficients(single).base_from_flange(q))
+            pc = align_deviation(commanded,
+                                 flange.with_coefficients(single).base_from_flange(q),
+                                 axis_frame=axis)
             per_comp.append(float(np.linalg.norm(pc.position, axis=1).mean()))
         norm, o = np.linalg.norm(alone.position, axis=1), alone.orientation
         best = int(np.argmax(per_comp))

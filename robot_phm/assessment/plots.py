@@ -19,7 +19,8 @@ from .health import JointErrorFunction, flange_model  # noqa: E402
 def plot_error_distribution(model: JointErrorModel, q, path) -> Path:
     """Histogram of attained - commanded in X, Y, Z and 3-D (mm) over evaluation joints q,
     base and tool aligned as every accuracy figure is."""
-    p = align_deviation(forward(model.robot, q), flange_model(model).base_from_flange(q)).position
+    p = align_deviation(forward(model.robot, q), flange_model(model).base_from_flange(q),
+                        axis_frame=model.robot.origins[0]).position
     data = [p[:, 0], p[:, 1], p[:, 2], np.linalg.norm(p, axis=1)]
     fig, axes = plt.subplots(1, 4, figsize=(14, 3.2), constrained_layout=True)
     for ax, values, label in zip(axes, data, ("X", "Y", "Z", "3-D")):

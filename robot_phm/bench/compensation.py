@@ -41,7 +41,8 @@ def _errors(truth, targets, joints) -> np.ndarray:
     from ..assessment.accuracy import align_deviation
     from ..assessment.compensation import arm_model
 
-    aligned = align_deviation(targets, arm_model(truth).base_from_flange(joints))
+    aligned = align_deviation(targets, arm_model(truth).base_from_flange(joints),
+                              axis_frame=truth.robot.origins[0])
     return np.linalg.norm(aligned.position, axis=1)
 
 
@@ -164,7 +165,8 @@ def cell_path(console: Console, out_dir, time_scale: float = 4.0) -> dict:
         sim.wait_ready(listeners=2)
         for k in range(2):
             if k == 1 and not sim.spin_until(
-                    lambda: sim.executor_values.get("compensated") == "model heard", 60):
+                    lambda: str(sim.executor_values.get("compensated", "")).startswith(
+                        "model "), 60):
                 raise RuntimeError("the executor did not hear the estimator's model")
             _one_loop(console, sim, loop, k, 2, time.monotonic(), 900.0)
             started = [e for e in sim.events if e["event"] == "started"][k]

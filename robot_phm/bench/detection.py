@@ -107,7 +107,8 @@ def mean_tcp_change(setup: Setup, model: JointErrorModel) -> float:
     """Return the mean flange position change (m) over the evaluation volume against the truth,
     base and tool aligned (assessment.accuracy: what no loop sees is no change)."""
     change = align_deviation(setup.truth.base_from_flange(setup.q_eval),
-                             model.base_from_flange(setup.q_eval))
+                             model.base_from_flange(setup.q_eval),
+                             axis_frame=setup.truth.robot.origins[0])
     return float(np.linalg.norm(change.position, axis=1).mean())
 
 

@@ -239,7 +239,8 @@ def demo_truth(loop, path: Path, change_per_loop_m: float, source=None) -> Path:
     sim = load_sim_truth(source, cell)
     q = evaluation_joints(sim.model(cell.robot).in_layout(layout_from_data(loop.joints, 2)))
     aged = replace(sim, start_hours=sim.start_hours + 1000.0).model(cell.robot)   # 1000 h later
-    worn = align_deviation(sim.model(cell.robot).base_from_flange(q), aged.base_from_flange(q))
+    worn = align_deviation(sim.model(cell.robot).base_from_flange(q), aged.base_from_flange(q),
+                           axis_frame=cell.robot.origins[0])
     per_1000h = float(np.linalg.norm(worn.position, axis=1).mean())
     if per_1000h <= 0:
         raise ValueError(f"{source}: no wear_per_1000h, so the arm cannot age between loops")

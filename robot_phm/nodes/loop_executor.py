@@ -121,7 +121,9 @@ class LoopExecutorNode(GraphNode):
         except (ValueError, TypeError) as exc:
             self._bad(f"model: {exc}"[:120])
             return
-        self.model_note = "model heard"
+        from ..assessment.compensation import model_digest
+
+        self.model_note = f"model {model_digest(self.model)}"   # the compensator's words
 
     def _bad(self, reason: str) -> None:
         self.bad_inputs[reason] = self.bad_inputs.get(reason, 0) + 1
