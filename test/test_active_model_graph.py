@@ -92,8 +92,11 @@ def test_a_refused_model_moves_nothing_and_the_accepted_one_does(ros, tmp_path):
             compensation = probe.event("started")["compensation"]
             assert compensation["applied"] and compensation["model"] == model_digest(model)
             expected, _ = compensate_joints(model, short.joints)
+            assert np.abs(expected - short.joints).max() > 1e-5      # it moves the arm
             np.testing.assert_allclose([w["joints"] for w in probe.windows], expected,
                                        atol=1e-12)
+            np.testing.assert_allclose([w["nominal_joints"] for w in probe.windows],
+                                       short.joints, atol=1e-12)
 
         assert ros.spin_until(lambda: active_is(first, first_model) and feed.connected()
                               and "active model" in statuses, 60.0), (
