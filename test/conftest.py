@@ -72,19 +72,20 @@ def ros():
 # (above) the same tests took ~1,300 core-seconds: OpenBLAS's spinning threads. Splitting the
 # live tests into two groups that run side by side was tried twice, before that fix, and was
 # slower (11:45 and 11:25 against 11:01): the graphs then slow each other down.
-LIVE_FILES = {"test_shipped_graph.py", "test_cell_graph.py",
-              "test_fleet_graph.py", "test_launch_estimator.py",
-              "test_estimator_restart.py", "test_camera_node.py", "test_bridge_backends.py",
-              "test_any_arm_graph.py", "test_demo_interrupt.py"}
-# ROS tests whose nodes run in the test's own process, light (servers, no simulated graph):
-# they run beside the graphs, on the other worker (its own DDS domain). In the live group they
-# lengthened the suite by their minute: the live worker is the suite's critical path.
-IN_PROCESS_FILES = {"test_dashboards.py"}
+LIVE_FILES = {"test_shipped_graph.py", "test_fleet_graph.py", "test_estimator_restart.py",
+              "test_camera_node.py", "test_bridge_backends.py", "test_demo_interrupt.py",
+              "test_active_model_graph.py"}
+# ROS tests of servers in the test's own process, or of one or two light node processes (no
+# camera rendering, no fixed ports): they run beside the graphs, on the other worker (its own
+# DDS domain), as beside the pure tests. In the live group they lengthened the suite by their
+# two minutes: the live worker is the suite's critical path.
+BESIDE_GRAPHS = {"test_dashboards.py", "test_cell_graph.py", "test_compensator_node.py",
+                 "test_launch_estimator.py"}
 
 
 def pytest_collection_modifyitems(config, items):
     for item in items:
-        if item.path.name in IN_PROCESS_FILES:
+        if item.path.name in BESIDE_GRAPHS:
             continue
         if item.path.name in LIVE_FILES or "ros" in getattr(item, "fixturenames", ()):
             item.add_marker(pytest.mark.xdist_group("live"))

@@ -23,18 +23,26 @@ def _demo(out: Path):
 
 
 def _interrupt(proc, when, timeout: float) -> str:
-    """Send SIGINT (Ctrl-C) once when() holds (bounded); return what the demo printed."""
+    """Send SIGINT (Ctrl-C) once when() holds (bounded); return what the demo printed. It must
+    end by itself within 90 s (its graph stopped); else it is killed and the test fails."""
     deadline = time.monotonic() + timeout
+    ended = False
     try:
         while not when() and proc.poll() is None and time.monotonic() < deadline:
             time.sleep(0.2)
         proc.send_signal(signal.SIGINT)
         proc.wait(timeout=90)
+        ended = True
+    except subprocess.TimeoutExpired:
+        pass
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait(timeout=10)
-    return proc.stdout.read()
+    printed = proc.stdout.read()
+    assert ended, f"the demo did not end within 90 s of Ctrl-C:\n{printed[-3000:]}"
+    assert proc.returncode == 130, printed[-3000:]
+    return printed
 
 
 def test_a_demo_stopped_with_ctrl_c_and_run_again(tmp_path):

@@ -68,26 +68,29 @@ def test_an_estimator_keeps_its_assessment_while_the_database_is_away(ros, postg
 
 
 def test_two_cells_in_one_graph_write_one_history(postgres, tmp_path):
+    """A UR3 cell and a 7-joint cell (the iiwa read from its URDF, simulated in PyBullet with
+    its hidden errors) in one graph, each assessed live and stored in one history; each names
+    the joint its truth wore. The fleet's live run is also the 7-joint arm's end to end."""
     from robot_phm.demos import fleet as fleet_demo
 
     result = fleet_demo.run(out_dir=tmp_path, timeout=600)
     records = result["records"]
     assert set(records) == {"cell_a", "cell_b"}
-    assert {r["robot_id"] for r in records.values()} == {"ur3-cell-a", "ur3-cell-b"}
+    assert {r["robot_id"] for r in records.values()} == {"ur3-cell-a", "kuka_iiwa14-cell-b"}
     for namespace, record in records.items():
         truth = result["truth"][namespace]
         assert record["poses"] == 30 and record["fit"]["status"] == "converged"
         mean = record["accuracy"]["position_3d"]["mean"]
         assert 0.5 * truth["mean_m"] < mean < 2.0 * truth["mean_m"], namespace
         assert "assessment_id" in record                       # stored, not queued
-    # cell_a's worn joint 2 is named; cell_b's worn joint 3 is not, on this 30-pose loop (its
-    # error is put on joints 1 and 4: an open finding of the root cause, not of the fleet).
-    assert records["cell_a"]["root_cause"][0]["joint"] == result["truth"]["cell_a"][
-        "root_cause_joint"] == 2
-    assert result["truth"]["cell_b"]["root_cause_joint"] == 3
+        # cell_a's truth wears joint 2, cell_b's (on top of small errors everywhere) joint 4.
+        assert record["root_cause"][0]["joint"] == truth["root_cause_joint"], (
+            namespace, record["root_cause"][:2])
+    assert [result["truth"][ns]["root_cause_joint"] for ns in ("cell_a", "cell_b")] == [2, 4]
+    assert len(records["cell_b"]["root_cause"]) == 7                    # all seven joints
     # One history, one line per robot, each robot's own assessment.
     fleet = {line["robot_id"]: line for line in result["fleet"]}
-    assert set(fleet) == {"ur3-cell-a", "ur3-cell-b"}
+    assert set(fleet) == {"ur3-cell-a", "kuka_iiwa14-cell-b"}
     for namespace, record in records.items():
         line = fleet[record["robot_id"]]
         assert line["trend"]["assessments"] == 1 and line["latest"]["loop_id"] == record["loop_id"]

@@ -21,6 +21,11 @@ def _cmd_demo(args) -> int:
     from ..demos import cell
     from ..monitoring.replay import INPUTS
 
+    import signal
+
+    # Set explicitly: a process started with SIGINT ignored (from a background shell, or by a
+    # test runner's worker) inherits that, and Ctrl-C or `kill -INT` would not stop the demo.
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         result = cell.run(out_dir=args.out, n_poses=args.poses, time_scale=args.time_scale,
                           record_topics=sorted(INPUTS) if args.record_inputs_only else None,
