@@ -85,10 +85,13 @@ BESIDE_GRAPHS = {"test_dashboards.py", "test_cell_graph.py", "test_compensator_n
 
 def pytest_collection_modifyitems(config, items):
     for item in items:
-        if item.path.name in BESIDE_GRAPHS:
-            continue
-        if item.path.name in LIVE_FILES or "ros" in getattr(item, "fixturenames", ()):
+        if item.path.name not in BESIDE_GRAPHS and (
+                item.path.name in LIVE_FILES or "ros" in getattr(item, "fixturenames", ())):
             item.add_marker(pytest.mark.xdist_group("live"))
+        else:
+            # One file's tests on one worker: its module fixtures are built once (the planned
+            # 64-pose loop, 37 s, was built on both workers when its tests were split).
+            item.add_marker(pytest.mark.xdist_group(item.path.name))
 
 
 @pytest.fixture(scope="session")

@@ -128,11 +128,9 @@ class LoopFeed:
     def event(self, kind: str, loop_id: str, stamp: float) -> None:
         self._send("loop", {"event": kind, "loop_id": loop_id, "stamp": stamp})
 
-    def window(self, loop_id: str, index: int, joints, camera_from_target, t: float,
-               after_frame=None) -> float:
+    def window(self, loop_id: str, index: int, joints, camera_from_target, t: float) -> float:
         """Send one pose's 0.4 s: joints at 50 Hz, 4 camera frames (`camera_from_target` at
-        `joints`), then its static window; return the time of the next pose's start.
-        `after_frame()` is called after each frame (a test's wait for it to be stored)."""
+        `joints`), then its static window; return the time of the next pose's start."""
         from robot_phm.io.messages import joint_state, pose_with_covariance
 
         start = t
@@ -144,8 +142,6 @@ class LoopFeed:
                 self.ros.spin_until(lambda: False, 0.05)   # the joints arrive before the frame
                 self.pubs["camera"].publish(pose_with_covariance(camera_from_target, self.COV,
                                                                  t - 0.01, "left"))
-                if after_frame is not None:
-                    after_frame(t)
         self._send("window", {"loop_id": loop_id, "pose_index": index, "start": start,
                               "end": t, "joints": list(map(float, joints))})
         self.ros.spin_until(lambda: False, 0.05)

@@ -132,7 +132,9 @@ def test_a_refused_model_moves_nothing_and_the_accepted_one_does(ros, tmp_path):
         procs += [_bridge(tmp_path, short.poses[0].joints),
                   _executor(tmp_path, loop_file, compensated=True)]
         assert ros.spin_until(lambda: probe.joints, 60.0), procs[2].tail() + procs[3].tail()
-        compensated_loop(first_model)                   # the refused model moved nothing
+        # The refused model moves nothing: the executor would compensate with the active one.
+        assert ros.spin_until(lambda: statuses.get("loop", ("", {}))[1].get(
+            "compensated") == f"model {model_digest(first_model)}", 30.0), statuses.get("loop")
 
         # An operator accepts the other good model; the next compensated loop commands it.
         assert main(["model", "accept", str(record["assessment_id"]), "--db", db]) == 2

@@ -34,13 +34,9 @@ def test_killed_estimator_restarts_from_its_journal(ros, tmp_path):
         return sum('"kind": "frame"' in line for line in journal.read_text().splitlines())
 
     def send_window(i, t):
-        pose, counted = loop.poses[i], [frames_on_disk()]
-
-        def stored(stamp):
-            assert ros.spin_until(lambda: frames_on_disk() > counted[0], 5.0), f"frame at {stamp}"
-            counted[0] = frames_on_disk()
+        pose = loop.poses[i]
         return feed.window("R1", i, pose.joints, truth.camera_from_target(pose.joints[None])[0],
-                           t, after_frame=stored)
+                           t)
 
     first = NodeProcess("health_estimator", params, tmp_path, "estimator1")
     second = third = None
@@ -53,8 +49,8 @@ def test_killed_estimator_restarts_from_its_journal(ros, tmp_path):
             t = send_window(i, t)
         # Killed once the last window is on disk too: a message the node never got cannot be
         # kept (under load the kill 0.05 s after it came first, and its 4 frames went unused).
-        assert ros.spin_until(lambda: journal.read_text().count('"kind": "window"') == 15,
-                              10.0), first.tail()
+        assert ros.spin_until(lambda: journal.read_text().count('"kind": "window"') == 15
+                              and frames_on_disk() == 60, 20.0), first.tail()
         taken = frames_on_disk()
         first.process.send_signal(signal.SIGKILL)
         first.process.wait(timeout=10)
