@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import os
 import signal
+import threading
 import time
 from pathlib import Path
 
@@ -57,6 +58,17 @@ def truth_figures(stored, sim_time: float, truth_file=None, loops_ended: int = 0
             "root_cause_joint": root_cause(truth, q)[0]["joint"], "sim_time_s": sim_time}
 
 
+# Set by Ctrl-C (SIGINT) during a demo run. The KeyboardInterrupt the handler raises can be lost
+# (raised inside a destructor, Python prints "Exception ignored" and goes on: seen when numpy
+# closed a file); the graph's waits see this and stop.
+STOP = threading.Event()
+
+
+def _on_sigint(signum, frame):
+    STOP.set()
+    raise KeyboardInterrupt
+
+
 class SimGraph(GraphProbe):
     """The simulated cells' graph as processes (the launcher's Graph) and a probe that listens to
     each cell: what the demos and `bench graph` run. A node of the graph that dies ends any wait
@@ -67,6 +79,8 @@ class SimGraph(GraphProbe):
         self.specs, self.log_file = specs, log
 
     def _check(self) -> None:
+        if STOP.is_set():        # Ctrl-C whose KeyboardInterrupt a destructor swallowed
+            raise KeyboardInterrupt
         dead = self.graph.dead()
         if dead:
             raise RuntimeError(f"{dead.describe()}; see {self.log_file.name}")
@@ -74,7 +88,12 @@ class SimGraph(GraphProbe):
     def __enter__(self):
         super().__enter__()
         self.graph = Graph(self.specs, self.env, out=self.log_file)
-        self.graph.start()
+        try:
+            self.graph.start()
+        except BaseException:            # Ctrl-C while starting: no node left running
+            self.graph.stop()
+            super().__exit__(None, None, None)
+            raise
         return self
 
     def __exit__(self, *exc):
@@ -313,6 +332,8 @@ def run(console: Console | None = None, *, out_dir="out", n_poses: int | None = 
     """
     console = console or Console()
     started = time.monotonic()
+    STOP.clear()
+    signal.signal(signal.SIGINT, _on_sigint)
     out = Path(out_dir)
     data = out / "demo"
     data.mkdir(parents=True, exist_ok=True)
@@ -357,6 +378,8 @@ def run(console: Console | None = None, *, out_dir="out", n_poses: int | None = 
     console.print(f"{len(loop.poses)} poses, simulation at {time_scale:g}x real time; node logs in "
                   f"{out / 'demo_nodes.log'}; recording {bag}")
     dashboards = [s.name for s in specs if s.executable in DASHBOARDS]
+    if STOP.is_set():
+        raise KeyboardInterrupt
     with open(out / "demo_nodes.log", "w") as log, SimGraph(specs, env, log) as sim:
         sim.wait_ready(listeners=3)
         sim.spin_until(lambda: len(sim.endpoints) >= len(dashboards), 30)
