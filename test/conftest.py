@@ -62,16 +62,17 @@ def ros():
         harness.close()
 
 
-# Under `pytest -n 2 --dist loadgroup` (make test) the tests that run ROS nodes or node
+# Under `pytest -n 2 --dist loadgroup` (make test) the tests that run simulated graphs or node
 # processes share one worker and so run one after the other, each with the other core busy
 # with the pure computations: the condition every live test must pass in anyway, without two
-# graphs competing for the same two cores. Measured on fresh clones (2-core machine): the
-# suite takes about 800-900 core-seconds and uses both cores ~90 % of the time; the live
-# worker is the longer (the shipped 64-pose graph ~175-195 s, the two-cell fleet ~115 s, the
-# estimator restart ~34 s, the cell graph ~45 s). Before BLAS ran on one thread per process
-# (above) the same tests took ~1,300 core-seconds: OpenBLAS's spinning threads. Splitting the
-# live tests into two groups that run side by side was tried twice, before that fix, and was
-# slower (11:45 and 11:25 against 11:01): the graphs then slow each other down.
+# graphs competing for the same two cores. Measured on fresh clones (2-core machine, idle,
+# 2026-12-22): 9:42, 10:35 (the demo interrupt test hanging 90 s, fixed since) and 9:15 of tests;
+# the live worker is the critical path (the shipped 64-pose graph ~175-180 s, the two-cell
+# fleet, one cell the 7-joint arm, ~160-180 s, the estimator restart ~55 s, the active-model
+# graph ~50-60 s). Before BLAS ran on one thread per process (above) the same tests took
+# ~1,300 core-seconds: OpenBLAS's spinning threads. Splitting the live tests into two groups
+# that run side by side was tried twice, before that fix, and was slower (11:45 and 11:25
+# against 11:01): the graphs then slow each other down.
 LIVE_FILES = {"test_shipped_graph.py", "test_fleet_graph.py", "test_estimator_restart.py",
               "test_camera_node.py", "test_bridge_backends.py", "test_demo_interrupt.py",
               "test_active_model_graph.py"}
