@@ -4,6 +4,11 @@
 PyBullet UR3 with a worn joint 2 (config/sim_truth.yaml), the simulated stereo camera, the
 executor running the default loop and the health estimator; the run is recorded to an MCAP bag;
 the summary compares the assessment with the simulation's truth; a report goes to out/report/.
+
+Over 450 lines on purpose, for now: it is one story a newcomer reads top to bottom (the graph,
+the loops, the baseline, Ctrl-C, the report against the truth), and the fleet demo and the
+benches reuse its parts (SimGraph, sim_specs, truth_figures). The next capability that grows it
+should move SimGraph and the truth figures into a module of their own.
 """
 
 from __future__ import annotations

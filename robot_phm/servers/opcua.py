@@ -19,6 +19,10 @@ read-only for clients.
 
 The server runs its asyncio loop in a thread of its own (OpcUaThread), so that a ROS node (or
 anything else) hands it snapshots of the HealthBoard without knowing about asyncio.
+
+Over 450 lines: the session checks that bind a session to its channel sit beside the server
+they hook into, on purpose, so that a reviewer reads what asyncua is made to do in one place;
+the users file (hashing, UsersFile) is the part to move out when this grows again.
 """
 
 from __future__ import annotations
