@@ -147,7 +147,7 @@ def tls_warning(location) -> str:
 
     The settings are libpq's own view, as it would connect: the URL's host or a host
     parameter, the environment (PGHOST, PGSSLMODE, ...) and a service file (service=, PGSERVICE),
-    read by starting a connection that is given up before anything is sent."""
+    read by starting a connection that is given up at once (no login, no query sent)."""
     text = str(location)
     if not is_url(text):
         return ""
@@ -169,7 +169,8 @@ def tls_warning(location) -> str:
 def _libpq_options(conninfo: str) -> dict | None:
     """Return libpq's connection options for `conninfo` after its defaults, environment and
     service file (PQconninfo of a connection started and given up at once; its first step
-    only resolves names and opens a socket, it sends nothing), or None if libpq refuses it."""
+    only resolves names and begins the TCP connect; no startup packet is sent), or None if
+    libpq refuses it."""
     try:
         from psycopg import pq
     except ImportError:                      # pragma: no cover - pinned in requirements
