@@ -288,8 +288,7 @@ class HealthMonitor:
             if np.isfinite(last):
                 latest = max(latest if latest is not None else -np.inf, last)
         if stamp is not None and latest is not None and stamp < latest:
-            self.notes[f"clock stepped back at a loop's start (by {latest - stamp:.1f} s once)"
-                       ] += 1
+            self.notes["clock stepped back at a loop's start"] += 1
             self.last_camera_time = None
 
     # --- state ------------------------------------------------------------------------------
