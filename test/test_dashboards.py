@@ -503,8 +503,6 @@ def test_opcua_judges_the_channels_certificate_not_the_one_a_session_names(opcua
     channel with its own certificate: a session without a certificate, a session naming the
     trusted client's certificate (sent in the clear on every connection) and a session never
     activated are all refused, counted and logged; the trusted client still reads."""
-    from cryptography.x509 import load_der_x509_certificate
-
     server = opcua["node"].server.server
     stranger = _client_certificate(tmp_path / "clients", "intruder")
     trusted = (tmp_path / "clients" / "test.der").read_bytes()
@@ -521,7 +519,6 @@ def test_opcua_judges_the_channels_certificate_not_the_one_a_session_names(opcua
         _altered_session(opcua, stranger, activate=False)
     # The trusted client's own application with its own channel is served, as before.
     assert _altered_session(opcua, opcua["security"]) in (0, 1, 2, 3)
-    assert load_der_x509_certificate(trusted)               # (what the attacker replayed)
 
 
 def test_opcua_survives_dropped_and_many_clients(opcua):

@@ -197,10 +197,11 @@ class TrustList:
             return
         issuers = [c for _, c in trusted if c.subject == cert.issuer and _signed_by(cert, c)]
         if issuers:
-            problems = [p for p in (_ca_problem(ca, now) for ca in issuers) if p]
-            usable = [ca for ca in issuers if not _ca_problem(ca, now)]
+            problems = {id(ca): _ca_problem(ca, now) for ca in issuers}
+            usable = [ca for ca in issuers if not problems[id(ca)]]
             if not usable:
-                raise Refusal("BadCertificateIssuerUseNotAllowed", f"{who}: {problems[0]}")
+                raise Refusal("BadCertificateIssuerUseNotAllowed",
+                              f"{who}: {problems[id(issuers[0])]}")
             self._revoked_by(usable[0], cert, who, now)
             return
         self._reject(cert)
