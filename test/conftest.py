@@ -73,9 +73,14 @@ def ros():
 # ~1,300 core-seconds: OpenBLAS's spinning threads. Splitting the live tests into two groups
 # that run side by side was tried twice, before that fix, and was slower (11:45 and 11:25
 # against 11:01): the graphs then slow each other down.
-LIVE_FILES = {"test_shipped_graph.py", "test_fleet_graph.py", "test_estimator_restart.py",
-              "test_camera_node.py", "test_bridge_backends.py", "test_demo_interrupt.py",
-              "test_active_model_graph.py"}
+# In the live group's order: the long graphs first, a file of short tests last. xdist hands a
+# worker its next unit of work when one test of its current unit is left (a worker runs a test
+# only once it holds the next), and that unit then runs after the live group, on the critical
+# path.
+LIVE_ORDER = ("test_shipped_graph.py", "test_fleet_graph.py", "test_estimator_restart.py",
+              "test_active_model_graph.py", "test_demo_interrupt.py", "test_bridge_backends.py",
+              "test_camera_node.py")
+LIVE_FILES = set(LIVE_ORDER)
 # ROS tests of servers in the test's own process, or of one or two light node processes (no
 # camera rendering, no fixed ports): they run beside the graphs, on the other worker (its own
 # DDS domain), as beside the pure tests. In the live group they lengthened the suite by their
@@ -93,6 +98,31 @@ def pytest_collection_modifyitems(config, items):
             # One file's tests on one worker: its module fixtures are built once (the planned
             # 64-pose loop, 37 s, was built on both workers when its tests were split).
             item.add_marker(pytest.mark.xdist_group(item.path.name))
+    # (A stable sort by file: each file's tests stay together and in their order.)
+    items.sort(key=lambda i: LIVE_ORDER.index(i.path.name) if i.path.name in LIVE_ORDER
+               else len(LIVE_ORDER))
+
+
+def pytest_xdist_make_scheduler(config, log):
+    """loadgroup, with the live group handed out first and its worker given nothing else until
+    one live test is left (see LIVE_ORDER): measured, xdist's own rule (a next unit when two
+    are left) put test_monitoring's 25 s before and test_rig_calibration's 18 s after the live
+    graphs, on the critical path, while the other worker ran out of work."""
+    from xdist.scheduler import LoadGroupScheduling
+
+    class LiveAlone(LoadGroupScheduling):
+        def _assign_work_unit(self, node):
+            if "live" in self.workqueue and not any(self.assigned_work.values()):
+                self.workqueue.move_to_end("live", last=False)
+            super()._assign_work_unit(node)
+
+        def _reschedule(self, node):
+            live = self.assigned_work.get(node, {}).get("live")
+            if live and list(live.values()).count(False) > 1:
+                return
+            super()._reschedule(node)
+
+    return LiveAlone(config, log) if config.getvalue("dist") == "loadgroup" else None
 
 
 @pytest.fixture(scope="session")
