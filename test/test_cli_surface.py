@@ -28,17 +28,18 @@ COMMANDS = {
                   "--accept-failed-checks",
     "export-kinematics": "model --format --out --robot --accept-failed-checks",
     "assess": "model --out",
-    "plan": "--robot --cell --config --out --show --plot --poses --order --speed --table-height",
+    "plan": "--robot --cell --config --out --show --plot --poses --order --speed --table-height "
+            "--check --budget --loop",
     "opcua-user": "users_file name --password-stdin",
     "opcua-trust": "pki certificate --list --revoke",
     "measure": "left right --rig --target --stamp-left --stamp-right --exposure",
     "calibrate-rig": "images --target --board --out --free-k3 --distance --extent "
                      "--max-systematic",
     "bench": "what --robot --poses --time-scale --loops --total --repeats --baseline-loops "
-             "--fits --user-rig --pairs --chain --noise --bag --truth",
+             "--fits --user-rig --pairs --chain --noise --budget --bag --truth",
 }
 BENCHES = ["kinematics", "estimator", "stereo", "graph", "soak", "detection", "history",
-           "coverage", "residuals", "compensation", "generalization"]
+           "coverage", "residuals", "compensation", "generalization", "check"]
 SCRIPTS = {
     "robot-phm": "robot_phm.cli:main",
     "stereo_camera": "robot_phm.nodes.stereo_camera:main",

@@ -13,6 +13,7 @@ import pytest
 
 from robot_phm.cli import main
 from robot_phm.storage.history import History, HistoryError, HistoryQueued
+from robot_phm.storage.schema import SCHEMA_VERSION
 
 ROBOT_PHM = str(Path(sys.executable).parent / "robot-phm")
 
@@ -46,7 +47,7 @@ def test_postgres_and_sqlite_give_the_same_history(postgres, tmp_path, capsys):
     for history in (pg, lite):
         _fill(history)
         history.set_baseline(3)                          # cell_b's second assessment
-    assert pg.schema_version() == lite.schema_version() == 4
+    assert pg.schema_version() == lite.schema_version() == SCHEMA_VERSION
     assert pg.rows() == lite.rows()
     for robot_id in ("cell_a", "cell_b"):
         assert pg.trend(robot_id, threshold=0.2e-3) == lite.trend(robot_id, threshold=0.2e-3)
@@ -108,6 +109,22 @@ def test_roles_writers_own_robots_readers_read(postgres, capsys):
     assert board.active("cell_a")["decided_by"] == "ann"
     with pytest.raises(HistoryError, match="could not be stored"):
         board.decide(new, "accept", by="eve")
+    # Check loops: a writer stores its own robots' (once, however often sent); a reader reads.
+    check = _check_record("cell_a", new)
+    assert mine.add_check(check) == mine.add_check(check)
+    with pytest.raises(HistoryError, match="could not be stored"):
+        mine.add_check(_check_record("cell_b", cell_b))
+    with pytest.raises(HistoryError, match="could not be stored"):
+        board.add_check(_check_record("cell_a", new))
+    (row,) = board.checks("cell_a")
+    assert row["model_assessment_id"] == new and row["level"] == "OK" and row["poses"] == 11
+
+
+def _check_record(robot_id: str, against: int) -> dict:
+    return {"uid": f"check-{robot_id}-{against}", "time": 100.0, "stamp": 5.0,
+            "robot_id": robot_id, "loop_id": "ur3_check-0001", "poses": 11,
+            "check": {"assessment_id": against, "arm": {"p_value": 0.4},
+                      "verdict": {"level": "OK", "message": "no change"}}}
 
 
 def test_credentials_never_come_from_the_command_line(postgres, tmp_path):

@@ -21,6 +21,7 @@ from robot_phm.monitoring.replay import replay_bag
 from robot_phm.planning import load_cell, load_loop
 from robot_phm.sim.truth import load_sim_truth
 from robot_phm.storage.history import History, HistoryError
+from robot_phm.storage.schema import SCHEMA_VERSION
 
 BAGS = Path(__file__).resolve().parents[1] / "bags"
 COV = np.diag([4e-10] * 3 + [2.5e-9] * 3)
@@ -471,7 +472,7 @@ INSERT INTO assessments (time, robot_id, loop_id, poses, mean_error_m, summary, 
     assert old.rows("r1")[0]["change_p_value"] is None
     old.close()
     history = History(path)
-    assert history.store.db.execute("SELECT value FROM meta").fetchone()[0] == "4"
+    assert history.store.db.execute("SELECT value FROM meta").fetchone()[0] == str(SCHEMA_VERSION)
     assert history.rows("r1")[0]["mean_error_m"] == 1e-4
     assert history.rows("r1")[0]["change_level"] is None
     assert history.active("r1") is None            # migrated: no model accepted yet

@@ -38,7 +38,7 @@ prediction Jacobians; split, each part would re-derive them or pass them around.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy import stats
@@ -57,12 +57,22 @@ class Fit:
 
     noise_dof: the redundancy behind the noise levels the fit estimated from its own data
     (variance components; None when the sigmas were taken as given). An estimated scale makes
-    the statistics F- rather than chi2-distributed; see noise_dof_of.
+    the statistics F- rather than chi2-distributed; see noise_dof_of. factors: the variance
+    factor per group of readings the fit estimated ({group: factor}, assessment.check scales a
+    check loop's readings by them; empty: as stated).
     """
 
     model: JointErrorModel
     covariance: np.ndarray
     noise_dof: float | None = None
+    factors: dict = field(default_factory=dict)
+
+    @classmethod
+    def of(cls, model: JointErrorModel, covariance: np.ndarray, summary: dict) -> "Fit":
+        """Return the fit of a model and its covariance with its summary's noise figures."""
+        return cls(model, covariance, noise_dof_of(summary),
+                   {g: float(v["factor"]) for g, v in
+                    (summary.get("variance_factors") or {}).items()})
 
 
 def noise_dof_of(summary: dict) -> float | None:
@@ -119,8 +129,12 @@ def pooled(fits: list[Fit]) -> Fit:
     covariance = np.zeros_like(fits[0].covariance)
     covariance[np.ix_(free, free)] = (cov + cov.T) / 2
     dofs = [f.noise_dof for f in fits]
+    # the noise scale of the pool: each group's variance factor averaged over the fits
+    groups = set().union(*(f.factors for f in fits))
+    factors = {g: float(np.sqrt(np.mean([f.factors.get(g, 1.0) ** 2 for f in fits])))
+               for g in groups}
     return Fit(ref.retract(step), covariance,
-               None if any(d is None for d in dofs) else float(sum(dofs)))
+               None if any(d is None for d in dofs) else float(sum(dofs)), factors)
 
 
 def _scale_dof(before: Fit, after: Fit) -> float | None:
@@ -195,7 +209,7 @@ def _noise_scale(n: int, sigma_position: float, sigma_rotation: float) -> np.nda
 
 
 @dataclass(frozen=True)
-class _Whitening:
+class Whitening:
     """y = w f with w = Lambda^-1/2 U' S: y ~ N(0, I_r) for f ~ N(0, cov)."""
 
     w: np.ndarray          # (r, 6N)
@@ -204,12 +218,15 @@ class _Whitening:
     s: np.ndarray          # (6N,) noise scale
 
     @classmethod
-    def of(cls, cov: np.ndarray, s: np.ndarray) -> "_Whitening":
+    def of(cls, cov: np.ndarray, s: np.ndarray,
+           keep_fraction: float = KEEP_FRACTION) -> "Whitening":
+        """Whiten by cov (6N, 6N) scaled by s (6N,): the directions kept are those with at least
+        keep_fraction of the median non-null eigenvalue (0: every non-null one)."""
         vals, vecs = np.linalg.eigh(s[:, None] * cov * s[None, :])
         nonnull = vals > vals.max() * 1e-6
         if not nonnull.any():
             raise ValueError("change test: the fits give no covariance (nothing identified)")
-        keep = vals >= KEEP_FRACTION * np.median(vals[nonnull])
+        keep = nonnull & (vals >= keep_fraction * np.median(vals[nonnull]))
         u, lam = vecs[:, keep], vals[keep]
         return cls((u / np.sqrt(lam)).T * s[None, :], u, lam, s)
 
@@ -286,30 +303,41 @@ def change_test(before: Fit, after: Fit, q, *, sigma_position: float = 2e-5,
     moves; and the single causes ranked (`causes`).
     """
     q = _check(before, after, q)
+    t_after = after.model.camera_from_target(q)
+    white, _, _ = _metric(before, after, q, t_after, sigma_position, sigma_rotation)
+    return gap_test(before, q, t_after, white, scale_dof=_scale_dof(before, after), alpha=alpha)
+
+
+def gap_test(before: Fit, q, observed: np.ndarray, white: Whitening, *,
+             scale_dof: float | None, alpha: float = DEFAULT_ALPHA) -> dict:
+    """Test `before`'s predictions at joints q (N, n) against `observed` camera_from_target
+    poses (N, 4, 4), whitened by `white` (the gap's covariance): the rig fitted out, the arm's
+    omnibus and single-cause tests, then the rig's; see change_test for what it returns. The
+    change test observes another fit's predictions; a check loop (assessment.check) its own
+    measurements."""
     layout = before.model.layout
     rig = _rig_indices(layout)
-    t_after = after.model.camera_from_target(q)
-    white, res_a, ja = _metric(before, after, q, t_after, sigma_position, sigma_rotation)
+    res_a = loop_residual(before.model, q, observed)
+    ja = res_a.d_parameters.reshape(res_a.f.size, -1)
     w = white.w
     y0 = w @ res_a.f.reshape(-1)
-    model, f, jac = _align_rig(before.model, q, t_after, w)
+    model, f, jac = _align_rig(before.model, q, observed, w)
     y = w @ f.reshape(-1)
     g_rig = w @ jac[:, rig]
-    scale_dof = _scale_dof(before, after)
     arm = _arm_decision(layout, w @ jac, g_rig, y, alpha, scale_dof)
     causes, rig_rank = arm.pop("causes"), arm.pop("rig_rank")
     if arm["changed"]:
         # What the rig explains of a changed arm's gap is partly the arm's own change (the
         # directions are not orthogonal): test the rig on what no arm change explains.
         away = _orthonormal(w @ ja[:, _free_arm_indices(before.model)])
-        model, f_c, jac_c = _align_rig(before.model, q, t_after, w, away)
+        model, f_c, jac_c = _align_rig(before.model, q, observed, w, away)
         y0p = y0 - away @ (away.T @ y0)
         rest, rank = _projector_residual(np.c_[away, w @ jac_c[:, rig]], w @ f_c.reshape(-1))
         rig_stat, rig_rank = max(float(y0p @ y0p) - rest, 0.0), rank - away.shape[1]
     else:
         rig_stat = max(float(y0 @ y0) - arm["statistic"], 0.0)
     rig_p = _sf(rig_stat, rig_rank, scale_dof)
-    out = {
+    return {
         "poses": len(q), "alpha": alpha, "dof_total": len(y), "noise_scale_dof": scale_dof,
         "arm": {**arm, **_size(f, g_rig, white)},
         "rig": {"statistic": rig_stat, "dof": rig_rank, "p_value": rig_p,
@@ -317,7 +345,6 @@ def change_test(before: Fit, after: Fit, q, *, sigma_position: float = 2e-5,
                 **_rig_move(before.model, model)},
         "causes": causes,
     }
-    return out
 
 
 def _metric(before: Fit, after: Fit, q, t_after, sigma_position: float, sigma_rotation: float):
@@ -328,7 +355,7 @@ def _metric(before: Fit, after: Fit, q, t_after, sigma_position: float, sigma_ro
     res_b = loop_residual(after.model, q, before.model.camera_from_target(q))
     ja = res_a.d_parameters.reshape(6 * n, -1)
     jb = res_b.d_parameters.reshape(6 * n, -1)
-    white = _Whitening.of(ja @ before.covariance @ ja.T + jb @ after.covariance @ jb.T,
+    white = Whitening.of(ja @ before.covariance @ ja.T + jb @ after.covariance @ jb.T,
                           _noise_scale(n, sigma_position, sigma_rotation))
     return white, res_a, ja
 
@@ -358,7 +385,7 @@ def _rig_move(before: JointErrorModel, aligned: JointErrorModel) -> dict:
             "target_turn_rad": float(np.linalg.norm(tgt[3:]))}
 
 
-def _size(f: np.ndarray, g_rig: np.ndarray, white: _Whitening) -> dict:
+def _size(f: np.ndarray, g_rig: np.ndarray, white: Whitening) -> dict:
     """Return the RMS target position change (m) at the poses with the rig fitted out, corrected
     for the noise (an unbiased estimate of the mean square), and its 95 % interval.
 

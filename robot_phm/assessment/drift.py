@@ -16,7 +16,7 @@ import numpy as np
 
 from ..model import loop_residual
 from .change import (Fit, _align_rig, _arm_decision, _noise_scale, _orthonormal,
-                     _rig_indices, _size, _Whitening)
+                     _rig_indices, _size, Whitening)
 
 DEFAULT_WINDOW = 20         # assessments after the baseline the trend looks at
 # The trend test runs after every loop, so its alpha is its false alarms per loop: 0.01 would sit
@@ -50,7 +50,7 @@ def drift_test(baseline: Fit, series: list[tuple[float, Fit]], q, *, baseline_ho
     n = len(q)
     res0 = loop_residual(baseline.model, q, baseline.model.camera_from_target(q))
     j0 = res0.d_parameters.reshape(6 * n, -1)
-    white = _Whitening.of(j0 @ baseline.covariance @ j0.T,
+    white = Whitening.of(j0 @ baseline.covariance @ j0.T,
                           _noise_scale(n, sigma_position, sigma_rotation))
     gaps = [np.zeros((n, 6))]
     for _, fit in used:

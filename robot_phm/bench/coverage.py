@@ -25,7 +25,7 @@ import numpy as np
 from rich.console import Console
 from rich.table import Table
 
-from ..assessment.change import Fit, change_test, noise_dof_of, true_change_size
+from ..assessment.change import Fit, change_test, true_change_size
 from ..assessment.health import accuracy_over_volume, volume_figures
 from ..io.config_file import config_path
 from ..monitoring.workflow import calibrate, evaluation_joints
@@ -59,7 +59,7 @@ def _change(args) -> tuple[float, float, float, float]:
     fits = []
     for truth, s in ((chain.truth, seed), (after_truth, seed + 1)):
         stored, summary = _fit((chain, truth, factors, s))
-        fits.append(Fit(stored.model, stored.covariance, noise_dof_of(summary)))
+        fits.append(Fit.of(stored.model, stored.covariance, summary))
     sigma_p, sigma_r = chain.sigmas()
     test = change_test(fits[0], fits[1], chain.joints, sigma_position=sigma_p,
                        sigma_rotation=sigma_r)

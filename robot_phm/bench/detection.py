@@ -25,7 +25,7 @@ from rich.table import Table
 from scipy import stats
 
 from ..assessment.accuracy import align_deviation
-from ..assessment.change import DEFAULT_ALPHA, Fit, change_test, noise_dof_of, pooled, verdict
+from ..assessment.change import DEFAULT_ALPHA, Fit, change_test, pooled, verdict
 from ..assessment.drift import DEFAULT_DRIFT_ALPHA, drift_test
 from ..io.config_file import config_path
 from ..kinematics import load_robot
@@ -129,7 +129,7 @@ def _fit(args) -> Fit:
     data = make_measurements(truth, q, sigma_joint=sigma_joint, sigma_position=sigma_position,
                              sigma_rotation=sigma_rotation, seed=seed)
     stored, _, summary = calibrate(truth.robot, data.measurements, truth.layout.order)
-    return Fit(stored.model, stored.covariance, noise_dof_of(summary))
+    return Fit.of(stored.model, stored.covariance, summary)
 
 
 class Runner:

@@ -63,6 +63,10 @@ def _cmd_bench(args) -> int:
 
             generalization(**({} if args.robot is None else {"robot_names": (args.robot,)}),
                            **({} if args.poses is None else {"sizes": (args.poses,)}))
+        elif args.what == "check":
+            from ..bench.check import check_bench
+
+            check_bench(budget_s=args.budget, repeats=args.repeats)
         elif args.what == "kinematics":
             from ..bench.kinematics import kinematics
 
@@ -78,7 +82,7 @@ def register(sub) -> None:
     p = sub.add_parser("bench", help="print throughput and accuracy figures")
     p.add_argument("what", choices=["kinematics", "estimator", "stereo", "graph", "soak",
                                     "detection", "history", "coverage", "residuals",
-                                    "compensation", "generalization"])
+                                    "compensation", "generalization", "check"])
     p.add_argument("--robot", help="ur3 (default), another shorthand or FILE.urdf; "
                                    "generalization: the KR6 and the UR3 unless given")
     p.add_argument("--poses", type=int, help="graph, soak: poses of the short loop (default 30); "
@@ -109,6 +113,8 @@ def register(sub) -> None:
     p.add_argument("--noise", choices=["stand-in", "chain"], default="stand-in",
                    help="detection: the stand-in noise (20 um / 50\" per pose, default) or the "
                         "chain's (the sample run's windows times its fit's factors)")
+    p.add_argument("--budget", type=positive, default=60.0,
+                   help="check: the check loop's robot time in s (default 60)")
     p.add_argument("--bag", help="residuals: a recording of the simulated cell with every topic")
     p.add_argument("--truth", help="residuals: the sim truth the recording was made with "
                                    "(default config/sim_truth.yaml; `robot-phm demo --loops N` "

@@ -50,6 +50,8 @@ def _cmd_plan(args) -> int:
         return 1 if problems else 0
     if not args.out:
         raise ValueError("give --out LOOP.yaml to plan, or --show LOOP.yaml to score a loop")
+    if args.check:
+        return _plan_check(args)
     cell_file = args.cell or default_cell_path(args.robot)
     if not args.cell and not cell_file.exists():
         raise ValueError(f"no default cell for {args.robot} ({cell_file}); give --cell CELL.yaml")
@@ -72,6 +74,47 @@ def _cmd_plan(args) -> int:
     return 0
 
 
+def _plan_check(args) -> int:
+    from ..io.config_file import config_path
+    from ..model import layout_from_data
+    from ..monitoring.workflow import evaluation_joints
+    from ..planning import load_cell, load_loop, save_loop
+    from ..planning.check_loop import plan_check
+    from ..planning.scoring import nominal_model
+
+    full_file = args.loop or config_path(f"{args.robot}_loop.yaml")
+    full = load_loop(full_file)
+    cell_file = args.cell or full.cell_path()
+    if cell_file is None:
+        raise ValueError(f"{full_file}: names no cell file; give --cell")
+    cell = load_cell(cell_file)
+    settings = _plan_settings(args)
+    if args.speed is None and full.settings.get("speed_fraction"):
+        from dataclasses import replace
+
+        settings = replace(settings, speed_fraction=float(full.settings["speed_fraction"]),
+                           joint_acceleration=float(full.settings.get(
+                               "joint_acceleration", settings.joint_acceleration)))
+    q = full.joints
+    q_eval = evaluation_joints(nominal_model(cell, layout_from_data(
+        q, int(full.settings.get("order", 2)))))
+    plan = plan_check(cell, full, args.budget, settings.motion(cell), q_eval,
+                      log=lambda msg: print(msg, flush=True))
+    save_loop(plan.loop, args.out)
+    found = plan.detectable
+    print(f"wrote {args.out}: a check loop of {len(plan.loop.poses)} of {full_file}'s "
+          f"{plan.candidates} poses, {plan.robot_time_s:.1f} s of robot time (budget "
+          f"{args.budget:g} s; moves, settling and dwell, the tour closed)")
+    print(f"finds at 95 % (alpha {found['alpha']:g}) a change of any single cause from "
+          f"{found['worst_tcp_m'] * 1e6:.1f} um mean TCP (the worst: "
+          f"{plan.loop.scores['detectable_95_tcp_m']['worst_cause']}); median cause "
+          f"{plan.loop.scores['detectable_95_tcp_m']['median'] * 1e6:.1f} um")
+    for cause in found["causes"][:5]:
+        print(f"  joint {cause['joint']} {cause['component']}: {cause['tcp_m'] * 1e6:.1f} um")
+    print(f"planned in {plan.seconds:.1f} s")
+    return 0
+
+
 def register(sub) -> None:
     p = sub.add_parser("plan", help="design a fixed loop (or --show one): scores, YAML, plot")
     p.add_argument("--robot", default="ur3", help="robot of the default cell "
@@ -85,4 +128,10 @@ def register(sub) -> None:
     p.add_argument("--order", type=int, help="Chebyshev order K scored (default 2)")
     p.add_argument("--speed", type=float, help="fraction of the joint speed limits (default 0.5)")
     p.add_argument("--table-height", type=float, help="table top z in the base frame (m)")
+    p.add_argument("--check", action="store_true", help="plan a check loop: a few of a full "
+                   "loop's poses, most power to find a change within --budget")
+    p.add_argument("--budget", type=float, default=60.0,
+                   help="check loop: robot time in s (moves, settling, dwell; default 60)")
+    p.add_argument("--loop", help="check loop: the full loop it draws from "
+                   "(default config/ROBOT_loop.yaml)")
     p.set_defaults(func=_cmd_plan)

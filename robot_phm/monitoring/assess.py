@@ -8,15 +8,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..assessment.change import (DEFAULT_ALPHA, Fit, change_test, noise_dof_of, pooled,
-                                 verdict)
+from ..assessment.change import DEFAULT_ALPHA, Fit, change_test, pooled, verdict
 from ..assessment.drift import DEFAULT_DRIFT_ALPHA, DEFAULT_WINDOW, drift_test
 from ..assessment.acceptance import model_checks
+from ..assessment.check import check_test, detectable_changes, reading_covariance
 from ..assessment.health import iso9283_pose
 from ..estimation.selection import Candidate
 from ..storage.history import HistoryError, HistoryQueued
 from ..storage.model_file import model_from_dict, model_to_dict
-from .workflow import assess, calibrate
+from .workflow import assess, calibrate, evaluation_joints
 from .diagnostics import baseline_ids
 from .monitor import HealthMonitor
 
@@ -90,14 +90,14 @@ def change_figures(history, robot_id: str, stored, q, noise, settings: ChangeSet
     rows = history.rows(robot_id)
     if not rows:
         return out
-    fit = Fit(stored.model, stored.covariance, noise_dof_of(stored.fit))
+    fit = Fit.of(stored.model, stored.covariance, stored.fit)
     cache: dict[int, Fit] = {}
 
     def fit_of(row):
         if row["id"] not in cache:
             _, model = history.record(row["id"])
             loaded = model_from_dict(model, f"{history.path}: assessment {row['id']}")
-            cache[row["id"]] = Fit(loaded.model, loaded.covariance, noise_dof_of(loaded.fit))
+            cache[row["id"]] = Fit.of(loaded.model, loaded.covariance, loaded.fit)
         return cache[row["id"]]
 
     checked: dict[int, bool] = {}
@@ -245,6 +245,54 @@ def assess_loop(monitor: HealthMonitor, loop_id: str, *, robot_id: str, history=
                 record["acceptance_error"] = str(exc)
     monitor.mark_assessed(loop_id)
     return record, stored
+
+
+def check_loop(monitor: HealthMonitor, loop_id: str, *, robot_id: str, history,
+               now: float | None = None, change: ChangeSettings | None = None) -> dict:
+    """Return the record of a check loop: its measurements tested against the robot's accepted
+    model (assessment.check), with what it could have missed; stored in the history's checks.
+    Raises ValueError when no model is accepted yet (a check has nothing to test against)."""
+    settings = change or ChangeSettings()
+    meas, info = monitor.measurements(loop_id)
+    info.pop("commanded_joints", None)
+    active = history.active(robot_id) if history is not None else None
+    if active is None:
+        raise ValueError(f"check loop {loop_id}: no accepted model for {robot_id} to test it "
+                         "against (accept one: robot-phm model accept, or the estimator's "
+                         "auto_accept)")
+    _, model = history.record(active["assessment_id"])
+    loaded = model_from_dict(model, f"{history.path}: assessment {active['assessment_id']}")
+    fit = Fit.of(loaded.model, loaded.covariance, loaded.fit)
+    test = check_test(fit, meas, alpha=settings.alpha)
+    missed = detectable_changes(fit, meas.joints, reading_covariance(
+        fit.model, meas.scaled(fit.factors)), evaluation_joints(fit.model), alpha=settings.alpha)
+    now = time.time() if now is None else now
+    record = {
+        "kind": "check", "time": now, "stamp": float(meas.stamps[-1]),
+        "first_stamp": float(meas.stamps[0]), "uid": uuid.uuid4().hex, "robot_id": robot_id,
+        "loop_id": loop_id, "robot": monitor.robot.name, "poses": len(meas), "measurement": info,
+        "check": _short(test, settings, {"assessment_id": active["assessment_id"]}),
+        # the size it could have missed: the smallest change of its worst cause found at 95 %
+        "detectable_95_tcp_m": missed["worst_tcp_m"],
+        "detectable_95_worst_cause": f"joint {missed['causes'][0]['joint']} "
+                                     f"{missed['causes'][0]['component']}",
+    }
+    try:
+        record["check_id"] = history.add_check(record)
+    except HistoryError as exc:                     # the verdict itself still goes out
+        record["history_error"] = str(exc)
+    monitor.mark_assessed(loop_id)
+    return record
+
+
+def describe_check(record: dict) -> str:
+    """Return a check loop's record as a line for people."""
+    check = record["check"]
+    return (f"check {record['loop_id']} ({record['poses']} poses) against the model of "
+            f"assessment {check['assessment_id']}: {check['verdict']['level']}: "
+            f"{check['verdict']['message']}; it finds any single cause from "
+            f"{record['detectable_95_tcp_m'] * 1e6:.1f} um at 95 % "
+            f"(the hardest: {record['detectable_95_worst_cause']})")
 
 
 def describe_change(change: dict | None) -> list[str]:

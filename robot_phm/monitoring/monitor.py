@@ -35,6 +35,7 @@ class LoopData:
     ended: float | None = None
     completed_at: float | None = None   # arrival time (s, the monitor's clock) of "complete"
     executor_counts: dict | None = None  # the executor's final frames per window, at completion
+    loop_kind: str = "full"          # "check": a check loop, tested against the accepted model
 
     def covers(self, stamp: float) -> bool:
         return ((self.started is None or stamp >= self.started)
@@ -239,7 +240,8 @@ class HealthMonitor:
                             f"{self.robot.chain_digest}"] += 1
                 return None
             self._end_interrupted(loop_id, stamp)
-            data = LoopData(loop_id, started=stamp)
+            data = LoopData(loop_id, started=stamp,
+                            loop_kind="check" if info.get("loop_kind") == "check" else "full")
             data.status = "running"
             self.loops[loop_id] = data
             self.active = loop_id
@@ -314,6 +316,7 @@ class HealthMonitor:
                 elif kind == "loop":
                     if record["event"] == "started":
                         data.started, data.status = record.get("stamp"), "running"
+                        data.loop_kind = "check" if record.get("loop_kind") == "check" else "full"
                     else:
                         data.status, data.reason = record["event"], record.get("reason", "")
                         data.ended = record.get("stamp")
@@ -357,8 +360,10 @@ class HealthMonitor:
 
     # --- measurements -----------------------------------------------------------------------
     def measurements(self, loop_id: str) -> tuple[Measurements, dict]:
-        """Return the loop's combined static-window measurements and what was skipped."""
+        """Return the loop's combined static-window measurements and what was skipped (a check
+        loop needs 3 poses, a full one min_poses)."""
         data = self.loops[loop_id]
+        least = 3 if data.loop_kind == "check" else max(self.min_poses, 1)
         stamps = np.array([f.stamp for f in data.frames])
         poses, skipped, commanded, counted = [], [], {}, []
         for window in data.windows:
@@ -377,8 +382,8 @@ class HealthMonitor:
                 poses.append(pose)
                 # the loop's own joints: a compensated loop commands others, by arc-seconds
                 commanded[pose.pose_index] = window.get("nominal_joints", window.get("joints"))
-        if len(poses) < max(self.min_poses, 1):
-            raise ValueError(f"loop {loop_id}: {len(poses)} usable poses (< {self.min_poses}); "
+        if len(poses) < least:
+            raise ValueError(f"loop {loop_id}: {len(poses)} usable poses (< {least}); "
                              + ("; ".join(skipped[:3]) or f"{len(data.windows)} windows"))
         measured = np.array([p.camera_from_target for p in poses])
         meas = Measurements(np.array([p.joints for p in poses]), measured,
@@ -392,6 +397,6 @@ class HealthMonitor:
                 # a frame paired before the loop's end was known may lie past it
                 "frames_journaled": int(sum(data.covers(f.stamp) for f in data.frames)),
                 "window_frames": counted,     # [pose index, executor's count, journaled]
-                "status": data.status, "reason": data.reason,
+                "status": data.status, "reason": data.reason, "loop_kind": data.loop_kind,
                 "commanded_joints": {str(k): v for k, v in commanded.items() if v is not None}}
         return meas, info

@@ -38,7 +38,7 @@ from ..io import topics
 from ..io.config_file import config_path
 from ..io.messages import (covariance_of, diagnostic_status, joint_order, pose_to_matrix,
                            stamp_to_seconds)
-from ..monitoring.assess import ChangeSettings, assess_loop
+from ..monitoring.assess import ChangeSettings, assess_loop, check_loop, describe_check
 from ..monitoring.diagnostics import (HealthThresholds, active_model_status, health_statuses,
                                       joint_figures)
 from ..monitoring.journal import LoopJournal
@@ -124,6 +124,7 @@ class HealthEstimatorNode(GraphNode):
         self.accept_requests: queue.Queue = queue.Queue()   # from ~/accept_latest
         self.busy = False
         self.record, self.trend, self.last_error = None, None, ""
+        self.check_record: dict | None = None     # the latest check loop's record
         self.joint_seen, self.camera_seen = None, None
         self.assess_pub = self.create_publisher(String, local(topics.ASSESSMENT), 10)
         self.figures_pub = self.create_publisher(Float64MultiArray, local(topics.JOINT_HEALTH), 10)
@@ -351,8 +352,30 @@ class HealthEstimatorNode(GraphNode):
                     self._history_failed(exc)
         self._publish_active()
 
+    def _check(self, loop_id: str) -> None:
+        """A check loop: tested against the accepted model, published on the assessment topic
+        (record "kind": "check") and in the check status; no model of its own."""
+        try:
+            record = check_loop(self.monitor, loop_id, robot_id=self.robot_id,
+                                history=self.history, change=self.change)
+        except Exception as exc:            # noqa: BLE001 - reported in diagnostics, node lives on
+            self.check_record = {"loop_id": loop_id, "error": f"check {loop_id} failed: {exc}"}
+            self.get_logger().error(f"{self.check_record['error']}\n{traceback.format_exc()}")
+            self.assess_pub.publish(String(data=json.dumps(self.check_record)))
+            return
+        self.check_record = record
+        if "history_error" in record:
+            self._history_failed(record["history_error"])
+        self.assess_pub.publish(String(data=json.dumps(record)))
+        self.get_logger().info(describe_check(record))
+
     def _assess(self, loop_id: str) -> None:
         self._open_history()
+        with self.lock:
+            data = self.monitor.loops.get(loop_id)
+        if data is not None and data.loop_kind == "check":
+            self._check(loop_id)
+            return
         try:
             record, stored = assess_loop(self.monitor, loop_id, robot_id=self.robot_id,
                                          history=self.history, change=self.change,
@@ -423,6 +446,25 @@ class HealthEstimatorNode(GraphNode):
             yield diagnostic_status(f"{node_label(self)}: {name}", level, message,
                                     self.hardware_id, values)
         yield self._active_status()
+        yield self._check_status()
+
+    def _check_status(self):
+        record = self.check_record
+        name = f"{node_label(self)}: check"
+        if record is None:
+            return diagnostic_status(name, "OK", "no check loop yet", self.hardware_id, {})
+        if "error" in record:
+            return diagnostic_status(name, "WARN", record["error"], self.hardware_id,
+                                     {"check_loop_id": record["loop_id"]})
+        check = record["check"]
+        values = {"check_loop_id": record["loop_id"], "check_poses": record["poses"],
+                  "check_p_value": check["arm"]["p_value"],
+                  "check_rig_p_value": check["rig"]["p_value"],
+                  "check_against_assessment": check["assessment_id"],
+                  "check_detectable_95_m": record["detectable_95_tcp_m"],
+                  "check_cause_joint": (check["verdict"]["cause"] or {}).get("joint", 0)}
+        return diagnostic_status(name, check["verdict"]["level"], describe_check(record),
+                                 self.hardware_id, values)
 
     def _active_status(self):
         level, message, values = active_model_status(self.active, self.auto_accept)

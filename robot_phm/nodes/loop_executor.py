@@ -64,13 +64,23 @@ class LoopExecutorNode(GraphNode):
                 "stopped); may be set while running", read_only=False)
         self.loop = load_loop(loop_file)
         self.loop_name = declare(self, "loop_name", self.loop.source.stem, "loop id prefix")
+        check_file = declare(self, "check_loop_file", "", "a check loop (robot-phm plan "
+                             "--check): run on ~/check and every check_period_s")
+        self.check_loop = load_loop(check_file) if check_file else None
+        self.check_period = declare(self, "check_period_s", 0.0, "run the check loop every "
+                                    "period (0: on ~/check only)")
+        self.full_on_change = declare(self, "full_on_change", True, "run the full loop at once "
+                                      "when a check finds a change")
+        self.pending_full = ""           # why the full loop is due now (a check fired)
+        self.last_check_start = None
         self.compensated = declare(self, "compensated", False, "command each pose compensated "
                                    "by the latest model the estimator published (/phm/model)")
         self.model = None               # the latest model heard, with compensated
         self.model_note = "no model heard yet"
         self.robot = load_robot(self.loop.robot)
         self.runner = LoopExecutor(self.loop, self.robot,
-                                     Motion(self.robot.max_speed * speed), limits)
+                                     Motion(self.robot.max_speed * speed), limits,
+                                     check_loop=self.check_loop)
         self.runs = 0
         self.last_run_start = None
         self.bad_inputs: dict[str, int] = {}
@@ -86,6 +96,9 @@ class LoopExecutorNode(GraphNode):
             self.create_subscription(String, local(topics.MODEL), self._on_model,
                                      LATCHED_LISTENER)
         self.create_service(Trigger, "~/run", lambda req, res: self._start(res, 0))
+        self.create_service(Trigger, "~/check", lambda req, res: self._start(res, 0, "check"))
+        if self.check_loop is not None and self.full_on_change:
+            self.create_subscription(String, local(topics.ASSESSMENT), self._on_assessment, 10)
         self.create_service(Trigger, "~/resume", self._on_resume)
         self.create_service(Trigger, "~/abort", self._on_abort)
         # A steady timer: simulated time stops when the simulator dies, and that must be seen.
@@ -125,14 +138,32 @@ class LoopExecutorNode(GraphNode):
 
         self.model_note = f"model {model_digest(self.model)}"   # the compensator's words
 
+    def _on_assessment(self, msg: String) -> None:
+        try:
+            record = json.loads(msg.data)
+            check = record.get("check") if isinstance(record, dict) else None
+            level = check["verdict"]["level"] if isinstance(check, dict) else None
+        except (ValueError, TypeError, KeyError):
+            self._bad("assessment: not an assessment record")
+            return
+        if level == "WARN" and record.get("loop_id", "").startswith(self.check_name):
+            self.pending_full = f"check {record['loop_id']}: {check['verdict']['message']}"
+            self.get_logger().warning(f"{self.pending_full}; the full loop runs next")
+
+    @property
+    def check_name(self) -> str:
+        return self.check_loop.source.stem if self.check_loop is not None else ""
+
     def _bad(self, reason: str) -> None:
         self.bad_inputs[reason] = self.bad_inputs.get(reason, 0) + 1
 
-    def _start(self, response, from_index: int):
+    def _start(self, response, from_index: int, kind: str = "full"):
         now = now_seconds(self)
-        loop_id = f"{self.loop_name}-{self.runs + 1:04d}-{now:.1f}"
+        name = self.check_name if kind == "check" else self.loop_name
+        loop_id = f"{name}-{self.runs + 1:04d}-{now:.1f}"
         commands, compensation = None, None
-        if self.compensated:
+        # A check loop tests the model's predictions at the joints read: it runs nominal.
+        if self.compensated and kind == "full":
             if self.model is None:
                 compensation = {"applied": False, "reason": self.model_note}
             else:
@@ -144,14 +175,17 @@ class LoopExecutorNode(GraphNode):
                     commands = None             # nominal, whole: said in the started event
         try:
             actions = self.runner.start(now, loop_id, from_index, time.monotonic(),
-                                        commands=commands, compensation=compensation)
+                                        commands=commands, compensation=compensation, kind=kind)
         except ValueError as exc:
             response.success, response.message = False, str(exc)
             return response
         self.runs += 1
-        self.last_run_start = now
+        if kind == "check":
+            self.last_check_start = now
+        else:
+            self.last_run_start, self.pending_full = now, ""
         self._carry_out(actions)
-        response.success, response.message = True, f"{loop_id}: {len(self.loop.poses)} poses"
+        response.success, response.message = True, f"{loop_id}: {len(self.runner.loop.poses)} poses"
         return response
 
     def _on_resume(self, request, response):
@@ -170,13 +204,27 @@ class LoopExecutorNode(GraphNode):
         response.message = "aborted" if actions else f"not running ({self.runner.state})"
         return response
 
+    def _due(self, now: float) -> str | None:
+        """Return which loop is due now, if any: the full one when a check fired or its period
+        passed, else the check loop when its period passed."""
+        if self.runner.state not in ("idle", "done") or self.runner.q is None \
+                or self.window_pub.get_subscription_count() < self.min_listeners:
+            return None
+        if self.pending_full:
+            return "full"
+        if self.period > 0 and (self.last_run_start is None
+                                or now - self.last_run_start >= self.period):
+            return "full"
+        if self.check_loop is not None and self.check_period > 0 and (
+                self.last_check_start is None or now - self.last_check_start >= self.check_period):
+            return "check"
+        return None
+
     def _tick(self) -> None:
         now = now_seconds(self)
-        if (self.period > 0 and self.runner.state in ("idle", "done")
-                and (self.last_run_start is None or now - self.last_run_start >= self.period)
-                and self.runner.q is not None
-                and self.window_pub.get_subscription_count() >= self.min_listeners):
-            self._start(Trigger.Response(), 0)
+        due = self._due(now)
+        if due is not None:
+            self._start(Trigger.Response(), 0, due)
         self._carry_out(self.runner.tick(now, time.monotonic()))
 
     def _carry_out(self, actions) -> None:
@@ -219,6 +267,9 @@ class LoopExecutorNode(GraphNode):
                   # Windows count camera poses: 0 means the camera is not heard (yet).
                   "camera poses heard": self.frames_heard,
                   **({"compensated": self.model_note} if self.compensated else {}),
+                  **({"loop kind": ex.kind, "check loop": f"{len(self.check_loop.poses)} poses",
+                      "full loop due": self.pending_full or "no"}
+                     if self.check_loop is not None else {}),
                   **{f"bad input {k}": v for k, v in self.bad_inputs.items()}}
         yield diagnostic_status(f"{node_label(self)}: loop", level, message, self.hardware_id,
                                 values)

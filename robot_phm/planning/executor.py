@@ -48,16 +48,34 @@ class Action:
     info: dict = field(default_factory=dict)
 
 
+def _runnable(loop: Loop, robot: RobotModel, what: str) -> None:
+    if not loop.verified:
+        raise ValueError(f"the {what} is not verified: every segment must be checked by the "
+                         "planner (robot-phm plan, or plan --show to re-check)")
+    if len(loop.joints[0]) != robot.n_joints:
+        raise ValueError(f"the {what} has {len(loop.joints[0])} joints, the {robot.name} "
+                         f"{robot.n_joints}")
+    outside = ~robot.within_limits(loop.joints, 1e-9)
+    if outside.any():
+        raise ValueError(f"{what} pose {loop.poses[int(np.argmax(outside))].name} is outside "
+                         f"the {robot.name}'s joint limits")
+
+
 class LoopExecutor:
+    """Runs the full loop, or its check loop (a few of its poses, planning/check_loop.py):
+    start(kind=...) picks which."""
+
     def __init__(self, loop: Loop, robot: RobotModel, motion: Motion,
-                 limits: ExecutionLimits | None = None):
-        if not loop.verified:
-            raise ValueError("the loop is not verified: every segment must be checked by the "
-                             "planner (robot-phm plan, or plan --show to re-check)")
-        outside = ~robot.within_limits(loop.joints, 1e-9)
-        if outside.any():
-            raise ValueError(f"pose {loop.poses[int(np.argmax(outside))].name} is outside the "
-                             f"{robot.name}'s joint limits")
+                 limits: ExecutionLimits | None = None, check_loop: Loop | None = None):
+        _runnable(loop, robot, "loop")
+        self.loops = {"full": loop}
+        if check_loop is not None:
+            _runnable(check_loop, robot, "check loop")
+            if check_loop.settings.get("kind") != "check":
+                raise ValueError("the check loop is not a check loop (robot-phm plan --check "
+                                 "writes one)")
+            self.loops["check"] = check_loop
+        self.kind = "full"
         self.loop, self.robot, self.motion = loop, robot, motion
         self.limits = limits or ExecutionLimits()
         self.state = "idle"
@@ -85,9 +103,10 @@ class LoopExecutor:
         # callbacks that see the joint states would wait (measured: stale joint states aborted
         # a 7-joint loop at its linear poses with one core busy).
         self._lines: dict = {}
-        for i in range(1, len(loop.poses)):
-            if loop.poses[i].motion == "linear":
-                self._line(i, loop.poses[i - 1].joints)
+        for each in self.loops.values():
+            for i in range(1, len(each.poses)):
+                if each.poses[i].motion == "linear":
+                    self._line(i, each.poses[i - 1].joints, each)
         self._spans: list[tuple[int, float, float]] = []
         self._last_frame = -np.inf
         self._recent: deque = deque(maxlen=64)     # stamps of the frames heard lately
@@ -105,13 +124,21 @@ class LoopExecutor:
 
     def start(self, now: float, loop_id: str, from_index: int = 0,
               steady: float | None = None, commands: np.ndarray | None = None,
-              compensation: dict | None = None) -> list[Action]:
-        """Begin (or resume) the loop at pose `from_index`; returns the first actions.
+              compensation: dict | None = None, kind: str = "full") -> list[Action]:
+        """Begin (or resume) the loop (kind 'full') or the check loop ('check') at pose
+        `from_index`; returns the first actions.
 
         commands: (N, 6) the joints to command at each pose instead of the loop's (a
         compensated loop); compensation: what made them, on record in the started event."""
         if self.state in ("moving", "settling", "dwelling", "finishing"):
             raise ValueError(f"a loop is already running ({self.loop_id}, pose {self.progress})")
+        if kind not in self.loops:
+            raise ValueError("no check loop to run (the executor's check_loop_file)"
+                             if kind == "check" else f"unknown loop kind {kind!r}")
+        if kind != self.kind and from_index:
+            raise ValueError(f"the last run was the {self.kind} loop: resume that, or start "
+                             f"the {kind} loop from its first pose")
+        self.kind, self.loop = kind, self.loops[kind]
         if not 0 <= from_index < len(self.loop.poses):
             raise ValueError(f"resume index {from_index} is outside 0..{len(self.loop.poses) - 1}")
         if self.q is None or self.sample_time is None:
@@ -133,7 +160,9 @@ class LoopExecutor:
         self.loop_id, self.index, self.last_error = loop_id, from_index, ""
         self.window_frames, self._spans, self._complete = {}, [], None
         # The robot model goes on record: a recording replayed with another model is refused.
-        started = Action("loop", info={"event": "started", "loop_id": loop_id,
+        started = Action("loop", info={"event": "started", "loop_id": loop_id, "loop_kind": kind,
+                                       "loop_file": (self.loop.source.name if self.loop.source
+                                                     else ""),
                                        "from_index": from_index, "poses": len(self.loop.poses),
                                        "robot": self.robot.name,
                                        "robot_chain": self.robot.chain_digest, "stamp": now,
@@ -264,11 +293,13 @@ class LoopExecutor:
             return f"command refused: {state.get('last_refusal', '')}"
         return None
 
-    def _line(self, index: int, start: np.ndarray):
-        """Return linear_path to pose `index` from `start`, computed once per start joints."""
-        key = (index, np.asarray(start, dtype=float).tobytes())
+    def _line(self, index: int, start: np.ndarray, loop: Loop | None = None):
+        """Return linear_path to pose `index` (of `loop`, default the running one) from `start`,
+        computed once per start joints and target."""
+        target = (loop or self.loop).poses[index].base_from_flange
+        key = (index, np.asarray(start, dtype=float).tobytes(), target.tobytes())
         if key not in self._lines:
-            path, length = linear_path(self.robot, start, self.loop.poses[index].base_from_flange)
+            path, length = linear_path(self.robot, start, target)
             self._lines[key] = (path, length)
         path, length = self._lines[key]
         return (None if path is None else path.copy()), length      # the caller edits its end

@@ -287,6 +287,33 @@ class History:
             raise HistoryError(f"{self.path}: the decision could not be stored ({exc})") from None
         return self.active(robot_id)
 
+    def add_check(self, record: dict) -> int:
+        """Store a check loop's record (monitoring.assess.check_loop: record["check"] is its
+        test against the accepted model, record["check"]["assessment_id"] that model's
+        assessment); return its id. Idempotent by its "uid", as add."""
+        check = record["check"]
+        values = (record["uid"], record["time"], record.get("stamp"), record["robot_id"],
+                  record["loop_id"], record["poses"], check["assessment_id"],
+                  check["arm"]["p_value"], check["verdict"]["level"],
+                  check["verdict"]["message"], json.dumps(record))
+        try:
+            with self.store.transaction() as run:
+                run("INSERT INTO checks (uid, time, stamp, robot_id, loop_id, poses, "
+                    "model_assessment_id, p_value, level, verdict, summary) VALUES "
+                    f"({', '.join(['?'] * len(values))}) ON CONFLICT (uid) DO NOTHING", values)
+                return int(run("SELECT id FROM checks WHERE uid=?",
+                               (record["uid"],)).fetchone()[0])
+        except (sqlite3.Error, StoreError) as exc:
+            raise HistoryError(f"{self.path}: the check could not be stored ({exc})") from None
+
+    def checks(self, robot_id: str) -> list[dict]:
+        """Return the robot's check loops, oldest first (without their records)."""
+        if "checks" not in self.store.tables():                # a reader of an older file
+            return []
+        return self._query("SELECT id, time, stamp, robot_id, loop_id, poses, "
+                           "model_assessment_id, p_value, level, verdict FROM checks "
+                           "WHERE robot_id=? ORDER BY time, id", (robot_id,))
+
     def decisions(self, robot_id: str) -> list[dict]:
         """Return the robot's decisions on its models, oldest first."""
         if "model_decisions" not in self.store.tables():       # a reader of an older file

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from .backends import DIALECTS, READER_ROLE, WRITER_ROLE
 
-SCHEMA_VERSION = 4
+SCHEMA_VERSION = 5
 # The schema of a new history is BASE (version BASE_VERSION) and then every migration after it;
 # an older history runs the migrations from its own version. {id}, {ref}, {real}: DIALECTS.
 BASE_VERSION = 2
@@ -56,6 +56,21 @@ MIGRATIONS = {
             decided_by TEXT NOT NULL,
             time {real} NOT NULL,           -- seconds since the epoch
             reason TEXT NOT NULL)"""],
+    # check loops: measurements tested against the accepted model (no model of their own)
+    4: ["""CREATE TABLE IF NOT EXISTS checks (
+            id {id},
+            uid TEXT NOT NULL UNIQUE,       -- the check's own id: a retried write adds nothing
+            time {real} NOT NULL,           -- seconds since the epoch
+            stamp {real},                   -- the loop's own time (s, the graph's clock)
+            robot_id TEXT NOT NULL,
+            loop_id TEXT NOT NULL,
+            poses INTEGER NOT NULL,
+            model_assessment_id {ref} NOT NULL REFERENCES assessments (id),  -- tested against
+            p_value {real},                 -- the arm's (rig fitted out)
+            level TEXT NOT NULL,            -- OK / WARN
+            verdict TEXT NOT NULL,          -- in words
+            summary TEXT NOT NULL)""",     # JSON: the whole check record
+        "CREATE INDEX IF NOT EXISTS checks_robot_time ON checks (robot_id, time)"],
 }
 # PostgreSQL only: who may do what (SQLite has the file's permissions). Writers read and add
 # rows of the robots `writers` lists for their login role; readers read everything.
@@ -69,15 +84,17 @@ ACCESS = [
     END $$""",
     "CREATE TABLE IF NOT EXISTS writers (role_name TEXT NOT NULL, robot_id TEXT NOT NULL, "
     "PRIMARY KEY (role_name, robot_id))",
-    "REVOKE ALL ON meta, assessments, baselines, writers, model_decisions FROM PUBLIC",
-    f"GRANT SELECT ON meta, assessments, baselines, writers, model_decisions TO {READER_ROLE}, "
-    f"{WRITER_ROLE}",
-    f"GRANT INSERT ON assessments, model_decisions TO {WRITER_ROLE}",
+    "REVOKE ALL ON meta, assessments, baselines, writers, model_decisions, checks FROM PUBLIC",
+    f"GRANT SELECT ON meta, assessments, baselines, writers, model_decisions, checks TO "
+    f"{READER_ROLE}, {WRITER_ROLE}",
+    f"GRANT INSERT ON assessments, model_decisions, checks TO {WRITER_ROLE}",
     f"GRANT INSERT, UPDATE ON baselines TO {WRITER_ROLE}",
     "ALTER TABLE assessments ENABLE ROW LEVEL SECURITY",
     "ALTER TABLE baselines ENABLE ROW LEVEL SECURITY",
     "ALTER TABLE model_decisions ENABLE ROW LEVEL SECURITY",
-] + [statement for table in ("assessments", "baselines", "model_decisions") for statement in (
+    "ALTER TABLE checks ENABLE ROW LEVEL SECURITY",
+] + [statement for table in ("assessments", "baselines", "model_decisions", "checks")
+     for statement in (
     f"DROP POLICY IF EXISTS readers_read ON {table}",
     f"CREATE POLICY readers_read ON {table} FOR SELECT TO {READER_ROLE} USING (true)",
     f"DROP POLICY IF EXISTS writers_read ON {table}",

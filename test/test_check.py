@@ -1,0 +1,174 @@
+"""The check loop: a short loop's measurements tested against the accepted model, and its plan."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from robot_phm.assessment.change import Fit, verdict
+from robot_phm.assessment.change import component_hypotheses
+from robot_phm.assessment.check import (check_test, detectable_changes, reading_covariance,
+                                        tcp_per_unit)
+from robot_phm.io.config_file import config_path
+from robot_phm.kinematics.se3 import make_transform, so3_exp
+from robot_phm.model import ERROR_COMPONENTS, layout_from_data
+from robot_phm.monitoring.workflow import calibrate, evaluation_joints
+from robot_phm.planning import PlanSettings, load_cell, load_loop
+from robot_phm.planning.check_loop import CHECK_SIGMAS, plan_check, tour
+from robot_phm.planning.collision import CollisionWorld
+from robot_phm.planning.segments import Singularity, verify_loop
+from robot_phm.sim.synthetic import make_measurements
+from robot_phm.sim.truth import load_sim_truth
+
+ROBOT_PHM = str(Path(sys.executable).parent / "robot-phm")
+# The chain's noise per pose, as the check loop is planned for.
+SIGMAS = dict(zip(("sigma_joint", "sigma_position", "sigma_rotation"), CHECK_SIGMAS))
+
+
+@pytest.fixture(scope="module")
+def bench():
+    """The short loop's accepted models (fits of the sim truth) and a check loop of its poses."""
+    full = load_loop(config_path("ur3_loop_short.yaml"))
+    cell = load_cell(full.cell_path())
+    q = full.joints
+    truth = load_sim_truth(config_path("sim_truth.yaml"), cell).model(cell.robot).in_layout(
+        layout_from_data(q, 2))
+    # The readings' noise is known exactly here (stated as drawn): the statistic is chi2, and
+    # its calibration is that of the model's covariance (an estimated noise scale makes it F:
+    # bench check draws that case over many baselines).
+    fits = []
+    for seed in range(3):
+        data = make_measurements(truth, q, seed=seed, **SIGMAS)
+        stored, _, _ = calibrate(cell.robot, data.measurements, 2)
+        fits.append(Fit(stored.model, stored.covariance, None))
+    q_eval = evaluation_joints(truth)
+    motion = PlanSettings().motion(cell)
+    plan = plan_check(cell, full, 40.0, motion, q_eval)
+    return {"full": full, "cell": cell, "truth": truth, "fits": fits, "plan": plan,
+            "q_eval": q_eval, "motion": motion}
+
+
+def _check(fit, truth, q, seed):
+    return check_test(fit, make_measurements(truth, q, seed=seed, **SIGMAS).measurements)
+
+
+def test_without_change_the_checks_p_values_are_uniform(bench):
+    q = bench["plan"].loop.joints
+    tests = [_check(fit, bench["truth"], q, 1000 + 100 * k + i)
+             for k, fit in enumerate(bench["fits"]) for i in range(40)]
+    omnibus = np.array([t["arm"]["omnibus_p_value"] for t in tests])
+    rig = np.array([t["rig"]["p_value"] for t in tests])
+    # The model's own uncertainty is in the statistic: without it (covariance zero) the
+    # same checks would read the accepted fit's errors as changes.
+    assert stats.kstest(omnibus, "uniform").pvalue > 1e-3, np.sort(omnibus)[:10]
+    assert stats.kstest(rig, "uniform").pvalue > 1e-3, np.sort(rig)[:10]
+    assert np.mean([t["arm"]["changed"] for t in tests]) <= 0.04
+    assert tests[0]["kind"] == "check" and tests[0]["poses"] == len(q)
+    blind = Fit(bench["fits"][0].model, 0 * bench["fits"][0].covariance,
+                bench["fits"][0].noise_dof)
+    blind_p = [_check(blind, bench["truth"], q, 5000 + i)["arm"]["omnibus_p_value"]
+               for i in range(40)]
+    assert stats.kstest(blind_p, "uniform").pvalue < stats.kstest(omnibus[:40],
+                                                                  "uniform").pvalue
+
+
+def test_a_changed_joint_is_found_and_named_and_a_moved_camera_is_the_rig(bench):
+    q, truth, fit = bench["plan"].loop.joints, bench["truth"], bench["fits"][0]
+    c = truth.joint_error_coefficients.copy()
+    c[1, ERROR_COMPONENTS.index("ez"), 1] += 5e-5          # joint 2's ez T1: ~10 um at the TCP
+    worn = truth.with_coefficients(c)
+    test = _check(fit, worn, q, 7)
+    v = verdict(test)
+    assert test["arm"]["changed"] and v["arm_changed"], test["arm"]
+    assert v["cause"]["joint"] == 2 and v["cause"]["component"].startswith("ez T1"), v
+    bump = make_transform(so3_exp(np.array([1e-3, 0.0, 0.0])), np.array([0.0, 1e-3, 0.0]))
+    moved = truth.__class__(truth.robot, truth.layout, truth.joint_error_coefficients,
+                            bump @ truth.camera_from_base, truth.flange_from_target)
+    test = _check(fit, moved, q, 8)
+    v = verdict(test)
+    assert v["rig_moved"] and not v["arm_changed"], v["message"]
+
+
+def test_a_check_loop_fits_its_budget_and_every_move_is_verified(bench):
+    plan, cell = bench["plan"], bench["cell"]
+    loop = plan.loop
+    assert 3 <= len(loop.poses) < len(bench["full"].poses)
+    assert loop.settings["kind"] == "check" and loop.scores["closed_tour"]
+    assert plan.robot_time_s <= 40.0
+    # Every pose is one of the full loop's, joints literally (the model's angles).
+    full_q = bench["full"].joints
+    assert all(np.min(np.abs(full_q - p.joints).max(axis=1)) < 1e-12 for p in loop.poses)
+    # The time is the executor's: moves + settle + dwell, the move to the first from the last.
+    closed = [loop.poses[-1], *loop.poses]
+    with CollisionWorld(cell) as world:
+        problems, times = verify_loop(world, Singularity(), bench["motion"], closed)
+    assert not problems, problems
+    assert np.allclose(times[1:], [p.move_time for p in loop.poses], atol=1e-3)
+    assert plan.robot_time_s == pytest.approx(sum(p.move_time + p.dwell + 0.3
+                                                  for p in loop.poses), abs=1e-6)
+    # What it could miss, per cause, from the same statistic as the check.
+    found = plan.detectable
+    assert found["worst_tcp_m"] == max(c["tcp_m"] for c in found["causes"])
+    assert 0 < found["causes"][-1]["tcp_m"] < found["worst_tcp_m"] < 1e-3
+
+
+def test_the_predicted_detectable_size_is_what_the_check_finds(bench):
+    """A cause changed by its predicted 95 % size is found in about 95 % of checks (at least:
+    the prediction is a lower bound), and at half that size in fewer. Against a model known
+    exactly: against a fitted one the power depends on that fit's own error along the cause
+    (the prediction is the power over fits; bench check measures that)."""
+    plan, truth, fit = bench["plan"], bench["truth"], bench["fits"][0]
+    exact = Fit(truth, fit.covariance * 1e-8, None)
+    q = plan.loop.joints
+    meas = make_measurements(truth, q, seed=0, **SIGMAS).measurements
+    found = detectable_changes(exact, q, reading_covariance(truth, meas), bench["q_eval"])
+    hyps = [h for j in range(1, 7) for h in component_hypotheses(truth.layout, j)]
+    units = dict(zip(((h.joint, h.name) for h in hyps), tcp_per_unit(truth, hyps,
+                                                                      bench["q_eval"])))
+    for cause in (found["causes"][0], found["causes"][len(found["causes"]) // 2]):
+        hyp = next(h for h in hyps if (h.joint, h.name) == (cause["joint"], cause["component"]))
+        rates = []
+        for factor in (1.0, 0.5):
+            c = truth.joint_error_coefficients.copy().reshape(-1)
+            c[hyp.indices[0]] += factor * cause["tcp_m"] / units[hyp.joint, hyp.name]
+            changed = truth.with_coefficients(c.reshape(truth.joint_error_coefficients.shape))
+            rates.append(np.mean([_check(exact, changed, q, 9000 + i)["arm"]["changed"]
+                                  for i in range(40)]))
+        assert rates[0] >= 0.85 and rates[1] < rates[0], (cause, rates)
+
+
+def test_a_tour_is_closed_and_never_longer_than_nearest_neighbour():
+    rng = np.random.default_rng(3)
+    points = rng.uniform(size=(12, 2))
+    times = np.linalg.norm(points[:, None] - points[None], axis=2)
+    order, length = tour(times)
+    assert sorted(order) == list(range(12))
+    assert length == pytest.approx(sum(times[order[k - 1], order[k]] for k in range(12)))
+    nn, left = [0], set(range(1, 12))
+    while left:
+        nn.append(min(left, key=lambda j: times[nn[-1], j]))
+        left.remove(nn[-1])
+    assert length <= sum(times[nn[k - 1], nn[k]] for k in range(12)) + 1e-12
+    edge = (order[0], order[1])
+    times[edge] = times[edge[::-1]] = np.inf          # a move that collides
+    order, length = tour(times)
+    used = {frozenset((order[k - 1], order[k])) for k in range(12)}
+    assert frozenset(edge) not in used and np.isfinite(length)
+
+
+def test_plan_check_from_the_command_line(tmp_path):
+    out = tmp_path / "check.yaml"
+    done = subprocess.run([ROBOT_PHM, "plan", "--check", "--budget", "30", "--loop",
+                           str(config_path("ur3_loop_short.yaml")), "--out", str(out)],
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert "s of robot time (budget 30 s" in done.stdout and "finds at 95 %" in done.stdout
+    loop = load_loop(out)
+    assert loop.settings["kind"] == "check" and loop.scores["run_time_s"] <= 30
+    bad = subprocess.run([ROBOT_PHM, "plan", "--check", "--budget", "2", "--loop",
+                          str(config_path("ur3_loop_short.yaml")), "--out", str(out)],
+                         capture_output=True, text=True, timeout=300)
+    assert bad.returncode == 2 and "at least 3 poses" in bad.stderr, bad.stderr
