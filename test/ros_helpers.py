@@ -125,8 +125,8 @@ class LoopFeed:
     def connected(self) -> bool:
         return all(p.get_subscription_count() > 0 for p in self.pubs.values())
 
-    def event(self, kind: str, loop_id: str, stamp: float) -> None:
-        self._send("loop", {"event": kind, "loop_id": loop_id, "stamp": stamp})
+    def event(self, kind: str, loop_id: str, stamp: float, **extra) -> None:
+        self._send("loop", {"event": kind, "loop_id": loop_id, "stamp": stamp, **extra})
 
     def window(self, loop_id: str, index: int, joints, camera_from_target, t: float) -> float:
         """Send one pose's 0.4 s: joints at 50 Hz, 4 camera frames (`camera_from_target` at

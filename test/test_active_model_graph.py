@@ -3,7 +3,10 @@ compensator, the simulated bridge and the compensated loop executor as real proc
 history. A loop whose target mount was knocked half-way is assessed and refused (its checks fail,
 the automatic policy and the service both refuse it); the compensator and the executor keep the
 active model; an operator accepts a good one and the next compensated loop commands it; a
-rollback puts the old one back on /phm/model and in the compensator; a candidate sent on /phm/model by anyone is refused."""
+rollback puts the old one back on /phm/model and in the compensator; a candidate sent on /phm/model by anyone is refused.
+Check loops (issue 42) against the accepted model, live: the arm as it is passes, a worn joint 2
+(joint 3's zero offset) is found and named, both stored; the executor runs its check loop nominal and, when a check
+fires, the full loop at once."""
 
 import json
 from dataclasses import replace
@@ -128,9 +131,40 @@ def test_a_refused_model_moves_nothing_and_the_accepted_one_does(ros, tmp_path):
         ros.spin_until(lambda: False, 1.5)              # three of the estimator's polls
         assert active_is(first, first_model), (models[-1:], statuses)
 
+        # Check loops: ten of the loop's poses tested against the accepted model (first).
+        worn = truth.joint_error_coefficients.copy()
+        worn[1, 5, 0] += 2e-4                # E2 ez T0: joint 3's zero offset, ~0.1 mm at the TCP
+        for loop_id, arm, t in (("C1", truth, 100.0), ("C2", truth.with_coefficients(worn),
+                                                       200.0)):
+            feed.event("started", loop_id, t, loop_kind="check")
+            for i, pose in enumerate(loop.poses[:10]):
+                t = feed.window(loop_id, i, pose.joints,
+                                arm.camera_from_target(pose.joints[None])[0], t + 0.1)
+            feed.event("complete", loop_id, t)
+            assert ros.spin_until(lambda: any(r.get("loop_id") == loop_id for r in records),
+                                  60.0), procs[0].tail()
+        c1, c2 = (next(r for r in records if r.get("loop_id") == k) for k in ("C1", "C2"))
+        assert c1["kind"] == "check" and c1["poses"] == 10, c1
+        assert c1["check"]["assessment_id"] == first and c1["check"]["verdict"]["level"] == "OK"
+        assert c2["check"]["verdict"]["level"] == "WARN", c2["check"]["verdict"]
+        cause = c2["check"]["verdict"]["cause"]
+        assert cause["component"].startswith("zero offset") and 3 in [
+            cause["joint"], *cause["or_joints"]], cause
+        assert 0 < c1["detectable_95_tcp_m"] < 1e-3
+        assert ros.spin_until(lambda: statuses.get("check", ("", {}))[1].get(
+            "check_loop_id") == "C2", 10.0), statuses.get("check")
+        assert "joint 3" in statuses["check"][0]
+        stored = History(db, create=False, writable=False).checks("r1")
+        assert [(c["loop_id"], c["level"]) for c in stored] == [("C1", "OK"), ("C2", "WARN")]
+        # A check gives no model: the active one and the assessments are as they were.
+        assert active_is(first, first_model)
+
         # The cell's arm starts only now: its joint states must not mix with the loop above's.
+        check = replace(short, settings={**short.settings, "kind": "check"})
+        check_file = save_loop(check, tmp_path / "a_check.yaml")
         procs += [_bridge(tmp_path, short.poses[0].joints),
-                  _executor(tmp_path, loop_file, compensated=True)]
+                  _executor(tmp_path, loop_file, compensated=True,
+                            check_loop_file=str(check_file))]
         assert ros.spin_until(lambda: probe.joints, 60.0), procs[2].tail() + procs[3].tail()
         # The refused model moves nothing: the executor would compensate with the active one.
         assert ros.spin_until(lambda: statuses.get("loop", ("", {}))[1].get(
@@ -143,6 +177,25 @@ def test_a_refused_model_moves_nothing_and_the_accepted_one_does(ros, tmp_path):
             models[-1:], statuses, procs[0].tail())
         assert models[-1]["acceptance"]["decided_by"] == "bob"
         compensated_loop(second_model)
+
+        # The executor's check loop runs nominal (it tests the model at the joints read); a
+        # check that fires makes the full loop run at once.
+        probe.events.clear()
+        result = probe.call(ros, "/loop_executor/check")
+        assert result.success and result.message.startswith("a_check-"), result.message
+        assert ros.spin_until(lambda: probe.event("complete") or probe.event("aborted"),
+                              60.0), procs[3].tail()
+        started = probe.event("started")
+        assert started["loop_kind"] == "check" and started["loop_file"] == "a_check.yaml"
+        assert started["compensation"] is None and probe.event("complete")
+        probe.events.clear()
+        fired = probe.node.create_publisher(String, topics.ASSESSMENT, 10)
+        assert ros.spin_until(lambda: fired.get_subscription_count() >= 2, 10.0)
+        fired.publish(String(data=json.dumps({
+            "kind": "check", "loop_id": started["loop_id"],
+            "check": {"verdict": {"level": "WARN", "message": "joint 2 changed"}}})))
+        assert ros.spin_until(lambda: probe.event("started"), 30.0), procs[3].tail()
+        assert probe.event("started")["loop_kind"] == "full"
 
         # Rollback: the old model is back on /phm/model, in the compensator (the executor
         # takes what /phm/model carries, as the step above showed).

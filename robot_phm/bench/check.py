@@ -28,7 +28,7 @@ from ..assessment.check import (check_test, detectable_changes, positional, read
 from ..io.config_file import config_path
 from ..monitoring.assess import DEFAULT_BASELINE_LOOPS
 from ..planning import PlanSettings, load_cell, load_loop
-from ..planning.check_loop import plan_check
+from ..planning.check_loop import plan_check, tour
 from ..planning.executor import ExecutionLimits
 from ..sim.synthetic import make_measurements
 from .detection import Runner, _init_worker, chain_sigmas, make_setup
@@ -63,9 +63,17 @@ def check_bench(console: Console | None = None, *, budget_s: float = 60.0,
     q = plan.loop.joints
     limits = ExecutionLimits()
     full_time = float(sum(p.move_time + p.dwell + limits.settle_time for p in full.poses))
+    # What ordering alone could give the full loop: its poses' joint moves in the file's order
+    # and in the best tour found (both closed; collisions not checked, so a bound).
+    qf = full.joints
+    moves = np.array([[motion.joint_move_time(a, b) for b in qf] for a in qf])
+    file_moves = float(sum(moves[k - 1, k] for k in range(len(qf))))
+    _, toured = tour(moves)
     console.print(noise_line)
     out: dict = {"check_poses": len(q), "check_robot_time_s": plan.robot_time_s,
-                 "full_robot_time_s": full_time, "budget_s": budget_s, "size_m": size_m}
+                 "full_robot_time_s": full_time, "budget_s": budget_s, "size_m": size_m,
+                 "full_joint_moves_file_order_s": file_moves,
+                 "full_joint_moves_best_tour_s": toured}
     n_base = max(int(4 * repeats), 2)
     n_null = max(int(250 * repeats), 20)
     n_cause = max(int(5 * repeats), 2)
@@ -161,4 +169,9 @@ def _print(console: Console, out: dict, plan, alpha: float) -> None:
         f"{out['predicted_worst_95_tcp_m'] * 1e6:.1f} um\n"
         f"robot time: check {out['check_robot_time_s']:.1f} s against the full loop's "
         f"{out['full_robot_time_s']:.1f} s ({out['check_robot_time_s'] / out['full_robot_time_s']:.0%})"
-        f"; bench {out['seconds']:.0f} s")
+        f"\nordering alone, the full loop's joint moves (closed, collisions not checked): "
+        f"{out['full_joint_moves_file_order_s']:.1f} s in the file's order, "
+        f"{out['full_joint_moves_best_tour_s']:.1f} s in the best tour found "
+        f"({1 - out['full_joint_moves_best_tour_s'] / out['full_joint_moves_file_order_s']:.0%}"
+        f" of the moves, {(out['full_joint_moves_file_order_s'] - out['full_joint_moves_best_tour_s']) / out['full_robot_time_s']:.0%}"
+        f" of the loop); bench {out['seconds']:.0f} s")

@@ -37,6 +37,7 @@ from ..planning import load_cell, load_loop, save_loop
 from ..sim.truth import load_sim_truth
 from ..storage.history import History
 from ..storage.model_file import model_from_dict
+from .check import check_loop, plan_demo_check
 from .report import write_report
 
 
@@ -369,6 +370,8 @@ def run(console: Console | None = None, *, out_dir="out", n_poses: int | None = 
     if loops > 1 and wear_per_loop_m > 0:
         truth_file = demo_truth(loop, data / "sim_truth.yaml", wear_per_loop_m, truth_file)
     overrides = arm_overrides(loop, robot, truth_file)
+    check_file = plan_demo_check(loop, cell_file, data / "check_loop.yaml")
+    overrides.setdefault("loop_executor", {})["check_loop_file"] = str(check_file)
     overrides.update(dashboard_overrides(data / "opcua"))
     specs, env = sim_specs(data=data, loop_file=loop_file, time_scale=time_scale,
                            start_time=start_time, home=loop.poses[0].joints,
@@ -424,6 +427,7 @@ def run(console: Console | None = None, *, out_dir="out", n_poses: int | None = 
             if served is not None:
                 console.print(f"Prometheus serves the assessment: robot_phm_position_error_"
                               f"meters{{stat=\"mean\"}} = {served * 1e3:.3f} mm")
+            check = check_loop(console, sim, data, timeout)
         except KeyboardInterrupt:
             signal.signal(signal.SIGINT, signal.SIG_IGN)   # a second Ctrl-C orphans no node
             console.print("Ctrl-C: stopping the graph ...")
@@ -433,7 +437,7 @@ def run(console: Console | None = None, *, out_dir="out", n_poses: int | None = 
     if interrupted is not None:
         signal.signal(signal.SIGINT, signal.default_int_handler)
         return _interrupted(console, interrupted, loop, data)
-    record = sim.records[-1]
+    record = next(r for r in reversed(sim.records) if r.get("kind") != "check")
     truth, trend, page = report_run(record, data / "history.sqlite", out / "report", truth_file,
                                     loops_ended=loops - 1, cell_file=cell_file)
     for line in format_record(record):
@@ -459,4 +463,4 @@ def run(console: Console | None = None, *, out_dir="out", n_poses: int | None = 
             "bag": str(bag),
             "report": str(page), "seconds": time.monotonic() - started,
             "camera_frames_published": published, "events": sim.events,
-            "endpoints": dict(sim.endpoints), "served_mean_m": served}
+            "endpoints": dict(sim.endpoints), "served_mean_m": served, "check": check}

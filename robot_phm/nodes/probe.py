@@ -45,6 +45,7 @@ class CellProbe:
                                  lambda m: self.camera.append((stamp_to_seconds(m.header.stamp),
                                                                time.monotonic())), CAMERA_POSES)
         self.client = node.create_client(Trigger, self.topic("/loop_executor/run"))
+        self.check_client = node.create_client(Trigger, self.topic("/loop_executor/check"))
         self._trigger = Trigger
 
     def topic(self, name: str) -> str:
@@ -80,9 +81,12 @@ class CellProbe:
                                f"60 s ({self.estimator_inputs or 'no diagnostics'}; executor: "
                                f"{self.executor_values.get('camera poses heard', 0)} camera poses)")
 
-    def start_loop(self) -> None:
+    def start_loop(self, check: bool = False) -> None:
+        """Ask the executor to run its loop (check: its check loop), retrying while it cannot
+        yet (no joint states heard)."""
+        client = self.check_client if check else self.client
         for _ in range(120):
-            future = self.client.call_async(self._trigger.Request())
+            future = client.call_async(self._trigger.Request())
             self.sim.spin_until(future.done, 10)
             if future.result() and future.result().success:
                 return

@@ -1,0 +1,59 @@
+"""The demo's check loop: planned from its loop's poses, run once after its full loops against
+the model the demo accepts, its verdict and robot time printed."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+from ..model import layout_from_data
+from ..monitoring.assess import describe_check
+from ..monitoring.workflow import evaluation_joints
+from ..planning import PlanSettings, load_cell, save_loop
+from ..planning.check_loop import plan_check
+from ..planning.scoring import nominal_model
+from ..storage.history import History
+
+CHECK_BUDGET_S = 60.0
+
+
+def plan_demo_check(loop, cell_file, path: Path) -> Path:
+    """Plan the demo's check loop from its loop's poses (plan --check, 60 s); return its file."""
+    cell = load_cell(cell_file)
+    settings = PlanSettings(speed_fraction=float(loop.settings.get("speed_fraction", 0.5)),
+                            joint_acceleration=float(loop.settings.get("joint_acceleration",
+                                                                       1.4)))
+    q_eval = evaluation_joints(nominal_model(cell, layout_from_data(
+        loop.joints, int(loop.settings.get("order", 2)))))
+    plan = plan_check(cell, loop, CHECK_BUDGET_S, settings.motion(cell), q_eval)
+    return save_loop(plan.loop, path)
+
+
+def check_loop(console, sim, data: Path, timeout: float) -> dict | None:
+    """Accept the last loop's model (as an operator would, when its checks passed), run one
+    check loop against it and print its verdict and robot time; return its record."""
+    record = sim.records[-1]
+    if "assessment_id" not in record or not record.get("checks", {}).get("passed"):
+        console.print("check loop: not run (the last model's checks did not pass, so none is "
+                      "accepted to check against)")
+        return None
+    history = History(data / "history.sqlite", create=False)
+    history.decide(record["assessment_id"], "accept", by="robot-phm demo",
+                   reason="the demo accepts its last model to check against")
+    history.close()
+    sim.start_loop(check=True)
+    started = time.monotonic()
+    if not sim.spin_until(lambda: any(r.get("kind") == "check" or "error" in r
+                                      for r in sim.records[-1:]), timeout):
+        raise RuntimeError("the check loop gave no verdict in time; see the estimator's log")
+    check = sim.records[-1]
+    if "error" in check:
+        raise RuntimeError(check["error"])
+    events = [e for e in sim.events if e["loop_id"] == check["loop_id"]]
+    robot_time = max(e["stamp"] for e in events) - min(e["stamp"] for e in events)
+    console.print(f"[bold]check loop[/bold] ({check['poses']} poses, {robot_time:.1f} s of "
+                  f"robot time from its start to its last frame, {time.monotonic() - started:.0f}"
+                  " s here):")
+    console.print(f"  {describe_check(check)}", markup=False)
+    check["robot_time_s"] = robot_time
+    return check
