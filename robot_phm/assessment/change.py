@@ -191,7 +191,8 @@ def component_hypotheses(layout, joint: int) -> list[Hypothesis]:
     return out
 
 
-def _rig_indices(layout) -> np.ndarray:
+def rig_indices(layout) -> np.ndarray:
+    """Return the parameters of the rig: camera_from_base's and flange_from_target's twists."""
     return np.r_[np.arange(layout.camera_from_base_slice.start, layout.camera_from_base_slice.stop),
                  np.arange(layout.flange_from_target_slice.start,
                            layout.flange_from_target_slice.stop)]
@@ -199,7 +200,7 @@ def _rig_indices(layout) -> np.ndarray:
 
 def _projector_residual(g: np.ndarray, y: np.ndarray) -> tuple[float, int]:
     """Return (|y - P_g y|^2, rank g) for columns g (r, k)."""
-    u = _orthonormal(g)
+    u = orthonormal(g)
     rest = y - u @ (u.T @ y)
     return float(rest @ rest), u.shape[1]
 
@@ -245,7 +246,7 @@ def _free_arm_indices(model: JointErrorModel) -> np.ndarray:
     """Return the arm's identifiable parameters: neither the rig's nor the gauge's."""
     layout = model.layout
     out = np.ones(layout.n_parameters, bool)
-    out[_rig_indices(layout)] = False
+    out[rig_indices(layout)] = False
     out[gauge_indices(model.robot, layout)] = False
     return np.flatnonzero(out)
 
@@ -256,7 +257,7 @@ def _align_rig(model: JointErrorModel, q, poses: np.ndarray, w: np.ndarray,
     the whitened metric (Gauss-Newton), with the whitened directions `away` (orthonormal
     columns) taken out of the metric when given; return (aligned model, gap f (N, 6),
     Jacobian (6N, P))."""
-    rig = _rig_indices(model.layout)
+    rig = rig_indices(model.layout)
 
     def white(x: np.ndarray) -> np.ndarray:
         x = w @ x
@@ -316,7 +317,7 @@ def gap_test(before: Fit, q, observed: np.ndarray, white: Whitening, *,
     change test observes another fit's predictions; a check loop (assessment.check) its own
     measurements."""
     layout = before.model.layout
-    rig = _rig_indices(layout)
+    rig = rig_indices(layout)
     res_a = loop_residual(before.model, q, observed)
     ja = res_a.d_parameters.reshape(res_a.f.size, -1)
     w = white.w
@@ -329,7 +330,7 @@ def gap_test(before: Fit, q, observed: np.ndarray, white: Whitening, *,
     if arm["changed"]:
         # What the rig explains of a changed arm's gap is partly the arm's own change (the
         # directions are not orthogonal): test the rig on what no arm change explains.
-        away = _orthonormal(w @ ja[:, _free_arm_indices(before.model)])
+        away = orthonormal(w @ ja[:, _free_arm_indices(before.model)])
         model, f_c, jac_c = _align_rig(before.model, q, observed, w, away)
         y0p = y0 - away @ (away.T @ y0)
         rest, rank = _projector_residual(np.c_[away, w @ jac_c[:, rig]], w @ f_c.reshape(-1))
@@ -393,7 +394,7 @@ def _size(f: np.ndarray, g_rig: np.ndarray, white: Whitening) -> dict:
     E|f_p|^2 = |delta_p|^2 + tr(M_p M_p'), Var = 4 delta_p' M_p M_p' delta_p + 2 tr((M_p M_p')^2).
     """
     n = len(f)
-    q_rig = _orthonormal(g_rig)
+    q_rig = orthonormal(g_rig)
     basis = (white.u * np.sqrt(white.lam)) / white.s[:, None]     # (6N, r): whitened -> physical
     m = basis - (basis @ q_rig) @ q_rig.T
     pos = np.zeros((n, 6), bool)
@@ -416,7 +417,8 @@ def _size(f: np.ndarray, g_rig: np.ndarray, white: Whitening) -> dict:
 NULL_DRAWS = 4000          # draws of the null distribution of the best single-cause test
 
 
-def _orthonormal(g: np.ndarray, tol: float = 1e-9) -> np.ndarray:
+def orthonormal(g: np.ndarray, tol: float = 1e-9) -> np.ndarray:
+    """Return an orthonormal basis (r, k) of the columns of g (r, m), rank by `tol`."""
     if g.shape[1] == 0:
         return g
     u, sv, _ = np.linalg.svd(g, full_matrices=False)
@@ -429,13 +431,13 @@ def _focused(layout, wj: np.ndarray, g_rig: np.ndarray, y: np.ndarray, arm_stat:
     likelihood ratio against "nothing changed", rig fitted out, ranked; and the family-wise
     p-value of the best one, from its null distribution (y ~ N(0, I), NULL_DRAWS draws with a
     fixed seed): the hypotheses overlap, so this is sharper than a Bonferroni bound."""
-    q_rig = _orthonormal(g_rig)
+    q_rig = orthonormal(g_rig)
     hyps, bases = [], []
     for joint in range(1, layout.n_joints + 1):
         for hyp in component_hypotheses(layout, joint):
             g = wj[:, list(hyp.indices)]
             g = g - q_rig @ (q_rig.T @ g)
-            basis = _orthonormal(g, 1e-6)
+            basis = orthonormal(g, 1e-6)
             # a direction the loop barely sees (its whitened norm tiny) is not a hypothesis
             if basis.shape[1] and np.linalg.norm(g) > 1e-6 * np.linalg.norm(wj):
                 hyps.append(hyp)

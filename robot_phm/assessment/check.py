@@ -31,7 +31,7 @@ from scipy import optimize, stats
 from ..estimation.measurements import Measurements
 from ..model import JointErrorModel, loop_residual
 from .accuracy import align_deviation
-from .change import (DEFAULT_ALPHA, NULL_DRAWS, Fit, Whitening, _orthonormal, _rig_indices,
+from .change import (DEFAULT_ALPHA, NULL_DRAWS, Fit, Whitening, orthonormal, rig_indices,
                      component_hypotheses, gap_test)
 
 DETECTION_POWER = 0.95
@@ -88,7 +88,7 @@ def _cause_columns(model: JointErrorModel, white: Whitening, q) -> tuple[list, n
     layout = model.layout
     res = loop_residual(model, q, model.camera_from_target(q))
     wj = white.w @ res.d_parameters.reshape(res.f.size, -1)
-    q_rig = _orthonormal(wj[:, _rig_indices(layout)])
+    q_rig = orthonormal(wj[:, rig_indices(layout)])
     hyps = [h for joint in range(1, layout.n_joints + 1)
             for h in component_hypotheses(layout, joint)]
     cols = wj[:, [h.indices[0] for h in hyps]]

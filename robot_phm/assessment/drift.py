@@ -15,8 +15,8 @@ from __future__ import annotations
 import numpy as np
 
 from ..model import loop_residual
-from .change import (Fit, _align_rig, _arm_decision, _noise_scale, _orthonormal,
-                     _rig_indices, _size, Whitening)
+from .change import (Fit, _align_rig, _arm_decision, _noise_scale, orthonormal,
+                     rig_indices, _size, Whitening)
 
 DEFAULT_WINDOW = 20         # assessments after the baseline the trend looks at
 # The trend test runs after every loop, so its alpha is its false alarms per loop: 0.01 would sit
@@ -58,8 +58,8 @@ def drift_test(baseline: Fit, series: list[tuple[float, Fit]], q, *, baseline_ho
         gaps.append(f)
     gaps = np.array(gaps)                                   # (T, N, 6)
     wj = white.w @ j0
-    g_rig = white.w @ j0[:, _rig_indices(layout)]
-    q_rig = _orthonormal(g_rig)
+    g_rig = white.w @ j0[:, rig_indices(layout)]
+    q_rig = orthonormal(g_rig)
     tt = hours - hours.mean()
     s_tt = float(tt @ tt)
     slope_f = np.einsum("t,tnm->nm", tt, gaps) / s_tt      # (N, 6) per hour

@@ -7,7 +7,7 @@ import time
 from pathlib import Path
 
 from ..model import layout_from_data
-from ..monitoring.assess import describe_check
+from ..monitoring.diagnostics import describe_check
 from ..monitoring.workflow import evaluation_joints
 from ..planning import PlanSettings, load_cell, save_loop
 from ..planning.check_loop import plan_check

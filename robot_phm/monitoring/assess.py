@@ -285,16 +285,6 @@ def check_loop(monitor: HealthMonitor, loop_id: str, *, robot_id: str, history,
     return record
 
 
-def describe_check(record: dict) -> str:
-    """Return a check loop's record as a line for people."""
-    check = record["check"]
-    return (f"check {record['loop_id']} ({record['poses']} poses) against the model of "
-            f"assessment {check['assessment_id']}: {check['verdict']['level']}: "
-            f"{check['verdict']['message']}; it finds any single cause from "
-            f"{record['detectable_95_tcp_m'] * 1e6:.1f} um at 95 % "
-            f"(the hardest: {record['detectable_95_worst_cause']})")
-
-
 def describe_change(change: dict | None) -> list[str]:
     """Return the change tests of a record (record["change"]) as lines for people."""
     if not change:

@@ -209,3 +209,31 @@ def active_model_status(active: dict | None, auto_accept: str) -> tuple[str, str
             {"assessment_id": active["assessment_id"],
              "age_s": round(time.time() - active["time"], 1), "decided_by": active["decided_by"],
              "checks_passed": checks.get("passed"), "auto_accept": auto_accept})
+
+
+def describe_check(record: dict) -> str:
+    """Return a check loop's record as a line for people."""
+    check = record["check"]
+    return (f"check {record['loop_id']} ({record['poses']} poses) against the model of "
+            f"assessment {check['assessment_id']}: {check['verdict']['level']}: "
+            f"{check['verdict']['message']}; it finds any single cause from "
+            f"{record['detectable_95_tcp_m'] * 1e6:.1f} um at 95 % "
+            f"(the hardest: {record['detectable_95_worst_cause']})")
+
+
+def check_status(record: dict | None) -> tuple[str, str, dict]:
+    """Return (level, message, values) of the estimator's `check` status: the latest check
+    loop's verdict against the accepted model (WARN when it found a change or a moved rig, or
+    could not be tested)."""
+    if record is None:
+        return "OK", "no check loop yet", {}
+    if "error" in record:
+        return "WARN", record["error"], {"check_loop_id": record["loop_id"]}
+    check = record["check"]
+    values = {"check_loop_id": record["loop_id"], "check_poses": record["poses"],
+              "check_p_value": check["arm"]["p_value"],
+              "check_rig_p_value": check["rig"]["p_value"],
+              "check_against_assessment": check["assessment_id"],
+              "check_detectable_95_m": record["detectable_95_tcp_m"],
+              "check_cause_joint": (check["verdict"]["cause"] or {}).get("joint", 0)}
+    return check["verdict"]["level"], describe_check(record), values

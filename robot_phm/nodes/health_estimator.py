@@ -7,7 +7,12 @@ are in (or on ~/assess) runs the estimator and the assessment in a worker thread
 result in the history (a SQLite file, or PostgreSQL for a fleet: parameter `history`; an
 assessment it cannot store now waits in data_dir/outbox and is sent when the database is back),
 and publishes /phm/assessment (JSON), /phm/joint_health
-(Float64MultiArray) and /diagnostics.
+(Float64MultiArray) and /diagnostics. A check loop (its started event's loop_kind "check") gives
+no model: it is tested against the accepted one (monitoring.assess.check_loop).
+
+Over 450 lines on purpose: a thin adapter still declares ~40 parameters with their descriptions
+and carries four duties of one process (pairing the streams, the assessment worker, the
+history's outbox and the model decisions); what it computes and says is in monitoring/.
 
 Threading: one single-threaded executor for every callback (it serves each ready subscription
 once per cycle, so the 125-500 Hz joint stream cannot starve the camera poses, and a camera pose
@@ -38,8 +43,9 @@ from ..io import topics
 from ..io.config_file import config_path
 from ..io.messages import (covariance_of, diagnostic_status, joint_order, pose_to_matrix,
                            stamp_to_seconds)
-from ..monitoring.assess import ChangeSettings, assess_loop, check_loop, describe_check
-from ..monitoring.diagnostics import (HealthThresholds, active_model_status, health_statuses,
+from ..monitoring.assess import ChangeSettings, assess_loop, check_loop
+from ..monitoring.diagnostics import (HealthThresholds, active_model_status, check_status,
+                                      describe_check, health_statuses,
                                       joint_figures)
 from ..monitoring.journal import LoopJournal
 from ..monitoring.monitor import HealthMonitor
@@ -449,22 +455,9 @@ class HealthEstimatorNode(GraphNode):
         yield self._check_status()
 
     def _check_status(self):
-        record = self.check_record
-        name = f"{node_label(self)}: check"
-        if record is None:
-            return diagnostic_status(name, "OK", "no check loop yet", self.hardware_id, {})
-        if "error" in record:
-            return diagnostic_status(name, "WARN", record["error"], self.hardware_id,
-                                     {"check_loop_id": record["loop_id"]})
-        check = record["check"]
-        values = {"check_loop_id": record["loop_id"], "check_poses": record["poses"],
-                  "check_p_value": check["arm"]["p_value"],
-                  "check_rig_p_value": check["rig"]["p_value"],
-                  "check_against_assessment": check["assessment_id"],
-                  "check_detectable_95_m": record["detectable_95_tcp_m"],
-                  "check_cause_joint": (check["verdict"]["cause"] or {}).get("joint", 0)}
-        return diagnostic_status(name, check["verdict"]["level"], describe_check(record),
-                                 self.hardware_id, values)
+        level, message, values = check_status(self.check_record)
+        return diagnostic_status(f"{node_label(self)}: check", level, message, self.hardware_id,
+                                 values)
 
     def _active_status(self):
         level, message, values = active_model_status(self.active, self.auto_accept)

@@ -16,7 +16,9 @@ Power (assessment.check): a cause c of size s (mean TCP change over the volume) 
 single-cause test a noncentrality s^2 |g_c|^2 / t_c^2, g_c its whitened direction with the rig
 fitted out and t_c its TCP change per unit coefficient. The selection is greedy: the pose that
 most raises the worst cause's |g_c| / t_c (then the sum of their logs, while some are unseen)
-and still fits the budget; then single swaps while they raise the worst cause.
+and still fits the budget; then single swaps while they raise the worst cause. The selection
+weighs the readings' noise only; the sizes it reports (assessment.check.detectable_changes)
+also count the accepted model's own uncertainty, as the check's statistic does.
 """
 
 from __future__ import annotations
@@ -26,7 +28,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..assessment.change import DEFAULT_ALPHA, Fit, _orthonormal, component_hypotheses
+from ..assessment.change import (DEFAULT_ALPHA, Fit, component_hypotheses, orthonormal,
+                                 rig_indices)
 from ..assessment.check import detectable_changes, positional, reading_covariance, tcp_per_unit
 from ..estimation.measurements import Measurements
 from ..estimation.solver import cramer_rao_covariance
@@ -98,11 +101,7 @@ class _Scorer:
         res = loop_residual(model, q, model.camera_from_target(q))
         root = np.linalg.cholesky(np.linalg.inv(per_pose))            # W_i = L L'
         rows = np.swapaxes(root, 1, 2) @ res.d_parameters              # (N, 6, P)
-        layout = model.layout
-        rig = np.r_[np.arange(layout.camera_from_base_slice.start,
-                              layout.camera_from_base_slice.stop),
-                    np.arange(layout.flange_from_target_slice.start,
-                              layout.flange_from_target_slice.stop)]
+        rig = rig_indices(model.layout)
         self.causes = rows[:, :, [h.indices[0] for h in hyps]] / t_unit   # per m of TCP change
         self.rig = rows[:, :, rig]
 
@@ -111,7 +110,7 @@ class _Scorer:
         the rig fitted out (from 3 poses on; before, the first poses are chosen without it)."""
         g = self.causes[chosen].reshape(-1, self.causes.shape[2])
         if len(chosen) >= 3:
-            u = _orthonormal(self.rig[chosen].reshape(-1, self.rig.shape[2]))
+            u = orthonormal(self.rig[chosen].reshape(-1, self.rig.shape[2]))
             g = g - u @ (u.T @ g)
         norms = np.linalg.norm(g, axis=0)
         return float(norms.min()), float(np.sum(np.log(np.maximum(norms, 1e-9 * norms.max()))))
