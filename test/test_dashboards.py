@@ -18,7 +18,7 @@ from std_msgs.msg import String
 
 from robot_phm.io import topics
 from robot_phm.io.messages import diagnostic_status, level_of
-from robot_phm.monitoring.diagnostics import HealthThresholds, health_statuses
+from robot_phm.monitoring.diagnostics import HealthThresholds, check_status, health_statuses
 from robot_phm.servers.health_view import ACCURACY, HealthBoard
 from robot_phm.servers.opcua import NAMESPACE, add_user, hash_password, load_users
 
@@ -33,11 +33,20 @@ def _record(mean_scale: float = 1.0) -> dict:
     return record
 
 
+# A check loop's record as monitoring.assess.check_loop makes it (what the dashboards show).
+CHECK = {"loop_id": "ur3_check-0004-310.0", "poses": 11, "detectable_95_tcp_m": 3.8e-6,
+         "detectable_95_worst_cause": "joint 1 ez T2 (varying with joint 1's angle)",
+         "check": {"assessment_id": 7, "arm": {"p_value": 0.42}, "rig": {"p_value": 0.61},
+                   "verdict": {"level": "OK", "cause": None,
+                               "message": "no change (arm p = 0.42, rig p = 0.61)"}}}
+
+
 def _statuses(record: dict, counts=None) -> list[tuple]:
     inputs = {"joint_age_s": 0.2, "camera_age_s": 0.3, "active_loop": "L7", "frames": 12,
               "windows": 3}
     return [(f"health_estimator: {name}", level, message, values) for name, level, message, values
-            in health_statuses(record, None, counts or {}, inputs, HealthThresholds())]
+            in health_statuses(record, None, counts or {}, inputs, HealthThresholds())] + [
+        ("health_estimator: check", *check_status(CHECK))]
 
 
 def _array(statuses) -> DiagnosticArray:
@@ -73,6 +82,9 @@ def test_the_board_holds_what_the_estimator_publishes():
         assert joint["dominant_component"] == row["dominant_component"]
     assert robot.inputs["bad_inputs"] == 2 and robot.inputs["frames"] == 12
     assert robot.inputs["joint_age"] == pytest.approx(0.2)
+    assert robot.check["p_value"] == pytest.approx(0.42) and robot.check["poses"] == 11
+    assert robot.check["detectable_95"] == pytest.approx(3.8e-6)
+    assert robot.check["loop_id"] == CHECK["loop_id"] and robot.check["level"] == 0
     # The worst part decides: the trend is STALE without a history, measurement WARNs.
     assert robot.level in (1, 2, 3) and robot.message
     # Other nodes' statuses are not ours; a broken one does not break the board.
@@ -277,6 +289,7 @@ def test_opcua_serves_the_published_figures_with_units(opcua):
             out["joint2"] = await (await _node(client, "Joints", "Joint2",
                                                "DominantComponent")).read_value()
             out["level"] = await (await _node(client, "Health", "Level")).read_value()
+            out["check"] = await (await _node(client, "Check", "PValue")).read_value()
             # Read-only: a client cannot write the figures.
             from asyncua import ua
 
@@ -291,6 +304,7 @@ def test_opcua_serves_the_published_figures_with_units(opcua):
         assert served == pytest.approx(published, rel=1e-5), key
     assert out["joint2"] == _record()["joints"][1]["dominant_component"]
     assert out["level"] in (1, 2, 3)
+    assert out["check"] == pytest.approx(0.42)
 
 
 def test_opcua_subscription_sees_the_next_assessment(opcua):
@@ -584,6 +598,9 @@ def test_prometheus_exporter_serves_the_figures(ros):
     assert value("robot_phm_last_assessment_timestamp_seconds") == 1_765_000_000
     assert value("robot_phm_bad_inputs") == 3 and value("robot_phm_frames") == 12
     assert value("robot_phm_health_level") in (1, 2, 3)
+    assert value("robot_phm_check_p_value") == pytest.approx(0.42)
+    assert value("robot_phm_check_level") == 0
+    assert value("robot_phm_check_detectable_95_meters") == pytest.approx(3.8e-6)
     # Bound to loopback only.
     port = node.port
     other = [a for a in socket.gethostbyname_ex(socket.gethostname())[2]

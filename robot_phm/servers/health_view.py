@@ -40,6 +40,11 @@ INPUTS = [("joint_age", "joint_age_s", "s"), ("camera_age", "camera_age_s", "s")
           ("frames", "frames", ""), ("windows", "windows", "")]
 # The robot's active model (the one compensation uses): which assessment's, how old.
 ACTIVE = [("assessment_id", "assessment_id", ""), ("age", "age_s", "s")]
+# The latest check loop against the active model (assessment.check).
+CHECK = [("p_value", "check_p_value", ""), ("rig_p_value", "check_rig_p_value", ""),
+         ("poses", "check_poses", ""), ("against_assessment", "check_against_assessment", ""),
+         ("detectable_95", "check_detectable_95_m", "m"),
+         ("cause_joint", "check_cause_joint", "")]
 
 
 def _number(text) -> float:
@@ -69,6 +74,9 @@ class RobotHealth:
     active_model: dict = field(default_factory=lambda: {
         **{k: math.nan for k, _, _ in ACTIVE}, "checks_passed": False, "decided_by": "",
         "message": "no diagnostics yet"})
+    check: dict = field(default_factory=lambda: {**{k: math.nan for k, _, _ in CHECK},
+                                                 "loop_id": "", "level": 3,
+                                                 "message": "no check loop yet"})
     statuses: dict = field(default_factory=dict)      # part -> (level, message)
 
     @property
@@ -123,6 +131,11 @@ class HealthBoard:
                 robot.active_model["checks_passed"] = values.get("checks_passed") == "true"
                 robot.active_model["decided_by"] = values.get("decided_by", "")
                 robot.active_model["message"] = message
+            elif part == "check":
+                for key, source, _ in CHECK:
+                    robot.check[key] = _number(values.get(source))
+                robot.check["loop_id"] = values.get("check_loop_id", "")
+                robot.check["level"], robot.check["message"] = int(level), message
             elif part == "measurement":
                 for key, source, _ in INPUTS:
                     robot.inputs[key] = _number(values.get(source))

@@ -41,7 +41,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..io.config_file import ConfigError, load_yaml
-from .health_view import (ACCURACY, ACTIVE, CHANGE, INPUTS, JOINT, JOINTS, LEVELS, LIFE,
+from .health_view import (ACCURACY, ACTIVE, CHANGE, CHECK, INPUTS, JOINT, JOINTS, LEVELS, LIFE,
                           RobotHealth)
 from .opcua_trust import Refusal, TrustList, load_certificate, needs_renewal, remove_for_renewal
 
@@ -416,7 +416,7 @@ def _camel(name: str) -> str:
 _UNIT_OF = {**{f"{group}.{_camel(key)}": unit
                for group, table in (("Accuracy", ACCURACY), ("Change", CHANGE),
                                     ("RemainingLife", LIFE), ("Inputs", INPUTS),
-                                    ("ActiveModel", ACTIVE))
+                                    ("ActiveModel", ACTIVE), ("Check", CHECK))
                for key, _, unit in table},
             **{f"Joint{j}.{_camel(key)}": unit for j in JOINTS for key, _, unit in JOINT}}
 
@@ -433,7 +433,7 @@ def flatten(health: RobotHealth) -> dict:
            "Health.Message": health.message}
     for group, figures in (("Accuracy", health.accuracy), ("Change", health.change),
                            ("RemainingLife", health.life), ("Inputs", health.inputs),
-                           ("ActiveModel", health.active_model)):
+                           ("ActiveModel", health.active_model), ("Check", health.check)):
         for key, value in figures.items():
             out[f"{group}.{_camel(key)}"] = value
     for j, row in health.joints.items():

@@ -56,6 +56,12 @@ class HealthMetrics:
                                                         "accepted or activated")
         self.active_checks = g("active_model_checks_passed", "1 when every check of the "
                                                              "active model passed")
+        self.check_p = g("check_p_value", "p-value of the latest check loop against the "
+                                          "active model (arm, rig fitted out)")
+        self.check_level = g("check_level", "latest check loop: 0 OK, 1 WARN (a change or a "
+                                            "moved rig), 3 none yet")
+        self.check_detectable = g("check_detectable_95_meters", "smallest change of the "
+                                  "hardest single cause the latest check finds at 95 %, mean TCP")
 
     def _gauge(self, name: str, documentation: str, labels=()):
         return Gauge(f"robot_phm_{name}", documentation, ["robot_id", *labels],
@@ -88,6 +94,9 @@ class HealthMetrics:
             self.active_id.labels(rid).set(h.active_model["assessment_id"])
             self.active_age.labels(rid).set(h.active_model["age"])
             self.active_checks.labels(rid).set(float(h.active_model["checks_passed"]))
+            self.check_p.labels(rid).set(h.check["p_value"])
+            self.check_level.labels(rid).set(h.check["level"])
+            self.check_detectable.labels(rid).set(h.check["detectable_95"])
 
 
 # A connection that says nothing for this long is dropped and its thread freed.
