@@ -172,3 +172,20 @@ def test_plan_check_from_the_command_line(tmp_path):
                           str(config_path("ur3_loop_short.yaml")), "--out", str(out)],
                          capture_output=True, text=True, timeout=300)
     assert bad.returncode == 2 and "at least 3 poses" in bad.stderr, bad.stderr
+
+
+def test_checks_run_often_and_the_full_loop_when_due_or_when_a_check_fired():
+    from robot_phm.planning.executor import due_loop
+
+    def due(now, last_full, last_check, pending=False, has_check=True, full=3600.0):
+        return due_loop(now, full_period=full, check_period=300.0, last_full=last_full,
+                        last_check=last_check, full_pending=pending, has_check=has_check)
+
+    assert due(0.0, None, None) == "full"                 # nothing run yet: the full loop
+    assert due(100.0, 0.0, None) == "check"
+    assert due(200.0, 0.0, 100.0) is None                 # the check ran 100 s ago
+    assert due(400.0, 0.0, 100.0) == "check"
+    assert due(410.0, 0.0, 400.0, pending=True) == "full"  # a check fired: at once
+    assert due(3700.0, 0.0, 3600.0) == "full"             # the full loop's period wins
+    assert due(100.0, 0.0, None, has_check=False) is None
+    assert due(100.0, None, None, full=0.0) == "check"    # checks only; full loops on request

@@ -28,7 +28,7 @@ from ..io.config_file import config_path
 from ..io.messages import (diagnostic_status, joint_order, joint_trajectory, stamp_to_seconds)
 from ..kinematics import load_robot
 from ..planning import load_loop
-from ..planning.executor import ExecutionLimits, LoopExecutor
+from ..planning.executor import ExecutionLimits, LoopExecutor, due_loop
 from ..planning.segments import Motion
 from ..io.topics import local
 from .common import (CAMERA_POSES, LATCHED, LATCHED_LISTENER, DiagnosticsPublisher, GraphNode,
@@ -205,20 +205,14 @@ class LoopExecutorNode(GraphNode):
         return response
 
     def _due(self, now: float) -> str | None:
-        """Return which loop is due now, if any: the full one when a check fired or its period
-        passed, else the check loop when its period passed."""
+        """Return which loop is due now (planning.executor.due_loop), when one can start."""
         if self.runner.state not in ("idle", "done") or self.runner.q is None \
                 or self.window_pub.get_subscription_count() < self.min_listeners:
             return None
-        if self.pending_full:
-            return "full"
-        if self.period > 0 and (self.last_run_start is None
-                                or now - self.last_run_start >= self.period):
-            return "full"
-        if self.check_loop is not None and self.check_period > 0 and (
-                self.last_check_start is None or now - self.last_check_start >= self.check_period):
-            return "check"
-        return None
+        return due_loop(now, full_period=self.period, check_period=self.check_period,
+                        last_full=self.last_run_start, last_check=self.last_check_start,
+                        full_pending=bool(self.pending_full),
+                        has_check=self.check_loop is not None)
 
     def _tick(self) -> None:
         now = now_seconds(self)

@@ -324,3 +324,19 @@ class LoopExecutor:
         self._refused_at_command = self.robot_state.get("commands_refused", 0)
         self._command, self._sent, self._started_moving = Action("command", points, times), now, False
         return [self._command]
+
+
+def due_loop(now: float, *, full_period: float, check_period: float, last_full: float | None,
+             last_check: float | None, full_pending: bool, has_check: bool) -> str | None:
+    """Return which loop a periodic executor starts now ("full", "check") or None: the full
+    loop when a check fired (full_pending) or its period passed, else the check loop when its
+    period passed (periods 0: never on their own)."""
+    if full_pending:
+        return "full"
+    if full_period > 0 and (last_full is None or now - last_full >= full_period):
+        return "full"
+    if has_check and check_period > 0 and (last_check is None
+                                           or now - last_check >= check_period):
+        return "check"
+    return None
+
