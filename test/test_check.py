@@ -17,7 +17,7 @@ from robot_phm.kinematics.se3 import make_transform, so3_exp
 from robot_phm.model import ERROR_COMPONENTS, layout_from_data
 from robot_phm.monitoring.workflow import calibrate, evaluation_joints
 from robot_phm.planning import PlanSettings, load_cell, load_loop
-from robot_phm.planning.check_loop import CHECK_SIGMAS, plan_check, tour
+from robot_phm.planning.check_loop import ARRIVAL_S, CHECK_SIGMAS, plan_check, tour
 from robot_phm.planning.collision import CollisionWorld
 from robot_phm.planning.segments import Singularity, verify_loop
 from robot_phm.sim.synthetic import make_measurements
@@ -103,12 +103,22 @@ def test_a_check_loop_fits_its_budget_and_every_move_is_verified(bench):
     assert all(np.min(np.abs(full_q - p.joints).max(axis=1)) < 1e-12 for p in loop.poses)
     # The time is the executor's: moves + settle + dwell, the move to the first from the last.
     closed = [loop.poses[-1], *loop.poses]
+    full = bench["full"].poses
     with CollisionWorld(cell) as world:
         problems, times = verify_loop(world, Singularity(), bench["motion"], closed)
+        # ... entered from where a full loop leaves the arm, left to where the next one starts
+        # (a check in the demo was once stopped by a collision on the way in).
+        entry, _ = verify_loop(world, Singularity(), bench["motion"], [full[-1], loop.poses[0]])
+        leave, _ = verify_loop(world, Singularity(), bench["motion"], [loop.poses[-1], full[0]])
     assert not problems, problems
+    assert loop.settings["entered_from"] and not entry, entry
+    assert loop.settings["leaves_to"] and not leave, leave
     assert np.allclose(times[1:], [p.move_time for p in loop.poses], atol=1e-3)
-    assert plan.robot_time_s == pytest.approx(sum(p.move_time + p.dwell + 0.3
-                                                  for p in loop.poses), abs=1e-6)
+    inward = max(loop.poses[0].move_time,
+                 bench["motion"].joint_move_time(full[-1].joints, loop.poses[0].joints))
+    assert plan.robot_time_s == pytest.approx(
+        inward + sum(p.move_time for p in loop.poses[1:])
+        + sum(p.dwell + 0.3 + ARRIVAL_S for p in loop.poses), abs=1e-6)
     # What it could miss, per cause, from the same statistic as the check.
     found = plan.detectable
     assert found["worst_tcp_m"] == max(c["tcp_m"] for c in found["causes"])

@@ -33,6 +33,7 @@ from ..planning.executor import ExecutionLimits
 from ..sim.synthetic import make_measurements
 from .detection import Runner, _init_worker, chain_sigmas, make_setup
 
+CURVE_SIZES_M = (2e-6, 3.5e-6, 5e-6)     # the power curve's sizes, beside size_m
 
 def _check_one(args) -> tuple[float, bool, tuple]:
     """Return (p-value, arm flagged, the verdict's cause: (joint, component, tied joints) or
@@ -95,22 +96,32 @@ def check_bench(console: Console | None = None, *, budget_s: float = 60.0,
         out["false_alarms"] = float(np.mean([r[1] for r in null]))
         out["null_checks"] = len(null)
         out["null_uniform_ks_p"] = float(stats.kstest(p[p < 1.0], "uniform").pvalue)
-        jobs, owners = [], []
-        for h, hyp in enumerate(hyps):
-            c = setup.truth.joint_error_coefficients.copy().reshape(-1)
-            index = hyp.indices[0]
-            if not moving[h]:
-                continue                     # moves no TCP position: has no size to inject
-            c[index] += size_m / t_unit[h]
-            changed = setup.truth.with_coefficients(c.reshape(
-                setup.truth.joint_error_coefficients.shape))
-            for b in bases:
-                for _ in range(n_cause):
-                    jobs.append((b, changed, q, setup.sigmas, seed, alpha))
-                    owners.append(h)
-                    seed += 1
+        jobs, owners = [], []            # owners: (cause, size) of each job
+        for size, per_base in ((size_m, n_cause), *((c, max(n_cause // 2, 1))
+                                                    for c in CURVE_SIZES_M)):
+            for h, hyp in enumerate(hyps):
+                if not moving[h]:
+                    continue                 # moves no TCP position: has no size to inject
+                c = setup.truth.joint_error_coefficients.copy().reshape(-1)
+                c[hyp.indices[0]] += size / t_unit[h]
+                changed = setup.truth.with_coefficients(c.reshape(
+                    setup.truth.joint_error_coefficients.shape))
+                for b in bases:
+                    for _ in range(per_base):
+                        jobs.append((b, changed, q, setup.sigmas, seed, alpha))
+                        owners.append((h, size))
+                        seed += 1
         results = pool.map(_check_one, jobs, chunksize=16)
-    owners = np.array(owners)
+    curve = {}
+    for size in CURVE_SIZES_M:
+        rates = [np.mean([results[i][1] for i, o in enumerate(owners) if o == (h, size)])
+                 for h in sorted({h for h, z in owners if z == size})]
+        curve[f"{size * 1e6:g} um"] = {"mean_found": float(np.mean(rates)),
+                                       "worst_found": float(np.min(rates)),
+                                       "causes_at_95": float(np.mean(np.array(rates) >= 0.95))}
+    keep = [i for i, o in enumerate(owners) if o[1] == size_m]
+    results = [results[i] for i in keep]
+    owners = np.array([owners[i][0] for i in keep])
     sigma_meas = make_measurements(setup.truth, q, sigma_joint=setup.sigmas[0],
                                    sigma_position=setup.sigmas[1],
                                    sigma_rotation=setup.sigmas[2], seed=0).measurements
@@ -131,6 +142,7 @@ def check_bench(console: Console | None = None, *, budget_s: float = 60.0,
                      "predicted_95_tcp_m": predicted_by_name.get(
                          (hyps[h].joint, hyps[h].name), float("inf"))})
     out["causes"] = rows
+    out["power_curve"] = curve
     found = np.array([r["found"] for r in rows])
     out["causes_found_95"] = float(np.mean(found >= 0.95))
     out["mean_found"] = float(found.mean())
@@ -167,6 +179,9 @@ def _print(console: Console, out: dict, plan, alpha: float) -> None:
         f"{out['causes_found_95']:.0%} of the causes at >= 95 %), named in "
         f"{out['mean_named']:.1%} (among tied causes of other joints {out['mean_named_among_tied']:.1%}); predicted: every cause found at 95 % from "
         f"{out['predicted_worst_95_tcp_m'] * 1e6:.1f} um\n"
+        "power against size (found, mean over causes / worst cause / causes at >= 95 %): "
+        + "; ".join(f"{k} {v['mean_found']:.0%} / {v['worst_found']:.0%} / "
+                    f"{v['causes_at_95']:.0%}" for k, v in out["power_curve"].items()) + "\n"
         f"robot time: check {out['check_robot_time_s']:.1f} s against the full loop's "
         f"{out['full_robot_time_s']:.1f} s ({out['check_robot_time_s'] / out['full_robot_time_s']:.0%})"
         f"\nordering alone, the full loop's joint moves (closed, collisions not checked): "

@@ -41,11 +41,17 @@ def check_loop(console, sim, data: Path, timeout: float) -> dict | None:
     history.decide(record["assessment_id"], "accept", by="robot-phm demo",
                    reason="the demo accepts its last model to check against")
     history.close()
+    heard = len(sim.events)
     sim.start_loop(check=True)
     started = time.monotonic()
-    if not sim.spin_until(lambda: any(r.get("kind") == "check" or "error" in r
-                                      for r in sim.records[-1:]), timeout):
+
+    def aborted():
+        return next((e for e in sim.events[heard:] if e["event"] == "aborted"), None)
+    if not sim.spin_until(lambda: aborted() or any(r.get("kind") == "check" or "error" in r
+                                                   for r in sim.records[-1:]), timeout):
         raise RuntimeError("the check loop gave no verdict in time; see the estimator's log")
+    if aborted():
+        raise RuntimeError(f"the check loop was aborted: {aborted()['reason']}")
     check = sim.records[-1]
     if "error" in check:
         raise RuntimeError(check["error"])

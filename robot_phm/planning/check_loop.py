@@ -3,9 +3,13 @@ cause within a budget of robot time, visited in a verified tour ordered for time
 
 Robot time, as the executor spends it (planning/executor.py): per pose the move that reaches it
 (a synchronised joint move at the loop's speed and acceleration limits, Motion.joint_move_time),
-the settle time and the dwell (the camera's static window). The tour is closed: the first pose
+the settle time, the dwell (the camera's static window) and an arrival allowance (ARRIVAL_S). The tour is closed: the first pose
 is reached from the last, as when checks repeat, so every second from the first command to the
 last frame is counted whatever the arm did before (at most the move from elsewhere differs).
+The tour starts where a clear joint move enters it from the full loop's last pose (where the arm
+stands after a full loop) and its end leaves by one to the full loop's first (where a full loop
+after a check starts); from anywhere else the first move is the cell's to make safe, as for any
+loop.
 
 The poses come from the full loop: the accepted model was fitted there, so its predictions and
 their covariance hold (nothing is extrapolated), and each pose is already clear and visible. The
@@ -49,6 +53,10 @@ from .segments import Motion, check_joint_move
 # goes in with --sigmas. Only the detectable sizes scale with it: the choice of poses depends on
 # the ratios.
 CHECK_SIGMAS = (4.9e-6, 0.75e-6, np.radians(2.32 / 3600))     # joint rad, position m, rotation rad
+# What the executor spends per pose beyond the move, settling and dwell: arriving within its
+# tolerance, the window's last frames (measured in the simulated cell: an 11-pose check planned
+# at 60.25 s ran 60.8 s, 0.05 s a pose; twice that is allowed).
+ARRIVAL_S = 0.1
 
 
 def tour(cost: np.ndarray) -> tuple[list[int], float]:
@@ -169,6 +177,64 @@ def _choose(scorer: _Scorer, moves, stop, budget_s: float, chosen: list[int],
     return chosen
 
 
+def _entry(world: CollisionWorld, motion: Motion, q_all: np.ndarray, visit: list[int]) -> dict:
+    """Return where the closed tour starts. After a full loop the arm stands at its last pose, and
+    a full loop after a check starts at its first: the start entered from the former by a clear
+    joint move, whose previous pose leaves to the latter by one, the shortest such (then one
+    with a clear entry only; then the tour as it is, said)."""
+    last, first = q_all[-1], q_all[0]
+    options = []
+    for k, i in enumerate(visit):
+        into = i == len(q_all) - 1 or check_joint_move(world, last, q_all[i])[0] is not None
+        out = visit[k - 1] == 0 or check_joint_move(world, q_all[visit[k - 1]], first)[0] \
+            is not None
+        if into:
+            options.append((not out, motion.joint_move_time(last, q_all[i]), k, out))
+    if not options:
+        return {"index": 0, "entered_from": None, "leaves_to": None,
+                "message": "no pose of the check can be reached from the full loop's last by a "
+                           "clear joint move: bring the arm to its first pose yourself"}
+    _, _, k, out = min(options)
+    return {"index": k, "entered_from": "the full loop's last pose",
+            "leaves_to": "the full loop's first pose" if out else None,
+            "message": "entered from the full loop's last pose"
+                       + (", left towards its first" if out else
+                          "; no clear move from its end to the full loop's first pose")}
+
+
+def _verified_tour(world: CollisionWorld, scorer: _Scorer, motion: Motion, moves, stop,
+                   budget_s: float, q_all: np.ndarray, clear: dict) -> tuple[list[int], dict]:
+    """Return (the poses in visiting order, the entry: _entry) of the best set whose closed tour
+    fits budget_s, every move of the tour checked for collisions (once: `clear` remembers; a
+    move that collides is never taken again: moves set to infinity)."""
+    banned: set[int] = set()
+    chosen = _choose(scorer, moves, stop, budget_s, [], banned)
+    while True:
+        if len(chosen) < 3:
+            raise ValueError(f"no 3 of the loop's poses fit a budget of {budget_s:g} s")
+        order, moving = tour(moves[np.ix_(chosen, chosen)])
+        visit = [chosen[k] for k in order]
+        if np.isfinite(moving):
+            blocked = 0
+            for k in range(len(visit)):
+                a, b = sorted((visit[k - 1], visit[k]))
+                if (a, b) not in clear:
+                    clear[a, b] = check_joint_move(world, q_all[a], q_all[b])[0] is not None
+                if not clear[a, b]:
+                    moves[a, b] = moves[b, a] = np.inf
+                    blocked += 1
+            if not blocked:
+                entry = _entry(world, motion, q_all, visit)
+                return visit[entry["index"]:] + visit[:entry["index"]], entry
+            if seconds(moves, stop, chosen) <= budget_s:
+                continue                     # the same poses, another tour
+        # No tour through these poses fits: the one with the fewest clear moves goes.
+        worst = min(chosen, key=lambda c: np.isfinite(moves[c, chosen]).sum())
+        banned.add(worst)
+        chosen = _choose(scorer, moves, stop, budget_s, [c for c in chosen if c != worst],
+                         banned)
+
+
 def plan_check(cell: Cell, full: Loop, budget_s: float, motion: Motion, q_eval: np.ndarray, *,
                limits: ExecutionLimits | None = None, dwell: float | None = None,
                sigmas: tuple[float, float, float] = CHECK_SIGMAS, alpha: float = DEFAULT_ALPHA,
@@ -206,41 +272,32 @@ def plan_check(cell: Cell, full: Loop, budget_s: float, motion: Motion, q_eval: 
     # obstacle, reached by a straight line in the full loop, may leave no joint move at all).
     moves = np.array([[motion.joint_move_time(a, b) for b in q_all] for a in q_all])
     clear: dict[tuple[int, int], bool] = {}
-    banned: set[int] = set()
-    chosen = _choose(scorer, moves, stop, budget_s, [], banned)
     with CollisionWorld(cell) as world:
-        while True:
-            if len(chosen) < 3:
-                raise ValueError(f"no 3 of the loop's poses fit a budget of {budget_s:g} s")
-            order, moving = tour(moves[np.ix_(chosen, chosen)])
-            visit = [chosen[k] for k in order]
-            if np.isfinite(moving):
-                blocked = 0
-                for k in range(len(visit)):
-                    a, b = sorted((visit[k - 1], visit[k]))
-                    if (a, b) not in clear:
-                        clear[a, b] = check_joint_move(world, q_all[a], q_all[b])[0] is not None
-                    if not clear[a, b]:
-                        moves[a, b] = moves[b, a] = np.inf
-                        blocked += 1
-                if not blocked:
-                    break
-                if seconds(moves, stop, chosen) <= budget_s:
-                    continue                 # the same poses, another tour
-            # No tour through these poses fits: the one with the fewest clear moves goes.
-            worst = min(chosen, key=lambda c: np.isfinite(moves[c, chosen]).sum())
-            banned.add(worst)
-            chosen = _choose(scorer, moves, stop, budget_s,
-                             [c for c in chosen if c != worst], banned)
-    say(f"{len(chosen)} of the loop's {len(q_all)} poses chosen; {len(clear)} joint moves "
-        f"checked for collisions, {sum(not v for v in clear.values())} collide")
+        target = budget_s
+        for _ in range(6):
+            visit, entry = _verified_tour(world, scorer, motion, moves, stop, target, q_all,
+                                          clear)
+            # Counted as the executor spends it: the move in (from the full loop's last pose,
+            # or the tour's own closing move when checks repeat: the longer), the moves, the
+            # stops and the arrival allowance per pose.
+            inward = max(moves[visit[-1], visit[0]],
+                         motion.joint_move_time(q_all[-1], q_all[visit[0]]))
+            robot_time = float(sum(moves[visit[k - 1], visit[k]] for k in range(1, len(visit)))
+                               + inward + stop[visit].sum() + ARRIVAL_S * len(visit))
+            if robot_time <= budget_s:
+                break
+            target -= robot_time - budget_s + 0.05
+        else:
+            raise ValueError(f"no check loop's robot time fits a budget of {budget_s:g} s")
+    say(f"{len(visit)} of the loop's {len(q_all)} poses chosen; {len(clear)} joint moves "
+        f"checked for collisions, {sum(not v for v in clear.values())} collide; "
+        f"{entry['message']}")
     poses = []
     for k, i in enumerate(visit):
         src = full.poses[i]
         move = moves[visit[k - 1], i]
         poses.append(LoopPose(f"c{k:02d}_{src.name}", q_all[i].copy(),
                               forward(robot, q_all[i]), "joint", float(dwells[i]), float(move)))
-    robot_time = float(sum(p.move_time for p in poses) + stop[visit].sum())
     found = detectable_changes(accepted, q_all[visit], per_pose[visit], q_eval, alpha=alpha)
     settings = {"kind": "check", "budget_s": float(budget_s),
                 "from_loop": str(full.source) if full.source else None,
@@ -248,6 +305,7 @@ def plan_check(cell: Cell, full: Loop, budget_s: float, motion: Motion, q_eval: 
                 "speed_fraction": full.settings.get("speed_fraction"),
                 "joint_acceleration": float(motion.joint_acceleration),
                 "settle_time": float(limits.settle_time),
+                "entered_from": entry["entered_from"], "leaves_to": entry["leaves_to"],
                 "sigmas": {"joint_rad": float(sigmas[0]), "position_m": float(sigmas[1]),
                            "rotation_rad": float(sigmas[2])}}
     scores = {"poses": len(poses), "run_time_s": robot_time, "closed_tour": True,
