@@ -357,3 +357,32 @@ def test_a_dead_bridges_queued_samples_do_not_move_the_arm(executor):
     assert executor.sample_time == 10.0 and not executor.qd.any()
     executor.on_joints(0.5, q0, np.zeros(6), 10.2)                # a bridge whose clock restarted
     assert executor.sample_time == 0.5
+
+
+def test_the_executor_runs_its_check_loop_and_refuses_what_does_not_fit(cell):
+    from dataclasses import replace
+
+    full = load_loop(config_path("ur3_loop.yaml"))
+    full.poses = full.poses[:4]
+    check = replace(full, poses=full.poses[1:3], settings={"kind": "check"})
+    ex = LoopExecutor(full, cell.robot, Motion(cell.robot.max_speed * 0.5), ExecutionLimits(),
+                      check_loop=check)
+    ex.on_joints(0.0, full.poses[0].joints, np.zeros(6), 0.0)
+    driver = Driver(ex)
+    driver.q = full.poses[0].joints
+    actions = driver.run(ex.start(0.0, "C1", kind="check"))
+    started = actions[0].info
+    assert started["loop_kind"] == "check" and started["poses"] == 2
+    windows = [a.info for a in actions if a.kind == "window"]
+    assert [w["pose_name"] for w in windows] == [p.name for p in check.poses]
+    assert ex.state == "done" and ex.kind == "check"
+    with pytest.raises(ValueError, match="the last run was the check loop"):
+        ex.start(driver.t, "F1", 2)                  # a full loop is not resumed mid-way here
+    actions = driver.run(ex.start(driver.t, "F1"))
+    assert actions[0].info["loop_kind"] == "full" and actions[0].info["poses"] == 4
+    alone = LoopExecutor(full, cell.robot, Motion(cell.robot.max_speed * 0.5))
+    alone.on_joints(0.0, full.poses[0].joints, np.zeros(6), 0.0)
+    with pytest.raises(ValueError, match="no check loop to run"):
+        alone.start(0.0, "C2", kind="check")
+    with pytest.raises(ValueError, match="not a check loop"):
+        LoopExecutor(full, cell.robot, Motion(cell.robot.max_speed), check_loop=full)

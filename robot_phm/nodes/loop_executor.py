@@ -190,12 +190,13 @@ class LoopExecutorNode(GraphNode):
 
     def _on_resume(self, request, response):
         chosen = self.get_parameter("resume_from").value
+        kind = self.runner.kind                  # the loop that ran last: full or check
         if chosen >= 0:
-            return self._start(response, chosen)
+            return self._start(response, chosen, kind)
         if self.runner.state != "aborted":
             response.success, response.message = False, f"nothing to resume ({self.runner.state})"
             return response
-        return self._start(response, self.runner.index)
+        return self._start(response, self.runner.index, kind)
 
     def _on_abort(self, request, response):
         actions = self.runner.abort(now_seconds(self), "aborted on request")
