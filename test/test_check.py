@@ -199,3 +199,41 @@ def test_checks_run_often_and_the_full_loop_when_due_or_when_a_check_fired():
     assert due(3700.0, 0.0, 3600.0) == "full"             # the full loop's period wins
     assert due(100.0, 0.0, None, has_check=False) is None
     assert due(100.0, None, None, full=0.0) == "check"    # checks only; full loops on request
+
+
+def test_a_recorded_check_loop_replays_against_the_historys_accepted_model(tmp_path):
+    """The sample run's loop, recorded as a check loop: replay tests it against the history's
+    accepted model, or says why it cannot; it never becomes an assessment."""
+    import json as json_
+
+    from robot_phm.io import topics
+    from robot_phm.io.bag import McapRecorder, read_messages, typestore
+    from robot_phm.io.config_file import sample_bag
+    from robot_phm.kinematics import load_robot
+    from robot_phm.monitoring.replay import replay_bag
+    from robot_phm.storage.history import History
+
+    robot = load_robot("ur3")
+    history = History(tmp_path / "h.sqlite")
+    (record,), _ = replay_bag(sample_bag(), robot, robot_id="ur3-sim", history=history)
+    store = typestore()
+    bag = tmp_path / "check.mcap"
+    writer = McapRecorder(bag)
+    for topic, typename, log_time, msg, data in read_messages(sample_bag(), None, raw=True):
+        if topic == topics.LOOP_STATUS:
+            event = json_.loads(msg.data)
+            if event["event"] == "started":
+                event["loop_kind"] = "check"
+            msg.data = json_.dumps(event)
+            data = bytes(store.serialize_cdr(msg, typename))
+        writer.write(topic, typename, data, log_time)
+    writer.close()
+    records, info = replay_bag(bag, robot, robot_id="ur3-sim")     # no history: not tested
+    assert records == [] and "give --history" in info["checks"][0]["skipped"]
+    history.decide(record["assessment_id"], "accept", by="test")
+    records, info = replay_bag(bag, robot, robot_id="ur3-sim", history=history)
+    assert records == []
+    (check,) = info["checks"]
+    assert check["kind"] == "check" and check["check"]["assessment_id"] == record["assessment_id"]
+    assert check["poses"] == record["poses"]
+    assert [c["loop_id"] for c in history.checks("ur3-sim")] == [check["loop_id"]]

@@ -13,7 +13,7 @@ def _cmd_replay(args) -> int:
     from pathlib import Path
 
     from ..kinematics import load_robot
-    from ..monitoring.replay import HealthRecording, format_record, replay_bag
+    from ..monitoring.replay import HealthRecording, format_check, format_record, replay_bag
     from ..storage.history import History
 
     if args.record and Path(args.record).resolve() == Path(args.bag).resolve():
@@ -45,6 +45,8 @@ def _cmd_replay(args) -> int:
             print(counts["salvaged"])
         for record in records:
             print("\n".join(format_record(record)))
+        for check in counts["checks"]:
+            print(format_check(check))
         if counts["bad_inputs"]:
             print(f"bad inputs ignored: {counts['bad_inputs']}")
         if recording is not None:

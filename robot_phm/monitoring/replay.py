@@ -18,8 +18,8 @@ from ..io.bag import (BagError, BagReport, McapRecorder, diagnostic_array, float
                       read_messages, string_message)
 from ..io.messages import covariance_of, joint_order, pose_to_matrix, stamp_to_seconds
 from ..kinematics import RobotModel
-from .assess import assess_loop, describe_change
-from .diagnostics import HealthThresholds, health_statuses, joint_figures
+from .assess import assess_loop, check_loop, describe_change
+from .diagnostics import HealthThresholds, describe_check, health_statuses, joint_figures
 from .monitor import HealthMonitor
 
 INPUT_TYPES = {topics.JOINT_STATES: "sensor_msgs/msg/JointState",
@@ -135,9 +135,24 @@ def replay_bag(path, robot: RobotModel, *, robot_id: str | None = None, history=
             recording.assessment(record, int(now[0] * 1e9), history)
         return record
 
+    checks: list[dict] = []
+
     def assess_ready():
         for loop_id in monitor.take_ready():
-            records.append(assess(loop_id))
+            if monitor.loops[loop_id].loop_kind == "check":
+                checks.append(check(loop_id))
+            else:
+                records.append(assess(loop_id))
+
+    def check(loop_id):
+        """A check loop gives no model: tested against the history's accepted one, if any."""
+        robot_id = arm_id(loop_id)
+        if history is None or history.active(robot_id) is None:
+            monitor.mark_assessed(loop_id)
+            return {"loop_id": loop_id, "kind": "check",
+                    "skipped": "not tested: a check loop is tested against an accepted model "
+                               "(give --history with one)"}
+        return check_loop(monitor, loop_id, robot_id=robot_id, history=history)
 
     report = BagReport()
     for bag_topic, typename, log_time, msg, data in read_messages(path, set(recorded_as), report,
@@ -210,12 +225,19 @@ def replay_bag(path, robot: RobotModel, *, robot_id: str | None = None, history=
         raise BagError(f"{path}: no messages on {', '.join(missing)}; not a recording of the "
                        "robot_phm graph" + (" (or of no cell in this namespace)" if namespace
                                             else ""))
-    if not records:
+    if not records and not checks:
         raise BagError(f"{path}: no loop completed in this recording "
                        f"({len(monitor.loops)} started)")
-    return records, {"messages": seen, "bad_inputs": dict(monitor.counts),
+    return records, {"messages": seen, "bad_inputs": dict(monitor.counts), "checks": checks,
                      "notes": dict(monitor.notes),
                      "salvaged": report.describe(path) if report.salvaged else ""}
+
+
+def format_check(record: dict) -> str:
+    """Return a replayed check loop's line: its verdict, or why it was not tested."""
+    if "skipped" in record:
+        return f"check {record['loop_id']}: {record['skipped']}"
+    return describe_check(record)
 
 
 def format_record(record: dict) -> list[str]:
