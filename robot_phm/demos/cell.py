@@ -68,11 +68,16 @@ def truth_figures(stored, sim_time: float, truth_file=None, loops_ended: int = 0
 # (raised inside a destructor, Python prints "Exception ignored" and goes on: seen when numpy
 # closed a file); the graph's waits see this and stop.
 STOP = threading.Event()
+# Set while the graph runs: only then does Ctrl-C raise at once. Before (the set-up: planning
+# the check loop, scipy's Cython code, which prints a KeyboardInterrupt raised inside it as
+# "Exception ignored" with its traceback), it only sets STOP, and the run stops before the graph.
+RAISE = threading.Event()
 
 
 def _on_sigint(signum, frame):
     STOP.set()
-    raise KeyboardInterrupt
+    if RAISE.is_set():
+        raise KeyboardInterrupt
 
 
 class SimGraph(GraphProbe):
@@ -339,6 +344,7 @@ def run(console: Console | None = None, *, out_dir="out", n_poses: int | None = 
     console = console or Console()
     started = time.monotonic()
     STOP.clear()
+    RAISE.clear()
     signal.signal(signal.SIGINT, _on_sigint)
     out = Path(out_dir)
     data = out / "demo"
@@ -388,6 +394,7 @@ def run(console: Console | None = None, *, out_dir="out", n_poses: int | None = 
     dashboards = [s.name for s in specs if s.executable in DASHBOARDS]
     if STOP.is_set():
         raise KeyboardInterrupt
+    RAISE.set()
     with open(out / "demo_nodes.log", "w") as log, SimGraph(specs, env, log) as sim:
         sim.wait_ready(listeners=3)
         sim.spin_until(lambda: len(sim.endpoints) >= len(dashboards), 30)
