@@ -66,13 +66,14 @@ def ros():
 # processes share one worker and so run one after the other, each with the other core busy
 # with the pure computations: the condition every live test must pass in anyway, without two
 # graphs competing for the same two cores. Measured on fresh clones (2-core machine, idle,
-# 2026-12-22): 9:42, 10:35 (the demo interrupt test hanging 90 s, fixed since) and 9:15 of tests;
-# the live worker is the critical path (the shipped 64-pose graph ~175-180 s, the two-cell
-# fleet, one cell the 7-joint arm, ~160-180 s, the estimator restart ~55 s, the active-model
-# graph ~50-60 s). Before BLAS ran on one thread per process (above) the same tests took
-# ~1,300 core-seconds: OpenBLAS's spinning threads. Splitting the live tests into two groups
-# that run side by side was tried twice, before that fix, and was slower (11:45 and 11:25
-# against 11:01): the graphs then slow each other down.
+# `make test` with the set-up, three in a row, 2026-12-24): 8:45, 9:22 and 8:53 (tests 8:06-8:38;
+# before the scheduler below, 2026-12-22: 10:21-11:46). The live worker is the critical path
+# (the shipped 64-pose graph ~168 s, the two-cell fleet, one cell the 7-joint arm, ~115-140 s,
+# the active-model graph with its check loops ~80 s, the estimator restart ~53 s); the other
+# worker's pure tests take about as long. Before BLAS ran on one thread per process (above) the
+# same tests took ~1,300 core-seconds: OpenBLAS's spinning threads. Splitting the live tests
+# into two groups that run side by side was tried twice, before that fix, and was slower (11:45
+# and 11:25 against 11:01): the graphs then slow each other down.
 # In the live group's order: the long graphs first, a file of short tests last. xdist hands a
 # worker its next unit of work when one test of its current unit is left (a worker runs a test
 # only once it holds the next), and that unit then runs after the live group, on the critical

@@ -90,6 +90,11 @@ def test_a_changed_joint_is_found_and_named_and_a_moved_camera_is_the_rig(bench)
     test = _check(fit, moved, q, 8)
     v = verdict(test)
     assert v["rig_moved"] and not v["arm_changed"], v["message"]
+    # Poses beyond the range the model was fitted on: refused, with the joint and the way out.
+    far = q.copy()
+    far[:, 0] += 0.5
+    with pytest.raises(ValueError, match="reaches joint 1 .* beyond the range"):
+        _check(fit, truth, far, 9)
 
 
 def test_a_check_loop_fits_its_budget_and_every_move_is_verified(bench):

@@ -35,6 +35,7 @@ from .change import (DEFAULT_ALPHA, NULL_DRAWS, Fit, Whitening, orthonormal, rig
                      component_hypotheses, gap_test)
 
 DETECTION_POWER = 0.95
+RANGE_TOLERANCE = 1e-3      # rad a check's joints may read beyond the model's range (encoders)
 
 
 def reading_covariance(model: JointErrorModel, meas: Measurements) -> np.ndarray:
@@ -65,6 +66,17 @@ def _checked(accepted: Fit, meas: Measurements) -> None:
     if meas.joints.shape[1] != accepted.model.robot.n_joints:
         raise ValueError(f"the check loop's joints have {meas.joints.shape[1]} columns, the "
                          f"accepted model's arm {accepted.model.robot.n_joints} joints")
+    # The model says nothing beyond the range it was fitted on (a check of another loop's poses).
+    layout = accepted.model.layout
+    below = layout.joint_lower - meas.joints.min(axis=0)
+    above = meas.joints.max(axis=0) - layout.joint_upper
+    beyond = np.maximum(below, above)
+    if np.any(beyond > RANGE_TOLERANCE):
+        j = int(np.argmax(beyond))
+        raise ValueError(f"the check loop reaches joint {j + 1} {beyond[j]:.3f} rad beyond the "
+                         f"range the accepted model was fitted on ({layout.joint_lower[j]:.3f}.."
+                         f"{layout.joint_upper[j]:.3f} rad): plan the check from that model's "
+                         "loop (robot-phm plan --check --loop)")
 
 
 def check_test(accepted: Fit, meas: Measurements, *, alpha: float = DEFAULT_ALPHA) -> dict:

@@ -115,7 +115,7 @@ def plot_compensation(errors: dict, path) -> Path:
     ax.set_xlabel("expected flange position error over the volume (mm, base and tool "
                   "aligned, under the model's posterior)")
     ax.set_ylabel("poses")
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="upper right")       # errors pile up on the left
     path = Path(path)
     fig.savefig(path, dpi=110)
     plt.close(fig)
