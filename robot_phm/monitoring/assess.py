@@ -255,7 +255,10 @@ def check_loop(monitor: HealthMonitor, loop_id: str, *, robot_id: str, history,
     settings = change or ChangeSettings()
     meas, info = monitor.measurements(loop_id)
     info.pop("commanded_joints", None)
-    active = history.active(robot_id) if history is not None else None
+    if history is None:
+        raise ValueError(f"check loop {loop_id}: no history to find the accepted model in (it "
+                         "cannot be opened now); a check is tested against that model")
+    active = history.active(robot_id)
     if active is None:
         raise ValueError(f"check loop {loop_id}: no accepted model for {robot_id} to test it "
                          "against (accept one: robot-phm model accept, or the estimator's "
