@@ -177,12 +177,14 @@ def test_a_tour_is_closed_and_never_longer_than_nearest_neighbour():
 def test_plan_check_from_the_command_line(tmp_path):
     out = tmp_path / "check.yaml"
     done = subprocess.run([ROBOT_PHM, "plan", "--check", "--budget", "30", "--loop",
-                           str(config_path("ur3_loop_short.yaml")), "--out", str(out)],
+                           str(config_path("ur3_loop_short.yaml")), "--out", str(out),
+                           "--sigmas", "2e-5", "2e-5", "2.4e-4"],
                           capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
     assert "s of robot time (budget 30 s" in done.stdout and "finds at 95 %" in done.stdout
     loop = load_loop(out)
     assert loop.settings["kind"] == "check" and loop.scores["run_time_s"] <= 30
+    assert loop.settings["sigmas"]["position_m"] == 2e-5
     bad = subprocess.run([ROBOT_PHM, "plan", "--check", "--budget", "2", "--loop",
                           str(config_path("ur3_loop_short.yaml")), "--out", str(out)],
                          capture_output=True, text=True, timeout=300)

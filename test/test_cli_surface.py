@@ -29,7 +29,7 @@ COMMANDS = {
     "export-kinematics": "model --format --out --robot --accept-failed-checks",
     "assess": "model --out",
     "plan": "--robot --cell --config --out --show --plot --poses --order --speed --table-height "
-            "--check --budget --loop",
+            "--check --budget --loop --sigmas",
     "opcua-user": "users_file name --password-stdin",
     "opcua-trust": "pki certificate --list --revoke",
     "measure": "left right --rig --target --stamp-left --stamp-right --exposure",

@@ -98,8 +98,9 @@ def _plan_check(args) -> int:
     q = full.joints
     q_eval = evaluation_joints(nominal_model(cell, layout_from_data(
         q, int(full.settings.get("order", 2)))))
+    noise = {} if args.sigmas is None else {"sigmas": tuple(args.sigmas)}
     plan = plan_check(cell, full, args.budget, settings.motion(cell), q_eval,
-                      log=lambda msg: print(msg, flush=True))
+                      log=lambda msg: print(msg, flush=True), **noise)
     save_loop(plan.loop, args.out)
     found = plan.detectable
     print(f"wrote {args.out}: a check loop of {len(plan.loop.poses)} of {full_file}'s "
@@ -134,4 +135,8 @@ def register(sub) -> None:
                    help="check loop: robot time in s (moves, settling, dwell; default 60)")
     p.add_argument("--loop", help="check loop: the full loop it draws from "
                    "(default config/ROBOT_loop.yaml)")
+    p.add_argument("--sigmas", type=float, nargs=3,
+                   metavar=("JOINT_RAD", "POSITION_M", "ROTATION_RAD"),
+                   help="check loop: the noise per pose of your cell's windows (default the "
+                        "simulated chain's, 4.9e-6 rad, 0.75e-6 m, 1.1e-5 rad)")
     p.set_defaults(func=_cmd_plan)
