@@ -417,6 +417,18 @@ def _size(f: np.ndarray, g_rig: np.ndarray, white: Whitening) -> dict:
 NULL_DRAWS = 4000          # draws of the null distribution of the best single-cause test
 
 
+def null_draws(r: int, q_rig: np.ndarray, scale_dof: float | None) -> np.ndarray:
+    """Return NULL_DRAWS whitened gaps without change (NULL_DRAWS, r): y ~ N(0, I) with the rig's
+    directions q_rig fitted out, each divided by its own estimated noise scale when the scale
+    has scale_dof degrees of freedom; a fixed seed, so every test draws the same."""
+    rng = np.random.default_rng(0)
+    z = rng.standard_normal((NULL_DRAWS, r))
+    z -= (z @ q_rig) @ q_rig.T
+    if scale_dof is not None:
+        z /= np.sqrt(rng.chisquare(scale_dof, NULL_DRAWS) / scale_dof)[:, None]
+    return z
+
+
 def orthonormal(g: np.ndarray, tol: float = 1e-9) -> np.ndarray:
     """Return an orthonormal basis (r, k) of the columns of g (r, m), rank by `tol`."""
     if g.shape[1] == 0:
@@ -447,11 +459,7 @@ def _focused(layout, wj: np.ndarray, g_rig: np.ndarray, y: np.ndarray, arm_stat:
     dof = np.array([b.shape[1] for b in bases])
     stat = np.array([float(np.sum((b.T @ y) ** 2)) for b in bases])
     p = np.array([_sf(t, k, scale_dof) for t, k in zip(stat, dof)])
-    rng = np.random.default_rng(0)
-    z = rng.standard_normal((NULL_DRAWS, len(y)))
-    z -= (z @ q_rig) @ q_rig.T
-    if scale_dof is not None:       # each draw with its own estimated noise scale
-        z /= np.sqrt(rng.chisquare(scale_dof, NULL_DRAWS) / scale_dof)[:, None]
+    z = null_draws(len(y), q_rig, scale_dof)
     null = np.column_stack([np.sum((z @ b) ** 2, axis=1) for b in bases])    # (draws, H)
     if np.all(dof == dof[0]):       # the smallest p is the largest statistic
         exceed = np.sum(null.max(axis=1) >= stat.max())

@@ -31,7 +31,7 @@ from scipy import optimize, stats
 from ..estimation.measurements import Measurements
 from ..model import JointErrorModel, loop_residual
 from .accuracy import align_deviation
-from .change import (DEFAULT_ALPHA, NULL_DRAWS, Fit, Whitening, orthonormal, rig_indices,
+from .change import (DEFAULT_ALPHA, Fit, Whitening, null_draws, orthonormal, rig_indices,
                      component_hypotheses, gap_test)
 
 DETECTION_POWER = 0.95
@@ -79,17 +79,21 @@ def _checked(accepted: Fit, meas: Measurements) -> None:
                          "loop (robot-phm plan --check --loop)")
 
 
-def check_test(accepted: Fit, meas: Measurements, *, alpha: float = DEFAULT_ALPHA) -> dict:
+def check_test(accepted: Fit, meas: Measurements, *, alpha: float = DEFAULT_ALPHA,
+               q_eval=None) -> dict:
     """Test a check loop's measurements against the accepted model; see the module docstring.
     The readings' covariances are scaled by the variance factors the accepted fit estimated
     (accepted.factors). Returns the change test's dict (arm, rig, causes; change.verdict reads
-    it)."""
+    it); with q_eval, also what it could have missed ("detectable": detectable_changes')."""
     _checked(accepted, meas)
     meas = meas.scaled(accepted.factors)
     white = _gap_whitening(accepted, meas.joints, reading_covariance(accepted.model, meas))
     out = gap_test(accepted, meas.joints, meas.measured, white, scale_dof=accepted.noise_dof,
                    alpha=alpha)
     out["kind"] = "check"
+    if q_eval is not None:
+        out["detectable"] = _detectable(accepted, white, meas.joints, q_eval, alpha,
+                                        DETECTION_POWER)
     return out
 
 
@@ -112,12 +116,8 @@ def _cause_columns(model: JointErrorModel, white: Whitening, q) -> tuple[list, n
 def family_threshold(columns: np.ndarray, q_rig: np.ndarray, level: float,
                      scale_dof: float | None) -> float:
     """Return t with P(max over the single causes of (g_h' y)^2 / |g_h|^2 >= t) = level for y
-    without change (the same null draws as change._focused: y ~ N(0, I) off the rig)."""
-    rng = np.random.default_rng(0)
-    z = rng.standard_normal((NULL_DRAWS, columns.shape[0]))
-    z -= (z @ q_rig) @ q_rig.T
-    if scale_dof is not None:
-        z /= np.sqrt(rng.chisquare(scale_dof, NULL_DRAWS) / scale_dof)[:, None]
+    without change (the change test's own null draws, change.null_draws)."""
+    z = null_draws(columns.shape[0], q_rig, scale_dof)
     norms = np.linalg.norm(columns, axis=0)
     unit = columns[:, norms > 0] / norms[norms > 0]
     return float(np.quantile(np.max((z @ unit) ** 2, axis=1), 1.0 - level))
@@ -151,7 +151,10 @@ def detectable_changes(accepted: Fit, q, per_pose: np.ndarray, q_eval, *,
     """Return what a check at joints q (N, n) with per-pose residual covariances (N, 6, 6) finds:
     per single cause the smallest change found with `power`, as mean TCP change over q_eval (m),
     sorted worst first, and the worst (the size the check could miss)."""
-    white = _gap_whitening(accepted, q, per_pose)
+    return _detectable(accepted, _gap_whitening(accepted, q, per_pose), q, q_eval, alpha, power)
+
+
+def _detectable(accepted: Fit, white: Whitening, q, q_eval, alpha: float, power: float) -> dict:
     hyps, cols, q_rig = _cause_columns(accepted.model, white, q)
     seen = np.linalg.norm(cols, axis=0)
     if not np.any(seen):
@@ -159,8 +162,7 @@ def detectable_changes(accepted: Fit, q, per_pose: np.ndarray, q_eval, *,
     # The decision takes the single-cause test at alpha / 2 (change._arm_decision).
     threshold = family_threshold(cols, q_rig, alpha / 2, accepted.noise_dof)
     lam = noncentrality_for_power(threshold, power, accepted.noise_dof)
-    with np.errstate(divide="ignore"):
-        amplitude = np.where(seen > 0, np.sqrt(lam) / np.where(seen > 0, seen, 1.0), np.inf)
+    amplitude = np.where(seen > 0, np.sqrt(lam) / np.where(seen > 0, seen, 1.0), np.inf)
     t_unit = tcp_per_unit(accepted.model, hyps, q_eval)
     moving = positional(t_unit)
     sizes = np.where(moving, amplitude * np.where(moving, t_unit, 1.0), np.inf)

@@ -27,8 +27,8 @@ from ..assessment.check import (check_test, detectable_changes, positional, read
                                 tcp_per_unit)
 from ..io.config_file import config_path
 from ..monitoring.assess import DEFAULT_BASELINE_LOOPS
-from ..planning import PlanSettings, load_cell, load_loop
-from ..planning.check_loop import plan_check, tour
+from ..planning import load_cell, load_loop
+from ..planning.check_loop import loop_motion, plan_check, tour
 from ..planning.executor import ExecutionLimits
 from ..sim.synthetic import make_measurements
 from .detection import Runner, _init_worker, chain_sigmas, make_setup
@@ -57,9 +57,7 @@ def check_bench(console: Console | None = None, *, budget_s: float = 60.0,
     setup = make_setup(sigmas=sigmas)
     full = load_loop(config_path("ur3_loop.yaml"))
     cell = load_cell(full.cell_path())
-    motion = PlanSettings(speed_fraction=float(full.settings["speed_fraction"]),
-                          joint_acceleration=float(full.settings["joint_acceleration"])
-                          ).motion(cell)
+    motion = loop_motion(full, cell)
     plan = plan_check(cell, full, budget_s, motion, setup.q_eval, sigmas=setup.sigmas)
     q = plan.loop.joints
     limits = ExecutionLimits()

@@ -75,32 +75,18 @@ def _cmd_plan(args) -> int:
 
 
 def _plan_check(args) -> int:
+    from ..demos.check import plan_check_of
     from ..io.config_file import config_path
-    from ..model import layout_from_data
-    from ..monitoring.workflow import evaluation_joints
     from ..planning import load_cell, load_loop, save_loop
-    from ..planning.check_loop import plan_check
-    from ..planning.scoring import nominal_model
 
     full_file = args.loop or config_path(f"{args.robot}_loop.yaml")
     full = load_loop(full_file)
     cell_file = args.cell or full.cell_path()
     if cell_file is None:
         raise ValueError(f"{full_file}: names no cell file; give --cell")
-    cell = load_cell(cell_file)
-    settings = _plan_settings(args)
-    if args.speed is None and full.settings.get("speed_fraction"):
-        from dataclasses import replace
-
-        settings = replace(settings, speed_fraction=float(full.settings["speed_fraction"]),
-                           joint_acceleration=float(full.settings.get(
-                               "joint_acceleration", settings.joint_acceleration)))
-    q = full.joints
-    q_eval = evaluation_joints(nominal_model(cell, layout_from_data(
-        q, int(full.settings.get("order", 2)))))
     noise = {} if args.sigmas is None else {"sigmas": tuple(args.sigmas)}
-    plan = plan_check(cell, full, args.budget, settings.motion(cell), q_eval,
-                      log=lambda msg: print(msg, flush=True), **noise)
+    plan = plan_check_of(load_cell(cell_file), full, args.budget, speed_fraction=args.speed,
+                         log=lambda msg: print(msg, flush=True), **noise)
     save_loop(plan.loop, args.out)
     found = plan.detectable
     print(f"wrote {args.out}: a check loop of {len(plan.loop.poses)} of {full_file}'s "

@@ -9,24 +9,28 @@ from pathlib import Path
 from ..model import layout_from_data
 from ..monitoring.diagnostics import describe_check
 from ..monitoring.workflow import evaluation_joints
-from ..planning import PlanSettings, load_cell, save_loop
-from ..planning.check_loop import plan_check
+from ..planning import load_cell, save_loop
+from ..planning.check_loop import loop_motion, plan_check
 from ..planning.scoring import nominal_model
 from ..storage.history import History
 
 CHECK_BUDGET_S = 60.0
 
 
-def plan_demo_check(loop, cell_file, path: Path) -> Path:
-    """Plan the demo's check loop from its loop's poses (plan --check, 60 s); return its file."""
-    cell = load_cell(cell_file)
-    settings = PlanSettings(speed_fraction=float(loop.settings.get("speed_fraction", 0.5)),
-                            joint_acceleration=float(loop.settings.get("joint_acceleration",
-                                                                       1.4)))
+def plan_check_of(cell, loop, budget_s: float, *, speed_fraction: float | None = None,
+                  **options):
+    """Return the check loop (planning.check_loop.plan_check) of a full loop in its cell, at
+    the loop's own motion limits, its causes sized over the volume an assessment of that loop
+    evaluates: what `robot-phm plan --check` and the demo plan."""
     q_eval = evaluation_joints(nominal_model(cell, layout_from_data(
         loop.joints, int(loop.settings.get("order", 2)))))
-    plan = plan_check(cell, loop, CHECK_BUDGET_S, settings.motion(cell), q_eval)
-    return save_loop(plan.loop, path)
+    return plan_check(cell, loop, budget_s, loop_motion(loop, cell, speed_fraction), q_eval,
+                      **options)
+
+
+def plan_demo_check(loop, cell_file, path: Path) -> Path:
+    """Plan the demo's check loop from its loop's poses (plan --check, 60 s); return its file."""
+    return save_loop(plan_check_of(load_cell(cell_file), loop, CHECK_BUDGET_S).loop, path)
 
 
 def check_loop(console, sim, data: Path, timeout: float) -> dict | None:

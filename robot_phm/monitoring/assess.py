@@ -11,7 +11,7 @@ import numpy as np
 from ..assessment.change import DEFAULT_ALPHA, Fit, change_test, pooled, verdict
 from ..assessment.drift import DEFAULT_DRIFT_ALPHA, DEFAULT_WINDOW, drift_test
 from ..assessment.acceptance import model_checks
-from ..assessment.check import check_test, detectable_changes, reading_covariance
+from ..assessment.check import check_test
 from ..assessment.health import iso9283_pose
 from ..estimation.selection import Candidate
 from ..storage.history import HistoryError, HistoryQueued
@@ -266,9 +266,8 @@ def check_loop(monitor: HealthMonitor, loop_id: str, *, robot_id: str, history,
     _, model = history.record(active["assessment_id"])
     loaded = model_from_dict(model, f"{history.path}: assessment {active['assessment_id']}")
     fit = Fit.of(loaded.model, loaded.covariance, loaded.fit)
-    test = check_test(fit, meas, alpha=settings.alpha)
-    missed = detectable_changes(fit, meas.joints, reading_covariance(
-        fit.model, meas.scaled(fit.factors)), evaluation_joints(fit.model), alpha=settings.alpha)
+    test = check_test(fit, meas, alpha=settings.alpha, q_eval=evaluation_joints(fit.model))
+    missed = test.pop("detectable")
     now = time.time() if now is None else now
     record = {
         "kind": "check", "time": now, "stamp": float(meas.stamps[-1]),

@@ -28,7 +28,7 @@ also count the accepted model's own uncertainty, as the check's statistic does.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -36,12 +36,13 @@ from ..assessment.change import (DEFAULT_ALPHA, Fit, component_hypotheses, ortho
                                  rig_indices)
 from ..assessment.check import detectable_changes, positional, reading_covariance, tcp_per_unit
 from ..estimation.measurements import Measurements
-from ..estimation.solver import cramer_rao_covariance
+from ..estimation.solver import cramer_rao_covariance, whitened_jacobian_blocks
 from ..kinematics import forward
-from ..model import layout_from_data, loop_residual
+from ..model import layout_from_data
 from ..model.gauge import gauge_indices
 from .cell import Cell
 from .collision import CollisionWorld
+from .design import PlanSettings
 from .executor import ExecutionLimits
 from .loop_file import Loop, LoopPose
 from .scoring import nominal_model
@@ -105,13 +106,10 @@ class CheckPlan:
 class _Scorer:
     """Per candidate pose its whitened rows (6, P) of every single cause and of the rig."""
 
-    def __init__(self, model, q: np.ndarray, per_pose: np.ndarray, hyps, t_unit: np.ndarray):
-        res = loop_residual(model, q, model.camera_from_target(q))
-        root = np.linalg.cholesky(np.linalg.inv(per_pose))            # W_i = L L'
-        rows = np.swapaxes(root, 1, 2) @ res.d_parameters              # (N, 6, P)
-        rig = rig_indices(model.layout)
+    def __init__(self, model, meas: Measurements, hyps, t_unit: np.ndarray):
+        rows = whitened_jacobian_blocks(model, meas, np.arange(model.layout.n_parameters))
         self.causes = rows[:, :, [h.indices[0] for h in hyps]] / t_unit   # per m of TCP change
-        self.rig = rows[:, :, rig]
+        self.rig = rows[:, :, rig_indices(model.layout)]
 
     def score(self, chosen: list[int]) -> tuple[float, float]:
         """Return (the worst cause's |g_c| / t_c, the sum of log(...) with unseen ones floored),
@@ -122,6 +120,15 @@ class _Scorer:
             g = g - u @ (u.T @ g)
         norms = np.linalg.norm(g, axis=0)
         return float(norms.min()), float(np.sum(np.log(np.maximum(norms, 1e-9 * norms.max()))))
+
+
+def loop_motion(loop: Loop, cell: Cell, speed_fraction: float | None = None) -> Motion:
+    """Return the motion limits a loop was planned with (its settings' speed fraction and joint
+    acceleration, the planner's defaults where it names none), or at speed_fraction."""
+    base = PlanSettings()
+    return replace(base, speed_fraction=float(speed_fraction or loop.settings.get(
+        "speed_fraction", base.speed_fraction)), joint_acceleration=float(loop.settings.get(
+            "joint_acceleration", base.joint_acceleration))).motion(cell)
 
 
 def seconds(moves: np.ndarray, stop: np.ndarray, chosen: list[int]) -> float:
@@ -266,7 +273,7 @@ def plan_check(cell: Cell, full: Loop, budget_s: float, motion: Motion, q_eval: 
     t_unit = tcp_per_unit(model, hyps, q_eval)
     hyps = [h for h, moving in zip(hyps, positional(t_unit)) if moving]
     t_unit = t_unit[positional(t_unit)]
-    scorer = _Scorer(model, q_all, per_pose, hyps, t_unit)
+    scorer = _Scorer(model, meas, hyps, t_unit)
     # Joint moves between the loop's poses are new: each move a tour takes is checked for
     # collisions (once), and one that collides is never taken again (a pose close to an
     # obstacle, reached by a straight line in the full loop, may leave no joint move at all).
