@@ -25,6 +25,7 @@ from scipy import stats
 from ..assessment.change import DEFAULT_ALPHA, component_hypotheses, verdict
 from ..assessment.check import (check_test, detectable_changes, positional, reading_covariance,
                                 tcp_per_unit)
+from ..estimation.measurements import Measurements
 from ..io.config_file import config_path
 from ..monitoring.assess import DEFAULT_BASELINE_LOOPS
 from ..planning import load_cell, load_loop
@@ -120,9 +121,10 @@ def check_bench(console: Console | None = None, *, budget_s: float = 60.0,
     keep = [i for i, o in enumerate(owners) if o[1] == size_m]
     results = [results[i] for i in keep]
     owners = np.array([owners[i][0] for i in keep])
-    sigma_meas = make_measurements(setup.truth, q, sigma_joint=setup.sigmas[0],
-                                   sigma_position=setup.sigmas[1],
-                                   sigma_rotation=setup.sigmas[2], seed=0).measurements
+    sigma_meas = Measurements.isotropic(q, setup.truth.camera_from_target(q),
+                                        sigma_joint=setup.sigmas[0],
+                                        sigma_position=setup.sigmas[1],
+                                        sigma_rotation=setup.sigmas[2])
     predicted = detectable_changes(bases[0], q, reading_covariance(bases[0].model, sigma_meas),
                                    setup.q_eval, alpha=alpha)
     predicted_by_name = {(c["joint"], c["component"]): c["tcp_m"] for c in predicted["causes"]}

@@ -37,7 +37,7 @@ from ..planning import load_cell, load_loop, save_loop
 from ..sim.truth import load_sim_truth
 from ..storage.history import History
 from ..storage.model_file import model_from_dict
-from .check import check_loop, plan_demo_check
+from .check import plan_demo_check, run_check_loop
 from .report import write_report
 
 
@@ -434,7 +434,7 @@ def run(console: Console | None = None, *, out_dir="out", n_poses: int | None = 
             if served is not None:
                 console.print(f"Prometheus serves the assessment: robot_phm_position_error_"
                               f"meters{{stat=\"mean\"}} = {served * 1e3:.3f} mm")
-            check = check_loop(console, sim, data, timeout)
+            check = run_check_loop(console, sim, data, timeout)
         except KeyboardInterrupt:
             signal.signal(signal.SIGINT, signal.SIG_IGN)   # a second Ctrl-C orphans no node
             console.print("Ctrl-C: stopping the graph ...")

@@ -33,7 +33,7 @@ def plan_demo_check(loop, cell_file, path: Path) -> Path:
     return save_loop(plan_check_of(load_cell(cell_file), loop, CHECK_BUDGET_S).loop, path)
 
 
-def check_loop(console, sim, data: Path, timeout: float) -> dict | None:
+def run_check_loop(console, sim, data: Path, timeout: float) -> dict | None:
     """Accept the last loop's model (as an operator would, when its checks passed), run one
     check loop against it and print its verdict and robot time; return its record."""
     record = sim.records[-1]
