@@ -22,6 +22,8 @@ COMMANDS = {
     "urdf": "--robot --prefix",
     "calibrate": "measurements --robot --order --holdout --out --sigma-joint --sigma-pos "
                  "--sigma-rot --compliance --prior-sigma",
+    "compare": "baseline new --joints --sigma-pos --sigma-rot --alpha --practical "
+               "--as-measured --json",
     "validate": "model measurements --register --out",
     "predict": "model joints --out",
     "compensate": "model targets --out --robot --tool --near --allow-extrapolation "
@@ -39,7 +41,7 @@ COMMANDS = {
              "--fits --user-rig --pairs --chain --noise --budget --bag --truth",
 }
 BENCHES = ["kinematics", "estimator", "stereo", "graph", "soak", "detection", "history",
-           "coverage", "residuals", "compensation", "generalization", "check"]
+           "coverage", "residuals", "compensation", "generalization", "check", "thermal"]
 SCRIPTS = {
     "robot-phm": "robot_phm.cli:main",
     "stereo_camera": "robot_phm.nodes.stereo_camera:main",

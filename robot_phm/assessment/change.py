@@ -113,13 +113,7 @@ def pooled(fits: list[Fit]) -> Fit:
     for fit in fits:
         if fit.model.layout.n_parameters != layout.n_parameters:
             raise ValueError("pooled needs fits of one layout (order, compliance)")
-        m = fit.model.in_layout(layout)
-        delta = layout.join(m.joint_error_coefficients - ref.joint_error_coefficients,
-                            se3_log(invert(ref.camera_from_base) @ m.camera_from_base),
-                            se3_log(invert(ref.flange_from_target) @ m.flange_from_target))
-        if layout.n_compliances:
-            delta[layout.compliance_slice] = m.joint_compliance - ref.joint_compliance
-        delta -= np.linalg.lstsq(nulls[:, gauge].T, delta[gauge], rcond=None)[0] @ nulls
+        delta = in_gauge(tangent(ref, fit.model), nulls, gauge)
         h = np.linalg.inv(fit.covariance[np.ix_(free, free)])
         information += h
         weighted += h @ delta[free]
@@ -128,13 +122,35 @@ def pooled(fits: list[Fit]) -> Fit:
     step[free] = cov @ weighted
     covariance = np.zeros_like(fits[0].covariance)
     covariance[np.ix_(free, free)] = (cov + cov.T) / 2
+    return Fit(ref.retract(step), covariance, *pool_noise(fits))
+
+
+def pool_noise(fits: list[Fit]) -> tuple[float | None, dict]:
+    """Return the noise scale of a pool of fits: its dof (the sum; None if any fit took its
+    sigmas as given) and each group's variance factor averaged over the fits."""
     dofs = [f.noise_dof for f in fits]
-    # the noise scale of the pool: each group's variance factor averaged over the fits
     groups = set().union(*(f.factors for f in fits))
     factors = {g: float(np.sqrt(np.mean([f.factors.get(g, 1.0) ** 2 for f in fits])))
                for g in groups}
-    return Fit(ref.retract(step), covariance,
-               None if any(d is None for d in dofs) else float(sum(dofs)), factors)
+    return (None if any(d is None for d in dofs) else float(sum(dofs))), factors
+
+
+def tangent(ref: JointErrorModel, model: JointErrorModel) -> np.ndarray:
+    """Return model as a flat increment (P,) from ref, on ref's layout (retract's inverse)."""
+    layout = ref.layout
+    m = model.in_layout(layout)
+    delta = layout.join(m.joint_error_coefficients - ref.joint_error_coefficients,
+                        se3_log(invert(ref.camera_from_base) @ m.camera_from_base),
+                        se3_log(invert(ref.flange_from_target) @ m.flange_from_target))
+    if layout.n_compliances:
+        delta[layout.compliance_slice] = m.joint_compliance - ref.joint_compliance
+    return delta
+
+
+def in_gauge(delta: np.ndarray, nulls: np.ndarray, gauge: np.ndarray) -> np.ndarray:
+    """Return increments delta (P,) or (P, k) slid along the null directions nulls (z, P) until
+    their gauge parameters are zero: what they predict is kept, their gauge is ref's."""
+    return delta - nulls.T @ np.linalg.lstsq(nulls[:, gauge].T, delta[gauge], rcond=None)[0]
 
 
 def _scale_dof(before: Fit, after: Fit) -> float | None:
@@ -289,7 +305,8 @@ def _arm_decision(layout, wj: np.ndarray, g_rig: np.ndarray, y: np.ndarray, alph
     p = min(1.0, 2 * min(omnibus, focused["p_value"]))
     return {"statistic": arm_stat, "dof": dof_arm, "p_value": p, "changed": bool(p < alpha),
             "omnibus_p_value": omnibus, "focused_p_value": focused["p_value"],
-            "causes": focused["causes"], "rig_rank": rig_rank}
+            "causes": focused["causes"], "rig_rank": rig_rank,
+            "top_basis": focused.get("top_basis")}
 
 
 def change_test(before: Fit, after: Fit, q, *, sigma_position: float = 2e-5,
@@ -326,7 +343,9 @@ def gap_test(before: Fit, q, observed: np.ndarray, white: Whitening, *,
     y = w @ f.reshape(-1)
     g_rig = w @ jac[:, rig]
     arm = _arm_decision(layout, w @ jac, g_rig, y, alpha, scale_dof)
-    causes, rig_rank = arm.pop("causes"), arm.pop("rig_rank")
+    causes, rig_rank, top = arm.pop("causes"), arm.pop("rig_rank"), arm.pop("top_basis")
+    if causes:
+        causes[0] = {**causes[0], **_cause_size(top, y, white)}
     if arm["changed"]:
         # What the rig explains of a changed arm's gap is partly the arm's own change (the
         # directions are not orthogonal): test the rig on what no arm change explains.
@@ -414,6 +433,22 @@ def _size(f: np.ndarray, g_rig: np.ndarray, white: Whitening) -> dict:
             "raw_rms_m": raw, "noise_rms_m": float(np.sqrt(noise / n))}
 
 
+def _cause_size(basis: np.ndarray, y: np.ndarray, white: Whitening) -> dict:
+    """Return the RMS target position change (m) at the poses that one cause explains (the gap
+    y projected on its whitened basis (r, k), rig already fitted out), corrected for the noise
+    along it. Beside the arm's whole size (_size): where much of the gap's covariance lies
+    elsewhere (a thermal part's uncertainty), the whole size's noise correction swamps a change
+    one cause explains well."""
+    to_physical = (white.u * np.sqrt(white.lam)) / white.s[:, None]     # (6N, r)
+    n = len(white.s) // 6
+    pos = np.zeros((n, 6), bool)
+    pos[:, :3] = True
+    m = (to_physical @ basis)[pos.reshape(-1)]                           # (3N, k)
+    explained = m @ (basis.T @ y)
+    mean_square = (float(explained @ explained) - float(np.sum(m * m))) / n
+    return {"size_rms_m": float(np.sqrt(max(mean_square, 0.0)))}
+
+
 NULL_DRAWS = 4000          # draws of the null distribution of the best single-cause test
 
 
@@ -467,12 +502,13 @@ def _focused(layout, wj: np.ndarray, g_rig: np.ndarray, y: np.ndarray, arm_stat:
         exceed = np.sum(stats.chi2.sf(null, dof).min(axis=1) <= stats.chi2.sf(stat, dof).min())
     family_p = float((1 + exceed) / (NULL_DRAWS + 1))
     order = np.lexsort((-stat, p))
+    top_basis = bases[order[0]]
     causes = [{"joint": hyps[i].joint, "component": hyps[i].name, "statistic": float(stat[i]),
                "dof": int(dof[i]), "p_value": float(p[i]),
                # what is left of the arm's change once this cause is taken out
                "rest_p_value": _sf(max(arm_stat - stat[i], 0.0), dof_arm - dof[i], scale_dof)}
               for i in order[:10]]
-    return {"p_value": family_p, "causes": causes}
+    return {"p_value": family_p, "causes": causes, "top_basis": top_basis}
 
 
 def verdict(test: dict, *, practical_m: float = 0.0, rig_practical_m: float = 1e-4,
@@ -484,7 +520,10 @@ def verdict(test: dict, *, practical_m: float = 0.0, rig_practical_m: float = 1e
     moved by more than rig_practical_m or rig_practical_rad.
     """
     arm, rig = test["arm"], test["rig"]
-    arm_changed = arm["changed"] and arm["size_rms_m"] > practical_m
+    top = (test.get("causes") or [{}])[0]
+    # the size: the whole change's, or what its first cause explains where that is larger
+    size_m = max(arm["size_rms_m"], top.get("size_rms_m", 0.0))
+    arm_changed = arm["changed"] and size_m > practical_m
     rig_moved = rig["changed"] and (
         max(rig["camera_shift_m"], rig["target_shift_m"]) > rig_practical_m
         or max(rig["camera_turn_rad"], rig["target_turn_rad"]) > rig_practical_rad)
@@ -493,6 +532,8 @@ def verdict(test: dict, *, practical_m: float = 0.0, rig_practical_m: float = 1e
         top = (test.get("causes") or [None])[0]
         size = (f"{arm['size_rms_m'] * 1e6:.1f} um RMS (95 % {arm['size_rms_95_m'][0] * 1e6:.1f}"
                 f"-{arm['size_rms_95_m'][1] * 1e6:.1f}), p = {arm['p_value']:.2g}")
+        if size_m > arm["size_rms_m"]:
+            size = f"{size_m * 1e6:.1f} um RMS explained by its first cause (the whole: {size})"
         if top is None:
             parts.append(f"the arm changed: {size}")
         else:
@@ -509,7 +550,7 @@ def verdict(test: dict, *, practical_m: float = 0.0, rig_practical_m: float = 1e
                          f"{'' if alone else '; more than this one cause'}): {size}")
     elif arm["changed"]:
         parts.append(f"a significant arm change below the practical threshold "
-                     f"({arm['size_rms_m'] * 1e6:.1f} um RMS)")
+                     f"({size_m * 1e6:.1f} um RMS)")
     if rig_moved:
         parts.append(f"the camera or the target moved (camera {rig['camera_shift_m'] * 1e3:.2f}"
                      f" mm / {rig['camera_turn_rad'] * 1e3:.2f} mrad, target "

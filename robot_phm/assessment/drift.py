@@ -68,7 +68,7 @@ def drift_test(baseline: Fit, series: list[tuple[float, Fit]], q, *, baseline_ho
     # Whitened by the baseline's covariance alone: the noise scale is the baseline's estimate,
     # on its redundancy (not twice it, as for the sum of two fits' covariances in change.py).
     arm = _arm_decision(layout, wj, g_rig, y, alpha, baseline.noise_dof or None)
-    arm.pop("rig_rank")
+    arm.pop("rig_rank"), arm.pop("top_basis")
     size = _size(slope_f * np.sqrt(s_tt), g_rig, white)
     scale = 1.0 / np.sqrt(s_tt)
     return {**out, "status": "tested", **arm, "drifting": arm["changed"],

@@ -67,6 +67,11 @@ def _cmd_bench(args) -> int:
             from ..bench.check import check_bench
 
             check_bench(budget_s=args.budget, repeats=args.repeats)
+        elif args.what == "thermal":
+            from ..bench.thermal import thermal_bench
+
+            thermal_bench(days=max(int(round(8 * args.repeats)), 1),
+                          wear_days=max(int(round(20 * args.repeats)), 1))
         elif args.what == "kinematics":
             from ..bench.kinematics import kinematics
 
@@ -82,7 +87,7 @@ def register(sub) -> None:
     p = sub.add_parser("bench", help="print throughput and accuracy figures")
     p.add_argument("what", choices=["kinematics", "estimator", "stereo", "graph", "soak",
                                     "detection", "history", "coverage", "residuals",
-                                    "compensation", "generalization", "check"])
+                                    "compensation", "generalization", "check", "thermal"])
     p.add_argument("--robot", help="ur3 (default), another shorthand or FILE.urdf; "
                                    "generalization: the KR6 and the UR3 unless given")
     p.add_argument("--poses", type=int, help="graph, soak: poses of the short loop (default 30); "
@@ -94,7 +99,8 @@ def register(sub) -> None:
                    help="history: stored assessments the queries run over (default 10000)")
     p.add_argument("--repeats", type=positive, default=1.0,
                    help="detection: factor on the Monte Carlo counts (default 1: 200 no-change "
-                        "pairs, 100 per change; about 15 min)")
+                        "pairs, 100 per change; about 15 min); thermal: on the 8 plant days "
+                        "without wear and 20 with (about 3.5 min)")
     p.add_argument("--baseline-loops", type=at_least_one,
                    help="detection: loops pooled into each baseline (default 3, as the "
                         "estimator's baseline_loops)")

@@ -53,12 +53,15 @@ def _variance_line(group: str, vc: dict, given: tuple[float, str], chi2_per_dof:
 
 
 def _cmd_calibrate(args) -> int:
+    from dataclasses import replace
+
     import numpy as np
     from threadpoolctl import threadpool_limits
 
     from ..assessment.validation import validate, validation_lines
     from ..estimation import Measurements
-    from ..io.csv_io import read_measurement_csv
+    from ..assessment.thermal import conditions_text
+    from ..io.csv_io import read_conditions_csv, read_measurement_csv
     from ..kinematics import load_robot
     from ..model.extrapolation import describe_outside
     from ..monitoring.workflow import calibrate
@@ -66,6 +69,7 @@ def _cmd_calibrate(args) -> int:
 
     robot = load_robot(args.robot)
     stamps, joints, measured = read_measurement_csv(args.measurements, robot=robot)
+    temperatures, ambient = read_conditions_csv(args.measurements, robot.n_joints)
     six_d = measured.ndim == 3
     print(f"{args.measurements}: {len(joints)} {'6-D poses' if six_d else '3-D points'}"
           f"; given sigmas: joint {args.sigma_joint:g} rad, position {args.sigma_pos:g} m"
@@ -74,6 +78,7 @@ def _cmd_calibrate(args) -> int:
                                   sigma_position=args.sigma_pos,
                                   sigma_rotation=args.sigma_rot if six_d else None,
                                   stamps=stamps)
+    meas = replace(meas, temperatures=temperatures, ambient=ambient)
     held_out = None
     if args.holdout:
         rng = np.random.default_rng(0)
@@ -124,6 +129,9 @@ def _cmd_calibrate(args) -> int:
           "held at its edge and the uncertainty grows): "
           + ", ".join(f"j{j + 1} {lo:.0f}..{hi:.0f}" for j, (lo, hi) in enumerate(ranges))
           + " deg")
+    if summary["conditions"]:
+        print(f"conditions: {conditions_text(summary['conditions'])}; each pose moved to the "
+              "loop's mean temperature (the material's thermal sensitivity) before the fit")
     for warning in summary["warnings"]:
         print(f"warning: {warning}")
     print(f"wrote {args.out}")
@@ -133,6 +141,90 @@ def _cmd_calibrate(args) -> int:
         for line in validation_lines(report) + describe_outside(report["joints_outside"]):
             print(f"  {line}")
     return 0 if result.success else 1
+
+
+def _alpha(text: str) -> float:
+    value = float(text)
+    if not 0 < value < 1:
+        raise argparse.ArgumentTypeError(f"--alpha {text!r}: a false-alarm rate between 0 and 1")
+    return value
+
+
+def _cmd_compare(args) -> int:
+    import numpy as np
+
+    from ..assessment.change import Fit, change_test, verdict
+    from ..assessment.thermal import (conditions_text, referred, stored_sensitivity,
+                                      thermal_tcp_m)
+    from ..io.csv_io import read_joints_csv
+    from ..model import ParameterLayout
+    from ..model.gauge import generic_poses
+    from ..monitoring.workflow import evaluation_joints
+    from ..storage.model_file import load_model
+
+    before, after = load_model(args.baseline), load_model(args.new)
+    robot = before.model.robot
+    if after.model.robot.chain_digest != robot.chain_digest:
+        raise ValueError(f"{args.new} is a model of another arm ({after.model.robot.name}) than "
+                         f"{args.baseline} ({robot.name}): nothing to compare")
+    if after.model.layout.n_parameters != before.model.layout.n_parameters:
+        raise ValueError(f"{args.new} has {after.model.layout.n_parameters} parameters, "
+                         f"{args.baseline} {before.model.layout.n_parameters}: fit both with one "
+                         "--order (and --compliance or not)")
+    if before.kind != "pose" or after.kind != "pose":
+        raise ValueError("compare tests 6-D models (camera_from_target poses); a 3-D point "
+                         "model's rotation is not measured")
+    lower = np.maximum(before.model.layout.joint_lower, after.model.layout.joint_lower)
+    upper = np.minimum(before.model.layout.joint_upper, after.model.layout.joint_upper)
+    if np.any(lower >= upper):
+        j = int(np.argmax(lower >= upper))
+        raise ValueError(f"the two models share no range of joint {j + 1}: nothing to compare")
+    if args.joints:
+        q = read_joints_csv(args.joints, robot=robot)
+        outside = np.any((q < lower - 1e-9) | (q > upper + 1e-9), axis=1)
+        if outside.any():
+            raise ValueError(f"{args.joints}: {int(outside.sum())} of {len(q)} poses lie beyond "
+                             "the joint range both models share")
+    else:
+        q = generic_poses(robot, ParameterLayout.from_range(0, lower, upper), 64)
+    base = Fit.of(before.model, before.covariance, before.fit)
+    new = Fit.of(after.model, after.covariance, after.fit)
+    c_b, c_a = before.fit.get("conditions"), after.fit.get("conditions")
+    out: dict = {"baseline": str(args.baseline), "new": str(args.new), "poses": len(q),
+                 "conditions": {"baseline": c_b, "new": c_a}, "thermal": None}
+    print(f"baseline {args.baseline}: {conditions_text(c_b)}")
+    print(f"new      {args.new}: {conditions_text(c_a)}")
+    if c_b and c_a and not args.as_measured:
+        sens, source = stored_sensitivity(before.fit, robot.n_joints)
+        t_b = np.array(c_b["joint_temperature_c"])
+        t_a = np.array(c_a["joint_temperature_c"])
+        size = thermal_tcp_m(before.model, t_b, t_a, sens, evaluation_joints(before.model))
+        base = referred(base, t_b, t_a, sens)
+        out["thermal"] = {"sensitivity": source, "tcp_m": size}
+        print(f"like with like: the baseline moved to the new loop's temperatures with "
+              f"{source}: the thermal part is {size * 1e6:.1f} um mean TCP change, left out of "
+              "the test (its uncertainty carried)")
+    elif args.as_measured or c_b or c_a:
+        print("compared as measured" + (" (--as-measured)" if args.as_measured else
+                                         ": only one of the two recorded its temperatures"))
+    test = change_test(base, new, q, sigma_position=args.sigma_pos,
+                       sigma_rotation=args.sigma_rot, alpha=args.alpha)
+    v = verdict(test, practical_m=args.practical)
+    arm = test["arm"]
+    print(f"{v['level']}: {v['message']}")
+    print(f"arm: chi2 {arm['statistic']:.1f} / {arm['dof']} dof, p = {arm['p_value']:.3g}, "
+          f"change {arm['size_rms_m'] * 1e6:.1f} um RMS (95 % {arm['size_rms_95_m'][0] * 1e6:.1f}"
+          f"-{arm['size_rms_95_m'][1] * 1e6:.1f}) at {len(q)} poses")
+    for c in test["causes"][:3]:
+        print(f"  joint {c['joint']} {c['component']}: chi2 {c['statistic']:.1f}, "
+              f"p = {c['p_value']:.2g}")
+    out.update({"verdict": v, "test": test})
+    if args.json:
+        from ..storage.files import write_json_atomic
+
+        write_json_atomic(args.json, out)
+        print(f"wrote {args.json}")
+    return 1 if v["level"] == "WARN" else 0
 
 
 def _cmd_validate(args) -> int:
@@ -230,6 +322,26 @@ def register(sub) -> None:
                    help=f"with a fixed --order: prior sigma of every joint-error coefficient, "
                         f"m or rad (default {PRIOR_SIGMA:g}; 0: no prior)")
     p.set_defaults(func=_cmd_calibrate)
+    p = sub.add_parser("compare", help="has the arm changed between two stored models? "
+                                       "(like with like in temperature; exit 1 on a change)")
+    p.add_argument("baseline", help="model.json of the baseline")
+    p.add_argument("new", help="model.json to compare with it")
+    p.add_argument("--joints", help="CSV with q1..qn: the poses to compare at (default 64 "
+                                    "spread over the range both models share)")
+    p.add_argument("--sigma-pos", type=positive, default=2e-5,
+                   help="per-pose position noise, m, weighing positions against rotations "
+                        "(default 2e-5; the test's covariance is the models')")
+    p.add_argument("--sigma-rot", type=positive, default=2.5e-4,
+                   help="per-pose rotation noise, rad (default 2.5e-4)")
+    p.add_argument("--alpha", type=_alpha, default=0.01,
+                   help="false-alarm rate of the test (default 0.01)")
+    p.add_argument("--practical", type=non_negative, default=10e-6,
+                   help="an arm change below this RMS size (m) is not reported (default 1e-5)")
+    p.add_argument("--as-measured", action="store_true",
+                   help="compare without the thermal model even when both recorded "
+                        "temperatures")
+    p.add_argument("--json", help="compare.json to write (the test and its verdict)")
+    p.set_defaults(func=_cmd_compare)
     p = sub.add_parser("validate", help="test a model on another session's measurements "
                                         "against the nominal arm (exit 1 when worse)")
     p.add_argument("model")

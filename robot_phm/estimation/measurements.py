@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -28,6 +28,9 @@ class Measurements:
     independent modes at 1 sd, each moving all readings at once (same units and order as
     measurement_covariance). The fit does not weight by them (they do not average out); its
     result states the parameters' share of them (EstimationResult.systematic_covariance).
+
+    temperatures: (N, n) degC, the joints' temperatures the controller reported at each pose;
+    ambient: (N,) degC, the room's (either None when not recorded): the loop's conditions.
     """
 
     joints: np.ndarray
@@ -36,6 +39,8 @@ class Measurements:
     measurement_covariance: np.ndarray
     stamps: np.ndarray | None = None
     systematic: np.ndarray | None = None
+    temperatures: np.ndarray | None = None
+    ambient: np.ndarray | None = None
 
     def __post_init__(self):
         kind = measurement_kind(self.measured)
@@ -55,6 +60,18 @@ class Measurements:
                 self.systematic)[1:] != (n, m) or not np.all(np.isfinite(self.systematic))):
             raise ValueError(f"systematic must be finite modes of shape (k, {n}, {m}), got "
                              f"{np.shape(self.systematic)}")
+        for name, shape in (("temperatures", (n, nj)), ("ambient", (n,))):
+            value = getattr(self, name)
+            if value is None:
+                continue
+            value = np.asarray(value, dtype=float)
+            if value.shape != shape or not np.all(np.isfinite(value)):
+                raise ValueError(f"{name} must be finite degC of shape {shape}, got "
+                                 f"{np.shape(value)}")
+            if np.any(value < -50) or np.any(value > 150):
+                raise ValueError(f"{name} must be degC (-50..150), got {value.min():g}.."
+                                 f"{value.max():g}")
+            object.__setattr__(self, name, value)
 
     @property
     def kind(self) -> str:
@@ -89,15 +106,17 @@ class Measurements:
         f_q = factors.get("joints", 1.0)
         d = np.array([factors.get("positions", 1.0)] * 3 + [factors.get("rotations", 1.0)] * 3)
         d = d[:self.size]
-        return Measurements(self.joints, self.measured, self.joint_covariance * f_q ** 2,
-                            self.measurement_covariance * np.outer(d, d), self.stamps,
-                            self.systematic)
+        return replace(self, joint_covariance=self.joint_covariance * f_q ** 2,
+                       measurement_covariance=self.measurement_covariance * np.outer(d, d))
 
     def subset(self, mask) -> "Measurements":
+        def rows(value):
+            return None if value is None else value[mask]
+
         return Measurements(self.joints[mask], self.measured[mask], self.joint_covariance[mask],
-                            self.measurement_covariance[mask],
-                            None if self.stamps is None else self.stamps[mask],
-                            None if self.systematic is None else self.systematic[:, mask])
+                            self.measurement_covariance[mask], rows(self.stamps),
+                            None if self.systematic is None else self.systematic[:, mask],
+                            rows(self.temperatures), rows(self.ambient))
 
 
 def group_slices(m: int, n_joints: int = 6) -> dict[str, slice]:

@@ -1,11 +1,13 @@
-"""Measurement CSV: `stamp,q1..qn,x,y,z[,qx,qy,qz,qw]`, SI units, one row per pose.
+"""Measurement CSV: `stamp,q1..qn,x,y,z[,qx,qy,qz,qw][,temp_j1..temp_jn][,ambient]`, SI units
+(temperatures degC), one row per pose.
 
 One joint column per joint of the arm (q1..q6 for a UR arm, q1..q7 for a 7-joint one); given the
 robot, the columns must be exactly its joints'.
 
 Joints in rad; x, y, z the measured target point (m) in the instrument frame; with the quaternion
-(xyzw) the row is a 6-D camera_from_target pose, without it a 3-D point. Extra columns are
-ignored. Errors name the file, the row (1 = header) and the column. Given the robot, the readings
+(xyzw) the row is a 6-D camera_from_target pose, without it a 3-D point. temp_j1..temp_jn: the
+joints' temperatures the controller reported at the pose, ambient: the room's (the loop's
+conditions, read by read_conditions_csv). Extra columns are ignored. Errors name the file, the row (1 = header) and the column. Given the robot, the readings
 are also checked for what a person gets wrong: joints outside the robot's limits (a typo, or
 degrees), positions whose size says millimetres, and repeated rows.
 """
@@ -186,6 +188,37 @@ def read_measurement_csv(path, robot=None):
     return stamps, joints, pose_from_xyz_quat(xyz, quat / norm[:, None])
 
 
+def temperature_columns(n: int) -> tuple[str, ...]:
+    """Return the joint temperature columns of an n-joint arm: temp_j1..temp_jn (degC)."""
+    return tuple(f"temp_j{j + 1}" for j in range(n))
+
+
+def read_conditions_csv(path, n_joints: int):
+    """Return (temperatures (N, n) degC or None, ambient (N,) degC or None) of a measurement
+    CSV's optional columns temp_j1..temp_jn and ambient (the loop's conditions)."""
+    path = Path(path)
+    header, rows = _read_rows(path, ())
+    columns = temperature_columns(n_joints)
+    present = [c for c in columns if c in header]
+    temps = ambient = None
+    if present and len(present) != len(columns):
+        missing = [c for c in columns if c not in header]
+        raise CsvError(f"{path}:1: joint temperatures need all of {','.join(columns)}; "
+                       f"missing {', '.join(missing)}")
+    for cols in ([columns] if present else []) + ([("ambient",)] if "ambient" in header else []):
+        values = _numbers(path, header, rows, cols)
+        bad = np.argwhere((values < -50) | (values > 150))
+        if bad.size:
+            r, k = bad[0]
+            raise CsvError(f"{path}:{rows[r][0]}: column {cols[k]!r}: {values[r, k]:g} is not a "
+                           "temperature in degC (-50..150)")
+        if cols == ("ambient",):
+            ambient = values[:, 0]
+        else:
+            temps = values
+    return temps, ambient
+
+
 def read_joints_csv(path, robot=None) -> np.ndarray:
     """Return the joints (N, n) rad of a CSV with columns q1..qn (others ignored); with a robot,
     every joint is checked against its limits."""
@@ -269,12 +302,21 @@ def _write_table(path, header: list[str], values: np.ndarray) -> Path:
     return write_text_atomic(path, buf.getvalue())
 
 
-def measurements_to_csv(path, stamps, joints, measured) -> Path:
-    """Write a measurement CSV (atomically); measured (N, 4, 4) poses or (N, 3) points."""
+def measurements_to_csv(path, stamps, joints, measured, temperatures=None,
+                        ambient=None) -> Path:
+    """Write a measurement CSV (atomically); measured (N, 4, 4) poses or (N, 3) points; with
+    the joints' temperatures (N, n) and the room's (N,), degC, their columns."""
     cols, values = _measurement_columns(measured)
-    table = np.column_stack([np.asarray(stamps, dtype=float), joints, values])
     joints = np.asarray(joints, dtype=float)
-    return _write_table(path, ["stamp", *joint_columns(joints.shape[1]), *cols], table)
+    header = ["stamp", *joint_columns(joints.shape[1]), *cols]
+    parts = [np.asarray(stamps, dtype=float), joints, values]
+    if temperatures is not None:
+        header += temperature_columns(joints.shape[1])
+        parts.append(np.asarray(temperatures, dtype=float))
+    if ambient is not None:
+        header.append("ambient")
+        parts.append(np.asarray(ambient, dtype=float))
+    return _write_table(path, header, np.column_stack(parts))
 
 
 def predictions_to_csv(path, measured) -> Path:

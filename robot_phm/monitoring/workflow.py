@@ -10,11 +10,13 @@ import numpy as np
 from ..assessment.compensation import compensation_errors, compensation_figures
 from ..assessment.health import (accuracy_over_volume, extrapolation_figures,
                                  joint_error_functions, root_cause)
+from ..assessment.thermal import loop_conditions, one_temperature
 from ..assessment.volume import cartesian_grid
 from ..estimation import PRIOR_SIGMA, Measurements, estimate, fit_transforms
 from ..estimation.selection import Candidate, fit_candidate, select_model
 from ..kinematics import RobotModel
 from ..model import JointErrorModel, layout_from_data
+from ..model.thermal import ThermalSensitivity
 from ..storage.files import write_json_atomic
 from ..storage.model_file import StoredModel
 
@@ -32,13 +34,23 @@ def _scalar(value):
 
 
 def calibrate(robot: RobotModel, measurements: Measurements, order="auto", *,
-              compliance: bool = False, candidate: Candidate | None = None, **kwargs):
+              compliance: bool = False, candidate: Candidate | None = None,
+              thermal: ThermalSensitivity | None = None, **kwargs):
     """Return (StoredModel, EstimationResult, summary dict) for one measurement set.
 
     order: the Chebyshev order K, or 'auto': the order and the prior's strength on the
     angle-dependent terms chosen by prediction on poses left out (estimation.selection), unless
     `candidate` names the choice already made (a history keeps one). kwargs go to `estimate`.
+    With the joints' temperatures in the measurements, each pose is first moved to the loop's
+    mean temperature (assessment.thermal.one_temperature, with `thermal`, default the
+    material's prior): the model holds at the loop's conditions, summary["conditions"].
     """
+    conditions = loop_conditions(measurements)
+    if measurements.temperatures is not None:
+        sensitivity = thermal or ThermalSensitivity.prior(robot.n_joints)
+        measurements = one_temperature(measurements, robot, measurements.temperatures,
+                                       sensitivity)
+        conditions["sensitivity"] = "given" if thermal is not None else "prior"
     selection = None
     if candidate is not None or order == "auto":
         kwargs.pop("prior_sigma", None)            # the candidate states its prior
@@ -79,6 +91,7 @@ def calibrate(robot: RobotModel, measurements: Measurements, order="auto", *,
         "variance_factors": result.variance_factors,
         "downweighted_poses": int(np.sum((result.pose_weights > 0) & (result.pose_weights < 1))),
         "weakly_constrained": result.weak, "warnings": result.warnings,
+        "conditions": conditions,
     }
     if compliance:
         sd = result.parameter_sigma()[layout.compliance_slice]

@@ -50,19 +50,22 @@ def realistic_truth(robot: RobotModel, layout: ParameterLayout, *, seed: int = 0
 def make_measurements(truth: JointErrorModel, joints, *, sigma_joint: float,
                       sigma_position: float, sigma_rotation: float | None, kind: str = "pose",
                       n_outliers: int = 0, outlier_size: float = 2e-3, seed: int = 0,
-                      period: float = 2.0) -> SyntheticSet:
+                      period: float = 2.0, true_poses=None) -> SyntheticSet:
     """Return measurements of `truth` at commanded joints (N, 6) with Gaussian noise.
 
     The robot stands at the true joints; the encoders read them with noise sigma_joint (rad);
     the instrument sees camera_from_target with noise (sigma_position m, sigma_rotation rad, camera
     frame) or only its position (kind='point'). n_outliers poses get an extra position error of
-    outlier_size (m). Stamps are spaced by `period` (s).
+    outlier_size (m). Stamps are spaced by `period` (s). true_poses (N, 4, 4): what the camera
+    would see without noise, when the truth changes over the loop (an arm warming); default
+    truth's at the joints.
     """
     rng = np.random.default_rng(seed)
     true_joints = np.asarray(joints, dtype=float)
     n = len(true_joints)
     read = true_joints + rng.normal(scale=sigma_joint, size=true_joints.shape)
-    poses = truth.camera_from_target(true_joints)
+    poses = (truth.camera_from_target(true_joints) if true_poses is None
+             else np.array(true_poses, dtype=float))
     poses[:, :3, 3] += rng.normal(scale=sigma_position, size=(n, 3))
     if kind == "pose":
         poses[:, :3, :3] = so3_exp(rng.normal(scale=sigma_rotation, size=(n, 3))) @ poses[:, :3, :3]

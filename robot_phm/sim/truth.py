@@ -10,8 +10,10 @@ import numpy as np
 from ..io.config_file import ConfigError, load_yaml
 from ..kinematics.se3 import make_transform, so3_exp
 from ..model import ERROR_COMPONENTS, JointErrorModel, ParameterLayout
+from ..model.thermal import thermal_increment
 from ..planning.cell import Cell
 from .synthetic import realistic_truth
+from .thermal import ThermalTruth, load_thermal
 
 SIM_TRUTH_FORMAT = "robot_phm.sim_truth"
 
@@ -31,6 +33,9 @@ class SimTruth:
     loop: hours = start_hours + hours_per_sim_second * t + hours_per_loop * loops_ended. The
     second is how a demo shows months of wear in minutes without the arm wearing during a loop
     (a plant's loops are hours apart; a few minutes of a loop wear it by nothing).
+
+    thermal: how the arm warms and what that does (sim/thermal.py); the coefficients hold with
+    every joint at thermal.reference_c, and model(..., temperatures=T) adds the thermal part.
     """
 
     layout: ParameterLayout
@@ -43,13 +48,19 @@ class SimTruth:
     start_hours: float = 0.0
     hours_per_sim_second: float = 0.0
     hours_per_loop: float = 0.0
+    thermal: ThermalTruth | None = None
 
     def hours(self, t: float, loops_ended: int = 0) -> float:
         return self.start_hours + self.hours_per_sim_second * t + self.hours_per_loop * loops_ended
 
-    def model(self, robot, t: float = 0.0, loops_ended: int = 0) -> JointErrorModel:
-        """Return the true model at simulated time t (s), after loops_ended assessment loops."""
+    def model(self, robot, t: float = 0.0, loops_ended: int = 0,
+              temperatures=None) -> JointErrorModel:
+        """Return the true model at simulated time t (s), after loops_ended assessment loops,
+        with the joints at `temperatures` (n,) degC (None: at the thermal reference)."""
         c = self.coefficients + self.wear_per_1000h * (self.hours(t, loops_ended) / 1000.0)
+        if self.thermal is not None and temperatures is not None:
+            c = c + thermal_increment(robot, self.layout, self.thermal.theta,
+                                      np.asarray(temperatures, float) - self.thermal.reference_c)
         return JointErrorModel(robot, self.layout, c, self.camera_from_base,
                                self.flange_from_target)
 
@@ -101,4 +112,5 @@ def load_sim_truth(path, cell: Cell) -> SimTruth:
                                                             default=np.zeros(6))),
         doc.number("encoder_noise_rad", 2e-5, minimum=0.0), backlash,
         hours.number("start", 0.0, minimum=0.0), hours.number("per_sim_second", 0.0, minimum=0.0),
-        hours.number("per_loop", 0.0, minimum=0.0))
+        hours.number("per_loop", 0.0, minimum=0.0),
+        load_thermal(doc.section("thermal"), n) if doc.has("thermal") else None)

@@ -1,0 +1,235 @@
+"""The thermal model: what temperature does to the chain, its identification from loops at
+different temperatures, and the change test like with like."""
+
+import numpy as np
+import pytest
+from dataclasses import replace
+
+from robot_phm.kinematics.robots import RobotModel
+from robot_phm.model import JointErrorModel, ParameterLayout
+from robot_phm.model.thermal import (ThermalSensitivity, link_temperatures, thermal_increment)
+
+
+def _grown(robot: RobotModel, expansion, zero, change) -> RobotModel:
+    """The arm with each link's translation scaled and each joint's zero turned, exactly."""
+    origins = robot.origins.copy()
+    links = link_temperatures(change)
+    for j in range(robot.n_joints):
+        turn = np.eye(4)
+        c, s = np.cos(zero[j] * change[j]), np.sin(zero[j] * change[j])
+        turn[:2, :2] = [[c, -s], [s, c]]
+        grown = origins[j + 1].copy()
+        grown[:3, 3] *= 1 + expansion[j] * links[j]
+        origins[j + 1] = turn @ grown
+    return replace(robot, origins=origins)
+
+
+@pytest.mark.parametrize("arm", ["ur3", "iiwa"])
+def test_thermal_increment_is_the_grown_arm(arm, ur3, iiwa, rng):
+    robot = ur3 if arm == "ur3" else iiwa
+    n = robot.n_joints
+    layout = ParameterLayout.from_range(2, robot.lower, robot.upper)
+    expansion = rng.uniform(20e-6, 25e-6, n)
+    zero = rng.normal(scale=3e-6, size=n)
+    change = rng.uniform(5, 25, n)
+    q = rng.uniform(robot.lower, robot.upper, (20, n)).clip(-3, 3)
+    exact = JointErrorModel.nominal(_grown(robot, expansion, zero, change), layout)
+    model = JointErrorModel(robot, layout, thermal_increment(
+        robot, layout, np.r_[expansion, zero], change))
+    flange = exact.base_from_flange(q)
+    nominal = JointErrorModel.nominal(robot, layout).base_from_flange(q)
+    moved = np.linalg.norm(flange[:, :3, 3] - nominal[:, :3, 3], axis=1)
+    gap = np.linalg.norm(model.base_from_flange(q)[:, :3, 3] - flange[:, :3, 3], axis=1)
+    assert moved.max() > 3e-5                    # tens of um: the effect is there
+    assert gap.max() < 1e-3 * moved.max()        # and the model is it, to first order
+
+
+def test_sensitivity_round_trips_and_prior_is_aluminium():
+    prior = ThermalSensitivity.prior(6)
+    assert np.allclose(prior.expansion, 23e-6) and np.allclose(prior.zero_offset, 0)
+    back = ThermalSensitivity.from_dict(prior.to_dict())
+    assert np.allclose(back.theta, prior.theta) and np.allclose(back.covariance, prior.covariance)
+    with pytest.raises(ValueError, match="covariance"):
+        ThermalSensitivity.from_dict({**prior.to_dict(), "covariance": [[1.0]]})
+
+
+# --- a warming arm's loops ---------------------------------------------------------------
+
+from robot_phm.assessment.change import Fit, change_test, pooled  # noqa: E402
+from robot_phm.assessment.thermal import (loop_conditions, one_temperature, referred,  # noqa: E402
+                                          thermal_pooled)
+from robot_phm.estimation.measurements import Measurements  # noqa: E402
+from robot_phm.model import layout_from_data  # noqa: E402
+from robot_phm.monitoring.workflow import calibrate  # noqa: E402
+from robot_phm.sim.synthetic import make_measurements, realistic_truth, spread_joints  # noqa: E402
+from robot_phm.sim.thermal import ThermalTruth  # noqa: E402
+
+SIGMAS = dict(sigma_joint=5e-6, sigma_position=1e-6, sigma_rotation=1e-5)
+
+
+@pytest.fixture(scope="module")
+def warm_arm():
+    """A UR3 truth, 48 poses, its thermal truth, and a loop drawer at given temperatures."""
+    from robot_phm.kinematics import load_robot
+
+    robot = load_robot("ur3")
+    q = spread_joints(robot, 48, seed=4, half_range=2.5)
+    truth = realistic_truth(robot, layout_from_data(q, 1), seed=5)
+    thermal = ThermalTruth(6)
+
+    def loop(start_temps, end_temps, seed, truth=truth):
+        """Readings of one loop whose joints go linearly from start_temps to end_temps."""
+        temps = np.linspace(start_temps, end_temps, len(q))
+        poses = np.array([truth.with_coefficients(
+            truth.joint_error_coefficients + thermal_increment(
+                robot, truth.layout, thermal.theta, t - 20.0)).camera_from_target(qi[None])[0]
+            for qi, t in zip(q, temps)])
+        data = make_measurements(truth, q, seed=seed, true_poses=poses, period=6.0, **SIGMAS)
+        return replace(data.measurements, temperatures=temps)
+
+    return robot, q, truth, thermal, loop
+
+
+def _fit(robot, meas):
+    stored, _, summary = calibrate(robot, meas, 1)
+    return Fit.of(stored.model, stored.covariance, summary), summary
+
+
+def test_one_temperature_takes_out_the_warming_under_a_loop(warm_arm):
+    robot, q, truth, thermal, loop = warm_arm
+    meas = loop(np.full(6, 20.0), np.array([24, 30, 28, 25, 23, 23.0]), 1)
+    moved = one_temperature(meas, robot, meas.temperatures, ThermalSensitivity(
+        thermal.theta, np.eye(12)))
+    at_mean = truth.with_coefficients(truth.joint_error_coefficients + thermal_increment(
+        robot, truth.layout, thermal.theta, meas.temperatures.mean(0) - 20.0))
+    before = np.linalg.norm(meas.measured[:, :3, 3] - at_mean.camera_from_target(q)[:, :3, 3],
+                            axis=1)
+    after = np.linalg.norm(moved.measured[:, :3, 3] - at_mean.camera_from_target(q)[:, :3, 3],
+                           axis=1)
+    assert before.max() > 20e-6            # the arm grew by tens of um under the loop
+    assert after.max() < 6e-6              # left: the camera's noise (1 um per axis)
+    with pytest.raises(ValueError, match="6 joint temperatures per pose"):
+        one_temperature(meas, robot, meas.temperatures[:, :5], thermal_sensitivity())
+
+
+def thermal_sensitivity():
+    return ThermalSensitivity.prior(6)
+
+
+def test_conditions_are_summarised_and_recorded(warm_arm):
+    robot, q, truth, thermal, loop = warm_arm
+    meas = loop(np.full(6, 20.0), np.array([21, 26, 22, 21, 20.5, 20.5]), 2)
+    cond = loop_conditions(meas)
+    assert cond["joint_temperature_c"][1] == pytest.approx(23.0, abs=1e-6)
+    assert cond["joint_spread_k"][1] == pytest.approx(6.0, abs=1e-6)
+    span_h = (meas.stamps[-1] - meas.stamps[0]) / 3600
+    assert cond["fastest_rate_k_per_h"] == pytest.approx(6.0 / span_h, abs=1e-3)
+    assert cond["fastest_joint"] == 2 and cond["warming"]
+    _, summary = _fit(robot, meas)
+    assert summary["conditions"]["joint_temperature_c"] == cond["joint_temperature_c"]
+    assert summary["conditions"]["sensitivity"] == "prior"
+    plain = replace(meas, temperatures=None)
+    assert loop_conditions(plain) is None and _fit(robot, plain)[1]["conditions"] is None
+    with pytest.raises(ValueError, match="temperatures must be finite degC of shape"):
+        replace(meas, temperatures=meas.temperatures[:, :5])
+    with pytest.raises(ValueError, match="degC"):
+        replace(meas, temperatures=meas.temperatures + 300.0)
+
+
+def test_baseline_across_a_warm_up_identifies_the_sensitivity_and_compares_like_with_like(
+        warm_arm):
+    robot, q, truth, thermal, loop = warm_arm
+    cold, warm = np.full(6, 19.0), 19.0 + np.array([9, 18, 15, 10, 8, 8.0])
+    mid = 0.5 * (cold + warm)
+    base = [_fit(robot, loop(t, t + 0.2, 10 + i))[0] for i, t in enumerate((cold, mid, warm))]
+    temps = [t + 0.1 for t in (cold, mid, warm)]
+    tb = thermal_pooled(base, temps)
+    prior = ThermalSensitivity.prior(6)
+    # the warm-up tells the upper arm's and forearm's expansion far better than the material
+    sd = np.sqrt(np.diag(tb.sensitivity.covariance))
+    assert np.all(sd[1:3] < 0.5 * np.sqrt(np.diag(prior.covariance))[1:3])
+    assert np.all(np.abs(tb.sensitivity.theta - thermal.theta)[1:3] < 3 * sd[1:3])
+    plain = pooled(base)
+    alarms_plain, alarms = 0, 0
+    for i in range(12):
+        t = warm + np.random.default_rng(i).uniform(-3, 3, 6)
+        fit = _fit(robot, loop(t, t, 100 + i))[0]
+        alarms_plain += change_test(plain, fit, q)["arm"]["changed"]
+        alarms += change_test(tb.at(t), fit, q)["arm"]["changed"]
+    assert alarms_plain == 12            # as measured, every warm loop reads as a change
+    assert alarms <= 1                   # like with like: alpha 0.01
+    # a worn joint is still found through the thermal part's uncertainty
+    c = truth.joint_error_coefficients.copy()
+    c[1, 5, 1] += 3e-5                   # joint 2 ez T1: tens of um at the TCP
+    worn = _fit(robot, loop(warm, warm, 200, truth=truth.with_coefficients(c)))[0]
+    test = change_test(tb.at(warm), worn, q)
+    assert test["arm"]["changed"] and test["causes"][0]["joint"] == 2
+    # referred to 20 degC, a warm loop's model is the cold one's, within its uncertainty
+    at20 = referred(_fit(robot, loop(warm, warm, 300))[0], warm, np.full(6, 20.0),
+                    tb.sensitivity)
+    cold20 = referred(base[0], temps[0], np.full(6, 20.0), tb.sensitivity)
+    assert not change_test(cold20, at20, q)["arm"]["changed"]
+
+
+def test_thermal_truth_warms_at_work_and_cools_at_rest():
+    th = ThermalTruth(6)
+    t = th.cold(6.0)
+    assert np.allclose(t, th.ambient(6.0))
+    for _ in range(240):                        # 4 h at full duty
+        t = th.step(t, 60.0, 10.0, 1.0)
+    rise = t - th.ambient(10.0)
+    assert np.allclose(rise, th.rise_k + th.holding_k, atol=0.5)
+    rested = th.step(t, 3600.0, 10.0, 0.0)      # an hour standing powered
+    assert np.all(rested < t) and np.all(rested > th.ambient(10.0))
+
+
+def test_compare_cli_like_with_like_and_as_measured(warm_arm, tmp_path, capsys):
+    """`robot-phm compare`: two calibrations from CSVs with temperature columns, one cold and
+    one warm, of an unchanged arm: no change like with like (exit 0), a change as measured
+    (exit 1); a worn arm is a change either way."""
+    from robot_phm.cli import main
+    from robot_phm.io.csv_io import measurements_to_csv
+
+    robot, q, truth, thermal, loop = warm_arm
+    cold, warm = np.full(6, 19.0), 19.0 + np.array([9, 18, 15, 10, 8, 8.0])
+    c = truth.joint_error_coefficients.copy()
+    c[1, 5, 1] += 1e-4                    # joint 2 ez T1: beyond the prior-only thermal part
+    paths = {}
+    for name, t, arm in (("cold", cold, truth), ("warm", warm, truth),
+                         ("worn", warm, truth.with_coefficients(c))):
+        meas = loop(t, t + 0.1, hash(name) % 1000, truth=arm)
+        csv = measurements_to_csv(tmp_path / f"{name}.csv", meas.stamps, meas.joints,
+                                  meas.measured, meas.temperatures,
+                                  np.full(len(meas), 21.0))
+        paths[name] = tmp_path / f"{name}.json"
+        assert main(["calibrate", str(csv), "--order", "1", "--out", str(paths[name]),
+                     "--sigma-joint", "5e-6", "--sigma-pos", "1e-6", "--sigma-rot",
+                     "1e-5"]) == 0
+        assert "conditions: joints" in capsys.readouterr().out
+    args = ["compare", str(paths["cold"]), str(paths["warm"]), "--sigma-pos", "1e-6",
+            "--sigma-rot", "1e-5"]
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    assert "like with like" in out and "room 21.0 degC" in out and "OK: no change" in out
+    assert main(args + ["--as-measured"]) == 1
+    assert "WARN" in capsys.readouterr().out
+    assert main(["compare", str(paths["cold"]), str(paths["worn"]), "--sigma-pos", "1e-6",
+                 "--sigma-rot", "1e-5", "--json", str(tmp_path / "c.json")]) == 1
+    assert "joint 2" in capsys.readouterr().out
+    import json
+    assert json.loads((tmp_path / "c.json").read_text())["verdict"]["level"] == "WARN"
+
+
+def test_conditions_columns_are_checked(tmp_path):
+    from robot_phm.io.csv_io import CsvError, read_conditions_csv
+
+    path = tmp_path / "m.csv"
+    path.write_text("stamp,q1,q2,temp_j1,ambient\n0,0,0,20.5,21\n")
+    with pytest.raises(CsvError, match="missing temp_j2"):
+        read_conditions_csv(path, 2)
+    path.write_text("stamp,temp_j1,temp_j2,ambient\n0,20.5,293.1,21\n")
+    with pytest.raises(CsvError, match=r"m.csv:2: column 'temp_j2': 293.1 is not a temperature"):
+        read_conditions_csv(path, 2)
+    path.write_text("stamp,temp_j1,temp_j2\n0,20.5,25\n1,20.6,25.5\n")
+    temps, ambient = read_conditions_csv(path, 2)
+    assert temps.tolist() == [[20.5, 25.0], [20.6, 25.5]] and ambient is None
