@@ -233,3 +233,52 @@ def test_conditions_columns_are_checked(tmp_path):
     path.write_text("stamp,temp_j1,temp_j2\n0,20.5,25\n1,20.6,25.5\n")
     temps, ambient = read_conditions_csv(path, 2)
     assert temps.tolist() == [[20.5, 25.0], [20.6, 25.5]] and ambient is None
+
+
+def test_the_estimator_compares_a_warm_loop_with_its_cold_baseline_like_with_like(tmp_path):
+    """Through the monitor and the history, as the estimator node runs it: loops with the
+    controller's joint temperatures (on_conditions) are assessed like with like; the same warm
+    loop without them reads as a change."""
+    from test_monitoring import feed_loop
+
+    from robot_phm.io.config_file import config_path
+    from robot_phm.monitoring.assess import assess_loop
+    from robot_phm.monitoring.monitor import HealthMonitor
+    from robot_phm.monitoring.replay import format_record
+    from robot_phm.planning import load_cell, load_loop
+    from robot_phm.sim.truth import load_sim_truth
+    from robot_phm.storage.history import History
+
+    cell = load_cell(config_path("ur3_cell.yaml"))
+    sim = load_sim_truth(config_path("sim_truth.yaml"), cell)
+    loop = load_loop(config_path("ur3_loop_short.yaml"))
+    rise = sim.thermal.rise_k + sim.thermal.holding_k
+    history = History(tmp_path / "h.sqlite")
+    records = []
+    for i, share in enumerate((0.0, 0.5, 0.8, 1.0, 1.0)):
+        temps = 18.0 + share * rise
+        mon = HealthMonitor(cell.robot, min_poses=20)
+        told = i != 4                      # the last loop: the same arm, no temperatures
+        if told:
+            mon.on_conditions({"stamp": -0.5, "joint_temperatures_c": temps.tolist(),
+                               "speed_scaling": 1.0, "payload_kg": 0.2})
+        feed_loop(mon, sim.model(cell.robot, 0.0, temperatures=temps), loop, loop_id=f"L{i}",
+                  seed=20 + i)
+        records.append(assess_loop(mon, f"L{i}", robot_id="r1", history=history,
+                                   now=1e9 + 1800 * i)[0])
+    warm = records[3]
+    assert warm["conditions"]["joint_temperature_c"] == pytest.approx(18.0 + rise)
+    assert warm["conditions"]["controller"] == {"samples": 1, "speed_scaling_mean": 1.0,
+                                                "speed_scaling_min": 1.0, "payload_kg": 0.2}
+    change = warm["change"]
+    assert change["thermal"]["baseline_loops"] == 3 and change["thermal"]["tcp_m"] > 30e-6
+    assert change["vs_baseline"]["verdict"]["level"] == "OK", change["vs_baseline"]["verdict"]
+    assert warm["at_reference"]["reference_c"] == 20.0
+    lines = "\n".join(format_record(warm))
+    assert "conditions: joints" in lines and "at 20 degC" in lines and "like with like" in lines
+    blind = records[4]["change"]
+    assert blind["vs_baseline"]["verdict"]["level"] == "WARN"
+    assert any("compared as measured" in n for n in blind["notes"])
+    # the model file carries what the baseline's loops said of the sensitivity
+    _, model = history.record(history.rows("r1")[3]["id"])
+    assert "expansion_per_k" in model["fit"]["thermal"]

@@ -14,6 +14,9 @@ LEFT_OPTICAL_FRAME = "stereo_left_optical"
 
 JOINT_COMMAND = "/phm/joint_trajectory"             # trajectory_msgs/JointTrajectory (empty = stop)
 ROBOT_STATE = "/phm/robot_state"                    # std_msgs/String, JSON (bridge -> executor)
+# The controller's conditions at 1 Hz of sample time: {"stamp", "joint_temperatures_c" (n,),
+# "speed_scaling", "payload_kg"} (bridge -> estimator; degC, the SI unit controllers report)
+JOINT_CONDITIONS = "/phm/joint_conditions"          # std_msgs/String, JSON
 STATIC_WINDOW = "/phm/static_window"                # std_msgs/String, JSON (executor -> estimator)
 LOOP_STATUS = "/phm/loop_status"                    # std_msgs/String, JSON (executor -> estimator)
 UR_DRIVER_JOINT_STATES = "/joint_states"            # what the official UR driver publishes

@@ -16,7 +16,11 @@ from ..kinematics.robots import RobotModel
 from .samples import JointSample
 
 VARIABLES = ["timestamp", "actual_q", "actual_qd", "robot_mode", "safety_mode",
-             "runtime_state", "robot_status_bits", "safety_status_bits"]
+             "runtime_state", "robot_status_bits", "safety_status_bits", "joint_temperatures",
+             "speed_scaling"]
+# The payload set on the controller: RTDE has it from CB3 3.11 / e-Series 5.5 on; an older
+# controller refuses a recipe that names it, and the bridge then connects without it.
+PAYLOAD = "payload"
 # RTDE robot_mode values (UR's RTDE guide).
 ROBOT_MODES = {-1: "NO_CONTROLLER", 0: "DISCONNECTED", 1: "CONFIRM_SAFETY", 2: "BOOTING",
                3: "POWER_OFF", 4: "POWER_ON", 5: "IDLE", 6: "BACKDRIVE", 7: "RUNNING",
@@ -32,10 +36,16 @@ class RtdeRobot:
                  linear_acceleration: float = 1.2, clock=time.monotonic):
         import rtde_receive
 
+        self.has_payload = True
         try:
-            self.receive = rtde_receive.RTDEReceiveInterface(host, frequency, VARIABLES)
-        except RuntimeError as exc:
-            raise RuntimeError(f"RTDE: cannot connect to {host}:30004 ({exc})") from None
+            self.receive = rtde_receive.RTDEReceiveInterface(host, frequency,
+                                                             VARIABLES + [PAYLOAD])
+        except RuntimeError:
+            try:
+                self.receive = rtde_receive.RTDEReceiveInterface(host, frequency, VARIABLES)
+                self.has_payload = False
+            except RuntimeError as exc:
+                raise RuntimeError(f"RTDE: cannot connect to {host}:30004 ({exc})") from None
         self.control = None
         if control:
             import rtde_control
@@ -60,7 +70,11 @@ class RtdeRobot:
         self._offset = offset if self._offset is None else min(self._offset, offset)
         q = np.array(self.receive.getActualQ())
         self._qd = np.array(self.receive.getActualQd())
-        return [JointSample(stamp + self._offset, q, self._qd.copy())]
+        return [JointSample(stamp + self._offset, q, self._qd.copy(),
+                            temperatures=np.array(self.receive.getJointTemperatures()),
+                            speed_scaling=float(self.receive.getSpeedScaling()),
+                            payload_kg=(float(self.receive.getPayload()) if self.has_payload
+                                        else None))]
 
     def command(self, points: np.ndarray, times: np.ndarray) -> str | None:
         """moveJ to a single point; a sampled straight line becomes moveL to its end pose."""

@@ -12,8 +12,11 @@ from ..assessment.change import DEFAULT_ALPHA, Fit, change_test, pooled, verdict
 from ..assessment.drift import DEFAULT_DRIFT_ALPHA, DEFAULT_WINDOW, drift_test
 from ..assessment.acceptance import model_checks
 from ..assessment.check import check_test
-from ..assessment.health import iso9283_pose
+from ..assessment.health import accuracy_over_volume, iso9283_pose
+from ..assessment.thermal import (referred, stored_sensitivity, thermal_pooled,
+                                  thermal_tcp_m)
 from ..estimation.selection import Candidate
+from ..model.thermal import REFERENCE_C, ThermalSensitivity
 from ..storage.history import HistoryError, HistoryQueued
 from ..storage.model_file import model_from_dict, model_to_dict
 from .workflow import assess, calibrate, evaluation_joints
@@ -90,15 +93,21 @@ def change_figures(history, robot_id: str, stored, q, noise, settings: ChangeSet
     rows = history.rows(robot_id)
     if not rows:
         return out
+    new_temps = temperatures_of(stored.fit)
     fit = Fit.of(stored.model, stored.covariance, stored.fit)
-    cache: dict[int, Fit] = {}
+    cache: dict[int, tuple[Fit, np.ndarray | None]] = {}
 
-    def fit_of(row):
+    def loaded(row) -> tuple[Fit, np.ndarray | None]:
+        """Return a stored assessment's fit and its joints' mean temperatures (or None)."""
         if row["id"] not in cache:
             _, model = history.record(row["id"])
-            loaded = model_from_dict(model, f"{history.path}: assessment {row['id']}")
-            cache[row["id"]] = Fit.of(loaded.model, loaded.covariance, loaded.fit)
+            stored_row = model_from_dict(model, f"{history.path}: assessment {row['id']}")
+            cache[row["id"]] = (Fit.of(stored_row.model, stored_row.covariance, stored_row.fit),
+                                temperatures_of(stored_row.fit))
         return cache[row["id"]]
+
+    def fit_of(row) -> Fit:
+        return loaded(row)[0]
 
     checked: dict[int, bool] = {}
 
@@ -137,24 +146,76 @@ def change_figures(history, robot_id: str, stored, q, noise, settings: ChangeSet
         # layout, a failed test).
         pool = [base] + [r for r in later[:settings.baseline_loops - 1]
                          if r["change_level"] == "OK" and usable(r)]
-        reference = pooled([fit_of(r) for r in pool])
+        temps = [loaded(r)[1] for r in pool]
+        warm = None
+        if new_temps is not None and all(t is not None for t in temps):
+            # like with like: the baseline at this loop's temperatures (assessment.thermal)
+            warm = thermal_pooled([fit_of(r) for r in pool], temps)
+            reference = warm.at(new_temps)
+            out["thermal"] = {
+                "baseline_temperature_c": warm.temperatures.round(3).tolist(),
+                "temperature_c": new_temps.round(3).tolist(), "baseline_loops": len(pool),
+                "tcp_m": thermal_tcp_m(warm.fit.model, warm.temperatures, new_temps,
+                                       warm.sensitivity, evaluation_joints(warm.fit.model)),
+                "sensitivity": warm.sensitivity.to_dict()}
+        else:
+            reference = pooled([fit_of(r) for r in pool])
+            if new_temps is not None or any(t is not None for t in temps):
+                out["notes"].append(
+                    "compared as measured: " + ("this loop recorded no joint temperatures"
+                                                if new_temps is None else
+                                                "the baseline recorded no joint temperatures")
+                    + "; a loop at another temperature than its baseline may read as a change")
         out["vs_baseline"] = _short(change_test(reference, fit, q, alpha=settings.alpha,
                                                 **sigma), settings,
                                     {"assessment_id": base["id"], "loop_id": base["loop_id"],
                                      "baseline_assessments": [r["id"] for r in pool]})
-        series = [(r["time"] / 3600.0, fit_of(r)) for r in later[-settings.drift_window:]
-                  if usable(r)] + [(now / 3600.0, fit)]
-        drift = drift_test(fit_of(base), series, q, baseline_hours=base["time"] / 3600.0,
-                           alpha=settings.drift_alpha, window=settings.drift_window, **sigma)
+
+        def at_baseline(row_fit: Fit, row_temps) -> Fit:
+            """A fit moved to the baseline's temperatures (the drift compares like with like)."""
+            if warm is None or row_temps is None:
+                return row_fit
+            return referred(row_fit, row_temps, warm.temperatures, warm.sensitivity)
+
+        series = [(r["time"] / 3600.0, at_baseline(*loaded(r)))
+                  for r in later[-settings.drift_window:] if usable(r)]
+        series.append((now / 3600.0, at_baseline(fit, new_temps)))
+        drift = drift_test(at_baseline(*loaded(base)), series, q,
+                           baseline_hours=base["time"] / 3600.0, alpha=settings.drift_alpha,
+                           window=settings.drift_window, **sigma)
         drift["causes"] = drift.get("causes", [])[:3]
         out["drift"] = drift
     previous = rows[-1]
     if previous["id"] != base["id"] and usable(previous):
-        out["vs_previous"] = _short(change_test(fit_of(previous), fit, q, alpha=settings.alpha,
+        before, before_temps = loaded(previous)
+        if "thermal" in out and before_temps is not None:
+            sens = ThermalSensitivity.from_dict(out["thermal"]["sensitivity"])
+            before = referred(before, before_temps, new_temps, sens)
+        out["vs_previous"] = _short(change_test(before, fit, q, alpha=settings.alpha,
                                                 **sigma), settings,
                                     {"assessment_id": previous["id"],
                                      "loop_id": previous["loop_id"]})
     return out
+
+
+def at_reference(stored, summary: dict, reference_c: float = REFERENCE_C) -> dict:
+    """Return the TCP position figures over the volume of a loop's model moved from the loop's
+    temperatures to every joint at reference_c (ISO 1: 20 degC), with the thermal
+    sensitivity its baseline's loops gave (else the material's prior) and its uncertainty."""
+    sens, source = stored_sensitivity(summary, stored.model.robot.n_joints)
+    temps = temperatures_of(summary)
+    moved = referred(Fit(stored.model, stored.covariance), temps,
+                     np.full(len(temps), reference_c), sens)
+    figures = accuracy_over_volume(moved.model, moved.covariance,
+                                   evaluation_joints(stored.model))
+    return {"reference_c": reference_c, "sensitivity": source,
+            "position_3d": figures["position_3d"]}
+
+
+def temperatures_of(summary: dict) -> np.ndarray | None:
+    """Return a fit's joints' mean temperatures (degC) from its summary's conditions, or None."""
+    conditions = (summary or {}).get("conditions")
+    return None if not conditions else np.asarray(conditions["joint_temperature_c"], float)
 
 
 def history_candidate(history, robot_id: str, order, kind: str):
@@ -205,6 +266,8 @@ def assess_loop(monitor: HealthMonitor, loop_id: str, *, robot_id: str, history=
         "after_compensation_3d_m": report["after_compensation_3d_m"],
         "compensation": report["compensation"],
     }
+    if summary.get("conditions"):
+        record["conditions"] = {**summary["conditions"], "controller": info.get("controller")}
     record["iso9283"] = iso9283_pose(stored.model, meas.joints, meas.measured)["summary"]
     # Gauge-invariant: what the camera would see at the loop's commanded poses. Raw coefficients
     # depend on the gauge; these predictions do not, so they are what the trend compares.
@@ -223,6 +286,12 @@ def assess_loop(monitor: HealthMonitor, loop_id: str, *, robot_id: str, history=
         except (HistoryError, ValueError) as exc:    # the assessment itself still goes out
             record["change"] = {"vs_baseline": None, "vs_previous": None, "drift": None,
                                 "notes": [f"change tests failed: {exc}"]}
+        thermal = record["change"].get("thermal")
+        if thermal:          # model.json carries what its baseline's loops said (compare)
+            summary["thermal"] = thermal["sensitivity"]
+    if record.get("conditions"):
+        record["at_reference"] = at_reference(stored, summary)
+
     if not summary["status"].startswith("converged"):
         record["warning"] = f"the fit did not converge: {summary['message']}"
     # A candidate: it moves nothing until accepted (assessment.acceptance).
@@ -312,5 +381,11 @@ def describe_change(change: dict | None) -> list[str]:
                          " um/h RMS")
         else:
             lines.append(f"drift: {drift['message']}")
+    thermal = change.get("thermal")
+    if thermal:
+        lines.append(f"like with like: the baseline ({thermal['baseline_loops']} loop(s) at "
+                     + "/".join(f"{t:.1f}" for t in thermal["baseline_temperature_c"])
+                     + " degC) moved to this loop's temperatures by the thermal model: "
+                     f"{thermal['tcp_m'] * 1e6:.1f} um mean TCP change, left out of the verdict")
     lines += [f"note: {n}" for n in change.get("notes", [])]
     return lines or ["change: this is the baseline"]

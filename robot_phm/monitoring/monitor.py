@@ -36,6 +36,7 @@ class LoopData:
     completed_at: float | None = None   # arrival time (s, the monitor's clock) of "complete"
     executor_counts: dict | None = None  # the executor's final frames per window, at completion
     loop_kind: str = "full"          # "check": a check loop, tested against the accepted model
+    conditions: list = field(default_factory=list)   # the controller's, as they came (dicts)
 
     def covers(self, stamp: float) -> bool:
         return ((self.started is None or stamp >= self.started)
@@ -86,6 +87,7 @@ class HealthMonitor:
         self.last_camera_time: float | None = None
         self.last_joint_time: float | None = None
         self.joint_arrival: float | None = None     # when the latest joint state arrived (clock)
+        self.last_conditions: dict | None = None   # a loop starts with the latest before it
         if journal is not None:
             self._restore()
 
@@ -204,6 +206,33 @@ class HealthMonitor:
                 return loop_id
         return None
 
+    def on_conditions(self, info: dict) -> None:
+        """Take the controller's conditions ({"stamp", "joint_temperatures_c" (n,) degC,
+        "speed_scaling", "payload_kg"}: /phm/joint_conditions); the loop they fall in journals
+        them, and a loop that starts takes the latest before it."""
+        stamp, temps = info.get("stamp"), info.get("joint_temperatures_c")
+        try:
+            temps = np.asarray(temps, dtype=float)
+            stamp = float(stamp)
+        except (TypeError, ValueError):
+            self.counts["joint conditions without a stamp and temperatures"] += 1
+            return
+        if temps.shape != (self.robot.n_joints,) or not np.all(np.isfinite(temps)) \
+                or not np.isfinite(stamp):
+            self.counts[f"joint conditions not {self.robot.n_joints} finite temperatures"] += 1
+            return
+        if np.any(temps < -50) or np.any(temps > 150):
+            self.counts["joint conditions out of -50..150 degC"] += 1
+            return
+        record = {"stamp": stamp, "joint_temperatures_c": temps.tolist(),
+                  **{k: info[k] for k in ("speed_scaling", "payload_kg")
+                     if isinstance(info.get(k), (int, float))}}
+        self.last_conditions = record
+        loop_id = self._loop_at(stamp)
+        if loop_id is not None:
+            self.loops[loop_id].conditions.append(record)
+            self._journal(loop_id, "conditions", record)
+
     def on_window(self, info: dict) -> None:
         loop_id = info.get("loop_id")
         if loop_id not in self.loops:
@@ -246,6 +275,9 @@ class HealthMonitor:
             self.loops[loop_id] = data
             self.active = loop_id
             self._journal(loop_id, "loop", info)
+            if self.last_conditions is not None:     # what held when it started
+                data.conditions.append(self.last_conditions)
+                self._journal(loop_id, "conditions", self.last_conditions)
             late = [f for f in self._unassigned if data.covers(f.stamp)]
             for frame in late:                  # frames that overtook the loop's start
                 self._keep(loop_id, frame)
@@ -313,6 +345,8 @@ class HealthMonitor:
                     data.frames.append(Frame.from_dict(record))
                 elif kind == "window":
                     data.windows.append(record)
+                elif kind == "conditions":
+                    data.conditions.append(record)
                 elif kind == "loop":
                     if record["event"] == "started":
                         data.started, data.status = record.get("stamp"), "running"
@@ -343,7 +377,7 @@ class HealthMonitor:
         bounded over many loops; the journal keeps them until it is pruned)."""
         if loop_id in self.loops:
             data = self.loops[loop_id]
-            data.status, data.frames, data.windows = "assessed", [], []
+            data.status, data.frames, data.windows, data.conditions = "assessed", [], [], []
             self._journal(loop_id, "assessed", {"time": time.time()})
             if self.journal is not None:
                 self.journal.close(loop_id)
@@ -386,11 +420,12 @@ class HealthMonitor:
             raise ValueError(f"loop {loop_id}: {len(poses)} usable poses (< {least}); "
                              + ("; ".join(skipped[:3]) or f"{len(data.windows)} windows"))
         measured = np.array([p.camera_from_target for p in poses])
+        pose_stamps = np.array([p.stamp for p in poses])
         meas = Measurements(np.array([p.joints for p in poses]), measured,
                             np.array([p.joint_covariance for p in poses]),
-                            np.array([p.covariance for p in poses]),
-                            np.array([p.stamp for p in poses]),
-                            None if self.systematic is None else self.systematic(measured))
+                            np.array([p.covariance for p in poses]), pose_stamps,
+                            None if self.systematic is None else self.systematic(measured),
+                            _temperatures_at(data.conditions, pose_stamps))
         info = {"windows": len(data.windows), "poses": len(poses), "skipped": skipped,
                 "frames": int(sum(p.frames for p in poses)),
                 "frame_outliers": int(sum(p.outliers for p in poses)),
@@ -398,5 +433,33 @@ class HealthMonitor:
                 "frames_journaled": int(sum(data.covers(f.stamp) for f in data.frames)),
                 "window_frames": counted,     # [pose index, executor's count, journaled]
                 "status": data.status, "reason": data.reason, "loop_kind": data.loop_kind,
+                "controller": _controller(data.conditions),
                 "commanded_joints": {str(k): v for k, v in commanded.items() if v is not None}}
         return meas, info
+
+
+def _temperatures_at(conditions: list, stamps: np.ndarray) -> np.ndarray | None:
+    """Return the joints' temperatures (N, n) at the poses' stamps, interpolated in the loop's
+    conditions (held at its first and last); None without any."""
+    if not conditions:
+        return None
+    records = sorted(conditions, key=lambda c: c["stamp"])
+    at = np.array([c["stamp"] for c in records])
+    temps = np.array([c["joint_temperatures_c"] for c in records])
+    return np.column_stack([np.interp(stamps, at, t) for t in temps.T])
+
+
+def _controller(conditions: list) -> dict | None:
+    """Return what the controller was set to over the loop: speed scaling (its mean and least)
+    and the payload (its last), each where the controller said."""
+    if not conditions:
+        return None
+    out: dict = {"samples": len(conditions)}
+    scaling = [c["speed_scaling"] for c in conditions if "speed_scaling" in c]
+    if scaling:
+        out["speed_scaling_mean"] = float(np.mean(scaling))
+        out["speed_scaling_min"] = float(np.min(scaling))
+    payload = [c["payload_kg"] for c in conditions if "payload_kg" in c]
+    if payload:
+        out["payload_kg"] = float(payload[-1])
+    return out

@@ -13,6 +13,7 @@ import json
 import numpy as np
 
 from ..assessment.accuracy import accuracy_text
+from ..assessment.thermal import conditions_text
 from ..io import topics
 from ..io.bag import (BagError, BagReport, McapRecorder, diagnostic_array, float64_array,
                       read_messages, string_message)
@@ -24,7 +25,8 @@ from .monitor import HealthMonitor
 
 INPUT_TYPES = {topics.JOINT_STATES: "sensor_msgs/msg/JointState",
                topics.TARGET_POSE: "geometry_msgs/msg/PoseWithCovarianceStamped",
-               topics.STATIC_WINDOW: "std_msgs/msg/String", topics.LOOP_STATUS: "std_msgs/msg/String"}
+               topics.STATIC_WINDOW: "std_msgs/msg/String", topics.LOOP_STATUS: "std_msgs/msg/String",
+               topics.JOINT_CONDITIONS: "std_msgs/msg/String"}
 INPUTS = set(INPUT_TYPES)
 
 
@@ -191,6 +193,8 @@ def replay_bag(path, robot: RobotModel, *, robot_id: str | None = None, history=
                 continue
             if topic == topics.STATIC_WINDOW:
                 monitor.on_window(info)
+            elif topic == topics.JOINT_CONDITIONS:
+                monitor.on_conditions(info)
             else:
                 recorded = info.get("robot", robot.name)
                 if recorded != robot.name:
@@ -254,6 +258,12 @@ def format_record(record: dict) -> list[str]:
              f"{accuracy_text(p)}; orientation mean {o['mean'] * 1e3:.3f} mrad, max "
              f"{o['max'] * 1e3:.3f} mrad",
              f"largest error: {record['verdict']}"]
+    if record.get("conditions"):
+        lines.insert(2, f"conditions: {conditions_text(record['conditions'])}")
+        ref = record.get("at_reference")
+        if ref:
+            lines.insert(4, f"  at {ref['reference_c']:g} degC (every joint; thermal model "
+                            f"from {ref['sensitivity']}): {accuracy_text(ref['position_3d'])}")
     if "random_only" in acc:
         lines.insert(3, f"  (the intervals include the rig calibration's share; the readings' "
                         f"noise alone: {accuracy_text(acc['random_only'])})")

@@ -143,6 +143,7 @@ class HealthEstimatorNode(GraphNode):
         self.create_subscription(PoseWithCovarianceStamped, local(topics.TARGET_POSE),
                                  self._on_camera, CAMERA_POSES)
         self.create_subscription(String, local(topics.STATIC_WINDOW), self._on_window, 100)
+        self.create_subscription(String, local(topics.JOINT_CONDITIONS), self._on_conditions, 10)
         self.create_subscription(String, local(topics.LOOP_STATUS), self._on_loop,
                                  LATCHED_LISTENER)
         self.create_service(Trigger, "~/assess", self._on_assess)
@@ -201,6 +202,12 @@ class HealthEstimatorNode(GraphNode):
         if info is not None:
             with self.lock:
                 self.monitor.on_window(info)
+
+    def _on_conditions(self, msg: String) -> None:
+        info = self._json(msg, "joint conditions")
+        if info is not None:
+            with self.lock:
+                self.monitor.on_conditions(info)
 
     def _on_loop(self, msg: String) -> None:
         info = self._json(msg, "loop status")

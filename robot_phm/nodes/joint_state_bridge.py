@@ -2,7 +2,9 @@
 trajectory commands to it, the robot's state and diagnostics.
 
 Publishes sensor_msgs/JointState on /joint_states (UR joint names, kinematic order, stamped at
-sample time, velocity filled), std_msgs/String JSON on /phm/robot_state, /diagnostics; takes
+sample time, velocity filled), std_msgs/String JSON on /phm/robot_state, the controller's
+conditions (joint temperatures, speed scaling, payload) as JSON on /phm/joint_conditions once a
+second of sample time, /diagnostics; takes
 trajectory_msgs/JointTrajectory on /phm/joint_trajectory (an empty one stops the arm). The
 `pybullet` backend also publishes /clock and the simulation-only true target pose.
 """
@@ -16,7 +18,7 @@ import numpy as np
 from geometry_msgs.msg import PoseStamped
 from rclpy.qos import qos_profile_sensor_data
 from rosgraph_msgs.msg import Clock
-from sensor_msgs.msg import JointState
+from sensor_msgs.msg import JointState, Temperature
 from std_msgs.msg import String
 from trajectory_msgs.msg import JointTrajectory
 
@@ -29,6 +31,8 @@ from .common import (JOINT_STREAM, LATCHED_LISTENER, DiagnosticsPublisher, Graph
                      declare_choice, declare_robot, node_label, now_seconds, run)
 
 BACKENDS = ("pybullet", "rtde", "ros")
+UR_LINKS = ("shoulder_link", "upper_arm_link", "forearm_link", "wrist_1_link", "wrist_2_link",
+            "wrist_3_link")          # ur_modern_driver's temperature frames: each joint's link
 
 
 class JointStateBridge(GraphNode):
@@ -43,6 +47,11 @@ class JointStateBridge(GraphNode):
         self.names = [self.prefix + n for n in self.robot.joint_names]
         self.joint_pub = self.create_publisher(JointState, local(topics.JOINT_STATES), JOINT_STREAM)
         self.state_pub = self.create_publisher(String, local(topics.ROBOT_STATE), 10)
+        self.conditions_pub = self.create_publisher(String, local(topics.JOINT_CONDITIONS), 10)
+        self.conditions_period = declare(self, "conditions_period", 1.0,
+                                         "joint conditions period (s of sample time)")
+        self.conditions: dict | None = None       # the latest published
+        self.temperature_source = "none"
         self.create_subscription(JointTrajectory, local(topics.JOINT_COMMAND), self._on_command, 10)
         self.published = deque(maxlen=500)        # sample stamps, for the rate
         self.last_stamp = -np.inf
@@ -140,6 +149,15 @@ class JointStateBridge(GraphNode):
             self, "driver_joint_states_topic", "/ur/joint_states", "the driver's joint states "
             "(remap it away from /joint_states)"), self._on_driver_joints, qos_profile_sensor_data,
             external=True)
+        # The official UR drivers publish no joint temperatures; a driver (or node) that does,
+        # as sensor_msgs/Temperature per joint, is named here.
+        temperature_topic = declare(self, "driver_temperature_topic", "",
+                                    "sensor_msgs/Temperature per joint (frame_id: the joint "
+                                    "or its link); empty: the driver publishes none")
+        self.driver_temperatures = np.full(self.robot.n_joints, np.nan)
+        if temperature_topic:
+            self.create_subscription(Temperature, temperature_topic, self._on_driver_temperature,
+                                     qos_profile_sensor_data, external=True)
 
     def _on_driver_joints(self, msg: JointState) -> None:
         try:
@@ -154,10 +172,28 @@ class JointStateBridge(GraphNode):
                                  moving=bool(np.max(np.abs(qd)) > 1e-3))
         self._publish_joints(stamp_to_seconds(msg.header.stamp), q, qd)
 
+    def _on_driver_temperature(self, msg: Temperature) -> None:
+        """One joint's temperature (sensor_msgs/Temperature, degC) as ur_modern_driver sent
+        them: frame_id the joint's name (with the driver's prefix) or, on a UR, its link's."""
+        name = msg.header.frame_id
+        for names in (self.robot.joint_names, UR_LINKS if self.robot.is_ur else ()):
+            keys = [self.driver_prefix + n for n in names]
+            if name in keys:
+                self.driver_temperatures[keys.index(name)] = float(msg.temperature)
+                break
+        else:
+            self._bad_input(f"driver temperature of an unknown frame {name!r}")
+            return
+        if np.all(np.isfinite(self.driver_temperatures)):
+            self._conditions(stamp_to_seconds(msg.header.stamp), self.driver_temperatures)
+
     # --- common ---------------------------------------------------------------------------
     def _poll(self) -> None:
         for sample in self.backend.poll():
             self._publish_joints(sample.stamp, sample.q, sample.qd)
+            if sample.temperatures is not None:
+                self._conditions(sample.stamp, sample.temperatures, sample.speed_scaling,
+                                 sample.payload_kg)
             if self.backend_name == "pybullet":
                 tick = round(sample.stamp * self.rate)
                 if tick % self.clock_every == 0:
@@ -173,6 +209,21 @@ class JointStateBridge(GraphNode):
         self.last_stamp = stamp
         self.published.append(stamp)
         self.joint_pub.publish(joint_state(stamp, self.names, q, qd))
+
+    def _conditions(self, stamp: float, temperatures, speed_scaling=None,
+                    payload_kg=None) -> None:
+        """Publish the controller's conditions once a conditions_period of sample time."""
+        if self.conditions is not None and stamp - self.conditions["stamp"] < \
+                self.conditions_period:
+            return
+        temps = np.asarray(temperatures, dtype=float)
+        if temps.shape != (self.robot.n_joints,) or not np.all(np.isfinite(temps)):
+            self._bad_input("joint temperatures not one finite value per joint")
+            return
+        self.temperature_source = self.backend_name
+        self.conditions = {"stamp": float(stamp), "joint_temperatures_c": temps.round(3).tolist(),
+                           "speed_scaling": speed_scaling, "payload_kg": payload_kg}
+        self.conditions_pub.publish(String(data=json.dumps(self.conditions)))
 
     def _on_command(self, msg: JointTrajectory) -> None:
         if not msg.points:
@@ -231,7 +282,14 @@ class JointStateBridge(GraphNode):
         values = {"joint_state_rate_hz": rate, "connected": state["connected"],
                   "robot_mode": state["mode"], "protective_stop": state["protective_stop"],
                   "emergency_stop": state["emergency_stop"], "moving": state.get("moving", False),
-                  **self.counts, "last_refusal": self.last_refusal}
+                  **self.counts, "last_refusal": self.last_refusal,
+                  "joint_temperatures_c": (self.conditions or {}).get(
+                      "joint_temperatures_c", "none")}
+        if self.conditions is None:
+            values["joint_temperatures_c"] = (
+                "none: the UR driver publishes no joint temperatures (set "
+                "driver_temperature_topic, or use the rtde backend)" if self.backend_name == "ros"
+                else "none yet")
         if not state["connected"]:
             level, message = "ERROR", "not connected to the robot"
         elif state["emergency_stop"] or state["protective_stop"]:

@@ -44,6 +44,11 @@ class SimCell:
         self.world = CollisionWorld(cell)
         self._check_every = collision_check_every
         self._steps = 0
+        # The arm's thermal state (sim/thermal.py): cold at the start, read with its own noise
+        # (a generator of its own: the encoders' draws stay as they were without it).
+        thermal = truth.thermal
+        self.temperatures = None if thermal is None else thermal.cold()
+        self._thermal_rng = np.random.default_rng(seed + 7919)
 
     def close(self) -> None:
         self.world.close()
@@ -102,7 +107,21 @@ class SimCell:
             self.q_cmd, self.qd_cmd = q, qd
         self._follow_backlash()
         noise = self.rng.normal(scale=self.truth.encoder_noise, size=self.robot.n_joints)
-        return JointSample(self.t, self.q_cmd + noise, self.qd_cmd.copy())
+        return JointSample(self.t, self.q_cmd + noise, self.qd_cmd.copy(),
+                           temperatures=self._warm())
+
+    def _warm(self) -> np.ndarray | None:
+        """Advance the joints' temperatures one step (their duty: the share of their top
+        speed they move at); return the controller's reading of them."""
+        thermal = self.truth.thermal
+        if thermal is None:
+            return None
+        duty = np.minimum(np.abs(self.qd_cmd) / self.robot.max_speed, 1.0)
+        hour = thermal.start_hour + self.t * thermal.time_scale / 3600.0
+        self.temperatures = thermal.step(self.temperatures, self.dt * thermal.time_scale, hour,
+                                         duty)
+        return self.temperatures + self._thermal_rng.normal(
+            scale=thermal.sensor_noise_k, size=self.robot.n_joints)
 
     def _follow_backlash(self) -> None:
         """The link lags the motor by up to half the backlash, on the side it was last pushed."""
@@ -111,5 +130,5 @@ class SimCell:
 
     def true_camera_from_target(self) -> np.ndarray:
         """Return the target's true pose (4, 4) in the rig's left optical frame, now."""
-        return self.truth.model(self.robot, self.t, self.loops_ended).camera_from_target(
-            self.q_link[None])[0]
+        return self.truth.model(self.robot, self.t, self.loops_ended,
+                                self.temperatures).camera_from_target(self.q_link[None])[0]

@@ -35,7 +35,7 @@ VARIABLE_TYPES = {
     "robot_mode": "INT32", "safety_mode": "INT32", "runtime_state": "UINT32",
     "robot_status_bits": "UINT32", "safety_status_bits": "UINT32", "speed_scaling": "DOUBLE",
     "target_speed_fraction": "DOUBLE", "joint_mode": "VECTOR6INT32",
-    "actual_execution_time": "DOUBLE",
+    "actual_execution_time": "DOUBLE", "joint_temperatures": "VECTOR6D", "payload": "DOUBLE",
 }
 VARIABLE_TYPES.update({
     "standard_digital_output_mask": "UINT8", "standard_digital_output": "UINT8",
@@ -223,8 +223,9 @@ class ControllerEmulator:
 
     def __init__(self, sim, *, rtde_port: int = 30004, dashboard_port: int = 29999,
                  script_port: int = 30003, protective_stop_after: float | None = None,
-                 verbose: bool = False):
+                 verbose: bool = False, payload_kg: float = 0.0):
         self.sim = sim
+        self.payload_kg = float(payload_kg)          # what the controller is set to carry
         self.lock = threading.Lock()
         self.sample = sim.step()
         self.program_running = False
@@ -264,7 +265,11 @@ class ControllerEmulator:
                     "robot_status_bits": 0b01 | (0b10 if self.program_running else 0),
                     "safety_status_bits": (1 << 2) if stopped else 1,
                     "output_int_register_0": self.control_state,
-                    "speed_scaling": 1.0, "target_speed_fraction": 1.0}
+                    "speed_scaling": 1.0, "target_speed_fraction": 1.0,
+                    # a simulated arm without a thermal truth stands at its reference
+                    "joint_temperatures": (sample.temperatures if sample.temperatures is not None
+                                           else np.full(6, 20.0)),
+                    "payload": self.payload_kg}
 
     def _on_inputs(self, inputs: dict) -> None:
         if "input_int_register_0" not in inputs:
