@@ -30,6 +30,13 @@ def _record(mean_scale: float = 1.0) -> dict:
     record = json.loads((BAGS / "sample_run.assessment.json").read_text())
     record["time"] = 1_765_000_000.0
     record["accuracy"]["position_3d"]["mean"] *= mean_scale
+    # the loop's conditions and thermal part, as monitoring.assess.assess_loop records them
+    record["conditions"] = {
+        "joint_temperature_c": [24.1, 31.5, 29.0, 26.2, 25.0, 24.8], "fastest_rate_k_per_h": 4.2,
+        "fastest_joint": 2, "warming": True, "rate_limit_k_per_h": 3.0, "ambient_c": 21.0,
+        "controller": {"samples": 300, "speed_scaling_mean": 1.0, "payload_kg": 0.5}}
+    record["change"] = {"thermal": {"tcp_m": 42e-6}}
+    record["at_reference"] = {"reference_c": 20.0, "position_3d": {"mean": 1.2e-4}}
     return record
 
 
@@ -85,6 +92,12 @@ def test_the_board_holds_what_the_estimator_publishes():
     assert robot.check["p_value"] == pytest.approx(0.42) and robot.check["poses"] == 11
     assert robot.check["detectable_95"] == pytest.approx(3.8e-6)
     assert robot.check["loop_id"] == CHECK["loop_id"] and robot.check["level"] == 0
+    assert robot.conditions["temperature_j2"] == pytest.approx(31.5)
+    assert robot.conditions["temperature_rate_max"] == pytest.approx(4.2)
+    assert robot.conditions["thermal_part"] == pytest.approx(42e-6)
+    assert robot.conditions["mean_error_at_20c"] == pytest.approx(1.2e-4)
+    assert robot.conditions["payload"] == pytest.approx(0.5) and robot.conditions["warming"]
+    assert "still warming" in robot.conditions["message"]
     # The worst part decides: the trend is STALE without a history, measurement WARNs.
     assert robot.level in (1, 2, 3) and robot.message
     # Other nodes' statuses are not ours; a broken one does not break the board.
@@ -290,6 +303,10 @@ def test_opcua_serves_the_published_figures_with_units(opcua):
                                                "DominantComponent")).read_value()
             out["level"] = await (await _node(client, "Health", "Level")).read_value()
             out["check"] = await (await _node(client, "Check", "PValue")).read_value()
+            node = await _node(client, "Conditions", "TemperatureJ2")
+            ns = await client.get_namespace_index(NAMESPACE)
+            eu = await (await node.get_child(f"{ns}:EngineeringUnits")).read_value()
+            out["temperature"] = (await node.read_value(), eu.DisplayName.Text)
             # Read-only: a client cannot write the figures.
             from asyncua import ua
 
@@ -305,6 +322,7 @@ def test_opcua_serves_the_published_figures_with_units(opcua):
     assert out["joint2"] == _record()["joints"][1]["dominant_component"]
     assert out["level"] in (1, 2, 3)
     assert out["check"] == pytest.approx(0.42)
+    assert out["temperature"][0] == pytest.approx(31.5) and out["temperature"][1] == "\u00b0C"
 
 
 def test_opcua_subscription_sees_the_next_assessment(opcua):
@@ -601,6 +619,9 @@ def test_prometheus_exporter_serves_the_figures(ros):
     assert value("robot_phm_check_p_value") == pytest.approx(0.42)
     assert value("robot_phm_check_level") == 0
     assert value("robot_phm_check_detectable_95_meters") == pytest.approx(3.8e-6)
+    assert value("robot_phm_joint_temperature_celsius", joint="3") == pytest.approx(29.0)
+    assert value("robot_phm_thermal_part_meters") == pytest.approx(42e-6)
+    assert value("robot_phm_position_error_at_20c_meters") == pytest.approx(1.2e-4)
     # Bound to loopback only.
     port = node.port
     other = [a for a in socket.gethostbyname_ex(socket.gethostname())[2]

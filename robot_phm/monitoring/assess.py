@@ -13,8 +13,8 @@ from ..assessment.drift import DEFAULT_DRIFT_ALPHA, DEFAULT_WINDOW, drift_test
 from ..assessment.acceptance import model_checks
 from ..assessment.check import check_test
 from ..assessment.health import accuracy_over_volume, iso9283_pose
-from ..assessment.thermal import (referred, stored_sensitivity, thermal_pooled,
-                                  thermal_tcp_m)
+from ..assessment.thermal import (loop_conditions, one_temperature, referred,
+                                  stored_sensitivity, thermal_pooled, thermal_tcp_m)
 from ..estimation.selection import Candidate
 from ..model.thermal import REFERENCE_C, ThermalSensitivity
 from ..storage.history import HistoryError, HistoryQueued
@@ -335,6 +335,19 @@ def check_loop(monitor: HealthMonitor, loop_id: str, *, robot_id: str, history,
     _, model = history.record(active["assessment_id"])
     loaded = model_from_dict(model, f"{history.path}: assessment {active['assessment_id']}")
     fit = Fit.of(loaded.model, loaded.covariance, loaded.fit)
+    conditions, thermal = loop_conditions(meas), None
+    accepted_temps = temperatures_of(loaded.fit)
+    if conditions is not None and accepted_temps is not None:
+        # like with like: the check's poses at their mean temperature, the accepted model
+        # moved there with its sensitivity's uncertainty (assessment.thermal)
+        sens, source = stored_sensitivity(loaded.fit, monitor.robot.n_joints)
+        meas = one_temperature(meas, monitor.robot, meas.temperatures, sens)
+        temps = np.asarray(conditions["joint_temperature_c"])
+        q_eval = evaluation_joints(fit.model)
+        thermal = {"accepted_temperature_c": accepted_temps.round(3).tolist(),
+                   "temperature_c": temps.round(3).tolist(), "sensitivity": source,
+                   "tcp_m": thermal_tcp_m(fit.model, accepted_temps, temps, sens, q_eval)}
+        fit = referred(fit, accepted_temps, temps, sens)
     test = check_test(fit, meas, alpha=settings.alpha, q_eval=evaluation_joints(fit.model))
     missed = test.pop("detectable")
     now = time.time() if now is None else now
@@ -348,6 +361,10 @@ def check_loop(monitor: HealthMonitor, loop_id: str, *, robot_id: str, history,
         "detectable_95_worst_cause": f"joint {missed['causes'][0]['joint']} "
                                      f"{missed['causes'][0]['component']}",
     }
+    if conditions is not None:
+        record["conditions"] = {**conditions, "controller": info.get("controller")}
+    if thermal is not None:
+        record["thermal"] = thermal
     try:
         record["check_id"] = history.add_check(record)
     except HistoryError as exc:                     # the verdict itself still goes out

@@ -9,6 +9,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..assessment.thermal import conditions_text
+
 
 @dataclass(frozen=True)
 class HealthThresholds:
@@ -99,6 +101,7 @@ def health_statuses(record: dict | None, trend: dict | None, counts: dict, input
             out.append(("trend", *_trend_status(trend, limits)))
         else:
             out.append(("trend", "STALE", "no history", {}))
+        out.append(("conditions", *conditions_status(record)))
     if stale_inputs:
         out.append(("measurement", "STALE", f"no {' and no '.join(stale_inputs)} within "
                     f"{limits.input_timeout_s:g} s", meas_values))
@@ -211,14 +214,42 @@ def active_model_status(active: dict | None, auto_accept: str) -> tuple[str, str
              "checks_passed": checks.get("passed"), "auto_accept": auto_accept})
 
 
+def conditions_status(record: dict) -> tuple[str, str, dict]:
+    """Return (level, message, values) of a loop's conditions: its joints' temperatures, how
+    fast they changed, the thermal part of its change test, its figure at 20 degC. OK whatever
+    they are (a cold morning is no fault); the message says when the arm was still warming."""
+    cond = record.get("conditions")
+    if not cond:
+        return "OK", "no joint temperatures recorded (compared as measured)", {}
+    values = {f"temp_j{j + 1}_c": t for j, t in enumerate(cond["joint_temperature_c"])}
+    values.update({"temp_rate_max_k_per_h": _nan(cond.get("fastest_rate_k_per_h")),
+                   "warming": bool(cond.get("warming")), "ambient_c": _nan(cond.get("ambient_c"))})
+    for key, value in (cond.get("controller") or {}).items():
+        values[key] = value
+    message = conditions_text(cond)
+    thermal = (record.get("change") or {}).get("thermal") or record.get("thermal")
+    if thermal:
+        values["thermal_part_m"] = thermal["tcp_m"]
+        message += f"; thermal part {thermal['tcp_m'] * 1e6:.1f} um, left out of the verdict"
+    ref = record.get("at_reference")
+    if ref:
+        values["mean_error_at_20c_m"] = ref["position_3d"]["mean"]
+        message += (f"; mean error at {ref['reference_c']:g} degC "
+                    f"{ref['position_3d']['mean'] * 1e3:.3f} mm")
+    return "OK", message, values
+
+
 def describe_check(record: dict) -> str:
     """Return a check loop's record as a line for people."""
     check = record["check"]
+    thermal = record.get("thermal")
+    like = (f"; like with like (the model moved {thermal['tcp_m'] * 1e6:.1f} um to its "
+            "temperatures)" if thermal else "")
     return (f"check {record['loop_id']} ({record['poses']} poses) against the model of "
             f"assessment {check['assessment_id']}: {check['verdict']['level']}: "
             f"{check['verdict']['message']}; it finds any single cause from "
             f"{record['detectable_95_tcp_m'] * 1e6:.1f} um at 95 % "
-            f"(the hardest: {record['detectable_95_worst_cause']})")
+            f"(the hardest: {record['detectable_95_worst_cause']}){like}")
 
 
 def check_status(record: dict | None) -> tuple[str, str, dict]:

@@ -2,7 +2,7 @@
 
 The estimator publishes everything a dashboard needs as DiagnosticStatus values (strings):
 `<node>: positional accuracy`, `<node>: joint N`, `<node>: measurement`, `<node>: trend`,
-`<node>: active model`, with
+`<node>: active model`, `<node>: check`, `<node>: conditions`, with
 the robot id as hardware_id. HealthBoard turns a stream of such statuses into one typed,
 SI-unit view per robot; the OPC UA server, the Prometheus exporter and the Foxglove bridge all
 serve that view, so they show the same numbers. No ROS here: nodes/ feeds it.
@@ -46,6 +46,14 @@ CHECK = [("p_value", "check_p_value", ""), ("rig_p_value", "check_rig_p_value", 
          ("detectable_95", "check_detectable_95_m", "m"),
          ("cause_joint", "check_cause_joint", "")]
 
+# The latest loop's conditions (assessment.thermal): the controller's joint temperatures, how
+# fast they changed, the thermal part its change test left out, its figure at 20 degC.
+CONDITIONS = [*[(f"temperature_j{j}", f"temp_j{j}_c", "degC") for j in JOINTS],
+              ("temperature_rate_max", "temp_rate_max_k_per_h", "K/h"),
+              ("ambient", "ambient_c", "degC"), ("thermal_part", "thermal_part_m", "m"),
+              ("mean_error_at_20c", "mean_error_at_20c_m", "m"),
+              ("speed_scaling", "speed_scaling_mean", ""), ("payload", "payload_kg", "kg")]
+
 
 def _number(text) -> float:
     try:
@@ -77,6 +85,9 @@ class RobotHealth:
     check: dict = field(default_factory=lambda: {**{k: math.nan for k, _, _ in CHECK},
                                                  "loop_id": "", "level": 3,
                                                  "message": "no check loop yet"})
+    conditions: dict = field(default_factory=lambda: {
+        **{k: math.nan for k, _, _ in CONDITIONS}, "warming": False,
+        "message": "no conditions yet"})
     statuses: dict = field(default_factory=dict)      # part -> (level, message)
 
     @property
@@ -136,6 +147,11 @@ class HealthBoard:
                     robot.check[key] = _number(values.get(source))
                 robot.check["loop_id"] = values.get("check_loop_id", "")
                 robot.check["level"], robot.check["message"] = int(level), message
+            elif part == "conditions":
+                for key, source, _ in CONDITIONS:
+                    robot.conditions[key] = _number(values.get(source))
+                robot.conditions["warming"] = values.get("warming") == "true"
+                robot.conditions["message"] = message
             elif part == "measurement":
                 for key, source, _ in INPUTS:
                     robot.inputs[key] = _number(values.get(source))

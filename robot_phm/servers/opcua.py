@@ -1,8 +1,8 @@
 """The health figures on OPC UA (asyncua), secured by default and read-only for clients.
 
 Address space: Objects / RobotPHM / <robot id> / {Health, Accuracy, Joints / Joint1..6, Change,
-RemainingLife, Inputs}; numbers are Double (nan when not known yet) with EngineeringUnits
-(UNECE codes: m, rad, h, s), levels Int32 (0 OK, 1 WARN, 2 ERROR, 3 STALE) beside their names.
+RemainingLife, Inputs, ActiveModel, Check, Conditions}; numbers are Double (nan when not known
+yet) with EngineeringUnits (UNECE codes: m, rad, h, s, degC, K/h, kg), levels Int32 (0 OK, 1 WARN, 2 ERROR, 3 STALE) beside their names.
 A dashboard subscribes to data changes; values change when the estimator's diagnostics do.
 
 Security: only Basic256Sha256 with Sign & Encrypt; the server's certificate and key are created
@@ -41,8 +41,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..io.config_file import ConfigError, load_yaml
-from .health_view import (ACCURACY, ACTIVE, CHANGE, CHECK, INPUTS, JOINT, JOINTS, LEVELS, LIFE,
-                          RobotHealth)
+from .health_view import (ACCURACY, ACTIVE, CHANGE, CHECK, CONDITIONS, INPUTS, JOINT, JOINTS,
+                          LEVELS, LIFE, RobotHealth)
 from .opcua_trust import Refusal, TrustList, load_certificate, needs_renewal, remove_for_renewal
 
 _log = logging.getLogger("robot_phm.opcua")
@@ -53,7 +53,10 @@ APPLICATION_URI = "urn:robot_phm:health:server"
 HASH_ITERATIONS = 100_000
 # UNECE Recommendation 20 codes, as OPC UA Part 8 asks for EUInformation.
 _UNITS = {"m": (5067858, "m", "metre"), "rad": (4405297, "rad", "radian"),
-          "h": (4740434, "h", "hour"), "s": (5457219, "s", "second")}
+          "h": (4740434, "h", "hour"), "s": (5457219, "s", "second"),
+          "degC": (4408652, "\u00b0C", "degree Celsius"),          # UNECE CEL
+          "K/h": (4600112, "K/h", "kelvin per hour"),             # UNECE F10
+          "kg": (4933453, "kg", "kilogram")}                      # UNECE KGM
 _UNITS_URI = "http://www.opcfoundation.org/UA/units/un/cefact"
 
 
@@ -416,7 +419,8 @@ def _camel(name: str) -> str:
 _UNIT_OF = {**{f"{group}.{_camel(key)}": unit
                for group, table in (("Accuracy", ACCURACY), ("Change", CHANGE),
                                     ("RemainingLife", LIFE), ("Inputs", INPUTS),
-                                    ("ActiveModel", ACTIVE), ("Check", CHECK))
+                                    ("ActiveModel", ACTIVE), ("Check", CHECK),
+                                    ("Conditions", CONDITIONS))
                for key, _, unit in table},
             **{f"Joint{j}.{_camel(key)}": unit for j in JOINTS for key, _, unit in JOINT}}
 
@@ -433,7 +437,8 @@ def flatten(health: RobotHealth) -> dict:
            "Health.Message": health.message}
     for group, figures in (("Accuracy", health.accuracy), ("Change", health.change),
                            ("RemainingLife", health.life), ("Inputs", health.inputs),
-                           ("ActiveModel", health.active_model), ("Check", health.check)):
+                           ("ActiveModel", health.active_model), ("Check", health.check),
+                           ("Conditions", health.conditions)):
         for key, value in figures.items():
             out[f"{group}.{_camel(key)}"] = value
     for j, row in health.joints.items():

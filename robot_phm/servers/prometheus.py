@@ -62,6 +62,15 @@ class HealthMetrics:
                                             "moved rig), 3 none yet")
         self.check_detectable = g("check_detectable_95_meters", "smallest change of the "
                                   "hardest single cause the latest check finds at 95 %, mean TCP")
+        self.temperature = g("joint_temperature_celsius", "the latest loop's mean joint "
+                                                          "temperature, as the controller reads it",
+                             ["joint"])
+        self.warming = g("temperature_rate_kelvin_per_hour", "the latest loop's fastest joint "
+                                                             "temperature change")
+        self.thermal = g("thermal_part_meters", "mean TCP change the thermal model took out of "
+                                                "the latest change test (like with like)")
+        self.at_reference = g("position_error_at_20c_meters", "mean TCP position error over the "
+                                                              "volume with every joint at 20 degC")
 
     def _gauge(self, name: str, documentation: str, labels=()):
         return Gauge(f"robot_phm_{name}", documentation, ["robot_id", *labels],
@@ -97,6 +106,12 @@ class HealthMetrics:
             self.check_p.labels(rid).set(h.check["p_value"])
             self.check_level.labels(rid).set(h.check["level"])
             self.check_detectable.labels(rid).set(h.check["detectable_95"])
+            for joint in h.joints:
+                self.temperature.labels(rid, str(joint)).set(
+                    h.conditions[f"temperature_j{joint}"])
+            self.warming.labels(rid).set(h.conditions["temperature_rate_max"])
+            self.thermal.labels(rid).set(h.conditions["thermal_part"])
+            self.at_reference.labels(rid).set(h.conditions["mean_error_at_20c"])
 
 
 # A connection that says nothing for this long is dropped and its thread freed.
