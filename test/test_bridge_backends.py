@@ -24,10 +24,12 @@ HOME = np.array([0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0])
 class BridgeProbe:
     def __init__(self, ros):
         self.node = ros.node("bridge_probe")
-        self.joints, self.states = [], []
+        self.joints, self.states, self.conditions = [], [], []
         self.node.create_subscription(JointState, topics.JOINT_STATES, self.joints.append, 200)
         self.node.create_subscription(String, topics.ROBOT_STATE,
                                       lambda m: self.states.append(json.loads(m.data)), 10)
+        self.node.create_subscription(String, topics.JOINT_CONDITIONS,
+                                      lambda m: self.conditions.append(json.loads(m.data)), 10)
         self.command = self.node.create_publisher(JointTrajectory, topics.JOINT_COMMAND, 10)
 
     def q(self):
@@ -86,6 +88,14 @@ def test_rtde_backend_streams_joints_and_moves_through_ur_rtde(ros, emulator):
     assert bridge.counts["commands"] == 2 and bridge.counts["stops"] == 1
     state = probe.states[-1]
     assert state["connected"] and state["mode"] == "RUNNING" and not state["protective_stop"]
+    # the controller's conditions through ur_rtde (getJointTemperatures, speed scaling,
+    # payload), once a second of its clock
+    assert ros.spin_until(lambda: len(probe.conditions) >= 2, 5.0)
+    first, last = probe.conditions[0], probe.conditions[-1]
+    assert len(last["joint_temperatures_c"]) == 6
+    assert all(10.0 < t < 60.0 for t in last["joint_temperatures_c"])
+    assert last["speed_scaling"] == 1.0 and last["payload_kg"] == 0.0
+    assert last["stamp"] - first["stamp"] >= 0.99 * (len(probe.conditions) - 1)
 
 
 def test_bridge_refuses_commands_outside_the_limits(ros):
@@ -101,10 +111,14 @@ def test_bridge_refuses_commands_outside_the_limits(ros):
     probe.command.publish(bad)
     assert ros.spin_until(lambda: probe.states[-1]["commands_refused"] == 2)
     assert "joints missing: shoulder_pan_joint" in probe.states[-1]["last_refusal"]
+    # the simulated arm reports its joints' temperatures, as a UR controller does
+    assert ros.spin_until(lambda: probe.conditions, 5.0)
+    assert np.allclose(probe.conditions[-1]["joint_temperatures_c"],
+                       bridge.backend.sim.temperatures, atol=0.5)
 
 
 def test_ros_backend_relays_the_ur_driver(ros):
-    ros.add(JointStateBridge(context=ros.context, parameter_overrides=[
+    bridge = ros.add(JointStateBridge(context=ros.context, parameter_overrides=[
         Parameter("backend", value="ros"), Parameter("driver_prefix", value="ur_")]))
     driver = ros.node("fake_ur_driver")
     driver_pub = driver.create_publisher(JointState, "/ur/joint_states", qos_profile_sensor_data)
@@ -125,6 +139,10 @@ def test_ros_backend_relays_the_ur_driver(ros):
     assert ros.spin_until(lambda: forwarded, 5.0)
     assert forwarded[0].joint_names == ["ur_" + n for n in UR_JOINT_NAMES]
     assert np.allclose(forwarded[0].points[0].positions, q + 0.1)
+    # the official driver publishes no joint temperatures: none relayed, and said so
+    assert not probe.conditions
+    values = {kv.key: kv.value for kv in next(iter(bridge._statuses())).values}
+    assert values["joint_temperatures_c"].startswith("none: the UR driver publishes no joint")
 
 
 def test_a_demo_truth_ages_the_simulated_arm_once_per_loop_end(ros, tmp_path):
@@ -150,3 +168,30 @@ def test_a_demo_truth_ages_the_simulated_arm_once_per_loop_end(ros, tmp_path):
                                                     "object") == 1)
     assert bridge.counts["bad input loop status is not JSON"] == 1
     assert bridge.backend.sim.loops_ended == 1
+
+
+def test_ros_backend_relays_joint_temperatures_a_driver_publishes(ros):
+    """ur_modern_driver's way: one sensor_msgs/Temperature per joint, frame_id its link."""
+    from sensor_msgs.msg import Temperature
+
+    from robot_phm.io.messages import seconds_to_stamp
+    from robot_phm.nodes.joint_state_bridge import UR_LINKS
+
+    bridge = ros.add(JointStateBridge(context=ros.context, parameter_overrides=[
+        Parameter("backend", value="ros"), Parameter("driver_temperature_topic",
+                                                     value="/ur/joint_temperatures")]))
+    driver = ros.node("fake_temperature_driver")
+    pub = driver.create_publisher(Temperature, "/ur/joint_temperatures", qos_profile_sensor_data)
+    probe = BridgeProbe(ros)
+    assert ros.spin_until(lambda: pub.get_subscription_count() > 0)
+    temps = [25.0, 31.0, 29.5, 27.0, 26.0, 25.5]
+    for k in range(50):                 # a driver publishes them all the time (best effort)
+        for j, (link, t) in enumerate(zip(UR_LINKS, temps)):
+            msg = Temperature(temperature=t)
+            msg.header.frame_id = link
+            msg.header.stamp = seconds_to_stamp(5.0 + 0.1 * k + 0.01 * j)
+            pub.publish(msg)
+        if ros.spin_until(lambda: probe.conditions, 0.1):
+            break
+    assert probe.conditions, (bridge.counts, bridge.driver_temperatures)
+    assert probe.conditions[-1]["joint_temperatures_c"] == temps

@@ -29,7 +29,7 @@ from ..assessment.health import root_cause, volume_figures
 from ..io import topics
 from ..io.config_file import config_path
 from ..launch import Graph, NodeSpec, load_launch
-from ..monitoring.assess import describe_change
+from ..monitoring.assess import describe_change, temperatures_of
 from ..monitoring.replay import format_record
 from ..monitoring.workflow import evaluation_joints
 from ..nodes.probe import GraphProbe
@@ -50,12 +50,14 @@ def loop_middle(record: dict) -> float:
 def truth_figures(stored, sim_time: float, truth_file=None, loops_ended: int = 0,
                   cell_file=None) -> dict:
     """Return the true TCP deviation over the assessment's evaluation joints and its worst joint
-    at sim_time (loop_middle of the record) after loops_ended loops of the bridge's run
+    at sim_time (loop_middle of the record) after loops_ended loops of the bridge's run, at the
+    loop's joint temperatures
     (truth_file: the sim truth the bridge ran, default config/sim_truth.yaml; cell_file: its
     cell, default config/ur3_cell.yaml)."""
     cell = load_cell(cell_file or config_path("ur3_cell.yaml"))
+    # the model holds at the loop's mean joint temperatures (its conditions), so the truth too
     truth = load_sim_truth(truth_file or config_path("sim_truth.yaml"), cell).model(
-        cell.robot, sim_time, loops_ended)
+        cell.robot, sim_time, loops_ended, temperatures_of(stored.fit))
     q = evaluation_joints(stored.model)
     stats, _ = volume_figures(truth, q)          # the same figures as the assessment's
     return {"mean_m": stats["position_3d"]["mean"], "max_m": stats["position_3d"]["max"],

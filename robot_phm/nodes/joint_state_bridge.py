@@ -16,7 +16,7 @@ from collections import deque
 
 import numpy as np
 from geometry_msgs.msg import PoseStamped
-from rclpy.qos import qos_profile_sensor_data
+from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState, Temperature
 from std_msgs.msg import String
@@ -156,8 +156,11 @@ class JointStateBridge(GraphNode):
                                     "or its link); empty: the driver publishes none")
         self.driver_temperatures = np.full(self.robot.n_joints, np.nan)
         if temperature_topic:
+            # one message per joint, in a burst: a queue for several bursts
             self.create_subscription(Temperature, temperature_topic, self._on_driver_temperature,
-                                     qos_profile_sensor_data, external=True)
+                                     QoSProfile(depth=8 * self.robot.n_joints,
+                                                reliability=ReliabilityPolicy.BEST_EFFORT),
+                                     external=True)
 
     def _on_driver_joints(self, msg: JointState) -> None:
         try:

@@ -47,7 +47,7 @@ class SimCell:
         # The arm's thermal state (sim/thermal.py): cold at the start, read with its own noise
         # (a generator of its own: the encoders' draws stay as they were without it).
         thermal = truth.thermal
-        self.temperatures = None if thermal is None else thermal.cold()
+        self.temperatures = None if thermal is None else thermal.cold(thermal.hour(self.t))
         self._thermal_rng = np.random.default_rng(seed + 7919)
 
     def close(self) -> None:
@@ -117,9 +117,8 @@ class SimCell:
         if thermal is None:
             return None
         duty = np.minimum(np.abs(self.qd_cmd) / self.robot.max_speed, 1.0)
-        hour = thermal.start_hour + self.t * thermal.time_scale / 3600.0
-        self.temperatures = thermal.step(self.temperatures, self.dt * thermal.time_scale, hour,
-                                         duty)
+        self.temperatures = thermal.step(self.temperatures, self.dt * thermal.time_scale,
+                                         thermal.hour(self.t), duty)
         return self.temperatures + self._thermal_rng.normal(
             scale=thermal.sensor_noise_k, size=self.robot.n_joints)
 

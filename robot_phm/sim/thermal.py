@@ -76,6 +76,10 @@ class ThermalTruth:
         return self.ambient_c + self.ambient_swing_k * np.cos(
             2 * np.pi * (np.asarray(hour, float) - self.ambient_peak_hour) / 24.0)
 
+    def hour(self, t: float) -> float:
+        """Return the hour of the day at simulated time t (s)."""
+        return self.start_hour + t * self.time_scale / 3600.0
+
     def cold(self, hour: float = None) -> np.ndarray:
         """Return the joints' temperatures (n,) of an arm that stood unpowered overnight."""
         return np.full(self.n_joints, float(self.ambient(self.start_hour if hour is None
