@@ -282,3 +282,45 @@ def test_the_estimator_compares_a_warm_loop_with_its_cold_baseline_like_with_lik
     # the model file carries what the baseline's loops said of the sensitivity
     _, model = history.record(history.rows("r1")[3]["id"])
     assert "expansion_per_k" in model["fit"]["thermal"]
+
+
+def test_warm_up_advice_from_the_joint_temperatures():
+    """A first-order warm-up (tau 40 min, 20 K): not comparable while it warms fast, the time
+    left estimated from the rate's decay, comparable once the rate is below the limit."""
+    from robot_phm.assessment.thermal import TemperatureTrack
+
+    track = TemperatureTrack(limit=3.0, window_s=600.0)
+    assert track.advice()["comparable"] is None             # nothing known yet
+    tau, rise = 2400.0, np.array([10, 20, 15, 10, 8, 8.0])
+    rng = np.random.default_rng(3)
+
+    def temps(t):
+        return 20.0 + rise * (1 - np.exp(-t / tau)) + rng.normal(0, 0.05, 6)
+
+    for t in np.arange(0.0, 1800.0, 1.0):                  # the first half hour
+        track.add(t, temps(t))
+    early = track.advice()
+    assert early["comparable"] is False and early["fastest_joint"] == 2
+    rate_now = 3600 * rise[1] / tau * np.exp(-1800 / tau)   # K/h at 30 min
+    assert early["rate_k_per_h"] == pytest.approx(rate_now, rel=0.15)
+    truth_left = tau * np.log(rate_now / 3.0) - 300          # the window lags by half of it
+    assert early["remaining_s"] == pytest.approx(truth_left, rel=0.25)
+    assert "still warming: joint 2" in early["message"]
+    for t in np.arange(1800.0, 4 * 3600.0, 1.0):
+        track.add(t, temps(t))
+    late = track.advice()
+    assert late["comparable"] and "comparable: joint" in late["message"]
+    first_ok = tau * np.log(3600 * rise[1] / tau / 3.0)      # when the rate fell below 3 K/h
+    assert late["warm_up_s"] is not None and late["warm_up_s"] < 4 * 3600
+    assert late["warm_up_s"] == pytest.approx(first_ok + 300, rel=0.2)
+
+
+def test_a_periodic_loop_waits_for_the_warm_up_at_most_so_long():
+    from robot_phm.planning.executor import warm_up_hold
+
+    warming = {"comparable": False, "message": "still warming: joint 2 at +8.0 K/h (limit 3 K/h)"}
+    assert "waiting for the warm-up (still warming: joint 2" in warm_up_hold(warming, 60, 7200)
+    assert warm_up_hold(warming, 7200, 7200) is None          # waited long enough: run
+    assert warm_up_hold({"comparable": True, "message": ""}, 0, 7200) is None
+    assert warm_up_hold({"comparable": None, "message": ""}, 0, 7200) is None   # not known
+    assert warm_up_hold(None, 0, 7200) is None                # no temperatures: no waiting

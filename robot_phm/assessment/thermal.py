@@ -25,6 +25,7 @@ correlation that shared theta gives the series is not carried: stated in the REA
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -218,3 +219,84 @@ def stored_sensitivity(summary: dict, n_joints: int) -> tuple[ThermalSensitivity
     if data:
         return ThermalSensitivity.from_dict(data), "identified from its loops"
     return ThermalSensitivity.prior(n_joints), "the material's prior"
+
+
+class TemperatureTrack:
+    """The joints' temperatures as the controller reports them (/phm/joint_conditions), kept
+    for the warm-up advice: how fast they change now, whether a loop now would be comparable,
+    and how long the warm-up has still to go.
+
+    The rate is the slope over the last `window_s`; where the fastest joint's rate falls, it
+    falls as a first-order warm-up's does, r(t) = r0 exp(-t / tau): tau from the rate now and a
+    window earlier, and the time until r < limit is tau ln(r / limit)."""
+
+    def __init__(self, limit: float = RATE_LIMIT_K_PER_H, window_s: float = 600.0,
+                 keep_s: float = 4 * 3600.0):
+        self.limit, self.window_s, self.keep_s = float(limit), float(window_s), float(keep_s)
+        self.stamps: deque = deque()
+        self.temps: deque = deque()
+        self.first: float | None = None          # when this series began (power on, a start)
+        self.settled_at: float | None = None     # when it first became comparable
+        self._looked = -np.inf
+
+    def add(self, stamp: float, temperatures) -> None:
+        if self.stamps and stamp <= self.stamps[-1]:
+            return
+        if self.first is None:
+            self.first = float(stamp)
+        self.stamps.append(float(stamp))
+        self.temps.append(np.asarray(temperatures, dtype=float))
+        while self.stamps and self.stamps[0] < stamp - self.keep_s:
+            self.stamps.popleft()
+            self.temps.popleft()
+        if self.settled_at is None and stamp - self._looked >= 0.01 * self.window_s:
+            self._looked = stamp                 # when it first settles: the warm-up's length
+            rate = self.rate()
+            if rate is not None and np.abs(rate).max() <= self.limit:
+                self.settled_at = float(stamp)
+
+    def _slope(self, start: float, end: float) -> np.ndarray | None:
+        t = np.array(self.stamps)
+        inside = (t >= start) & (t <= end)
+        if inside.sum() < 3 or np.ptp(t[inside]) < 0.5 * (end - start):
+            return None
+        temps = np.array(self.temps)[inside]
+        return np.polyfit((t[inside] - t[inside][0]) / 3600.0, temps, 1)[0]
+
+    def rate(self) -> np.ndarray | None:
+        """Return each joint's rate of change (K/h) over the last window (None: too little)."""
+        if not self.stamps:
+            return None
+        now = self.stamps[-1]
+        return self._slope(now - self.window_s, now)
+
+    def advice(self) -> dict:
+        """Return {"comparable" (True, False, or None: not known yet), "rate_k_per_h",
+        "fastest_joint", "remaining_s" (the warm-up's estimated rest, None when not settling
+        or known), "warm_up_s" (from the series' start until it first became comparable),
+        "message"}."""
+        rate, limit = self.rate(), self.limit
+        out = {"comparable": None, "rate_k_per_h": None, "fastest_joint": None,
+               "remaining_s": None, "warm_up_s": None, "limit_k_per_h": limit}
+        if rate is None:
+            out["message"] = (f"warm-up not known yet (needs {self.window_s / 60:.0f} min of "
+                              "joint temperatures)")
+            return out
+        j = int(np.argmax(np.abs(rate)))
+        now = self.stamps[-1]
+        out.update(rate_k_per_h=float(rate[j]), fastest_joint=j + 1,
+                   comparable=bool(abs(rate[j]) <= limit))
+        if self.settled_at is not None and self.first is not None:
+            out["warm_up_s"] = self.settled_at - self.first
+        text = f"joint {j + 1} at {rate[j]:+.1f} K/h"
+        if out["comparable"]:
+            out["message"] = f"comparable: {text} (limit {limit:g} K/h)"
+            return out
+        before = self._slope(now - 2 * self.window_s, now - self.window_s)
+        if before is not None and abs(before[j]) > abs(rate[j]) > 0:
+            tau = self.window_s / np.log(abs(before[j]) / abs(rate[j]))
+            out["remaining_s"] = float(tau * np.log(abs(rate[j]) / limit))
+        out["message"] = (f"still warming: {text} (limit {limit:g} K/h)"
+                          + (f", comparable in about {out['remaining_s'] / 60:.0f} min"
+                             if out["remaining_s"] is not None else ""))
+        return out

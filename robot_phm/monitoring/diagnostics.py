@@ -101,7 +101,8 @@ def health_statuses(record: dict | None, trend: dict | None, counts: dict, input
             out.append(("trend", *_trend_status(trend, limits)))
         else:
             out.append(("trend", "STALE", "no history", {}))
-        out.append(("conditions", *conditions_status(record)))
+
+    out.append(("conditions", *conditions_status(record, inputs.get("warm_up"))))
     if stale_inputs:
         out.append(("measurement", "STALE", f"no {' and no '.join(stale_inputs)} within "
                     f"{limits.input_timeout_s:g} s", meas_values))
@@ -214,13 +215,24 @@ def active_model_status(active: dict | None, auto_accept: str) -> tuple[str, str
              "checks_passed": checks.get("passed"), "auto_accept": auto_accept})
 
 
-def conditions_status(record: dict) -> tuple[str, str, dict]:
-    """Return (level, message, values) of a loop's conditions: its joints' temperatures, how
-    fast they changed, the thermal part of its change test, its figure at 20 degC. OK whatever
-    they are (a cold morning is no fault); the message says when the arm was still warming."""
-    cond = record.get("conditions")
+def conditions_status(record: dict | None, warm_up: dict | None = None
+                      ) -> tuple[str, str, dict]:
+    """Return (level, message, values) of the arm's conditions: the latest loop's joint
+    temperatures, how fast they changed, the thermal part of its change test, its figure at 20
+    degC; and now, the warm-up advice (assessment.thermal.TemperatureTrack). OK whatever they
+    are (a cold morning is no fault); the message says when the arm was, or is, still warming."""
+    now: dict = {}
+    if warm_up:
+        now = {"warm_up_comparable": "unknown" if warm_up["comparable"] is None
+               else bool(warm_up["comparable"]),
+               "warm_up_rate_k_per_h": _nan(warm_up["rate_k_per_h"]),
+               "warm_up_remaining_s": _nan(warm_up["remaining_s"]),
+               "warm_up_s": _nan(warm_up["warm_up_s"])}
+    cond = (record or {}).get("conditions")
     if not cond:
-        return "OK", "no joint temperatures recorded (compared as measured)", {}
+        text = ("no loop yet" if record is None else
+                "the latest loop recorded no joint temperatures (compared as measured)")
+        return "OK", text + (f"; now {warm_up['message']}" if warm_up else ""), now
     values = {f"temp_j{j + 1}_c": t for j, t in enumerate(cond["joint_temperature_c"])}
     values.update({"temp_rate_max_k_per_h": _nan(cond.get("fastest_rate_k_per_h")),
                    "warming": bool(cond.get("warming")), "ambient_c": _nan(cond.get("ambient_c"))})
@@ -236,7 +248,9 @@ def conditions_status(record: dict) -> tuple[str, str, dict]:
         values["mean_error_at_20c_m"] = ref["position_3d"]["mean"]
         message += (f"; mean error at {ref['reference_c']:g} degC "
                     f"{ref['position_3d']['mean'] * 1e3:.3f} mm")
-    return "OK", message, values
+    if warm_up:
+        message += f"; now {warm_up['message']}"
+    return "OK", message, {**values, **now}
 
 
 def describe_check(record: dict) -> str:

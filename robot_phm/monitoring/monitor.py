@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..assessment.thermal import TemperatureTrack
 from ..estimation import Measurements
 from ..kinematics import RobotModel
 from .journal import LoopJournal
@@ -88,15 +89,18 @@ class HealthMonitor:
         self.last_joint_time: float | None = None
         self.joint_arrival: float | None = None     # when the latest joint state arrived (clock)
         self.last_conditions: dict | None = None   # a loop starts with the latest before it
+        self.warm_up = TemperatureTrack()          # the warm-up advice, from every conditions
         if journal is not None:
             self._restore()
 
     def loop_inputs(self) -> dict:
         """Return the measurement status's view of the loop in progress: active_loop, frames,
-        windows and frames waiting for their joints (monitoring.diagnostics.health_statuses)."""
+        windows and frames waiting for their joints, the warm-up advice (None without joint
+        temperatures; monitoring.diagnostics.health_statuses)."""
         data = self.loops.get(self.active) if self.active else None
         return {"active_loop": self.active, "frames": len(data.frames) if data else 0,
-                "windows": len(data.windows) if data else 0, "waiting": len(self.waiting)}
+                "windows": len(data.windows) if data else 0, "waiting": len(self.waiting),
+                "warm_up": self.warm_up.advice() if self.last_conditions else None}
 
     # --- inputs -----------------------------------------------------------------------------
     def on_joints(self, stamp: float, q: np.ndarray) -> None:
@@ -228,6 +232,7 @@ class HealthMonitor:
                   **{k: info[k] for k in ("speed_scaling", "payload_kg")
                      if isinstance(info.get(k), (int, float))}}
         self.last_conditions = record
+        self.warm_up.add(stamp, temps)
         loop_id = self._loop_at(stamp)
         if loop_id is not None:
             self.loops[loop_id].conditions.append(record)

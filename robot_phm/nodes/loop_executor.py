@@ -28,7 +28,8 @@ from ..io.config_file import config_path
 from ..io.messages import (diagnostic_status, joint_order, joint_trajectory, stamp_to_seconds)
 from ..kinematics import load_robot
 from ..planning import load_loop
-from ..planning.executor import ExecutionLimits, LoopExecutor, due_loop
+from ..assessment.thermal import RATE_LIMIT_K_PER_H, TemperatureTrack
+from ..planning.executor import ExecutionLimits, LoopExecutor, due_loop, warm_up_hold
 from ..planning.segments import Motion
 from ..io.topics import local
 from .common import (CAMERA_POSES, LATCHED, LATCHED_LISTENER, DiagnosticsPublisher, GraphNode,
@@ -72,6 +73,17 @@ class LoopExecutorNode(GraphNode):
         self.full_on_change = declare(self, "full_on_change", True, "run the full loop at once "
                                       "when a check finds a change")
         self.pending_full = ""           # why the full loop is due now (a check fired)
+        # A periodic loop may wait until the arm's temperatures settle (like with like)
+        self.wait_for_warm_up = declare(self, "wait_for_warm_up", False, "a periodic loop "
+                                        "waits while the joints warm faster than "
+                                        "warm_up_rate_k_per_h (from /phm/joint_conditions)")
+        self.warm_up = TemperatureTrack(declare(
+            self, "warm_up_rate_k_per_h", RATE_LIMIT_K_PER_H, "a loop is comparable when no "
+            "joint's temperature changes faster (K/h)"))
+        self.max_warm_up_wait = declare(self, "max_warm_up_wait_s", 7200.0, "the longest a "
+                                        "periodic loop waits for the warm-up (s)")
+        self.warm_up_wait_since: float | None = None
+        self.hold = ""
         self.last_check_start = None
         self.compensated = declare(self, "compensated", False, "command each pose compensated "
                                    "by the latest model the estimator published (/phm/model)")
@@ -92,6 +104,9 @@ class LoopExecutorNode(GraphNode):
         self.frames_heard = 0
         self.create_subscription(PoseWithCovarianceStamped, local(topics.TARGET_POSE),
                                  self._on_frame, CAMERA_POSES)
+        if self.wait_for_warm_up:
+            self.create_subscription(String, local(topics.JOINT_CONDITIONS), self._on_conditions,
+                                     10)
         if self.compensated:
             self.create_subscription(String, local(topics.MODEL), self._on_model,
                                      LATCHED_LISTENER)
@@ -125,6 +140,19 @@ class LoopExecutorNode(GraphNode):
             self.runner.on_robot_state(json.loads(msg.data))
         except (ValueError, TypeError):
             self._bad("robot state: not JSON")
+
+    def _on_conditions(self, msg: String) -> None:
+        try:
+            info = json.loads(msg.data)
+            temps = np.asarray(info["joint_temperatures_c"], dtype=float)
+            stamp = float(info["stamp"])
+        except (ValueError, TypeError, KeyError):
+            self._bad("joint conditions: not JSON with stamp and joint_temperatures_c")
+            return
+        if temps.shape != (self.robot.n_joints,) or not np.all(np.isfinite(temps)):
+            self._bad("joint conditions: not one finite temperature per joint")
+            return
+        self.warm_up.add(stamp, temps)
 
     def _on_model(self, msg: String) -> None:
         from ..storage.model_file import model_of_robot
@@ -210,10 +238,20 @@ class LoopExecutorNode(GraphNode):
         if self.runner.state not in ("idle", "done") or self.runner.q is None \
                 or self.window_pub.get_subscription_count() < self.min_listeners:
             return None
-        return due_loop(now, full_period=self.period, check_period=self.check_period,
-                        last_full=self.last_run_start, last_check=self.last_check_start,
-                        full_pending=bool(self.pending_full),
-                        has_check=self.check_loop is not None)
+        due = due_loop(now, full_period=self.period, check_period=self.check_period,
+                       last_full=self.last_run_start, last_check=self.last_check_start,
+                       full_pending=bool(self.pending_full),
+                       has_check=self.check_loop is not None)
+        if due is None or not self.wait_for_warm_up:
+            return due
+        if self.warm_up_wait_since is None:
+            self.warm_up_wait_since = now
+        self.hold = warm_up_hold(self.warm_up.advice(), now - self.warm_up_wait_since,
+                                 self.max_warm_up_wait) or ""
+        if self.hold:
+            return None
+        self.warm_up_wait_since = None
+        return due
 
     def _tick(self) -> None:
         now = now_seconds(self)
@@ -254,6 +292,8 @@ class LoopExecutorNode(GraphNode):
             level, message = "STALE", "no joint states yet"
         else:
             message = ex.state + (f": {ex.last_error}" if ex.last_error else "")
+            if self.hold and ex.state in ("idle", "done"):
+                message += f"; {self.hold}"
         values = {"state": ex.state, "progress": ex.progress, "loop_id": ex.loop_id,
                   "last_error": ex.last_error, "runs": self.runs,
                   # Matched subscriptions: 0 means no estimator hears the windows.
@@ -262,6 +302,8 @@ class LoopExecutorNode(GraphNode):
                   # Windows count camera poses: 0 means the camera is not heard (yet).
                   "camera poses heard": self.frames_heard,
                   **({"compensated": self.model_note} if self.compensated else {}),
+                  **({"warm-up": self.warm_up.advice()["message"], "waiting": self.hold or "no"}
+                     if self.wait_for_warm_up else {}),
                   **({"loop kind": ex.kind, "check loop": f"{len(self.check_loop.poses)} poses",
                       "full loop due": self.pending_full or "no"}
                      if self.check_loop is not None else {}),

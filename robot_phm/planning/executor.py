@@ -340,3 +340,18 @@ def due_loop(now: float, *, full_period: float, check_period: float, last_full: 
         return "check"
     return None
 
+
+
+def warm_up_hold(advice: dict | None, waited_s: float, max_wait_s: float) -> str | None:
+    """Return why a due periodic loop waits for the arm's warm-up, or None to start it now.
+
+    It waits while the joints' temperatures change faster than the limit (the advice of
+    assessment.thermal.TemperatureTrack says not comparable), for at most max_wait_s (a cell
+    that never settles is still assessed, and its loops are compared through the thermal
+    model); without temperatures, or before enough are known, it does not wait."""
+    if not advice or advice.get("comparable") is not False:
+        return None
+    if waited_s >= max_wait_s:
+        return None
+    return f"waiting for the warm-up ({advice['message']}; {waited_s / 60:.0f} of at most " \
+           f"{max_wait_s / 60:.0f} min)"
