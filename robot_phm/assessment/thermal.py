@@ -217,7 +217,7 @@ def stored_sensitivity(summary: dict, n_joints: int) -> tuple[ThermalSensitivity
     estimator from its baseline's loops), else the material's prior; and which it is."""
     data = (summary or {}).get("thermal")
     if data:
-        return ThermalSensitivity.from_dict(data), "identified from its loops"
+        return ThermalSensitivity.from_dict(data), "its baseline's loops"
     return ThermalSensitivity.prior(n_joints), "the material's prior"
 
 

@@ -34,13 +34,18 @@ def plan_demo_check(loop, cell_file, path: Path) -> Path:
 
 
 def run_check_loop(console, sim, data: Path, timeout: float) -> dict | None:
-    """Accept the last loop's model (as an operator would, when its checks passed), run one
-    check loop against it and print its verdict and robot time; return its record."""
-    record = sim.records[-1]
-    if "assessment_id" not in record or not record.get("checks", {}).get("passed"):
-        console.print("check loop: not run (the last model's checks did not pass, so none is "
+    """Accept the latest model whose checks passed (as an operator would: one that warned of a
+    change is not accepted), run one check loop against it and print its verdict and robot
+    time; return its record."""
+    record = next((r for r in reversed(sim.records) if r.get("kind") != "check"
+                   and "assessment_id" in r and r.get("checks", {}).get("passed")), None)
+    if record is None:
+        console.print("check loop: not run (no loop's model passed its checks, so none is "
                       "accepted to check against)")
         return None
+    if record is not sim.records[-1]:
+        console.print(f"check loop: against the model of {record['loop_id']}, the latest whose "
+                      "checks passed (the later ones warned of a change)")
     history = History(data / "history.sqlite", create=False)
     history.decide(record["assessment_id"], "accept", by="robot-phm demo",
                    reason="the demo accepts its last model to check against")

@@ -262,8 +262,9 @@ def format_record(record: dict) -> list[str]:
         lines.insert(2, f"conditions: {conditions_text(record['conditions'])}")
         ref = record.get("at_reference")
         if ref:
-            lines.insert(4, f"  at {ref['reference_c']:g} degC (every joint; thermal model "
-                            f"from {ref['sensitivity']}): {accuracy_text(ref['position_3d'])}")
+            lines.insert(4, f"  at {ref['reference_c']:g} degC (every joint; the thermal "
+                            f"sensitivity from {ref['sensitivity']}): "
+                            f"{accuracy_text(ref['position_3d'])}")
     if "random_only" in acc:
         lines.insert(3, f"  (the intervals include the rig calibration's share; the readings' "
                         f"noise alone: {accuracy_text(acc['random_only'])})")
