@@ -11,9 +11,11 @@ from std_msgs.msg import String
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from robot_phm.assessment.compensation import compensate
+from robot_phm.assessment.thermal import model_at
 from robot_phm.io import topics
 from robot_phm.kinematics import UR_JOINT_NAMES, forward, load_robot
 from robot_phm.model import ParameterLayout
+from robot_phm.model.thermal import ThermalSensitivity
 from robot_phm.nodes.common import LATCHED
 from robot_phm.sim.synthetic import realistic_truth
 from robot_phm.storage.model_file import StoredModel, active_document, model_to_dict
@@ -92,6 +94,23 @@ def test_the_compensator_answers_with_the_models_commands(ros, tmp_path):
         assert ros.spin_until(lambda: statuses.get("compensated") == "2"
                               and "last refusal" not in statuses["message"]
                               and statuses["level"] == bytes([0]), 10.0), statuses  # WARN gone
+        assert statuses["temperature"].startswith("at the model's own temperatures")
+        # A model fitted at 20 degC, the arm now at 35: compensated at the present temperatures
+        warm_doc = json.loads(json.dumps(doc))
+        warm_doc["fit"]["conditions"] = {"joint_temperature_c": [20.0] * 6}
+        model_pub.publish(String(data=json.dumps(warm_doc)))
+        conditions = probe.create_publisher(String, topics.JOINT_CONDITIONS, 10)
+        assert ros.spin_until(lambda: conditions.get_subscription_count() > 0, 10.0)
+        now = [35.0, 38.0, 37.0, 34.0, 33.0, 33.0]
+        conditions.publish(String(data=json.dumps({"stamp": 1.0, "joint_temperatures_c": now})))
+        ros.spin_until(lambda: False, 1.0)
+        positions = np.array([p.positions for p in ask(_trajectory(names, points)).points])
+        at = model_at(model, np.full(6, 20.0), np.array(now), ThermalSensitivity.prior(6))
+        expected_warm = compensate(at, forward(model.robot, q), nominal=q).joints
+        np.testing.assert_allclose(positions[:, [1, 2, 0, 5, 4, 3]], expected_warm, atol=1e-12)
+        assert np.abs(expected_warm - expected).max() > 1e-6          # the warm arm differs
+        assert ros.spin_until(lambda: statuses.get("temperature", "").startswith(
+            "at the arm's present temperatures (joints 35.0/38.0"), 10.0), statuses
         assert proc.alive()
     finally:
         proc.stop()

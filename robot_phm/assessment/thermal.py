@@ -124,6 +124,15 @@ def referred(fit: Fit, temperatures_from, temperatures_to,
                    covariance=(cov + cov.T) / 2)
 
 
+def model_at(model: JointErrorModel, temperatures_from, temperatures_to,
+             sensitivity: ThermalSensitivity) -> JointErrorModel:
+    """Return a model that holds at `temperatures_from` as it is at `temperatures_to` (each
+    (n,) degC): what compensates the arm at its present temperature."""
+    change = np.asarray(temperatures_to, float) - np.asarray(temperatures_from, float)
+    return model.retract(thermal_jacobian(model.robot, model.layout, change)
+                         @ sensitivity.theta)
+
+
 def one_temperature(meas: Measurements, robot: RobotModel, temperatures,
                     sensitivity: ThermalSensitivity) -> Measurements:
     """Return a loop's measurements as they would have been at the loop's mean temperature:
@@ -204,12 +213,16 @@ def thermal_tcp_m(model: JointErrorModel, temperatures_from, temperatures_to,
     """Return the thermal part of a change: the mean TCP (flange) position change (m) over
     q_eval that the thermal model predicts between two sets of joint temperatures, base and
     tool aligned as the figures are (what no loop sees is no change)."""
-    jac = thermal_jacobian(model.robot, model.layout, np.asarray(temperatures_to, float)
-                           - np.asarray(temperatures_from, float))
-    moved = model.retract(jac @ sensitivity.theta)
+    moved = model_at(model, temperatures_from, temperatures_to, sensitivity)
     dev = align_deviation(model.base_from_flange(q_eval), moved.base_from_flange(q_eval),
                           axis_frame=model.robot.origins[0])
     return float(np.linalg.norm(dev.position, axis=1).mean())
+
+
+def temperatures_of(summary: dict) -> np.ndarray | None:
+    """Return a fit's joints' mean temperatures (degC) from its summary's conditions, or None."""
+    conditions = (summary or {}).get("conditions")
+    return None if not conditions else np.asarray(conditions["joint_temperature_c"], float)
 
 
 def stored_sensitivity(summary: dict, n_joints: int) -> tuple[ThermalSensitivity, str]:

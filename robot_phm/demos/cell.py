@@ -26,10 +26,11 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
 from ..assessment.accuracy import align_deviation, covers
 from ..assessment.health import root_cause, volume_figures
+from ..assessment.thermal import temperatures_of
 from ..io import topics
 from ..io.config_file import config_path
 from ..launch import Graph, NodeSpec, load_launch
-from ..monitoring.assess import describe_change, temperatures_of
+from ..monitoring.assess import describe_change
 from ..monitoring.replay import format_record
 from ..monitoring.workflow import evaluation_joints
 from ..nodes.probe import GraphProbe

@@ -9,6 +9,7 @@ from pathlib import Path
 from ..assessment.accuracy import ACCURACY_MEANING, accuracy_text, covers
 from ..assessment.health import joint_error_functions
 from ..assessment.compensation import compensation_errors
+from ..assessment.thermal import conditions_text
 from ..assessment.plots import (plot_compensation, plot_error_distribution, plot_joint_errors,
                                 plot_trend)
 from ..monitoring.assess import describe_change
@@ -57,6 +58,13 @@ def write_report(out_dir, record: dict, stored, history_rows: list[dict], trend:
         truth_line = (f"<p>Simulation truth over the same volume, aligned the same way: mean "
                       f"{mm(truth['mean_m'])} mm ({covers(acc['position_3d'], truth['mean_m'])}), "
                       f"max {mm(truth['max_m'])} mm; worst joint {truth['root_cause_joint']}.</p>")
+    conditions = f"<p>Conditions: {html.escape(conditions_text(record.get('conditions')))}."
+    ref = record.get("at_reference")
+    if ref:
+        conditions += (f" With every joint at {ref['reference_c']:g} degC (the thermal "
+                       f"sensitivity from {html.escape(ref['sensitivity'])}): "
+                       f"{html.escape(accuracy_text(ref['position_3d']))}.")
+    conditions += "</p>"
     comp = record.get("compensation")
     compensation = "" if not comp else (
         f"<p>Expected flange error (under the model's posterior, base and tool aligned) "
@@ -77,7 +85,7 @@ td,th{{border:1px solid #ccc;padding:3px 8px;text-align:right}}img{{max-width:10
 <h2>Accuracy over the working volume</h2>
 <p>TCP position error: {html.escape(accuracy_text(acc['position_3d']))};
 orientation mean {acc['orientation']['mean'] * 1e3:.3f} mrad.
-Fit chi2/dof {record['fit']['chi2_per_dof']:.2f}.</p>
+Fit chi2/dof {record['fit']['chi2_per_dof']:.2f}.</p>{conditions}
 <p>{html.escape(ACCURACY_MEANING)}</p>{truth_line}
 <img src="error_distribution.png" alt="error distribution">
 <h2>Joints</h2><table><tr><th>joint</th><th>mean (mm)</th><th>max (mm)</th>

@@ -14,7 +14,8 @@ from ..assessment.acceptance import model_checks
 from ..assessment.check import check_test
 from ..assessment.health import accuracy_over_volume, iso9283_pose
 from ..assessment.thermal import (loop_conditions, one_temperature, referred,
-                                  stored_sensitivity, thermal_pooled, thermal_tcp_m)
+                                  stored_sensitivity, temperatures_of, thermal_pooled,
+                                  thermal_tcp_m)
 from ..estimation.selection import Candidate
 from ..model.thermal import REFERENCE_C, ThermalSensitivity
 from ..storage.history import HistoryError, HistoryQueued
@@ -210,12 +211,6 @@ def at_reference(stored, summary: dict, reference_c: float = REFERENCE_C) -> dic
                                    evaluation_joints(stored.model))
     return {"reference_c": reference_c, "sensitivity": source,
             "position_3d": figures["position_3d"]}
-
-
-def temperatures_of(summary: dict) -> np.ndarray | None:
-    """Return a fit's joints' mean temperatures (degC) from its summary's conditions, or None."""
-    conditions = (summary or {}).get("conditions")
-    return None if not conditions else np.asarray(conditions["joint_temperature_c"], float)
 
 
 def history_candidate(history, robot_id: str, order, kind: str):

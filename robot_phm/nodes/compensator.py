@@ -8,15 +8,22 @@ the nominal arm would be commanded to; the same trajectory comes back on
 times as they came: the corrections are arc-seconds). A trajectory that cannot be compensated
 whole (no model yet, joint names that are not the arm's, a point outside the model's fitted
 range or at a singularity) comes back with no points and the reason in the diagnostics: the
-program must not move on an uncompensated trajectory it believes compensated.
+program must not move on an uncompensated trajectory it believes compensated. The model holds at
+the joint temperatures of the loop it was fitted on (model.json's fit.conditions); with the
+controller's present ones (/phm/joint_conditions, fresher than conditions_timeout_s) the arm is
+compensated at those, through the thermal model (assessment.thermal.model_at).
 """
 
 from __future__ import annotations
+
+import json
+import time
 
 import numpy as np
 from std_msgs.msg import String
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
+from ..assessment.thermal import model_at, stored_sensitivity, temperatures_of
 from ..io import topics
 from ..io.messages import diagnostic_status, joint_order
 from ..io.topics import local
@@ -34,11 +41,20 @@ class CompensatorNode(GraphNode):
                                            "compensate points outside the fitted ranges too")
         self.model = None
         self.model_id = ""
+        # The model holds at the temperatures of the loop it was fitted on; the arm is
+        # compensated at its present ones (the controller's, /phm/joint_conditions)
+        self.model_temperatures = None
+        self.sensitivity = None
+        self.present: tuple[float, np.ndarray] | None = None    # (arrival, temperatures)
+        self.conditions_timeout = declare(self, "conditions_timeout_s", 30.0, "joint "
+                                          "temperatures older than this (s) are not present")
+        self.temperature_note = "at the model's own temperatures (no joint temperatures yet)"
         self.counts = {"requests": 0, "compensated": 0, "refused": 0, "bad models": 0}
         self.last_refusal = ""
         self.result_pub = self.create_publisher(JointTrajectory, local(topics.COMPENSATE_RESULT),
                                                 10)
         self.create_subscription(String, local(topics.MODEL), self._on_model, LATCHED_LISTENER)
+        self.create_subscription(String, local(topics.JOINT_CONDITIONS), self._on_conditions, 10)
         self.create_subscription(JointTrajectory, local(topics.COMPENSATE_REQUEST),
                                  self._on_request, 10)
         self.diagnostics = DiagnosticsPublisher(self, self._statuses)
@@ -54,6 +70,34 @@ class CompensatorNode(GraphNode):
             self.last_refusal = f"model refused: {exc}"[:200]
             return
         self.model, self.model_id = model, model_digest(model)
+        summary = json.loads(msg.data).get("fit") or {}
+        self.model_temperatures = temperatures_of(summary)
+        self.sensitivity = stored_sensitivity(summary, self.robot.n_joints)[0]
+
+    def _on_conditions(self, msg: String) -> None:
+        try:
+            temps = np.asarray(json.loads(msg.data)["joint_temperatures_c"], dtype=float)
+        except (ValueError, TypeError, KeyError):
+            self.counts["bad conditions"] = self.counts.get("bad conditions", 0) + 1
+            return
+        if temps.shape == (self.robot.n_joints,) and np.all(np.isfinite(temps)):
+            self.present = (time.monotonic(), temps)
+
+    def _model_now(self):
+        """Return the active model at the arm's present temperatures when both are known."""
+        fresh = self.present is not None and \
+            time.monotonic() - self.present[0] <= self.conditions_timeout
+        if self.model_temperatures is None or not fresh:
+            self.temperature_note = (
+                "at the model's own temperatures ("
+                + ("its loop recorded none" if self.model_temperatures is None else
+                   "no present joint temperatures") + ")")
+            return self.model
+        now = self.present[1]
+        self.temperature_note = ("at the arm's present temperatures (joints "
+                                 + "/".join(f"{t:.1f}" for t in now) + " degC; the model's "
+                                 + "/".join(f"{t:.1f}" for t in self.model_temperatures) + ")")
+        return model_at(self.model, self.model_temperatures, now, self.sensitivity)
 
     def _refuse(self, msg: JointTrajectory, why: str) -> None:
         self.counts["refused"] += 1
@@ -75,7 +119,8 @@ class CompensatorNode(GraphNode):
         if q.size == 0 or not np.all(np.isfinite(q)):
             return self._refuse(msg, "no points, or positions that are not finite numbers")
         try:
-            result = compensate(self.model, forward(self.model.robot, q), nominal=q,
+            model = self._model_now()
+            result = compensate(model, forward(model.robot, q), nominal=q,
                                 allow_extrapolation=self.allow_extrapolation)
         except Exception as exc:            # noqa: BLE001 - refused and said, the node lives on
             return self._refuse(msg, f"compensation failed: {type(exc).__name__}: {exc}"[:200])
@@ -101,7 +146,8 @@ class CompensatorNode(GraphNode):
             level = "WARN" if level == "OK" else level
             message += f"; last refusal: {self.last_refusal}"
         yield diagnostic_status(f"{node_label(self)}: compensation", level, message,
-                                self.hardware_id, dict(self.counts))
+                                self.hardware_id, {**self.counts,
+                                                   "temperature": self.temperature_note})
 
 
 def main(args=None) -> None:
