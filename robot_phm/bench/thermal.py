@@ -226,6 +226,9 @@ def _summarise(owners, loops, rest, tests, figures, warm, thermal, days, hyps) -
         "plain_false_alarms": float(plain_arm[clean].mean()),
         "plain_rig_alarms": float(plain_rig[clean].mean()),
         "false_alarms": float(warm_arm[clean].mean()),
+        # calibration: an exact chi2's statistic per dof has a median near 1 - 2 / (9 dof)
+        "statistic_per_dof_median": float(np.median(
+            [b["arm"]["statistic"] / b["arm"]["dof"] for (_, b), c in zip(tests, clean) if c])),
         "rig_alarms": float(warm_rig[clean].mean()),
         "warming_loops": int(warming.sum()),
         "false_alarms_warming": float(warm_arm[clean & warming].mean())
@@ -260,6 +263,8 @@ def _print(console: Console, out: dict) -> None:
 
     table.add_row("arm alarms, no wear", pct(out["plain_false_alarms"]), pct(out["false_alarms"]))
     table.add_row("rig alarms, no wear", pct(out["plain_rig_alarms"]), pct(out["rig_alarms"]))
+    table.add_row("arm statistic / dof, no wear: median", "",
+                  f"{out['statistic_per_dof_median']:.2f}")
     table.add_row(f"arm alarms, no wear, still warming ({out['warming_loops']} loops > "
                   f"{RATE_LIMIT_K_PER_H:g} K/h)", "", pct(out["false_alarms_warming"]))
     table.add_row(f"10 um wear found by the first loop ({out['wear_days']} days)",

@@ -332,18 +332,18 @@ def check_loop(monitor: HealthMonitor, loop_id: str, *, robot_id: str, history,
     fit = Fit.of(loaded.model, loaded.covariance, loaded.fit)
     conditions, thermal = loop_conditions(meas), None
     accepted_temps = temperatures_of(loaded.fit)
+    q_eval = evaluation_joints(fit.model)
     if conditions is not None and accepted_temps is not None:
         # like with like: the check's poses at their mean temperature, the accepted model
         # moved there with its sensitivity's uncertainty (assessment.thermal)
         sens, source = stored_sensitivity(loaded.fit, monitor.robot.n_joints)
         meas = one_temperature(meas, monitor.robot, meas.temperatures, sens)
         temps = np.asarray(conditions["joint_temperature_c"])
-        q_eval = evaluation_joints(fit.model)
         thermal = {"accepted_temperature_c": accepted_temps.round(3).tolist(),
                    "temperature_c": temps.round(3).tolist(), "sensitivity": source,
                    "tcp_m": thermal_tcp_m(fit.model, accepted_temps, temps, sens, q_eval)}
         fit = referred(fit, accepted_temps, temps, sens)
-    test = check_test(fit, meas, alpha=settings.alpha, q_eval=evaluation_joints(fit.model))
+    test = check_test(fit, meas, alpha=settings.alpha, q_eval=q_eval)
     missed = test.pop("detectable")
     now = time.time() if now is None else now
     record = {
