@@ -22,7 +22,7 @@ from ..assessment.thermal import TemperatureTrack
 from ..estimation import Measurements
 from ..kinematics import RobotModel
 from .journal import LoopJournal
-from .windows import Frame, JointBuffer, combine_window
+from .windows import Frame, JointBuffer, combine_window, controller_summary, temperatures_at
 
 
 @dataclass
@@ -430,7 +430,7 @@ class HealthMonitor:
                             np.array([p.joint_covariance for p in poses]),
                             np.array([p.covariance for p in poses]), pose_stamps,
                             None if self.systematic is None else self.systematic(measured),
-                            _temperatures_at(data.conditions, pose_stamps))
+                            temperatures_at(data.conditions, pose_stamps))
         info = {"windows": len(data.windows), "poses": len(poses), "skipped": skipped,
                 "frames": int(sum(p.frames for p in poses)),
                 "frame_outliers": int(sum(p.outliers for p in poses)),
@@ -438,33 +438,7 @@ class HealthMonitor:
                 "frames_journaled": int(sum(data.covers(f.stamp) for f in data.frames)),
                 "window_frames": counted,     # [pose index, executor's count, journaled]
                 "status": data.status, "reason": data.reason, "loop_kind": data.loop_kind,
-                "controller": _controller(data.conditions),
+                "controller": controller_summary(data.conditions),
                 "commanded_joints": {str(k): v for k, v in commanded.items() if v is not None}}
         return meas, info
 
-
-def _temperatures_at(conditions: list, stamps: np.ndarray) -> np.ndarray | None:
-    """Return the joints' temperatures (N, n) at the poses' stamps, interpolated in the loop's
-    conditions (held at its first and last); None without any."""
-    if not conditions:
-        return None
-    records = sorted(conditions, key=lambda c: c["stamp"])
-    at = np.array([c["stamp"] for c in records])
-    temps = np.array([c["joint_temperatures_c"] for c in records])
-    return np.column_stack([np.interp(stamps, at, t) for t in temps.T])
-
-
-def _controller(conditions: list) -> dict | None:
-    """Return what the controller was set to over the loop: speed scaling (its mean and least)
-    and the payload (its last), each where the controller said."""
-    if not conditions:
-        return None
-    out: dict = {"samples": len(conditions)}
-    scaling = [c["speed_scaling"] for c in conditions if "speed_scaling" in c]
-    if scaling:
-        out["speed_scaling_mean"] = float(np.mean(scaling))
-        out["speed_scaling_min"] = float(np.min(scaling))
-    payload = [c["payload_kg"] for c in conditions if "payload_kg" in c]
-    if payload:
-        out["payload_kg"] = float(payload[-1])
-    return out

@@ -1,4 +1,5 @@
-"""Joint interpolation at camera stamps and the combination of a static window's frames."""
+"""Joint interpolation at camera stamps, the combination of a static window's frames, and the
+controller's conditions at its poses."""
 
 from __future__ import annotations
 
@@ -169,3 +170,30 @@ def combine_window(frames: list[Frame], pose_index: int, *, min_frames: int = 2,
         joint_var = np.where(larger, sample_var, joint_var)
     return PoseMeasurement(pose_index, float(np.mean([f.stamp for f in used])), joints.mean(axis=0),
                            np.diag(joint_var / n), pose, cov, n, int(len(frames) - n)), None
+
+
+def temperatures_at(conditions: list, stamps: np.ndarray) -> np.ndarray | None:
+    """Return the joints' temperatures (N, n) at the poses' stamps, interpolated in the loop's
+    conditions (held at its first and last); None without any."""
+    if not conditions:
+        return None
+    records = sorted(conditions, key=lambda c: c["stamp"])
+    at = np.array([c["stamp"] for c in records])
+    temps = np.array([c["joint_temperatures_c"] for c in records])
+    return np.column_stack([np.interp(stamps, at, t) for t in temps.T])
+
+
+def controller_summary(conditions: list) -> dict | None:
+    """Return what the controller was set to over the loop: speed scaling (its mean and least)
+    and the payload (its last), each where the controller said."""
+    if not conditions:
+        return None
+    out: dict = {"samples": len(conditions)}
+    scaling = [c["speed_scaling"] for c in conditions if "speed_scaling" in c]
+    if scaling:
+        out["speed_scaling_mean"] = float(np.mean(scaling))
+        out["speed_scaling_min"] = float(np.min(scaling))
+    payload = [c["payload_kg"] for c in conditions if "payload_kg" in c]
+    if payload:
+        out["payload_kg"] = float(payload[-1])
+    return out
