@@ -51,7 +51,6 @@ class JointStateBridge(GraphNode):
         self.conditions_period = declare(self, "conditions_period", 1.0,
                                          "joint conditions period (s of sample time)")
         self.conditions: dict | None = None       # the latest published
-        self.temperature_source = "none"
         self.create_subscription(JointTrajectory, local(topics.JOINT_COMMAND), self._on_command, 10)
         self.published = deque(maxlen=500)        # sample stamps, for the rate
         self.last_stamp = -np.inf
@@ -215,15 +214,15 @@ class JointStateBridge(GraphNode):
 
     def _conditions(self, stamp: float, temperatures, speed_scaling=None,
                     payload_kg=None) -> None:
-        """Publish the controller's conditions once a conditions_period of sample time."""
-        if self.conditions is not None and stamp - self.conditions["stamp"] < \
-                self.conditions_period:
+        """Publish the controller's conditions once a conditions_period of sample time (at
+        once when its clock stepped back: a restarted controller or simulation)."""
+        if self.conditions is not None and \
+                0.0 <= stamp - self.conditions["stamp"] < self.conditions_period:
             return
         temps = np.asarray(temperatures, dtype=float)
         if temps.shape != (self.robot.n_joints,) or not np.all(np.isfinite(temps)):
             self._bad_input("joint temperatures not one finite value per joint")
             return
-        self.temperature_source = self.backend_name
         self.conditions = {"stamp": float(stamp), "joint_temperatures_c": temps.round(3).tolist(),
                            "speed_scaling": speed_scaling, "payload_kg": payload_kg}
         self.conditions_pub.publish(String(data=json.dumps(self.conditions)))
@@ -286,13 +285,11 @@ class JointStateBridge(GraphNode):
                   "robot_mode": state["mode"], "protective_stop": state["protective_stop"],
                   "emergency_stop": state["emergency_stop"], "moving": state.get("moving", False),
                   **self.counts, "last_refusal": self.last_refusal,
-                  "joint_temperatures_c": (self.conditions or {}).get(
-                      "joint_temperatures_c", "none")}
-        if self.conditions is None:
-            values["joint_temperatures_c"] = (
-                "none: the UR driver publishes no joint temperatures (set "
-                "driver_temperature_topic, or use the rtde backend)" if self.backend_name == "ros"
-                else "none yet")
+                  "joint_temperatures_c": (
+                      self.conditions["joint_temperatures_c"] if self.conditions else
+                      "none: the UR driver publishes no joint temperatures (set "
+                      "driver_temperature_topic, or use the rtde backend)"
+                      if self.backend_name == "ros" else "none yet")}
         if not state["connected"]:
             level, message = "ERROR", "not connected to the robot"
         elif state["emergency_stop"] or state["protective_stop"]:
