@@ -111,6 +111,14 @@ def test_the_compensator_answers_with_the_models_commands(ros, tmp_path):
         assert np.abs(expected_warm - expected).max() > 1e-6          # the warm arm differs
         assert ros.spin_until(lambda: statuses.get("temperature", "").startswith(
             "at the arm's present temperatures (joints 35.0/38.0"), 10.0), statuses
+        # conditions it cannot use: compensated at the model's own temperatures, and said
+        warm_doc["fit"]["conditions"] = {"joint_temperature_c": [20.0, 20.0]}
+        model_pub.publish(String(data=json.dumps(warm_doc)))
+        assert ros.spin_until(lambda: statuses.get("models without usable conditions") == "1",
+                              10.0), statuses
+        positions = np.array([p.positions for p in ask(_trajectory(names, points)).points])
+        np.testing.assert_allclose(positions[:, [1, 2, 0, 5, 4, 3]], expected, atol=1e-12)
+        assert "2 loop temperatures for 6 joints" in statuses["temperature"]
         assert proc.alive()
     finally:
         proc.stop()

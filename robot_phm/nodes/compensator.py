@@ -70,9 +70,20 @@ class CompensatorNode(GraphNode):
             self.last_refusal = f"model refused: {exc}"[:200]
             return
         self.model, self.model_id = model, model_digest(model)
-        summary = json.loads(msg.data).get("fit") or {}
-        self.model_temperatures = temperatures_of(summary)
-        self.sensitivity = stored_sensitivity(summary, self.robot.n_joints)[0]
+        self.model_temperatures, self.sensitivity = None, None
+        try:
+            summary = json.loads(msg.data).get("fit") or {}
+            temps = temperatures_of(summary)
+            if temps is not None and temps.shape != (self.robot.n_joints,):
+                raise ValueError(f"{temps.size} loop temperatures for {self.robot.n_joints} "
+                                 "joints")
+            self.sensitivity = stored_sensitivity(summary, self.robot.n_joints)[0]
+            self.model_temperatures = temps
+        except (ValueError, TypeError, KeyError, AttributeError) as exc:
+            # compensated at its own temperatures, and said so
+            self.counts["models without usable conditions"] = \
+                self.counts.get("models without usable conditions", 0) + 1
+            self.temperature_note = f"at the model's own temperatures (its conditions: {exc})"
 
     def _on_conditions(self, msg: String) -> None:
         try:
@@ -82,16 +93,19 @@ class CompensatorNode(GraphNode):
             return
         if temps.shape == (self.robot.n_joints,) and np.all(np.isfinite(temps)):
             self.present = (time.monotonic(), temps)
+        else:
+            self.counts["bad conditions"] = self.counts.get("bad conditions", 0) + 1
 
     def _model_now(self):
         """Return the active model at the arm's present temperatures when both are known."""
         fresh = self.present is not None and \
             time.monotonic() - self.present[0] <= self.conditions_timeout
         if self.model_temperatures is None or not fresh:
-            self.temperature_note = (
-                "at the model's own temperatures ("
-                + ("its loop recorded none" if self.model_temperatures is None else
-                   "no present joint temperatures") + ")")
+            if self.sensitivity is not None:       # else the note says what was wrong
+                self.temperature_note = (
+                    "at the model's own temperatures ("
+                    + ("its loop recorded none" if self.model_temperatures is None else
+                       "no present joint temperatures") + ")")
             return self.model
         now = self.present[1]
         self.temperature_note = ("at the arm's present temperatures (joints "
