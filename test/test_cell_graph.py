@@ -161,3 +161,50 @@ def test_periodic_runs_and_resume_from_a_chosen_pose(ros, short_loop):
                           and sum(w["loop_id"] == loop_id for w in probe.windows) >= 2, 30.0), (
         loop_id, probe.events)
     assert [w["pose_index"] for w in probe.windows if w["loop_id"] == loop_id] == [3, 4]
+
+
+def test_a_periodic_loop_waits_for_the_warm_up(ros, short_loop, tmp_path):
+    """wait_for_warm_up: while the controller's joint temperatures rise faster than the limit
+    the periodic loop waits, and says so; once they settle it runs."""
+    import yaml
+    from rclpy.parameter import Parameter
+
+    from robot_phm.nodes.joint_state_bridge import JointStateBridge
+    from robot_phm.nodes.loop_executor import LoopExecutorNode
+
+    loop, loop_file = short_loop
+    truth = yaml.safe_load(config_path("sim_truth.yaml").read_text())
+    truth.pop("thermal")                     # the temperatures here are the probe's
+    (tmp_path / "truth.yaml").write_text(yaml.safe_dump(truth))
+    executor = ros.add(LoopExecutorNode(context=ros.context, parameter_overrides=[
+        Parameter("loop_file", value=str(loop_file)), Parameter("use_sim_time", value=True),
+        Parameter("period_s", value=1.0), Parameter("min_frames", value=0),
+        Parameter("wait_for_warm_up", value=True)]))
+    probe = GraphProbe(ros)
+    conditions = probe.node.create_publisher(String, topics.JOINT_CONDITIONS, 100)
+    assert ros.spin_until(lambda: conditions.get_subscription_count() > 0, 10.0)
+    share = np.array([0.5, 1.0, 0.8, 0.6, 0.4, 0.4])      # joint 2 warms fastest
+
+    def feed(start, seconds, step=10):
+        """Joint temperatures rising at 12 K/h (joint 2) for 15 min, then steady."""
+        for t in range(start, start + seconds, step):
+            temps = 25.0 + share * 12.0 * min(t, 900) / 3600.0
+            conditions.publish(String(data=json.dumps({"stamp": float(t),
+                                                       "joint_temperatures_c": temps.tolist()})))
+            ros.spin_until(lambda: False, 0.005)
+
+    feed(0, 900)                             # warming at 12 K/h: not comparable
+    assert ros.spin_until(lambda: executor.warm_up.advice()["comparable"] is False, 10.0)
+    ros.add(JointStateBridge(context=ros.context, parameter_overrides=[   # the arm is there
+        Parameter("time_scale", value=8.0), Parameter("home", value=list(loop.poses[0].joints)),
+        Parameter("truth_file", value=str(tmp_path / "truth.yaml"))]))
+    assert ros.spin_until(lambda: "waiting for the warm-up" in executor.hold, 20.0), (
+        executor.hold, executor.warm_up.advice())
+    assert "still warming: joint 2 at +12.0 K/h" in executor.hold
+    ros.spin_until(lambda: False, 2.0)
+    assert not probe.event("started") and executor.runs == 0
+    values = {kv.key: kv.value for kv in next(iter(executor._statuses())).values}
+    assert values["waiting"].startswith("waiting for the warm-up")
+    feed(900, 1200)                          # settled: the loop runs
+    assert ros.spin_until(lambda: probe.event("started") is not None, 30.0), executor.hold
+    assert executor.hold == ""
