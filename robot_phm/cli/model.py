@@ -202,8 +202,8 @@ def _cmd_compare(args) -> int:
         base = referred(base, t_b, t_a, sens)
         out["thermal"] = {"sensitivity": source, "tcp_m": size}
         print(f"like with like: the baseline moved to the new loop's temperatures (the "
-              f"sensitivity from {source}): the thermal part is {size * 1e6:.1f} um mean TCP change, left out of "
-              "the test (its uncertainty carried)")
+              f"sensitivity from {source}): the thermal part is {size * 1e6:.1f} um mean TCP "
+              "change, left out of the test (its uncertainty carried)")
     elif args.as_measured or c_b or c_a:
         print("compared as measured" + (" (--as-measured)" if args.as_measured else
                                          ": only one of the two recorded its temperatures"))

@@ -7,7 +7,8 @@ robot, the columns must be exactly its joints'.
 Joints in rad; x, y, z the measured target point (m) in the instrument frame; with the quaternion
 (xyzw) the row is a 6-D camera_from_target pose, without it a 3-D point. temp_j1..temp_jn: the
 joints' temperatures the controller reported at the pose, ambient: the room's (the loop's
-conditions, read by read_conditions_csv). Extra columns are ignored. Errors name the file, the row (1 = header) and the column. Given the robot, the readings
+conditions, read by read_conditions_csv). Extra columns are ignored. Errors name the file, the
+row (1 = header) and the column. Given the robot, the readings
 are also checked for what a person gets wrong: joints outside the robot's limits (a typo, or
 degrees), positions whose size says millimetres, and repeated rows.
 """
