@@ -7,7 +7,8 @@ from dataclasses import replace
 
 from robot_phm.kinematics.robots import RobotModel
 from robot_phm.model import JointErrorModel, ParameterLayout
-from robot_phm.model.thermal import (ThermalSensitivity, link_temperatures, thermal_increment)
+from robot_phm.model.thermal import (ThermalSensitivity, link_temperatures, thermal_increment,
+                                     thermal_jacobian)
 
 
 def _grown(robot: RobotModel, expansion, zero, change) -> RobotModel:
@@ -42,6 +43,10 @@ def test_thermal_increment_is_the_grown_arm(arm, ur3, iiwa, rng):
     gap = np.linalg.norm(model.base_from_flange(q)[:, :3, 3] - flange[:, :3, 3], axis=1)
     assert moved.max() > 3e-5                    # tens of um: the effect is there
     assert gap.max() < 1e-3 * moved.max()        # and the model is it, to first order
+    theta = np.r_[expansion, zero]               # the increment is the Jacobian's, exactly
+    flat = thermal_jacobian(robot, layout, change) @ theta
+    assert np.allclose(thermal_increment(robot, layout, theta, change).reshape(-1),
+                       flat[:layout.n_coefficients], rtol=0, atol=1e-15)
 
 
 def test_sensitivity_round_trips_and_prior_is_aluminium():

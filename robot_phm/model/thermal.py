@@ -71,9 +71,16 @@ def thermal_jacobian(robot: RobotModel, layout: ParameterLayout, change) -> np.n
 
 def thermal_increment(robot: RobotModel, layout: ParameterLayout, theta, change) -> np.ndarray:
     """Return the coefficient increment (n, 6, K+1) of sensitivities theta (2n,) for a change of
-    the joints' temperatures (n,) K."""
-    flat = thermal_jacobian(robot, layout, change) @ np.asarray(theta, dtype=float)
-    return flat[:layout.n_coefficients].reshape(layout.coefficient_shape)
+    the joints' temperatures (n,) K: thermal_jacobian(change) @ theta, without the matrix (the
+    simulated cell asks it for every true pose)."""
+    change = np.asarray(change, dtype=float).reshape(-1)
+    theta = np.asarray(theta, dtype=float)
+    n = robot.n_joints
+    grow, turn = _unit_twists(robot)
+    out = np.zeros(layout.coefficient_shape)
+    out[:, :, 0] = (grow * (link_temperatures(change) * theta[:n])[:, None]
+                    + turn * (change * theta[n:])[:, None])
+    return out
 
 
 @dataclass(frozen=True)
