@@ -13,7 +13,7 @@ hand (`sim_camera_driver --ros-args -p encoding:=bgr8`).
 from __future__ import annotations
 
 import numpy as np
-from rclpy.qos import QoSProfile
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 
 from ..io import topics
@@ -25,7 +25,9 @@ from ..io.topics import local
 from ..sensing.render import StereoRenderer, random_target_poses
 from ..sensing.rig import load_rig
 from ..sensing.target import load_target
-from .common import IMAGES, GraphNode, declare, declare_choice, now_seconds, overridable, run
+from .common import GraphNode, declare, declare_choice, now_seconds, overridable, run
+
+SENT_IMAGES = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE)
 
 
 class SimCameraDriver(GraphNode):
@@ -49,7 +51,11 @@ class SimCameraDriver(GraphNode):
                  declare(self, "right_topic", local(topics.RIGHT_IMAGE), "right images"))
         kind = Image if self.transport == "raw" else CompressedImage
         suffix = "" if self.transport == "raw" else "/compressed"
-        self.image_pubs = [self.create_publisher(kind, n + suffix, IMAGES, external=True,
+        # Reliable, keep all: a pair stays until every matched reader acknowledged it. A reader
+        # may match the writer seconds after the writer matched it (discovery under load);
+        # with keep last 10 the pairs written meanwhile were gone by then (make test failed
+        # twice on it: the first 3-4 of 30 left images never arrived, the right ones all did).
+        self.image_pubs = [self.create_publisher(kind, n + suffix, SENT_IMAGES, external=True,
                                                  qos_overriding_options=overridable())
                            for n in names]
         self.info_pubs = [self.create_publisher(CameraInfo, camera_info_topic(n),
