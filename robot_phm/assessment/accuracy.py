@@ -132,6 +132,14 @@ def align_deviation(commanded, attained, *, axis_frame=None,
                      jac.reshape(-1, 5))
 
 
+def mean_tcp_change(before, after, q) -> float:
+    """Return the mean flange position change (m) from model `before` to `after` over joints q
+    (N, n), base and tool aligned as the figures are (what no loop sees is no change)."""
+    dev = align_deviation(before.base_from_flange(q), after.base_from_flange(q),
+                          axis_frame=before.robot.origins[0])
+    return float(np.linalg.norm(dev.position, axis=1).mean())
+
+
 def _stats(values: np.ndarray) -> dict[str, float]:
     return {"mean": float(np.mean(values)), "std": float(np.std(values)),
             "max": float(np.max(values)), "rms": float(np.sqrt(np.mean(values ** 2)))}

@@ -30,7 +30,7 @@ from scipy import optimize, stats
 
 from ..estimation.measurements import Measurements
 from ..model import JointErrorModel, loop_residual
-from .accuracy import align_deviation
+from .accuracy import mean_tcp_change
 from .change import (DEFAULT_ALPHA, Fit, Whitening, null_draws, orthonormal, rig_indices,
                      component_hypotheses, gap_test)
 
@@ -135,14 +135,11 @@ def noncentrality_for_power(threshold: float, power: float, scale_dof: float | N
 def tcp_per_unit(model: JointErrorModel, hyps: list, q_eval, unit: float = 1e-6) -> np.ndarray:
     """Return per cause the mean TCP (flange) position change (m) over q_eval per unit of its
     coefficient, base and tool aligned as the figures are (what no loop sees is no change)."""
-    base = model.base_from_flange(q_eval)
     out = []
     for hyp in hyps:
         delta = np.zeros(model.layout.n_parameters)
         delta[hyp.indices[0]] = unit
-        moved = model.retract(delta).base_from_flange(q_eval)
-        dev = align_deviation(base, moved, axis_frame=model.robot.origins[0])
-        out.append(float(np.linalg.norm(dev.position, axis=1).mean()) / unit)
+        out.append(mean_tcp_change(model, model.retract(delta), q_eval) / unit)
     return np.array(out)
 
 

@@ -20,7 +20,7 @@ theta (2n: each link's expansion, each joint's zero turn per kelvin).
 Every increment is slid into the fit's gauge (change.in_gauge) so that pooling compares like
 with like. The sensitivity identified from the baseline is treated as independent of each new
 loop; the drift test refers its series to the baseline's temperature with the same theta (the
-correlation that shared theta gives the series is not carried: stated in the README).
+correlation that shared theta gives the series is not carried: stated in how-it-works.md).
 """
 
 from __future__ import annotations
@@ -36,7 +36,7 @@ from ..kinematics.robots import RobotModel
 from ..model import JointErrorModel, ParameterLayout
 from ..model.gauge import gauge_indices, gauge_null_directions
 from ..model.thermal import ThermalSensitivity, thermal_jacobian
-from .accuracy import align_deviation
+from .accuracy import mean_tcp_change
 from .change import Fit, in_gauge, pool_noise, tangent
 
 
@@ -122,6 +122,19 @@ def referred(fit: Fit, temperatures_from, temperatures_to,
     cov = fit.covariance + jac @ sensitivity.covariance @ jac.T
     return replace(fit, model=fit.model.retract(jac @ sensitivity.theta),
                    covariance=(cov + cov.T) / 2)
+
+
+def stored_fit_at(fit: Fit, summary: dict, temperatures, q_eval) -> tuple[Fit, dict]:
+    """Return a stored model's fit (its summary's conditions and sensitivity: model.json's
+    fit) moved to the joints' `temperatures` (n,) degC, and what was done: the temperatures from
+    and to, where the sensitivity came from and the thermal part's mean TCP change over q_eval.
+    The like-with-like step of `robot-phm compare` and of a check loop."""
+    sens, source = stored_sensitivity(summary, fit.model.robot.n_joints)
+    before, after = temperatures_of(summary), np.asarray(temperatures, dtype=float)
+    info = {"from_temperature_c": before.round(3).tolist(),
+            "temperature_c": after.round(3).tolist(), "sensitivity": source,
+            "tcp_m": thermal_tcp_m(fit.model, before, after, sens, q_eval)}
+    return referred(fit, before, after, sens), info
 
 
 def model_at(model: JointErrorModel, temperatures_from, temperatures_to,
@@ -213,10 +226,8 @@ def thermal_tcp_m(model: JointErrorModel, temperatures_from, temperatures_to,
     """Return the thermal part of a change: the mean TCP (flange) position change (m) over
     q_eval that the thermal model predicts between two sets of joint temperatures, base and
     tool aligned as the figures are (what no loop sees is no change)."""
-    moved = model_at(model, temperatures_from, temperatures_to, sensitivity)
-    dev = align_deviation(model.base_from_flange(q_eval), moved.base_from_flange(q_eval),
-                          axis_frame=model.robot.origins[0])
-    return float(np.linalg.norm(dev.position, axis=1).mean())
+    return mean_tcp_change(model, model_at(model, temperatures_from, temperatures_to,
+                                           sensitivity), q_eval)
 
 
 def temperatures_of(summary: dict) -> np.ndarray | None:
@@ -251,6 +262,7 @@ class TemperatureTrack:
         self.first: float | None = None          # when this series began (power on, a start)
         self.settled_at: float | None = None     # when it first became comparable
         self._looked = -np.inf
+        self._advice: tuple[float, dict] | None = None   # (latest stamp, its advice)
 
     def add(self, stamp: float, temperatures) -> None:
         if self.stamps and stamp <= self.stamps[-1]:
@@ -288,6 +300,15 @@ class TemperatureTrack:
         "fastest_joint", "remaining_s" (the warm-up's estimated rest, None when not settling
         or known), "warm_up_s" (from the series' start until it first became comparable),
         "message"}."""
+        # asked far more often than the temperatures come (an executor's every tick)
+        if self._advice is not None and self.stamps and self._advice[0] == self.stamps[-1]:
+            return dict(self._advice[1])
+        out = self._advise()
+        if self.stamps:
+            self._advice = (self.stamps[-1], out)
+        return dict(out)
+
+    def _advise(self) -> dict:
         rate, limit = self.rate(), self.limit
         out = {"comparable": None, "rate_k_per_h": None, "fastest_joint": None,
                "remaining_s": None, "warm_up_s": None, "limit_k_per_h": limit}

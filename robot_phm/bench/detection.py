@@ -24,7 +24,7 @@ from rich.console import Console
 from rich.table import Table
 from scipy import stats
 
-from ..assessment.accuracy import align_deviation
+from ..assessment.accuracy import mean_tcp_change as accuracy_mean_tcp_change
 from ..assessment.change import DEFAULT_ALPHA, Fit, change_test, pooled, verdict
 from ..assessment.drift import DEFAULT_DRIFT_ALPHA, drift_test
 from ..io.config_file import config_path
@@ -106,10 +106,7 @@ def changed(setup: Setup, case: Case, amount: float) -> JointErrorModel:
 def mean_tcp_change(setup: Setup, model: JointErrorModel) -> float:
     """Return the mean flange position change (m) over the evaluation volume against the truth,
     base and tool aligned (assessment.accuracy: what no loop sees is no change)."""
-    change = align_deviation(setup.truth.base_from_flange(setup.q_eval),
-                             model.base_from_flange(setup.q_eval),
-                             axis_frame=setup.truth.robot.origins[0])
-    return float(np.linalg.norm(change.position, axis=1).mean())
+    return accuracy_mean_tcp_change(setup.truth, model, setup.q_eval)
 
 
 def sized(setup: Setup, case: Case, tcp_m: float) -> JointErrorModel:

@@ -37,7 +37,7 @@ from ..assessment.health import accuracy_over_volume, volume_figures
 from ..assessment.thermal import RATE_LIMIT_K_PER_H, referred, thermal_pooled
 from ..io.config_file import config_path
 from ..model import JointErrorModel
-from ..model.thermal import REFERENCE_C, ThermalSensitivity, thermal_increment
+from ..model.thermal import REFERENCE_C, ThermalSensitivity
 from ..monitoring.assess import DEFAULT_BASELINE_LOOPS
 from ..monitoring.workflow import calibrate
 from ..planning.cell import default_cell_path, load_cell
@@ -92,10 +92,9 @@ class Bench:
 
 
 def _truth_at(bench: Bench, base: JointErrorModel, temperatures) -> JointErrorModel:
-    c = base.joint_error_coefficients + thermal_increment(
-        base.robot, base.layout, bench.thermal.theta,
-        np.asarray(temperatures, float) - bench.thermal.reference_c)
-    return base.with_coefficients(c)
+    """Return the truth `base` (at the thermal reference) with its joints at `temperatures`."""
+    return base.with_coefficients(base.joint_error_coefficients + bench.thermal.increment(
+        base.robot, base.layout, temperatures))
 
 
 def _loop(args) -> tuple[Fit, np.ndarray, dict]:

@@ -154,8 +154,7 @@ def _cmd_compare(args) -> int:
     import numpy as np
 
     from ..assessment.change import Fit, change_test, verdict
-    from ..assessment.thermal import (conditions_text, referred, stored_sensitivity,
-                                      thermal_tcp_m)
+    from ..assessment.thermal import conditions_text, stored_fit_at
     from ..io.csv_io import read_joints_csv
     from ..model import ParameterLayout
     from ..model.gauge import generic_poses
@@ -195,15 +194,12 @@ def _cmd_compare(args) -> int:
     print(f"baseline {args.baseline}: {conditions_text(c_b)}")
     print(f"new      {args.new}: {conditions_text(c_a)}")
     if c_b and c_a and not args.as_measured:
-        sens, source = stored_sensitivity(before.fit, robot.n_joints)
-        t_b = np.array(c_b["joint_temperature_c"])
-        t_a = np.array(c_a["joint_temperature_c"])
-        size = thermal_tcp_m(before.model, t_b, t_a, sens, evaluation_joints(before.model))
-        base = referred(base, t_b, t_a, sens)
-        out["thermal"] = {"sensitivity": source, "tcp_m": size}
+        base, out["thermal"] = stored_fit_at(base, before.fit, c_a["joint_temperature_c"],
+                                             evaluation_joints(before.model))
         print(f"like with like: the baseline moved to the new loop's temperatures (the "
-              f"sensitivity from {source}): the thermal part is {size * 1e6:.1f} um mean TCP "
-              "change, left out of the test (its uncertainty carried)")
+              f"sensitivity from {out['thermal']['sensitivity']}): the thermal part is "
+              f"{out['thermal']['tcp_m'] * 1e6:.1f} um mean TCP change, left out of the test "
+              "(its uncertainty carried)")
     elif args.as_measured or c_b or c_a:
         print("compared as measured" + (" (--as-measured)" if args.as_measured else
                                          ": only one of the two recorded its temperatures"))

@@ -16,6 +16,10 @@ DEFAULT_SIGMA_POSITION = 5e-5   # m: a calibrated low-cost stereo rig near 1 m
 DEFAULT_SIGMA_ROTATION = 1e-4   # rad
 
 
+# Joint and room temperatures outside this (degC) are not temperatures: a unit or a typo.
+TEMPERATURE_RANGE_C = (-50.0, 150.0)
+
+
 @dataclass(frozen=True)
 class Measurements:
     """One loop's readings with their covariances.
@@ -68,8 +72,9 @@ class Measurements:
             if value.shape != shape or not np.all(np.isfinite(value)):
                 raise ValueError(f"{name} must be finite degC of shape {shape}, got "
                                  f"{np.shape(value)}")
-            if np.any(value < -50) or np.any(value > 150):
-                raise ValueError(f"{name} must be degC (-50..150), got {value.min():g}.."
+            lo, hi = TEMPERATURE_RANGE_C
+            if np.any(value < lo) or np.any(value > hi):
+                raise ValueError(f"{name} must be degC ({lo:g}..{hi:g}), got {value.min():g}.."
                                  f"{value.max():g}")
             object.__setattr__(self, name, value)
 

@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..estimation.measurements import TEMPERATURE_RANGE_C
 from ..kinematics.se3 import pose_from_xyz_quat, quat_from_rotation
 from ..storage.files import write_text_atomic
 
@@ -208,11 +209,12 @@ def read_conditions_csv(path, n_joints: int):
                        f"missing {', '.join(missing)}")
     for cols in ([columns] if present else []) + ([("ambient",)] if "ambient" in header else []):
         values = _numbers(path, header, rows, cols)
-        bad = np.argwhere((values < -50) | (values > 150))
+        lo, hi = TEMPERATURE_RANGE_C
+        bad = np.argwhere((values < lo) | (values > hi))
         if bad.size:
             r, k = bad[0]
             raise CsvError(f"{path}:{rows[r][0]}: column {cols[k]!r}: {values[r, k]:g} is not a "
-                           "temperature in degC (-50..150)")
+                           f"temperature in degC ({lo:g}..{hi:g})")
         if cols == ("ambient",):
             ambient = values[:, 0]
         else:

@@ -14,10 +14,10 @@ from ..assessment.acceptance import model_checks
 from ..assessment.check import check_test
 from ..assessment.health import accuracy_over_volume, iso9283_pose
 from ..assessment.thermal import (loop_conditions, one_temperature, referred,
-                                  stored_sensitivity, temperatures_of, thermal_pooled,
-                                  thermal_tcp_m)
+                                  stored_fit_at, stored_sensitivity, temperatures_of,
+                                  thermal_pooled, thermal_tcp_m)
 from ..estimation.selection import Candidate
-from ..model.thermal import REFERENCE_C, ThermalSensitivity
+from ..model.thermal import REFERENCE_C
 from ..storage.history import HistoryError, HistoryQueued
 from ..storage.model_file import model_from_dict, model_to_dict
 from .workflow import assess, calibrate, evaluation_joints
@@ -139,6 +139,7 @@ def change_figures(history, robot_id: str, stored, q, noise, settings: ChangeSet
         return not why
 
     sigma = {"sigma_position": noise[0], "sigma_rotation": noise[1]}
+    warm = None                      # the baseline with its thermal sensitivity, when known
     base = next((r for r in rows if r["baseline"]), rows[0])
     if usable(base):
         later = [r for r in rows if (r["time"], r["id"]) > (base["time"], base["id"])]
@@ -148,7 +149,6 @@ def change_figures(history, robot_id: str, stored, q, noise, settings: ChangeSet
         pool = [base] + [r for r in later[:settings.baseline_loops - 1]
                          if r["change_level"] == "OK" and usable(r)]
         temps = [loaded(r)[1] for r in pool]
-        warm = None
         if new_temps is not None and all(t is not None for t in temps):
             # like with like: the baseline at this loop's temperatures (assessment.thermal)
             warm = thermal_pooled([fit_of(r) for r in pool], temps)
@@ -189,9 +189,8 @@ def change_figures(history, robot_id: str, stored, q, noise, settings: ChangeSet
     previous = rows[-1]
     if previous["id"] != base["id"] and usable(previous):
         before, before_temps = loaded(previous)
-        if "thermal" in out and before_temps is not None:
-            sens = ThermalSensitivity.from_dict(out["thermal"]["sensitivity"])
-            before = referred(before, before_temps, new_temps, sens)
+        if warm is not None and before_temps is not None:
+            before = referred(before, before_temps, new_temps, warm.sensitivity)
         out["vs_previous"] = _short(change_test(before, fit, q, alpha=settings.alpha,
                                                 **sigma), settings,
                                     {"assessment_id": previous["id"],
@@ -336,13 +335,10 @@ def check_loop(monitor: HealthMonitor, loop_id: str, *, robot_id: str, history,
     if conditions is not None and accepted_temps is not None:
         # like with like: the check's poses at their mean temperature, the accepted model
         # moved there with its sensitivity's uncertainty (assessment.thermal)
-        sens, source = stored_sensitivity(loaded.fit, monitor.robot.n_joints)
-        meas = one_temperature(meas, monitor.robot, meas.temperatures, sens)
-        temps = np.asarray(conditions["joint_temperature_c"])
-        thermal = {"accepted_temperature_c": accepted_temps.round(3).tolist(),
-                   "temperature_c": temps.round(3).tolist(), "sensitivity": source,
-                   "tcp_m": thermal_tcp_m(fit.model, accepted_temps, temps, sens, q_eval)}
-        fit = referred(fit, accepted_temps, temps, sens)
+        meas = one_temperature(meas, monitor.robot, meas.temperatures,
+                               stored_sensitivity(loaded.fit, monitor.robot.n_joints)[0])
+        fit, thermal = stored_fit_at(fit, loaded.fit, conditions["joint_temperature_c"], q_eval)
+        thermal["accepted_temperature_c"] = thermal.pop("from_temperature_c")
     test = check_test(fit, meas, alpha=settings.alpha, q_eval=q_eval)
     missed = test.pop("detectable")
     now = time.time() if now is None else now

@@ -20,6 +20,7 @@ import numpy as np
 
 from ..assessment.thermal import TemperatureTrack
 from ..estimation import Measurements
+from ..io.samples import conditions_record
 from ..kinematics import RobotModel
 from .journal import LoopJournal
 from .windows import Frame, JointBuffer, combine_window, controller_summary, temperatures_at
@@ -214,25 +215,14 @@ class HealthMonitor:
         """Take the controller's conditions ({"stamp", "joint_temperatures_c" (n,) degC,
         "speed_scaling", "payload_kg"}: /phm/joint_conditions); the loop they fall in journals
         them, and a loop that starts takes the latest before it."""
-        stamp, temps = info.get("stamp"), info.get("joint_temperatures_c")
         try:
-            temps = np.asarray(temps, dtype=float)
-            stamp = float(stamp)
-        except (TypeError, ValueError):
-            self.counts["joint conditions without a stamp and temperatures"] += 1
+            record = conditions_record(info, self.robot.n_joints)
+        except ValueError as exc:
+            self.counts[str(exc)] += 1
             return
-        if temps.shape != (self.robot.n_joints,) or not np.all(np.isfinite(temps)) \
-                or not np.isfinite(stamp):
-            self.counts[f"joint conditions not {self.robot.n_joints} finite temperatures"] += 1
-            return
-        if np.any(temps < -50) or np.any(temps > 150):
-            self.counts["joint conditions out of -50..150 degC"] += 1
-            return
-        record = {"stamp": stamp, "joint_temperatures_c": temps.tolist(),
-                  **{k: info[k] for k in ("speed_scaling", "payload_kg")
-                     if isinstance(info.get(k), (int, float))}}
+        stamp = record["stamp"]
         self.last_conditions = record
-        self.warm_up.add(stamp, temps)
+        self.warm_up.add(stamp, record["joint_temperatures_c"])
         loop_id = self._loop_at(stamp)
         if loop_id is not None:
             self.loops[loop_id].conditions.append(record)

@@ -26,6 +26,7 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from ..assessment.thermal import model_at, stored_sensitivity, temperatures_of
 from ..io import topics
 from ..io.messages import diagnostic_status, joint_order
+from ..io.samples import conditions_record
 from ..io.topics import local
 from .common import (LATCHED_LISTENER, DiagnosticsPublisher, GraphNode, declare, declare_robot,
                      node_label, run)
@@ -87,14 +88,11 @@ class CompensatorNode(GraphNode):
 
     def _on_conditions(self, msg: String) -> None:
         try:
-            temps = np.asarray(json.loads(msg.data)["joint_temperatures_c"], dtype=float)
-        except (ValueError, TypeError, KeyError):
+            record = conditions_record(json.loads(msg.data), self.robot.n_joints)
+        except ValueError:                     # json's errors are ValueErrors too
             self.counts["bad conditions"] = self.counts.get("bad conditions", 0) + 1
             return
-        if temps.shape == (self.robot.n_joints,) and np.all(np.isfinite(temps)):
-            self.present = (time.monotonic(), temps)
-        else:
-            self.counts["bad conditions"] = self.counts.get("bad conditions", 0) + 1
+        self.present = (time.monotonic(), np.array(record["joint_temperatures_c"]))
 
     def _model_now(self):
         """Return the active model at the arm's present temperatures when both are known."""

@@ -26,6 +26,7 @@ from ..io import topics
 from ..io.config_file import config_path
 from ..io.messages import (diagnostic_status, joint_order, joint_state, joint_trajectory,
                            pose_stamped, seconds_to_stamp, stamp_to_seconds, trajectory_points)
+from ..io.samples import conditions_record
 from ..io.topics import local
 from .common import (JOINT_STREAM, LATCHED_LISTENER, DiagnosticsPublisher, GraphNode, declare,
                      declare_choice, declare_robot, node_label, now_seconds, run)
@@ -219,12 +220,14 @@ class JointStateBridge(GraphNode):
         if self.conditions is not None and \
                 0.0 <= stamp - self.conditions["stamp"] < self.conditions_period:
             return
-        temps = np.asarray(temperatures, dtype=float)
-        if temps.shape != (self.robot.n_joints,) or not np.all(np.isfinite(temps)):
-            self._bad_input("joint temperatures not one finite value per joint")
+        try:
+            record = conditions_record({"stamp": stamp, "joint_temperatures_c": np.round(
+                np.asarray(temperatures, dtype=float), 3).tolist()}, self.robot.n_joints)
+        except ValueError as exc:
+            self._bad_input(str(exc))
             return
-        self.conditions = {"stamp": float(stamp), "joint_temperatures_c": temps.round(3).tolist(),
-                           "speed_scaling": speed_scaling, "payload_kg": payload_kg}
+        # what the controller has none of goes out as null
+        self.conditions = {**record, "speed_scaling": speed_scaling, "payload_kg": payload_kg}
         self.conditions_pub.publish(String(data=json.dumps(self.conditions)))
 
     def _on_command(self, msg: JointTrajectory) -> None:

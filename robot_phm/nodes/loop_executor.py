@@ -26,6 +26,7 @@ from trajectory_msgs.msg import JointTrajectory
 from ..io import topics
 from ..io.config_file import config_path
 from ..io.messages import (diagnostic_status, joint_order, joint_trajectory, stamp_to_seconds)
+from ..io.samples import conditions_record
 from ..kinematics import load_robot
 from ..planning import load_loop
 from ..assessment.thermal import RATE_LIMIT_K_PER_H, TemperatureTrack
@@ -143,16 +144,11 @@ class LoopExecutorNode(GraphNode):
 
     def _on_conditions(self, msg: String) -> None:
         try:
-            info = json.loads(msg.data)
-            temps = np.asarray(info["joint_temperatures_c"], dtype=float)
-            stamp = float(info["stamp"])
-        except (ValueError, TypeError, KeyError):
-            self._bad("joint conditions: not JSON with stamp and joint_temperatures_c")
+            record = conditions_record(json.loads(msg.data), self.robot.n_joints)
+        except ValueError as exc:              # json's errors are ValueErrors too
+            self._bad(str(exc))
             return
-        if temps.shape != (self.robot.n_joints,) or not np.all(np.isfinite(temps)):
-            self._bad("joint conditions: not one finite temperature per joint")
-            return
-        self.warm_up.add(stamp, temps)
+        self.warm_up.add(record["stamp"], record["joint_temperatures_c"])
 
     def _on_model(self, msg: String) -> None:
         from ..storage.model_file import model_of_robot

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..io.config_file import ConfigError
+from ..model.thermal import thermal_increment
 
 DEFAULT_TIME_CONSTANT_S = (2700.0, 2700.0, 2400.0, 1800.0, 1500.0, 1500.0)
 DEFAULT_RISE_K = (10.0, 18.0, 15.0, 10.0, 8.0, 8.0)
@@ -70,6 +71,12 @@ class ThermalTruth:
     def theta(self) -> np.ndarray:
         """The sensitivity in model/thermal.py's order: expansions, then zero offsets."""
         return np.r_[self.expansion_per_k, self.zero_offset_rad_per_k]
+
+    def increment(self, robot, layout, temperatures) -> np.ndarray:
+        """Return the coefficient increment (layout's shape) of the joints at `temperatures`
+        (n,) degC against the truth's reference: what warming does to the chain."""
+        return thermal_increment(robot, layout, self.theta,
+                                 np.asarray(temperatures, float) - self.reference_c)
 
     def ambient(self, hour) -> np.ndarray:
         """Return the room's temperature (degC) at hours of the day."""

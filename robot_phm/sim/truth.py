@@ -10,7 +10,6 @@ import numpy as np
 from ..io.config_file import ConfigError, load_yaml
 from ..kinematics.se3 import make_transform, so3_exp
 from ..model import ERROR_COMPONENTS, JointErrorModel, ParameterLayout
-from ..model.thermal import thermal_increment
 from ..planning.cell import Cell
 from .synthetic import realistic_truth
 from .thermal import ThermalTruth, load_thermal
@@ -59,8 +58,7 @@ class SimTruth:
         with the joints at `temperatures` (n,) degC (None: at the thermal reference)."""
         c = self.coefficients + self.wear_per_1000h * (self.hours(t, loops_ended) / 1000.0)
         if self.thermal is not None and temperatures is not None:
-            c = c + thermal_increment(robot, self.layout, self.thermal.theta,
-                                      np.asarray(temperatures, float) - self.thermal.reference_c)
+            c = c + self.thermal.increment(robot, self.layout, temperatures)
         return JointErrorModel(robot, self.layout, c, self.camera_from_base,
                                self.flange_from_target)
 
